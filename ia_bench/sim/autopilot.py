@@ -1,0 +1,67 @@
+"""The expert: drives the route, obeys lights, stops for pedestrians and leaders, changes
+lanes when commanded. It sees the world's ground truth (like CARLA's autopilot).
+
+Longitudinal: the target speed is the paper's adaptive desired speed, lowered before
+curves (``v = sqrt(a_lat R)``) and before an intersection box still occupied by another
+approach's traffic; a proportional controller inverts the ego's throttle/brake model.
+Lateral: pure pursuit of the optimal trajectory, inverted through the kinematic bicycle.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ia_bench.sim.idm import FAR
+from ia_bench.sim.world import World
+
+LATERAL_ACCEL = 2.0  # m/s^2 in curves
+COMFORT_DECEL = 2.5
+SPEED_GAIN = 1.5  # 1/s
+
+
+class Autopilot:
+    def __init__(self, world: World):
+        self.world = world
+
+    def target_speed(self) -> float:
+        w = self.world
+        light = w.stop_gap()
+        app, gap = w.light_ahead()
+        if app >= 0 and gap > 0 and self._box_blocked(app):
+            light = min(light, gap)
+        target = w.adaptive_desired_speed(w.obstacle_distance(), light)
+        lanes, base = w.route.path(w._s, 60.0)
+        table = w.town.table
+        arcs = table.is_arc[lanes]
+        if arcs.any():
+            reach = np.sqrt(LATERAL_ACCEL * table.radius[lanes[arcs]] + 2.0 * COMFORT_DECEL * np.maximum(base[arcs], 0.0))
+            target = min(target, float(reach.min()))
+        return target
+
+    def _box_blocked(self, approach: int) -> bool:
+        topo = self.world.town.topology
+        inside = topo.connector_approach[self.world.traffic.lane]
+        inside = inside[inside >= 0]
+        return bool(topo.approach_conflict[approach, inside].any())
+
+    def act(self) -> tuple[float, float, float]:
+        w, ego = self.world, self.world.ego
+        v = ego.speed
+        accel = float(np.clip(SPEED_GAIN * (self.target_speed() - v), -ego.MAX_BRAKE, 3.0))
+        needed = accel + ego.resistance(v)
+        if needed >= 0:
+            throttle, brake = needed / max(ego.MAX_ACCEL * (1.0 - v / ego.TOP_SPEED), 1e-3), 0.0
+        else:
+            throttle, brake = 0.0, -needed / ego.MAX_BRAKE
+        lookahead = float(np.clip(3.0 + 0.5 * v, 4.0, 10.0))
+        target, _ = w.route.point_ahead(w._s, lookahead)
+        c, s = np.cos(ego.heading), np.sin(ego.heading)
+        dx, dy = target - ego.position
+        x, y = c * dx + s * dy, -s * dx + c * dy
+        curvature = 2.0 * y / max(x * x + y * y, 1e-6)
+        sin_beta = np.clip(curvature * ego.LENGTH / 2, -0.99, 0.99)
+        delta = np.arctan(2.0 * np.tan(np.arcsin(sin_beta)))
+        return float(np.clip(delta / ego.max_steer, -1, 1)), float(np.clip(throttle, 0, 1)), float(np.clip(brake, 0, 1))
+
+
+__all__ = ["Autopilot", "FAR"]

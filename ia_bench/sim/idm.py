@@ -1,0 +1,81 @@
+"""The Intelligent Driver Model (Treiber et al. 2000), vectorised, and the path queries it needs.
+
+A driver follows a *path*: a few lanes ahead of it, each with the distance along the path
+from the driver's centre to that lane's start (``base``; ``-s`` for its current lane).
+Anything on a path lane ahead - a vehicle, a pedestrian, a stop line - is an obstacle at
+a gap measured bumper to bumper along the path.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ia_bench.sim.lanes import LaneTable
+
+FAR = 1e3  # "no obstacle" gap (m)
+
+
+def idm_acceleration(speed, desired_speed, gaps, obstacle_speeds, max_accel, comfort_decel, headway, min_gap):
+    """IDM: a = a_max [1 - (v/v0)^4 - (s*/s)^2], s* = s0 + max(0, vT + v dv / (2 sqrt(a_max b))).
+
+    speed, desired_speed: (N,); gaps, obstacle_speeds: (N, K) for K obstacle kinds (the
+    interaction term of the most constraining one is used). Returns (N,) m/s^2.
+    """
+    free = 1.0 - (speed / np.maximum(desired_speed, 0.1)) ** 4
+    dv = speed[:, None] - obstacle_speeds
+    s_star = min_gap + np.maximum(0.0, speed[:, None] * headway + speed[:, None] * dv / (2.0 * np.sqrt(max_accel * comfort_decel)))
+    interaction = (s_star / np.maximum(gaps, 0.05)) ** 2
+    return max_accel * (free - interaction.max(axis=1))
+
+
+def vehicle_gaps(path_lanes, path_base, own_length, lanes, s, lengths, speeds, exclude=None):
+    """Gap to, and speed of, the nearest vehicle ahead on each driver's path.
+
+    path_lanes, path_base: (N, M); own_length: (N,); lanes, s, lengths, speeds: (K,) for the
+    candidate leaders (a vehicle may appear twice, e.g. in both lanes during a lane change).
+    exclude: (N, K) bool, pairs never to match (a driver and itself). Returns (N,), (N,).
+    """
+    same = path_lanes[:, :, None] == lanes[None, None, :]  # (N, M, K)
+    ahead = path_base[:, :, None] + s[None, None, :]  # centre-to-centre distance along path
+    gap = ahead - 0.5 * (own_length[:, None, None] + lengths[None, None, :])
+    valid = same & (ahead > 0.0)
+    if exclude is not None:
+        valid &= ~exclude[:, None, :]
+    gap = np.where(valid, gap, FAR).min(axis=1)  # (N, K)
+    leader = gap.argmin(axis=1)
+    rows = np.arange(len(leader))
+    best = gap[rows, leader]
+    return best, np.where(best < FAR, speeds[leader], 0.0)
+
+
+def pedestrian_gaps(table: LaneTable, path_lanes, path_base, own_length, own_speed, points, motion, blocking_half_width):
+    """Drivers and crossing pedestrians, in each driver's path frame.
+
+    A pedestrian within ``blocking_half_width`` of a path lane's centre, ahead of the front
+    bumper, is an obstacle at that gap. A pedestrian just outside that band, beside a
+    moving driver or within its stopping zone and walking in, must hold: pedestrians do
+    not step in front of moving cars. One that blocks any of a driver's lanes never holds
+    for that driver, and nobody holds for a stopped one (they walk around it, see
+    ``Pedestrians.step``), so drivers and pedestrians never wait for each other in a cycle.
+
+    path_lanes, path_base: (N, M); own_length, own_speed: (N,); points, motion: (P, 2)
+    positions and walking directions. Returns gaps (N,) and hold (P,) bool.
+    """
+    n, p = len(path_lanes), len(points)
+    if p == 0 or n == 0:
+        return np.full(n, FAR), np.zeros(p, dtype=bool)
+    lanes = np.broadcast_to(path_lanes[:, :, None], path_lanes.shape + (p,))
+    s, r = table.local(lanes, np.broadcast_to(points, lanes.shape + (2,)))
+    on_lane = (s >= 0.0) & (s <= table.length[lanes])
+    gap = path_base[:, :, None] + s - 0.5 * own_length[:, None, None]  # (N, M, P) front bumper to pedestrian
+    blocking = on_lane & (np.abs(r) < blocking_half_width) & (gap > -0.3)
+    gaps = np.where(blocking, np.maximum(gap, 0.0), FAR).min(axis=(1, 2))
+    _, heading = table.pose(lanes, s)
+    inward = -(motion[None, None, :, 0] * -np.sin(heading) + motion[None, None, :, 1] * np.cos(heading)) * np.sign(r) > 0
+    stopping_zone = 2.0 + 1.5 * own_speed  # ahead of the front bumper
+    beside = (np.abs(r) >= blocking_half_width) & (np.abs(r) < blocking_half_width + 1.8)
+    moving = (own_speed > 0.5)[:, None, None]
+    near = on_lane & beside & inward & moving & (gap > -own_length[:, None, None]) & (gap < stopping_zone[:, None, None])
+    # A pedestrian already blocking one of a driver's lanes walks on (that driver waits).
+    hold = near.any(axis=1) & ~blocking.any(axis=1)  # (N, P)
+    return gaps, hold.any(axis=0)

@@ -1,0 +1,95 @@
+"""Vectorised lane geometry: every lane of a town as rows of numpy arrays.
+
+highway-env's lane classes answer one point at a time; the world asks for hundreds of
+points per tick (every vehicle's pose, every pedestrian's projection on a path). This
+table mirrors the town's ``StraightLane`` and ``CircularLane`` objects as arrays so that
+one call answers all of them, with the same conventions as highway-env:
+
+* frame: x east, y north, heading counter-clockwise from +x (radians);
+* ``position(s, r)``: ``s`` along the lane from its start, ``r`` lateral, positive to the
+  left of the direction of travel;
+* an arc's ``turn`` is +1 when it turns left (highway-env's ``clockwise=True``, which is
+  clockwise on its y-down screen) and -1 when it turns right.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from highway_env.road.lane import AbstractLane, CircularLane, StraightLane
+
+
+def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
+    """Wrap to [-pi, pi)."""
+    return (angle + np.pi) % (2 * np.pi) - np.pi
+
+
+class LaneTable:
+    """Arrays of lane geometry, indexed by the town's global lane index."""
+
+    def __init__(self, lanes: list[AbstractLane]):
+        n = len(lanes)
+        self.length = np.zeros(n)
+        self.is_arc = np.zeros(n, dtype=bool)
+        self.start = np.zeros((n, 2))
+        self.direction = np.zeros((n, 2))
+        self.center = np.zeros((n, 2))
+        self.radius = np.ones(n)
+        self.phase0 = np.zeros(n)
+        self.turn = np.zeros(n)
+        for i, lane in enumerate(lanes):
+            self.length[i] = lane.length
+            if isinstance(lane, CircularLane):
+                self.is_arc[i] = True
+                self.center[i] = lane.center
+                self.radius[i] = lane.radius
+                self.phase0[i] = lane.start_phase
+                self.turn[i] = lane.direction
+            elif isinstance(lane, StraightLane):
+                self.start[i] = lane.start
+                self.direction[i] = lane.direction
+            else:
+                raise TypeError(f"lane {i}: unsupported lane class {type(lane).__name__}")
+        self.heading0 = np.arctan2(self.direction[:, 1], self.direction[:, 0])
+        # Curvature (1/m, signed like `turn`) for speed limits in curves.
+        self.curvature = np.where(self.is_arc, self.turn / self.radius, 0.0)
+
+    def __len__(self) -> int:
+        return len(self.length)
+
+    def pose(self, lane: np.ndarray, s: np.ndarray, r: np.ndarray | float = 0.0):
+        """World positions (..., 2) and headings (...) of points at (s, r) on lanes."""
+        lane = np.asarray(lane)
+        s = np.asarray(s, dtype=float)
+        r = np.broadcast_to(np.asarray(r, dtype=float), s.shape)
+        arc = self.is_arc[lane]
+        # Straight: start + s * direction + r * left normal.
+        d = self.direction[lane]
+        normal = np.stack([-d[..., 1], d[..., 0]], axis=-1)
+        straight_xy = self.start[lane] + s[..., None] * d + r[..., None] * normal
+        # Arc: centre + (R - r * turn) * (cos phi, sin phi), phi = phase0 + turn * s / R.
+        turn = self.turn[lane]
+        radius = self.radius[lane]
+        phi = self.phase0[lane] + turn * s / radius
+        rho = radius - r * turn
+        arc_xy = self.center[lane] + rho[..., None] * np.stack([np.cos(phi), np.sin(phi)], -1)
+        xy = np.where(arc[..., None], arc_xy, straight_xy)
+        heading = np.where(arc, phi + turn * (np.pi / 2), self.heading0[lane])
+        return xy, heading
+
+    def local(self, lane: np.ndarray, xy: np.ndarray):
+        """Lane coordinates (s, r) of world points ``xy`` (..., 2) on lanes ``lane`` (...)."""
+        lane = np.asarray(lane)
+        xy = np.asarray(xy, dtype=float)
+        arc = self.is_arc[lane]
+        delta = xy - self.start[lane]
+        d = self.direction[lane]
+        s_straight = delta[..., 0] * d[..., 0] + delta[..., 1] * d[..., 1]
+        r_straight = delta[..., 1] * d[..., 0] - delta[..., 0] * d[..., 1]
+        rel = xy - self.center[lane]
+        phase0 = self.phase0[lane]
+        turn = self.turn[lane]
+        radius = self.radius[lane]
+        phi = phase0 + wrap_angle(np.arctan2(rel[..., 1], rel[..., 0]) - phase0)
+        s_arc = turn * (phi - phase0) * radius
+        r_arc = turn * (radius - np.hypot(rel[..., 0], rel[..., 1]))
+        return np.where(arc, s_arc, s_straight), np.where(arc, r_arc, r_straight)

@@ -1,0 +1,183 @@
+"""Background vehicles: IDM car following on routes, stepped as arrays.
+
+Each vehicle knows its lane from its route - ``route[i] = (current, next, after)`` lane
+indices - so nothing ever scans the network for a vehicle's lane. Per tick, for all
+vehicles at once: leaders along the 3 route lanes (other vehicles, the ego), red stop lines
+and blocked intersection boxes, pedestrians crossing the path, curve speed limits; then IDM,
+integration, lane transitions (planned one lane further in Python, about one vehicle a tick)
+and lane changes where a route needs the other lane of a two-lane road.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ia_bench.sim.idm import FAR, idm_acceleration, pedestrian_gaps, vehicle_gaps
+from ia_bench.sim.lights import TrafficLights, must_stop
+from ia_bench.sim.pedestrians import BLOCKING_HALF_WIDTH
+from ia_bench.sim.spec import TrafficSpec
+from ia_bench.sim.town import LaneKind, Town
+
+VEHICLE_LENGTH = 4.6
+VEHICLE_WIDTH = 1.9
+MAX_DECEL = 8.0  # physical braking limit (m/s^2)
+
+
+@dataclass
+class Occupant:
+    """Another road user the traffic must respect (the ego): the lanes it occupies."""
+
+    lanes: np.ndarray  # (k,) lanes it is in (two while it straddles a lane line)
+    s: np.ndarray  # (k,) its centre's coordinate on each
+    length: float
+    speed: float
+
+
+class BackgroundTraffic:
+    def __init__(self, town: Town, spec: TrafficSpec, rng: np.random.Generator, count: int, keep_clear: list[tuple[int, float]] = ()):
+        self.town, self.spec, self.rng = town, spec, rng
+        self.topo = town.topology
+        n = count
+        self.route = np.zeros((n, 3), dtype=int)
+        self.s = np.zeros(n)
+        self.length = np.full(n, VEHICLE_LENGTH)
+        self.width = np.full(n, VEHICLE_WIDTH)
+        self.desired_speed = spec.desired_speed_kmh / 3.6 * rng.uniform(1 - spec.speed_spread, 1 + spec.speed_spread, n)
+        self.speed = self.desired_speed * rng.uniform(0.3, 0.9, n)
+        self.lateral = np.zeros(n)  # remaining offset of a lane change in progress (m, left +)
+        self.prev_lane = np.full(n, -1)  # the lane a vehicle is leaving while ``lateral`` != 0
+        self.color = rng.integers(0, 1 << 24, n)  # RGB packed; the camera picks its palette from it
+        self._spawn(keep_clear)
+        self.position, self.heading = self.poses()
+
+    @property
+    def lane(self) -> np.ndarray:
+        return self.route[:, 0]
+
+    def __len__(self) -> int:
+        return len(self.s)
+
+    # -- routes -----------------------------------------------------------------------
+    def _plan_after(self, lane: int) -> int:
+        """The lane after ``lane``: a random manoeuvre and departure lane at an approach."""
+        successor = self.topo.successor[lane]
+        if successor >= 0:
+            return int(successor)
+        app = self.town.approaches[self.topo.stop_approach[lane]]
+        options = [c for cs in app.connectors.values() for c in cs]
+        return options[self.rng.integers(len(options))]
+
+    def _spawn(self, keep_clear) -> None:
+        roads = self.town.road_lanes()
+        weights = self.town.table.length[roads] / self.town.table.length[roads].sum()
+        taken: list[tuple[int, float]] = list(keep_clear)
+        for i in range(len(self)):
+            for _ in range(200):
+                lane = int(self.rng.choice(roads, p=weights))
+                s = self.rng.uniform(5.0, self.town.table.length[lane] - 5.0)
+                if all(l != lane or abs(s - s2) > 12.0 for l, s2 in taken):
+                    break
+            else:
+                raise RuntimeError(f"could not place {len(self)} vehicles in town {self.town.spec.name}: lower traffic.vehicles")
+            taken.append((lane, s))
+            self.route[i, 0], self.s[i] = lane, s
+            self.route[i, 1] = self._plan_after(lane)
+            self.route[i, 2] = self._plan_after(self.route[i, 1])
+
+    def poses(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.town.table.pose(self.lane, self.s, self.lateral)
+
+    # -- one tick -------------------------------------------------------------------------
+    def step(self, dt: float, lights: TrafficLights, crossers: tuple[np.ndarray, np.ndarray], ego: Occupant | None) -> np.ndarray:
+        """Advance all vehicles by ``dt``. crossers: positions and walking directions of
+        crossing pedestrians. Returns which of them must hold for a vehicle."""
+        topo, table, spec = self.topo, self.town.table, self.spec
+        n = len(self)
+        if n == 0:
+            return np.zeros(len(crossers[0]), dtype=bool)
+        lanes = self.route
+        base = np.zeros((n, 3))
+        base[:, 0] = -self.s
+        base[:, 1] = table.length[lanes[:, 0]] - self.s
+        base[:, 2] = base[:, 1] + table.length[lanes[:, 1]]
+
+        # Leaders: every vehicle (twice while it changes lanes) and the ego.
+        ego_lanes = ego.lanes if ego is not None else np.zeros(0, dtype=int)
+        cand_lanes = np.concatenate([lanes[:, 0], np.where(self.prev_lane >= 0, self.prev_lane, -2), ego_lanes])
+        cand_s = np.concatenate([self.s, self.s, ego.s if ego is not None else np.zeros(0)])
+        cand_len = np.concatenate([self.length, self.length, np.full(len(ego_lanes), ego.length if ego else 0.0)])
+        cand_speed = np.concatenate([self.speed, self.speed, np.full(len(ego_lanes), ego.speed if ego else 0.0)])
+        exclude = np.zeros((n, len(cand_lanes)), dtype=bool)
+        exclude[:, :n] = np.eye(n, dtype=bool)
+        exclude[:, n:2 * n] = np.eye(n, dtype=bool)
+        lead_gap, lead_speed = vehicle_gaps(lanes, base, self.length, cand_lanes, cand_s, cand_len, cand_speed, exclude)
+
+        # Stop lines: red (or stoppable yellow), or green into a box another approach occupies.
+        box = np.zeros(len(lights.state), dtype=bool)
+        on_conn = np.concatenate([topo.connector_approach[lanes[:, 0]], topo.connector_approach[ego_lanes]])
+        box[on_conn[on_conn >= 0]] = True
+        blocked = (topo.approach_conflict & box[None, :]).any(axis=1)
+        stop_gap = np.full(n, FAR)
+        for m in (0, 1):
+            app = topo.stop_approach[lanes[:, m]]
+            has = app >= 0
+            gap = base[:, m] + topo.stop_s[lanes[:, m]] - 0.5 * self.length
+            stop = has & (gap > 0) & (must_stop(lights.state[app], gap, self.speed, spec.idm_comfort_decel) | blocked[app])
+            stop_gap = np.where(stop, np.minimum(stop_gap, gap), stop_gap)
+
+        ped_gap, hold = pedestrian_gaps(table, lanes, base, self.length, self.speed, *crossers, BLOCKING_HALF_WIDTH)
+
+        # Curve speeds: slow down ahead of arcs to v = sqrt(a_lat R).
+        arc_speed = np.sqrt(spec.lateral_accel_max * table.radius[lanes])
+        reach = np.sqrt(arc_speed**2 + 2.0 * spec.idm_comfort_decel * np.maximum(base, 0.0))
+        v0 = np.minimum(self.desired_speed, np.where(table.is_arc[lanes], reach, np.inf).min(axis=1))
+
+        gaps = np.stack([lead_gap, stop_gap, ped_gap], axis=1)
+        self.gaps = gaps  # (N, 3): leader, stop line, pedestrian; kept for inspection
+        obstacle_speed = np.stack([lead_speed, np.zeros(n), np.zeros(n)], axis=1)
+        accel = idm_acceleration(self.speed, v0, gaps, obstacle_speed, spec.idm_max_accel, spec.idm_comfort_decel,
+                                 spec.idm_time_headway_s, spec.idm_min_gap_m)
+        accel = np.maximum(accel, -MAX_DECEL)
+        new_speed = np.maximum(self.speed + accel * dt, 0.0)
+        self.s += 0.5 * (self.speed + new_speed) * dt
+        self.speed = new_speed
+
+        self._change_lanes(dt, cand_lanes, cand_s, cand_len)
+        for i in np.flatnonzero(self.s > table.length[self.route[:, 0]]):
+            while self.s[i] > table.length[self.route[i, 0]]:
+                self.s[i] -= table.length[self.route[i, 0]]
+                self.route[i, :2] = self.route[i, 1:]
+                self.route[i, 2] = self._plan_after(self.route[i, 1])
+                self.prev_lane[i], self.lateral[i] = -1, 0.0
+        self.position, self.heading = self.poses()
+        return hold
+
+    def _change_lanes(self, dt: float, cand_lanes, cand_s, cand_len) -> None:
+        """Start the lane changes routes need, when the target lane has room; finish those
+        under way; re-plan a vehicle that reached its approach in the wrong lane."""
+        topo, table, w = self.topo, self.town.table, self.town.spec.lane_width
+        lane = self.route[:, 0]
+        depart = topo.departs_from[self.route[:, 1]]
+        need = (topo.kind[lane] == LaneKind.ROAD) & (depart >= 0) & (depart != lane) & (self.prev_lane < 0)
+        if need.any():
+            target = np.where(topo.number[depart] < topo.number[lane], topo.left[lane], topo.right[lane])
+            near = (cand_lanes[None, :] == target[:, None]) & (
+                np.abs(cand_s[None, :] - self.s[:, None]) < 0.5 * (cand_len[None, :] + self.length[:, None]) + 3.0 + 0.8 * self.speed[:, None])
+            go = need & ~near.any(axis=1) & (self.s > 2.0)
+            for i in np.flatnonzero(go):
+                self.prev_lane[i], self.route[i, 0] = lane[i], target[i]
+                self.lateral[i] = w if target[i] == topo.right[lane[i]] else -w
+            late = need & ~go & (self.s > table.length[lane] - 20.0)
+            for i in np.flatnonzero(late):  # missed it: take any manoeuvre from this lane
+                app = self.town.approaches[topo.stop_approach[lane[i]]]
+                options = [c for cs in app.connectors.values() for c in cs if topo.departs_from[c] == lane[i]]
+                self.route[i, 1] = options[self.rng.integers(len(options))]
+                self.route[i, 2] = self._plan_after(self.route[i, 1])
+        moving = self.prev_lane >= 0
+        if moving.any():
+            step = w / self.spec.lane_change_s * dt
+            self.lateral[moving] -= np.clip(self.lateral[moving], -step, step)
+            done = moving & (self.lateral == 0.0)
+            self.prev_lane[done] = -1

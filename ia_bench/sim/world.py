@@ -1,0 +1,368 @@
+"""The urban world: town, lights, traffic, pedestrians, the ego and its route, one tick at a time.
+
+``World.step(steer, throttle, brake)`` advances 0.1 s (10 FPS) and returns what happened:
+the events of the tick, the affordance ground truth, the paper's reward terms and whether
+the episode ends. Training mode ends an episode as the paper does (collision, red light,
+farther than D_max from the optimal trajectory, stuck for no reason); evaluation mode ends
+it only off-road (or after a wrong turn, or when the scenario's intersections are done)
+and counts every infraction instead.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from highway_env.road.road import Road
+
+from ia_bench.sim.collision import discs_touch_rectangle, rectangles_overlap
+from ia_bench.sim.ego import EgoVehicle
+from ia_bench.sim.idm import FAR, pedestrian_gaps, vehicle_gaps
+from ia_bench.sim.lanes import wrap_angle
+from ia_bench.sim.lights import TrafficLights, must_stop
+from ia_bench.sim.pedestrians import BLOCKING_HALF_WIDTH
+from ia_bench.sim.pedestrians import RADIUS as PEDESTRIAN_RADIUS
+from ia_bench.sim.pedestrians import Pedestrians
+from ia_bench.sim.route import Route
+from ia_bench.sim.scenario import Scenario
+from ia_bench.sim.spec import TownSpec, TrafficSpec, WorldSpec, town_spec, traffic_spec
+from ia_bench.sim.surface import Ground
+from ia_bench.sim.town import LaneKind, Town, build_town
+from ia_bench.sim.traffic import BackgroundTraffic, Occupant
+from ia_bench.vocab import Command, LightState
+
+EVENTS = (
+    "collision_vehicle", "collision_pedestrian", "collision_static", "red_light", "off_route",
+    "stuck", "intersection_crossed", "light_passed", "pedestrian_encountered", "pedestrian_passed",
+    "route_complete", "lost_route",
+)
+LIGHT_TYPES = {"none": 0, "us": 1, "eu": 2}
+
+
+@dataclass
+class Affordances:
+    """Ground truth the encoder learns to predict (SI units; the paper's list)."""
+
+    light_present: bool
+    light_green: bool
+    light_state: int  # LightState, or -1 without a light
+    light_distance: float  # to the stop line (m); ``light_range_m`` without a light
+    light_type: int  # LIGHT_TYPES
+    in_intersection: bool
+    lateral_distance: float  # signed (m, left +) from the optimal trajectory
+    rotation: float  # heading minus the optimal trajectory's heading (rad)
+    command: Command
+    speed: float
+    obstacle_distance: float  # nearest vehicle or pedestrian on the route ahead (m, bumper)
+
+
+@dataclass
+class StepResult:
+    events: dict[str, int]
+    affordances: Affordances
+    desired_speed: float  # the reward's desired speed this tick (m/s)
+    reward_terms: dict[str, float]
+    terminated: bool
+    truncated: bool
+    reason: str | None = None
+
+    @property
+    def reward(self) -> float:
+        return float(sum(self.reward_terms.values()))
+
+
+@dataclass
+class EpisodeStats:
+    """Running totals of an episode's events, plus distance and time."""
+
+    counts: dict[str, int] = field(default_factory=lambda: dict.fromkeys(EVENTS, 0))
+    distance: float = 0.0
+    time: float = 0.0
+    abs_rotation_sum: float = 0.0  # for the mean absolute rotation (Osc.)
+    steps: int = 0
+
+
+class World:
+    def __init__(self, town: str | dict | TownSpec | Town, traffic: str | dict | TrafficSpec = "default",
+                 spec: WorldSpec | dict | None = None):
+        self.town = town if isinstance(town, Town) else build_town(town_spec(town))
+        self.traffic_spec = traffic_spec(traffic)
+        self.spec = spec if isinstance(spec, WorldSpec) else WorldSpec.from_dict(spec or {})
+        self._approach_intersection = np.array([a.intersection for a in self.town.approaches], dtype=int)
+        self._approach_arm = np.array([a.arm for a in self.town.approaches], dtype=int)
+        self.scenario: Scenario | None = None
+
+    # -- reset ----------------------------------------------------------------------------
+    def reset(self, rng: np.random.Generator, scenario: Scenario | None = None) -> StepResult:
+        town, spec = self.town, self.spec
+        self.scenario = scenario
+        rngs = rng.spawn(5)
+        self.rng_events = rngs[4]
+        self.lights = TrafficLights(town.spec, self._approach_intersection, self._approach_arm, rngs[0])
+        if scenario is not None:
+            scenario.validate(town)
+            lane, s = scenario.start_lane(town)
+            orders = list(scenario.orders)
+        else:
+            roads = town.road_lanes()
+            lane = int(rngs[1].choice(roads, p=town.table.length[roads] / town.table.length[roads].sum()))
+            s = float(rngs[1].uniform(2.0, max(2.5, town.table.length[lane] - 30.0)))
+            orders = None
+        self.route = Route(town, rngs[1], lane, s, orders)
+        xy, heading = town.table.pose(np.array(lane), np.array(s))
+        self.road = Road(network=town.network, np_random=np.random.RandomState(0))
+        self.ego = EgoVehicle(self.road, town.lanes[lane].key, xy, float(heading), np.deg2rad(spec.max_steer_deg))
+        self.road.vehicles.append(self.ego)
+        self.traffic = BackgroundTraffic(town, self.traffic_spec, rngs[2], self.traffic_spec.vehicles, keep_clear=[(lane, s)])
+        self.pedestrians = Pedestrians(town, self.traffic_spec, rngs[3], self.traffic_spec.pedestrians)
+        self.t = 0.0
+        self.stats = EpisodeStats()
+        self._stuck_time = 0.0
+        self._next_pedestrian_spawn = self._draw_spawn_delay()
+        self._touching_vehicles: set[int] = set()
+        self._touching_pedestrians: set[int] = set()
+        self._encountered: set[int] = set()
+        self._hurt: set[int] = set()
+        self._s, self._r = s, 0.0
+        self._front_before = -np.inf
+        self._pedestrian_gap = FAR
+        return self._observe(dict.fromkeys(EVENTS, 0), terminal=None)
+
+    def _draw_spawn_delay(self) -> float:
+        lo, hi = self.traffic_spec.eval_pedestrian_interval_s
+        return self.t + float(self.rng_events.uniform(lo, hi)) if self.spec.mode == "eval" else np.inf
+
+    # -- one tick -------------------------------------------------------------------------
+    def step(self, steer: float, throttle: float, brake: float) -> StepResult:
+        dt = self.spec.dt
+        events = dict.fromkeys(EVENTS, 0)
+        before = self.ego.position.copy()
+        self.ego.control(steer, throttle, brake)
+        self.ego.step(dt)
+        self.t += dt
+        self.lights.update(self.t)
+        self._track_route(events)
+        crossers = (self.pedestrians.crossing_positions(), self.pedestrians.crossing_motion())
+        hold = self.traffic.step(dt, self.lights, crossers, self.occupant())
+        self._pedestrian_gap, ego_hold = self._ego_pedestrian_gaps(crossers)
+        traffic, ego = self.traffic, self.ego
+        bodies = (np.vstack([traffic.position, ego.position]), np.append(traffic.heading, ego.heading),
+                  np.append(traffic.length, ego.LENGTH), np.append(traffic.width, ego.WIDTH))
+        self.pedestrians.step(dt, self.lights, hold | ego_hold, bodies)
+        if self.t >= self._next_pedestrian_spawn:
+            self._spawn_pedestrian_ahead()
+        self._collisions(events)
+        self.stats.distance += float(np.hypot(*(self.ego.position - before)))
+        self.stats.time = self.t
+        return self._observe(events, terminal=self._termination(events))
+
+    def _track_route(self, events: dict[str, int]) -> None:
+        """Move along the route's legs; count crossed intersections and passed lights."""
+        table, topo, route = self.town.table, self.town.topology, self.route
+        leg = route.leg
+        s, r = table.local(np.array(leg.lane), self.ego.position)
+        while s >= leg.s_end and not route.on_last_leg:
+            if leg.manoeuvre is not None:
+                events["intersection_crossed"] += 1
+            leg = route.advance()
+            if not leg.second_half:
+                self._front_before = -np.inf
+            s, r = table.local(np.array(leg.lane), self.ego.position)
+        self._s, self._r = float(s), float(r)
+        self.ego.lane_index = self.town.lanes[leg.lane].key
+        self.ego.lane = self.town.hw_lanes[leg.lane]
+        stop_s = topo.stop_s[leg.lane]
+        front = self._s + 0.5 * self.ego.LENGTH
+        if self._front_before < stop_s <= front:
+            events["light_passed"] += 1
+            if self.lights.state[topo.stop_approach[leg.lane]] == LightState.RED:
+                events["red_light"] += 1
+        self._front_before = front
+        if route.n_orders is not None and self.stats.counts["intersection_crossed"] + events["intersection_crossed"] >= route.n_orders > 0:
+            events["route_complete"] = 1
+
+    def occupant(self) -> Occupant:
+        """The lanes the ego occupies, for the background traffic (two while on a lane line)."""
+        lane = self.route.leg.lane
+        lanes = [lane]
+        margin = 0.5 * (self.town.spec.lane_width - self.ego.WIDTH)
+        topo = self.town.topology
+        if self._r > margin and topo.left[lane] >= 0:
+            lanes.append(topo.left[lane])
+        elif self._r < -margin and topo.right[lane] >= 0:
+            lanes.append(topo.right[lane])
+        return Occupant(np.array(lanes), np.full(len(lanes), self._s), self.ego.LENGTH, self.ego.speed)
+
+    def _spawn_pedestrian_ahead(self) -> None:
+        """Evaluation protocol: a pedestrian starts crossing 25-40 m ahead on the route."""
+        rng = self.rng_events
+        xy, heading = self.route.point_ahead(self._s, float(rng.uniform(*self.traffic_spec.eval_pedestrian_ahead_m)))
+        lane = self.town.lanes[self._lane_at(xy)]
+        if lane.kind == LaneKind.CONNECTOR:  # not inside an intersection box: try again soon
+            self._next_pedestrian_spawn = self.t + 1.0
+            return
+        spec = self.town.spec
+        lanes = spec.highway_lanes if lane.kind == LaneKind.HIGHWAY else spec.lanes_per_direction
+        centre = (lane.number + 0.5) * spec.lane_width  # road centreline, left of the lane centre
+        side = 1.0 if rng.random() < 0.5 else -1.0
+        reach = lanes * spec.lane_width + 0.5 * spec.sidewalk_width
+        normal = np.array([-np.sin(heading), np.cos(heading)])
+        start = xy + normal * (centre + side * reach)
+        end = xy + normal * (centre - side * reach)
+        self.pedestrians.spawn_crossing(start, end)
+        self._next_pedestrian_spawn = self._draw_spawn_delay()
+
+    def _lane_at(self, xy: np.ndarray) -> int:
+        """The route lane (among the legs ahead) nearest to a point on the route."""
+        lanes, _ = self.route.path(self._s, 100.0)
+        s, r = self.town.table.local(lanes, np.broadcast_to(xy, (len(lanes), 2)))
+        inside = (s >= 0) & (s <= self.town.table.length[lanes])
+        return int(lanes[np.argmin(np.where(inside, np.abs(r), np.inf))])
+
+    def _collisions(self, events: dict[str, int]) -> None:
+        ego, traffic, peds = self.ego, self.traffic, self.pedestrians
+        near = np.flatnonzero(np.hypot(*(traffic.position - ego.position).T) < 0.5 * (ego.LENGTH + traffic.length) + 1.0)
+        hit = near[rectangles_overlap(ego.position, ego.heading, ego.LENGTH, ego.WIDTH, traffic.position[near],
+                                      traffic.heading[near], traffic.length[near], traffic.width[near])]
+        touching = set(hit.tolist())
+        events["collision_vehicle"] += len(touching - self._touching_vehicles)
+        self._touching_vehicles = touching
+        active = np.flatnonzero(peds.active)
+        touch = active[discs_touch_rectangle(ego.position, ego.heading, ego.LENGTH, ego.WIDTH, peds.position[active], PEDESTRIAN_RADIUS)]
+        ids = set(peds.ids[touch].tolist())
+        events["collision_pedestrian"] += len(ids - self._touching_pedestrians)
+        self._touching_pedestrians = ids
+        if self.town.surface.at(ego.position) != Ground.ROAD:
+            events["collision_static"] += 1
+        # Pedestrians met: crossing in front of the ego; passed once behind it, unhurt.
+        c, s = np.cos(ego.heading), np.sin(ego.heading)
+        rel = peds.position[active] - ego.position
+        lon, lat = rel @ np.array([c, s]), rel @ np.array([-s, c])
+        ids_active = peds.ids[active]
+        for pid in ids_active[peds.crossing[active] & (lon > 0) & (lon < 25.0) & (np.abs(lat) < 3.0)]:
+            if pid not in self._encountered:
+                self._encountered.add(int(pid))
+                events["pedestrian_encountered"] += 1
+        behind = {int(p) for p in ids_active[lon < -0.5 * ego.LENGTH - 1.0]} | ({*self._encountered} - set(ids_active.tolist()))
+        for pid in behind & self._encountered:
+            self._encountered.discard(pid)
+            if pid not in self._hurt:
+                events["pedestrian_passed"] += 1
+        self._hurt |= ids
+
+    # -- observation ----------------------------------------------------------------------
+    def _ego_pedestrian_gaps(self, crossers) -> tuple[float, np.ndarray]:
+        lanes, base = self.route.path(self._s, 80.0)
+        gap, hold = pedestrian_gaps(self.town.table, lanes[None], base[None], np.array([self.ego.LENGTH]),
+                                    np.array([self.ego.speed]), *crossers, BLOCKING_HALF_WIDTH)
+        return float(gap[0]), hold
+
+    def obstacle_distance(self) -> float:
+        """Bumper gap to the nearest vehicle or crossing pedestrian on the route ahead."""
+        lanes, base = self.route.path(self._s, 80.0)
+        traffic = self.traffic
+        cand = np.concatenate([traffic.lane, np.where(traffic.prev_lane >= 0, traffic.prev_lane, -2)])
+        two = lambda a: np.concatenate([a, a])  # noqa: E731
+        gap, _ = vehicle_gaps(lanes[None], base[None], np.array([self.ego.LENGTH]), cand, two(traffic.s), two(traffic.length), two(traffic.speed))
+        return float(min(gap[0], self._pedestrian_gap))
+
+    def light_ahead(self) -> tuple[int, float]:
+        """(approach, distance from the front bumper to its stop line) or (-1, inf)."""
+        lane = self.route.leg.lane
+        app = int(self.town.topology.stop_approach[lane])
+        if app < 0:
+            return -1, np.inf
+        return app, float(self.town.topology.stop_s[lane] - self._s - 0.5 * self.ego.LENGTH)
+
+    def adaptive_desired_speed(self, obstacle: float, light_gap: float) -> float:
+        """The paper's desired speed: the maximum, falling linearly to 0 approaching a stop
+        (red light, obstacle) between ``slow_down_distance_m`` and ``stop_buffer_m``."""
+        rw = self.spec.reward
+        d = min(obstacle, light_gap)
+        return self.spec.max_speed * float(np.clip((d - rw.stop_buffer_m) / (rw.slow_down_distance_m - rw.stop_buffer_m), 0.0, 1.0))
+
+    def stop_gap(self) -> float:
+        """Distance to the stop line if the light there means stop for the ego, else FAR."""
+        app, gap = self.light_ahead()
+        if app < 0 or gap < 0:
+            return FAR
+        stop = must_stop(self.lights.state[app], np.array(gap), np.array(self.ego.speed), self.traffic_spec.idm_comfort_decel)
+        return gap if bool(stop) else FAR
+
+    def _observe(self, events: dict[str, int], terminal: tuple[bool, bool, str | None] | None) -> StepResult:
+        spec, rw, ego, leg = self.spec, self.spec.reward, self.ego, self.route.leg
+        offset, slope = leg.reference(self._s)
+        _, lane_heading = self.town.table.pose(np.array(leg.lane), np.array(self._s))
+        lateral = self._r - float(offset)
+        rotation = float(wrap_angle(ego.heading - lane_heading - np.arctan(slope)))
+        app, light_gap = self.light_ahead()
+        present = app >= 0 and 0.0 <= light_gap <= spec.light_range_m
+        state = int(self.lights.state[app]) if present else -1
+        obstacle = self.obstacle_distance()
+        aff = Affordances(
+            light_present=present, light_green=state == LightState.GREEN, light_state=state,
+            light_distance=light_gap if present else spec.light_range_m,
+            light_type=LIGHT_TYPES[self.town.spec.light_placement] if present else 0,
+            in_intersection=self.town.lanes[leg.lane].kind == LaneKind.CONNECTOR,
+            lateral_distance=lateral, rotation=rotation,
+            command=self.route.command(self._s, spec.command_distance_m), speed=float(ego.speed),
+            obstacle_distance=obstacle,
+        )
+        adaptive = self.adaptive_desired_speed(obstacle, self.stop_gap())
+        desired = adaptive if rw.adaptive_speed else spec.max_speed
+        self._adaptive_desired = adaptive
+        terminated, truncated, reason = terminal or (False, False, None)
+        terms = reward_terms(float(ego.speed), desired, spec.max_speed, lateral, rotation, rw, terminated and reason != "route_complete")
+        if terminal is not None:
+            for key, value in events.items():
+                self.stats.counts[key] += value
+            self.stats.abs_rotation_sum += abs(rotation)
+            self.stats.steps += 1
+        return StepResult(events, aff, desired, terms, terminated, truncated, reason)
+
+    def _termination(self, events: dict[str, int]) -> tuple[bool, bool, str | None]:
+        spec = self.spec
+        leg = self.route.leg
+        lateral = self._r - float(leg.reference(self._s)[0])
+        moving = self.ego.speed > 0.5
+        reason_to_stop = self.adaptive_desired_speed(self.obstacle_distance(), self.stop_gap()) < 1.0
+        self._stuck_time = 0.0 if moving or reason_to_stop else self._stuck_time + spec.dt
+        if events["route_complete"]:
+            return True, False, "route_complete"
+        if spec.mode == "train":
+            if abs(lateral) > spec.reward.d_max_m:
+                events["off_route"] += 1
+            if self._stuck_time >= spec.stuck_s:
+                events["stuck"] += 1
+            for reason in ("collision_vehicle", "collision_pedestrian", "collision_static", "red_light", "off_route", "stuck"):
+                if events[reason]:
+                    return True, False, reason
+            return False, self.t >= spec.episode_s, "timeout" if self.t >= spec.episode_s else None
+        if events["collision_static"]:
+            return True, False, "collision_static"
+        if abs(lateral) > spec.lost_route_m:
+            events["lost_route"] += 1
+            return True, False, "lost_route"
+        return False, self.t >= spec.eval_timeout_s, "timeout" if self.t >= spec.eval_timeout_s else None
+
+
+def reward_terms(speed: float, desired: float, max_speed: float, lateral: float, rotation: float, spec, terminated: bool) -> dict[str, float]:
+    """The paper's reward, term by term.
+
+    speed:     1 at the desired speed, linearly to 0 at standstill (below) or at
+               desired + max_speed (above);
+    position:  0 on the optimal trajectory, linearly to -1 at D_max;
+    rotation:  0 aligned with the optimal trajectory, linearly to -1 at ``angle_max_deg``
+               (0 in the "no angle" ablation);
+    terminal:  the termination penalty (-1) on the tick an episode ends by failure.
+    """
+    if speed <= desired:
+        r_speed = speed / desired if desired > 0 else 1.0
+    else:
+        r_speed = max(0.0, 1.0 - (speed - desired) / max_speed)
+    return {
+        "speed": float(r_speed),
+        "position": -min(abs(lateral), spec.d_max_m) / spec.d_max_m,
+        "rotation": -min(abs(rotation) / np.deg2rad(spec.angle_max_deg), 1.0) if spec.angle_term else 0.0,
+        "terminal": spec.termination_penalty if terminated else 0.0,
+    }
