@@ -13,6 +13,7 @@ import numpy as np
 from ia_bench.sim.lanes import LaneTable
 
 FAR = 1e3  # "no obstacle" gap (m)
+MOVING_SPEED = 0.3  # m/s: slower drivers count as stopped
 
 
 def idm_acceleration(speed, desired_speed, gaps, obstacle_speeds, max_accel, comfort_decel, headway, min_gap):
@@ -74,7 +75,7 @@ def pedestrian_gaps(table: LaneTable, path_lanes, path_base, own_length, own_spe
     inward = -(motion[None, None, :, 0] * -np.sin(heading) + motion[None, None, :, 1] * np.cos(heading)) * np.sign(r) > 0
     stopping_zone = 2.0 + 1.5 * own_speed  # ahead of the front bumper
     beside = (np.abs(r) >= blocking_half_width) & (np.abs(r) < blocking_half_width + 1.8)
-    moving = (own_speed > 0.5)[:, None, None]
+    moving = (own_speed > MOVING_SPEED)[:, None, None]
     near = on_lane & beside & inward & moving & (gap > -own_length[:, None, None]) & (gap < stopping_zone[:, None, None])
     # A pedestrian already blocking one of a driver's lanes walks on (that driver waits).
     hold = near.any(axis=1) & ~blocking.any(axis=1)  # (N, P)

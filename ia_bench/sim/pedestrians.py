@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ia_bench.sim.idm import MOVING_SPEED as MOVING
 from ia_bench.sim.lights import TrafficLights
 from ia_bench.sim.spec import TrafficSpec
 from ia_bench.sim.town import Town, WalkKind
@@ -73,8 +74,9 @@ class Pedestrians:
     def step(self, dt: float, lights: TrafficLights, hold: np.ndarray, bodies: tuple[np.ndarray, ...]) -> None:
         """Advance everyone by ``dt``. Crossers flagged in ``hold`` (aligned with
         :meth:`crossing_positions`) wait this tick for a moving car (``idm.pedestrian_gaps``);
-        crossers whose next stride would touch a vehicle body wait too. ``bodies``:
-        positions, headings, lengths and widths of all vehicles and the ego."""
+        crossers whose next stride would touch a moving vehicle wait too. Nobody waits for
+        a stopped vehicle, so no cycle of waiting can form. ``bodies``: positions, headings,
+        lengths, widths and speeds of all vehicles and the ego."""
         walking = self.active & (self.waiting_for < 0)
         crossers = np.flatnonzero(self.active & self.crossing)
         walking[crossers[hold]] = False
@@ -92,14 +94,15 @@ class Pedestrians:
         for i in np.flatnonzero(walking & (dist <= stride)):
             self._arrive(i)
 
-    def _stride_touches(self, idx, dt, positions, headings, lengths, widths) -> np.ndarray:
+    def _stride_touches(self, idx, dt, positions, headings, lengths, widths, speeds) -> np.ndarray:
         step = self.goal[idx] - self.position[idx]
         step *= np.minimum(1.0, self.speed[idx] * dt / np.maximum(np.hypot(step[:, 0], step[:, 1]), 1e-9))[:, None]
         rel = (self.position[idx] + step)[:, None, :] - positions[None]  # (P, K, 2)
         c, s = np.cos(headings), np.sin(headings)
         lon = rel[..., 0] * c + rel[..., 1] * s
         lat = -rel[..., 0] * s + rel[..., 1] * c
-        return ((np.abs(lon) < 0.5 * lengths + RADIUS + 0.1) & (np.abs(lat) < 0.5 * widths + RADIUS + 0.1)).any(axis=1)
+        touch = (np.abs(lon) < 0.5 * lengths + RADIUS + 0.1) & (np.abs(lat) < 0.5 * widths + RADIUS + 0.1)
+        return (touch & (speeds > MOVING)).any(axis=1)
 
     def _arrive(self, i: int) -> None:
         if self.waypoints[i]:

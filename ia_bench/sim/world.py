@@ -17,7 +17,7 @@ from highway_env.road.road import Road
 
 from ia_bench.sim.collision import discs_touch_rectangle, rectangles_overlap
 from ia_bench.sim.ego import EgoVehicle
-from ia_bench.sim.idm import FAR, pedestrian_gaps, vehicle_gaps
+from ia_bench.sim.idm import FAR, MOVING_SPEED, pedestrian_gaps, vehicle_gaps
 from ia_bench.sim.lanes import wrap_angle
 from ia_bench.sim.lights import TrafficLights, must_stop
 from ia_bench.sim.pedestrians import BLOCKING_HALF_WIDTH
@@ -147,7 +147,7 @@ class World:
         self._pedestrian_gap, ego_hold = self._ego_pedestrian_gaps(crossers)
         traffic, ego = self.traffic, self.ego
         bodies = (np.vstack([traffic.position, ego.position]), np.append(traffic.heading, ego.heading),
-                  np.append(traffic.length, ego.LENGTH), np.append(traffic.width, ego.WIDTH))
+                  np.append(traffic.length, ego.LENGTH), np.append(traffic.width, ego.WIDTH), np.append(traffic.speed, ego.speed))
         self.pedestrians.step(dt, self.lights, hold | ego_hold, bodies)
         if self.t >= self._next_pedestrian_spawn:
             self._spawn_pedestrian_ahead()
@@ -229,7 +229,7 @@ class World:
         self._touching_vehicles = touching
         active = np.flatnonzero(peds.active)
         touch = active[discs_touch_rectangle(ego.position, ego.heading, ego.LENGTH, ego.WIDTH, peds.position[active], PEDESTRIAN_RADIUS)]
-        ids = set(peds.ids[touch].tolist())
+        ids = set(peds.ids[touch].tolist()) if ego.speed > MOVING_SPEED else set()  # a stopped car hits nobody
         events["collision_pedestrian"] += len(ids - self._touching_pedestrians)
         self._touching_pedestrians = ids
         if self.town.surface.at(ego.position) != Ground.ROAD:
