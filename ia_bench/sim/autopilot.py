@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from ia_bench.sim.idm import FAR
+from ia_bench.sim.lanes import clamp
 from ia_bench.sim.world import World
 
 LATERAL_ACCEL = 2.0  # m/s^2 in curves
@@ -29,8 +30,8 @@ class Autopilot:
         app, gap = w.light_ahead()
         if app >= 0 and gap > 0 and self._box_blocked(app):
             light = min(light, gap)
-        target = w.adaptive_desired_speed(w.obstacle_distance(), light)
-        lanes, base = w.route.path(w._s, 60.0)
+        target = w.adaptive_desired_speed(w.obstacle, light)
+        lanes, base = w.path
         table = w.town.table
         arcs = table.is_arc[lanes]
         if arcs.any():
@@ -47,21 +48,21 @@ class Autopilot:
     def act(self) -> tuple[float, float, float]:
         w, ego = self.world, self.world.ego
         v = ego.speed
-        accel = float(np.clip(SPEED_GAIN * (self.target_speed() - v), -ego.MAX_BRAKE, 3.0))
+        accel = clamp(SPEED_GAIN * (self.target_speed() - v), -ego.MAX_BRAKE, 3.0)
         needed = accel + ego.resistance(v)
         if needed >= 0:
             throttle, brake = needed / max(ego.MAX_ACCEL * (1.0 - v / ego.TOP_SPEED), 1e-3), 0.0
         else:
             throttle, brake = 0.0, -needed / ego.MAX_BRAKE
-        lookahead = float(np.clip(3.0 + 0.5 * v, 4.0, 10.0))
-        target, _ = w.route.point_ahead(w._s, lookahead)
+        lookahead = clamp(3.0 + 0.5 * v, 4.0, 10.0)
+        target, _ = w.route.point_ahead(w.s, lookahead)
         c, s = np.cos(ego.heading), np.sin(ego.heading)
         dx, dy = target - ego.position
         x, y = c * dx + s * dy, -s * dx + c * dy
         curvature = 2.0 * y / max(x * x + y * y, 1e-6)
-        sin_beta = np.clip(curvature * ego.LENGTH / 2, -0.99, 0.99)
+        sin_beta = clamp(curvature * ego.LENGTH / 2, -0.99, 0.99)
         delta = np.arctan(2.0 * np.tan(np.arcsin(sin_beta)))
-        return float(np.clip(delta / ego.max_steer, -1, 1)), float(np.clip(throttle, 0, 1)), float(np.clip(brake, 0, 1))
+        return clamp(delta / ego.max_steer, -1, 1), clamp(throttle, 0, 1), clamp(brake, 0, 1)
 
 
 __all__ = ["Autopilot", "FAR"]

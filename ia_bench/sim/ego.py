@@ -10,6 +10,8 @@ import numpy as np
 from highway_env.road.road import Road
 from highway_env.vehicle.kinematics import Vehicle
 
+from ia_bench.sim.lanes import clamp
+
 
 class EgoVehicle(Vehicle):
     LENGTH = 4.6
@@ -32,7 +34,7 @@ class EgoVehicle(Vehicle):
 
     def control(self, steer: float, throttle: float, brake: float) -> None:
         """Steer in [-1, 1] (positive turns left, counter-clockwise), throttle and brake in [0, 1]."""
-        steer, throttle, brake = float(np.clip(steer, -1, 1)), float(np.clip(throttle, 0, 1)), float(np.clip(brake, 0, 1))
+        steer, throttle, brake = clamp(steer, -1, 1), clamp(throttle, 0, 1), clamp(brake, 0, 1)
         self.control_input = np.array([steer, throttle, brake])
         accel = throttle * self.MAX_ACCEL * max(0.0, 1.0 - self.speed / self.TOP_SPEED) - brake * self.MAX_BRAKE - self.resistance(self.speed)
         self.act({"steering": steer * self.max_steer, "acceleration": accel})

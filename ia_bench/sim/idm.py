@@ -66,12 +66,11 @@ def pedestrian_gaps(table: LaneTable, path_lanes, path_base, own_length, own_spe
     if p == 0 or n == 0:
         return np.full(n, FAR), np.zeros(p, dtype=bool)
     lanes = np.broadcast_to(path_lanes[:, :, None], path_lanes.shape + (p,))
-    s, r = table.local(lanes, np.broadcast_to(points, lanes.shape + (2,)))
+    s, r, heading = table.local(lanes, np.broadcast_to(points, lanes.shape + (2,)), with_heading=True)
     on_lane = (s >= 0.0) & (s <= table.length[lanes])
     gap = path_base[:, :, None] + s - 0.5 * own_length[:, None, None]  # (N, M, P) front bumper to pedestrian
     blocking = on_lane & (np.abs(r) < blocking_half_width) & (gap > -0.3)
     gaps = np.where(blocking, np.maximum(gap, 0.0), FAR).min(axis=(1, 2))
-    _, heading = table.pose(lanes, s)
     inward = -(motion[None, None, :, 0] * -np.sin(heading) + motion[None, None, :, 1] * np.cos(heading)) * np.sign(r) > 0
     stopping_zone = 2.0 + 1.5 * own_speed  # ahead of the front bumper
     beside = (np.abs(r) >= blocking_half_width) & (np.abs(r) < blocking_half_width + 1.8)

@@ -60,36 +60,39 @@ class LaneTable:
         """World positions (..., 2) and headings (...) of points at (s, r) on lanes."""
         lane = np.asarray(lane)
         s = np.asarray(s, dtype=float)
-        r = np.broadcast_to(np.asarray(r, dtype=float), s.shape)
         arc = self.is_arc[lane]
-        # Straight: start + s * direction + r * left normal.
-        d = self.direction[lane]
-        normal = np.stack([-d[..., 1], d[..., 0]], axis=-1)
-        straight_xy = self.start[lane] + s[..., None] * d + r[..., None] * normal
+        # Straight: start + s * direction + r * left normal (-dy, dx).
+        dx, dy = self.direction[lane, 0], self.direction[lane, 1]
+        x = self.start[lane, 0] + s * dx - r * dy
+        y = self.start[lane, 1] + s * dy + r * dx
         # Arc: centre + (R - r * turn) * (cos phi, sin phi), phi = phase0 + turn * s / R.
-        turn = self.turn[lane]
-        radius = self.radius[lane]
+        turn, radius = self.turn[lane], self.radius[lane]
         phi = self.phase0[lane] + turn * s / radius
         rho = radius - r * turn
-        arc_xy = self.center[lane] + rho[..., None] * np.stack([np.cos(phi), np.sin(phi)], -1)
-        xy = np.where(arc[..., None], arc_xy, straight_xy)
+        x = np.where(arc, self.center[lane, 0] + rho * np.cos(phi), x)
+        y = np.where(arc, self.center[lane, 1] + rho * np.sin(phi), y)
         heading = np.where(arc, phi + turn * (np.pi / 2), self.heading0[lane])
-        return xy, heading
+        return np.stack([x, y], axis=-1), heading
 
-    def local(self, lane: np.ndarray, xy: np.ndarray):
-        """Lane coordinates (s, r) of world points ``xy`` (..., 2) on lanes ``lane`` (...)."""
+    def local(self, lane: np.ndarray, xy: np.ndarray, with_heading: bool = False):
+        """Lane coordinates (s, r) of world points ``xy`` (..., 2) on lanes ``lane`` (...),
+        and with ``with_heading`` the lane's heading there."""
         lane = np.asarray(lane)
         xy = np.asarray(xy, dtype=float)
+        px, py = xy[..., 0], xy[..., 1]
         arc = self.is_arc[lane]
-        delta = xy - self.start[lane]
-        d = self.direction[lane]
-        s_straight = delta[..., 0] * d[..., 0] + delta[..., 1] * d[..., 1]
-        r_straight = delta[..., 1] * d[..., 0] - delta[..., 0] * d[..., 1]
-        rel = xy - self.center[lane]
-        phase0 = self.phase0[lane]
-        turn = self.turn[lane]
-        radius = self.radius[lane]
-        phi = phase0 + wrap_angle(np.arctan2(rel[..., 1], rel[..., 0]) - phase0)
-        s_arc = turn * (phi - phase0) * radius
-        r_arc = turn * (radius - np.hypot(rel[..., 0], rel[..., 1]))
-        return np.where(arc, s_arc, s_straight), np.where(arc, r_arc, r_straight)
+        ex, ey = px - self.start[lane, 0], py - self.start[lane, 1]
+        dx, dy = self.direction[lane, 0], self.direction[lane, 1]
+        cx, cy = px - self.center[lane, 0], py - self.center[lane, 1]
+        phase0, turn, radius = self.phase0[lane], self.turn[lane], self.radius[lane]
+        dphi = wrap_angle(np.arctan2(cy, cx) - phase0)
+        s = np.where(arc, turn * dphi * radius, ex * dx + ey * dy)
+        r = np.where(arc, turn * (radius - np.hypot(cx, cy)), ey * dx - ex * dy)
+        if not with_heading:
+            return s, r
+        return s, r, np.where(arc, phase0 + dphi + turn * (np.pi / 2), self.heading0[lane])
+
+
+def clamp(x: float, lo: float, hi: float) -> float:
+    """Scalar clip (``np.clip`` costs microseconds on Python floats)."""
+    return float(min(max(x, lo), hi))

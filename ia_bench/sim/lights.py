@@ -14,6 +14,9 @@ from ia_bench.sim.spec import TownSpec
 from ia_bench.vocab import LightState
 
 
+RED, YELLOW, GREEN = int(LightState.RED), int(LightState.YELLOW), int(LightState.GREEN)  # plain ints: fast in numpy
+
+
 class TrafficLights:
     def __init__(self, spec: TownSpec, approach_intersection: np.ndarray, approach_arm: np.ndarray, rng: np.random.Generator):
         self.green, self.yellow = spec.green_s, spec.yellow_s
@@ -22,7 +25,7 @@ class TrafficLights:
         n_intersections = int(approach_intersection.max()) + 1 if len(approach_intersection) else 0
         self.offset = rng.uniform(0.0, self.cycle, n_intersections)[approach_intersection]
         self.slot_start = approach_arm * self.slot  # this approach's slot within the cycle
-        self.state = np.full(len(approach_arm), LightState.RED, dtype=np.int8)
+        self.state = np.full(len(approach_arm), RED, dtype=np.int8)
         self.red_remaining = np.zeros(len(approach_arm))
         self.update(0.0)
 
@@ -33,11 +36,8 @@ class TrafficLights:
     def update(self, t: float) -> None:
         """Set ``state`` (LightState per approach) and ``red_remaining`` (s until green)."""
         since_slot = (t + self.offset - self.slot_start) % self.cycle
-        self.state = np.where(
-            since_slot < self.green, LightState.GREEN,
-            np.where(since_slot < self.green + self.yellow, LightState.YELLOW, LightState.RED),
-        ).astype(np.int8)
-        self.red_remaining = np.where(self.state == LightState.RED, self.cycle - since_slot, 0.0)
+        self.state = np.where(since_slot < self.green, GREEN, np.where(since_slot < self.green + self.yellow, YELLOW, RED)).astype(np.int8)
+        self.red_remaining = np.where(self.state == RED, self.cycle - since_slot, 0.0)
 
 
 def must_stop(state: np.ndarray, distance: np.ndarray, speed: np.ndarray, comfort_decel: float) -> np.ndarray:
@@ -45,4 +45,4 @@ def must_stop(state: np.ndarray, distance: np.ndarray, speed: np.ndarray, comfor
     yellow when it can still stop at ``comfort_decel``. One rule for traffic, the ego's
     autopilot and the reward's desired speed."""
     can_stop = distance > speed**2 / (2.0 * comfort_decel)
-    return (state == LightState.RED) | ((state == LightState.YELLOW) & can_stop)
+    return (state == RED) | ((state == YELLOW) & can_stop)

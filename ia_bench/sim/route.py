@@ -155,8 +155,8 @@ class Route:
             i += 1
         leg = self.legs[i]
         offset, slope = leg.reference(target)
-        xy, heading = self.town.table.pose(np.array(leg.lane), np.array(target), offset)
-        return xy, float(heading + np.arctan(slope))
+        lane = self.town.hw_lanes[leg.lane]
+        return lane.position(target, float(offset)), float(lane.heading_at(target) + np.arctan(slope))
 
     def command(self, s: float, command_distance: float) -> Command:
         """The navigation command at s on the current leg: the manoeuvre on a connector or

@@ -18,7 +18,7 @@ from highway_env.road.road import Road
 from ia_bench.sim.collision import discs_touch_rectangle, rectangles_overlap
 from ia_bench.sim.ego import EgoVehicle
 from ia_bench.sim.idm import FAR, MOVING_SPEED, pedestrian_gaps, vehicle_gaps
-from ia_bench.sim.lanes import wrap_angle
+from ia_bench.sim.lanes import clamp, wrap_angle
 from ia_bench.sim.lights import TrafficLights, must_stop
 from ia_bench.sim.pedestrians import BLOCKING_HALF_WIDTH
 from ia_bench.sim.pedestrians import RADIUS as PEDESTRIAN_RADIUS
@@ -31,6 +31,7 @@ from ia_bench.sim.town import LaneKind, Town, build_town
 from ia_bench.sim.traffic import BackgroundTraffic, Occupant
 from ia_bench.vocab import Command, LightState
 
+PATH_HORIZON_M = 80.0  # how far along the route the ego looks for obstacles
 EVENTS = (
     "collision_vehicle", "collision_pedestrian", "collision_static", "red_light", "off_route",
     "stuck", "intersection_crossed", "light_passed", "pedestrian_encountered", "pedestrian_passed",
@@ -117,15 +118,17 @@ class World:
         self.pedestrians = Pedestrians(town, self.traffic_spec, rngs[3], self.traffic_spec.pedestrians)
         self.t = 0.0
         self.stats = EpisodeStats()
-        self._stuck_time = 0.0
+        self.stuck_time = 0.0
         self._next_pedestrian_spawn = self._draw_spawn_delay()
         self._touching_vehicles: set[int] = set()
         self._touching_pedestrians: set[int] = set()
         self._encountered: set[int] = set()
         self._hurt: set[int] = set()
-        self._s, self._r = s, 0.0
+        self.s, self.r = s, 0.0
         self._front_before = -np.inf
         self._pedestrian_gap = FAR
+        self.path = self.route.path(s, PATH_HORIZON_M)
+        self.obstacle = self._obstacle_distance()
         return self._observe(dict.fromkeys(EVENTS, 0), terminal=None)
 
     def _draw_spawn_delay(self) -> float:
@@ -142,15 +145,17 @@ class World:
         self.t += dt
         self.lights.update(self.t)
         self._track_route(events)
+        self.path = self.route.path(self.s, PATH_HORIZON_M)
         crossers = (self.pedestrians.crossing_positions(), self.pedestrians.crossing_motion())
         hold = self.traffic.step(dt, self.lights, crossers, self.occupant())
         self._pedestrian_gap, ego_hold = self._ego_pedestrian_gaps(crossers)
+        self.obstacle = self._obstacle_distance()
         traffic, ego = self.traffic, self.ego
         bodies = (np.vstack([traffic.position, ego.position]), np.append(traffic.heading, ego.heading),
                   np.append(traffic.length, ego.LENGTH), np.append(traffic.width, ego.WIDTH), np.append(traffic.speed, ego.speed))
         self.pedestrians.step(dt, self.lights, hold | ego_hold, bodies)
         if self.t >= self._next_pedestrian_spawn:
-            self._spawn_pedestrian_ahead()
+            self.spawn_pedestrian_ahead()
         self._collisions(events)
         self.stats.distance += float(np.hypot(*(self.ego.position - before)))
         self.stats.time = self.t
@@ -158,21 +163,21 @@ class World:
 
     def _track_route(self, events: dict[str, int]) -> None:
         """Move along the route's legs; count crossed intersections and passed lights."""
-        table, topo, route = self.town.table, self.town.topology, self.route
+        topo, route = self.town.topology, self.route
         leg = route.leg
-        s, r = table.local(np.array(leg.lane), self.ego.position)
+        s, r = self.town.hw_lanes[leg.lane].local_coordinates(self.ego.position)
         while s >= leg.s_end and not route.on_last_leg:
             if leg.manoeuvre is not None:
                 events["intersection_crossed"] += 1
             leg = route.advance()
             if not leg.second_half:
                 self._front_before = -np.inf
-            s, r = table.local(np.array(leg.lane), self.ego.position)
-        self._s, self._r = float(s), float(r)
+            s, r = self.town.hw_lanes[leg.lane].local_coordinates(self.ego.position)
+        self.s, self.r = float(s), float(r)
         self.ego.lane_index = self.town.lanes[leg.lane].key
         self.ego.lane = self.town.hw_lanes[leg.lane]
         stop_s = topo.stop_s[leg.lane]
-        front = self._s + 0.5 * self.ego.LENGTH
+        front = self.s + 0.5 * self.ego.LENGTH
         if self._front_before < stop_s <= front:
             events["light_passed"] += 1
             if self.lights.state[topo.stop_approach[leg.lane]] == LightState.RED:
@@ -187,16 +192,16 @@ class World:
         lanes = [lane]
         margin = 0.5 * (self.town.spec.lane_width - self.ego.WIDTH)
         topo = self.town.topology
-        if self._r > margin and topo.left[lane] >= 0:
+        if self.r > margin and topo.left[lane] >= 0:
             lanes.append(topo.left[lane])
-        elif self._r < -margin and topo.right[lane] >= 0:
+        elif self.r < -margin and topo.right[lane] >= 0:
             lanes.append(topo.right[lane])
-        return Occupant(np.array(lanes), np.full(len(lanes), self._s), self.ego.LENGTH, self.ego.speed)
+        return Occupant(np.array(lanes), np.full(len(lanes), self.s), self.ego.LENGTH, self.ego.speed)
 
     def _spawn_pedestrian_ahead(self) -> None:
         """Evaluation protocol: a pedestrian starts crossing 25-40 m ahead on the route."""
         rng = self.rng_events
-        xy, heading = self.route.point_ahead(self._s, float(rng.uniform(*self.traffic_spec.eval_pedestrian_ahead_m)))
+        xy, heading = self.route.point_ahead(self.s, float(rng.uniform(*self.traffic_spec.eval_pedestrian_ahead_m)))
         lane = self.town.lanes[self._lane_at(xy)]
         if lane.kind == LaneKind.CONNECTOR:  # not inside an intersection box: try again soon
             self._next_pedestrian_spawn = self.t + 1.0
@@ -214,7 +219,7 @@ class World:
 
     def _lane_at(self, xy: np.ndarray) -> int:
         """The route lane (among the legs ahead) nearest to a point on the route."""
-        lanes, _ = self.route.path(self._s, 100.0)
+        lanes, _ = self.path
         s, r = self.town.table.local(lanes, np.broadcast_to(xy, (len(lanes), 2)))
         inside = (s >= 0) & (s <= self.town.table.length[lanes])
         return int(lanes[np.argmin(np.where(inside, np.abs(r), np.inf))])
@@ -252,14 +257,14 @@ class World:
 
     # -- observation ----------------------------------------------------------------------
     def _ego_pedestrian_gaps(self, crossers) -> tuple[float, np.ndarray]:
-        lanes, base = self.route.path(self._s, 80.0)
+        lanes, base = self.path
         gap, hold = pedestrian_gaps(self.town.table, lanes[None], base[None], np.array([self.ego.LENGTH]),
                                     np.array([self.ego.speed]), *crossers, BLOCKING_HALF_WIDTH)
         return float(gap[0]), hold
 
-    def obstacle_distance(self) -> float:
+    def _obstacle_distance(self) -> float:
         """Bumper gap to the nearest vehicle or crossing pedestrian on the route ahead."""
-        lanes, base = self.route.path(self._s, 80.0)
+        lanes, base = self.path
         traffic = self.traffic
         cand = np.concatenate([traffic.lane, np.where(traffic.prev_lane >= 0, traffic.prev_lane, -2)])
         two = lambda a: np.concatenate([a, a])  # noqa: E731
@@ -272,14 +277,14 @@ class World:
         app = int(self.town.topology.stop_approach[lane])
         if app < 0:
             return -1, np.inf
-        return app, float(self.town.topology.stop_s[lane] - self._s - 0.5 * self.ego.LENGTH)
+        return app, float(self.town.topology.stop_s[lane] - self.s - 0.5 * self.ego.LENGTH)
 
     def adaptive_desired_speed(self, obstacle: float, light_gap: float) -> float:
         """The paper's desired speed: the maximum, falling linearly to 0 approaching a stop
         (red light, obstacle) between ``slow_down_distance_m`` and ``stop_buffer_m``."""
         rw = self.spec.reward
         d = min(obstacle, light_gap)
-        return self.spec.max_speed * float(np.clip((d - rw.stop_buffer_m) / (rw.slow_down_distance_m - rw.stop_buffer_m), 0.0, 1.0))
+        return self.spec.max_speed * clamp((d - rw.stop_buffer_m) / (rw.slow_down_distance_m - rw.stop_buffer_m), 0.0, 1.0)
 
     def stop_gap(self) -> float:
         """Distance to the stop line if the light there means stop for the ego, else FAR."""
@@ -291,24 +296,25 @@ class World:
 
     def _observe(self, events: dict[str, int], terminal: tuple[bool, bool, str | None] | None) -> StepResult:
         spec, rw, ego, leg = self.spec, self.spec.reward, self.ego, self.route.leg
-        offset, slope = leg.reference(self._s)
-        _, lane_heading = self.town.table.pose(np.array(leg.lane), np.array(self._s))
-        lateral = self._r - float(offset)
+        offset, slope = leg.reference(self.s)
+        lane_heading = self.town.hw_lanes[leg.lane].heading_at(self.s)
+        lateral = self.r - float(offset)
         rotation = float(wrap_angle(ego.heading - lane_heading - np.arctan(slope)))
         app, light_gap = self.light_ahead()
         present = app >= 0 and 0.0 <= light_gap <= spec.light_range_m
         state = int(self.lights.state[app]) if present else -1
-        obstacle = self.obstacle_distance()
+        obstacle = self.obstacle
         aff = Affordances(
             light_present=present, light_green=state == LightState.GREEN, light_state=state,
             light_distance=light_gap if present else spec.light_range_m,
             light_type=LIGHT_TYPES[self.town.spec.light_placement] if present else 0,
             in_intersection=self.town.lanes[leg.lane].kind == LaneKind.CONNECTOR,
             lateral_distance=lateral, rotation=rotation,
-            command=self.route.command(self._s, spec.command_distance_m), speed=float(ego.speed),
+            command=self.route.command(self.s, spec.command_distance_m), speed=float(ego.speed),
             obstacle_distance=obstacle,
         )
         adaptive = self.adaptive_desired_speed(obstacle, self.stop_gap())
+
         desired = adaptive if rw.adaptive_speed else spec.max_speed
         self._adaptive_desired = adaptive
         terminated, truncated, reason = terminal or (False, False, None)
@@ -323,16 +329,16 @@ class World:
     def _termination(self, events: dict[str, int]) -> tuple[bool, bool, str | None]:
         spec = self.spec
         leg = self.route.leg
-        lateral = self._r - float(leg.reference(self._s)[0])
+        lateral = self.r - float(leg.reference(self.s)[0])
         moving = self.ego.speed > 0.5
-        reason_to_stop = self.adaptive_desired_speed(self.obstacle_distance(), self.stop_gap()) < 1.0
-        self._stuck_time = 0.0 if moving or reason_to_stop else self._stuck_time + spec.dt
+        reason_to_stop = self.adaptive_desired_speed(self.obstacle, self.stop_gap()) < 1.0
+        self.stuck_time = 0.0 if moving or reason_to_stop else self.stuck_time + spec.dt
         if events["route_complete"]:
             return True, False, "route_complete"
         if spec.mode == "train":
             if abs(lateral) > spec.reward.d_max_m:
                 events["off_route"] += 1
-            if self._stuck_time >= spec.stuck_s:
+            if self.stuck_time >= spec.stuck_s:
                 events["stuck"] += 1
             for reason in ("collision_vehicle", "collision_pedestrian", "collision_static", "red_light", "off_route", "stuck"):
                 if events[reason]:
