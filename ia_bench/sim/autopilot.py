@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from ia_bench.sim.idm import FAR
 from ia_bench.sim.lanes import clamp
 from ia_bench.sim.world import World
 
@@ -45,6 +44,9 @@ class Autopilot:
         inside = inside[inside >= 0]
         return bool(topo.approach_conflict[approach, inside].any())
 
+    def __call__(self) -> tuple[float, float, float]:
+        return self.act()
+
     def act(self) -> tuple[float, float, float]:
         w, ego = self.world, self.world.ego
         v = ego.speed
@@ -64,5 +66,3 @@ class Autopilot:
         delta = np.arctan(2.0 * np.tan(np.arcsin(sin_beta)))
         return clamp(delta / ego.max_steer, -1, 1), clamp(throttle, 0, 1), clamp(brake, 0, 1)
 
-
-__all__ = ["Autopilot", "FAR"]

@@ -118,7 +118,7 @@ class World:
         self.pedestrians = Pedestrians(town, self.traffic_spec, rngs[3], self.traffic_spec.pedestrians)
         self.t = 0.0
         self.stats = EpisodeStats()
-        self.stuck_time = 0.0
+        self._stuck_time = 0.0
         self._next_pedestrian_spawn = self._draw_spawn_delay()
         self._touching_vehicles: set[int] = set()
         self._touching_pedestrians: set[int] = set()
@@ -155,7 +155,7 @@ class World:
                   np.append(traffic.length, ego.LENGTH), np.append(traffic.width, ego.WIDTH), np.append(traffic.speed, ego.speed))
         self.pedestrians.step(dt, self.lights, hold | ego_hold, bodies)
         if self.t >= self._next_pedestrian_spawn:
-            self.spawn_pedestrian_ahead()
+            self._spawn_pedestrian_ahead()
         self._collisions(events)
         self.stats.distance += float(np.hypot(*(self.ego.position - before)))
         self.stats.time = self.t
@@ -332,13 +332,13 @@ class World:
         lateral = self.r - float(leg.reference(self.s)[0])
         moving = self.ego.speed > 0.5
         reason_to_stop = self.adaptive_desired_speed(self.obstacle, self.stop_gap()) < 1.0
-        self.stuck_time = 0.0 if moving or reason_to_stop else self.stuck_time + spec.dt
+        self._stuck_time = 0.0 if moving or reason_to_stop else self._stuck_time + spec.dt
         if events["route_complete"]:
             return True, False, "route_complete"
         if spec.mode == "train":
             if abs(lateral) > spec.reward.d_max_m:
                 events["off_route"] += 1
-            if self.stuck_time >= spec.stuck_s:
+            if self._stuck_time >= spec.stuck_s:
                 events["stuck"] += 1
             for reason in ("collision_vehicle", "collision_pedestrian", "collision_static", "red_light", "off_route", "stuck"):
                 if events[reason]:

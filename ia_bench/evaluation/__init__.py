@@ -1,0 +1,1 @@
+"""The test protocol: episodes on scenario suites and their metrics."""

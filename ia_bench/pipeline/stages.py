@@ -1,0 +1,83 @@
+"""Stages of a job: each validated up front (``plan``), then run inside the job's MLflow run."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import mlflow
+import numpy as np
+import pandas as pd
+from omegaconf import DictConfig, OmegaConf
+from tqdm import tqdm
+
+from ia_bench.evaluation.episode import run_episode
+from ia_bench.sim.autopilot import Autopilot
+from ia_bench.sim.scenario import scenario_suite
+from ia_bench.sim.spec import ConfigError, TownSpec, TrafficSpec, WorldSpec
+from ia_bench.sim.world import World
+
+KNOWN_STAGES = ("drive",)
+
+
+@dataclass
+class Stage:
+    name: str
+    run: Callable[[], dict[str, float]]
+
+
+def plan(cfg: DictConfig) -> list[Stage]:
+    """Validate the config for the asked stages and return them, ready to run."""
+    unknown = [s for s in cfg.stages if s not in KNOWN_STAGES]
+    if unknown:
+        raise ConfigError(f"stages: unknown stage(s) {unknown}; known: {list(KNOWN_STAGES)}")
+    town = TownSpec.from_dict(OmegaConf.to_container(cfg.town, resolve=True))
+    traffic = TrafficSpec.from_dict(OmegaConf.to_container(cfg.traffic, resolve=True))
+    world = WorldSpec.from_dict(OmegaConf.to_container(cfg.world, resolve=True))
+    stages = []
+    if "drive" in cfg.stages:
+        indices = _scenario_indices(cfg)
+        stages.append(Stage("drive", lambda: drive(cfg, World(town, traffic, world), indices)))
+    return stages
+
+
+def _scenario_indices(cfg: DictConfig) -> list[int]:
+    chosen, size = cfg.drive.scenarios, int(cfg.drive.suite_size)
+    if chosen == "all":
+        return list(range(size))
+    indices = [int(i) for i in chosen]
+    bad = [i for i in indices if not 0 <= i < size]
+    if bad:
+        raise ConfigError(f"drive.scenarios: {bad} not in the suite of {size} (0..{size - 1})")
+    return indices
+
+
+def drive(cfg: DictConfig, world: World, indices: list[int]) -> dict[str, float]:
+    """The autopilot through scenarios of the town's suite; logs a drive summary."""
+    suite = scenario_suite(world.town, int(cfg.drive.suite_size), int(cfg.drive.suite_seed))
+    records = []
+    for i in tqdm(indices, desc=f"drive {world.town.spec.name}", unit="scenario"):
+        rng = np.random.default_rng([int(cfg.seed), i])
+        records.append(run_episode(world, Autopilot, rng, suite[i], scenario_index=i, seed=int(cfg.seed)).as_dict())
+    table = pd.DataFrame(records)
+    total = lambda col: float(table[col].sum())  # noqa: E731
+    metrics = {
+        "distance_m": total("distance_m"),
+        "intersections_crossed": total("intersections_crossed"),
+        "intersections_pct": 100.0 * total("intersections_crossed") / max(total("intersections_total"), 1.0),
+        "lights_passed": total("lights_passed"),
+        "red_lights": total("red_lights"),
+        "collisions_vehicle": total("collisions_vehicle"),
+        "collisions_pedestrian": total("collisions_pedestrian"),
+        "collisions_static": total("collisions_static"),
+        "infractions": total("red_lights") + total("collisions_vehicle") + total("collisions_pedestrian") + total("collisions_static"),
+        "pedestrians_encountered": total("pedestrians_encountered"),
+        "pedestrians_passed": total("pedestrians_passed"),
+        "sim_steps_per_s": total("steps") / max(total("wall_s"), 1e-9),
+        "episodes": float(len(table)),
+    }
+    mlflow.log_metrics(metrics)
+    mlflow.log_table(table, "drive_records.json")
+    mlflow.log_text(table.to_csv(index=False), "drive_records.csv")
+    print(table[["scenario", "reason", "intersections_crossed", "red_lights", "collisions_vehicle", "collisions_pedestrian", "distance_m"]].to_string(index=False))
+    return metrics

@@ -1,0 +1,61 @@
+"""MLflow: where the store is, one run per job, params/tags/metrics/artifacts.
+
+The default store is an embedded SQLite file, ``mlflow.db`` in the directory the app is
+launched from (never inside Hydra's per-job output folder), with artifacts in ``mlruns/``
+beside it; ``mlflow ui --backend-store-uri sqlite:///mlflow.db`` run from the same place
+browses it. ``MLFLOW_TRACKING_URI`` (or ``mlflow.tracking_uri`` in the config) overrides it.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import mlflow
+from omegaconf import DictConfig, OmegaConf
+
+
+def tracking_uri(configured: str | None) -> str:
+    return configured or os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{Path.cwd().resolve() / 'mlflow.db'}"
+
+
+def experiment_id(name: str, uri: str) -> str:
+    """The experiment's id, creating it (artifacts beside a local SQLite store) if needed."""
+    mlflow.set_tracking_uri(uri)
+    existing = mlflow.get_experiment_by_name(name)
+    if existing is not None:
+        return existing.experiment_id
+    artifacts = None
+    if uri.startswith("sqlite:///"):
+        artifacts = (Path(uri.removeprefix("sqlite:///")).parent / "mlruns").resolve().as_uri()
+    return mlflow.create_experiment(name, artifact_location=artifacts)
+
+
+def flatten(tree: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(tree, dict):
+        out: dict[str, Any] = {}
+        for key, value in tree.items():
+            out.update(flatten(value, f"{prefix}{key}."))
+        return out
+    return {prefix[:-1]: tree}
+
+
+def git_commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
+                              cwd=Path(__file__).parent).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def log_config(cfg: DictConfig, choices: dict[str, str]) -> None:
+    """Params: the resolved config flattened. Tags: the group choices, seed, git commit."""
+    resolved = OmegaConf.to_container(cfg, resolve=True)
+    params = {k: str(v)[:6000] for k, v in flatten(resolved).items() if not k.startswith("mlflow.")}
+    mlflow.log_params(params)
+    tags = {k: str(v) for k, v in choices.items() if not k.startswith("hydra")}
+    tags.update(seed=str(cfg.seed), git_commit=git_commit())
+    mlflow.set_tags(tags)
+    mlflow.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config.yaml")
