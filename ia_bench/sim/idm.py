@@ -29,24 +29,32 @@ def idm_acceleration(speed, desired_speed, gaps, obstacle_speeds, max_accel, com
     return max_accel * (free - interaction.max(axis=1))
 
 
-def vehicle_gaps(path_lanes, path_base, own_length, lanes, s, lengths, speeds, exclude=None):
+def vehicle_gaps(path_lanes, path_base, own_length, lanes, s, lengths, speeds):
     """Gap to, and speed of, the nearest vehicle ahead on each driver's path.
 
     path_lanes, path_base: (N, M); own_length: (N,); lanes, s, lengths, speeds: (K,) for the
     candidate leaders (a vehicle may appear twice, e.g. in both lanes during a lane change).
-    exclude: (N, K) bool, pairs never to match (a driver and itself). Returns (N,), (N,).
+    On each path lane the leader is the first candidate beyond the driver's centre (so a
+    driver never leads itself), found by binary search in the candidates sorted by
+    (lane, s). Returns (N,), (N,).
     """
-    same = path_lanes[:, :, None] == lanes[None, None, :]  # (N, M, K)
-    ahead = path_base[:, :, None] + s[None, None, :]  # centre-to-centre distance along path
-    gap = ahead - 0.5 * (own_length[:, None, None] + lengths[None, None, :])
-    valid = same & (ahead > 0.0)
-    if exclude is not None:
-        valid &= ~exclude[:, None, :]
-    gap = np.where(valid, gap, FAR).min(axis=1)  # (N, K)
-    leader = gap.argmin(axis=1)
-    rows = np.arange(len(leader))
-    best = gap[rows, leader]
-    return best, np.where(best < FAR, speeds[leader], 0.0)
+    if len(lanes) == 0:
+        return np.full(len(path_lanes), FAR), np.zeros(len(path_lanes))
+    span = 1e4  # > any lane length: key = lane * span + s orders by lane, then s
+    key = lanes * span + s
+    order = np.argsort(key)
+    sorted_key = key[order]
+    first_s = -path_base  # the driver's centre in each path lane's coordinate: look beyond it
+    query = path_lanes * span + np.maximum(first_s, -1.0) + 1e-9
+    pos = np.minimum(np.searchsorted(sorted_key, query), len(key) - 1)
+    leader = order[pos]  # (N, M)
+    found = lanes[leader] == path_lanes
+    found &= s[leader] > first_s
+    gap = np.where(found, np.minimum(path_base + s[leader] - 0.5 * (own_length[:, None] + lengths[leader]), FAR), FAR)
+    best = gap.argmin(axis=1)
+    rows = np.arange(len(best))
+    nearest = gap[rows, best]
+    return nearest, np.where(nearest < FAR, speeds[leader[rows, best]], 0.0)
 
 
 def pedestrian_gaps(table: LaneTable, path_lanes, path_base, own_length, own_speed, points, motion, blocking_half_width):

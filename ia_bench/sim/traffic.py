@@ -27,12 +27,27 @@ MAX_DECEL = 8.0  # physical braking limit (m/s^2)
 
 @dataclass
 class Occupant:
-    """Another road user the traffic must respect (the ego): the lanes it occupies."""
+    """The ego, as the traffic sees it: the lanes it occupies (two while it straddles a lane
+    line) and the path it drives, so that one vectorised pass perceives for every driver."""
 
-    lanes: np.ndarray  # (k,) lanes it is in (two while it straddles a lane line)
+    lanes: np.ndarray  # (k,) lanes it is in
     s: np.ndarray  # (k,) its centre's coordinate on each
     length: float
     speed: float
+    path_lanes: np.ndarray  # (PATH_WIDTH,) route lanes ahead
+    path_base: np.ndarray  # (PATH_WIDTH,) distance from its centre to each lane's s = 0
+
+
+@dataclass
+class Perception:
+    """What the traffic's pass found for the ego, and which crossers must hold."""
+
+    vehicle_gap: float  # bumper gap to the nearest vehicle on the ego's path
+    pedestrian_gap: float  # ...to the nearest crossing pedestrian on it
+    hold: np.ndarray  # (P,) crossers that must wait for a moving driver
+
+
+PATH_WIDTH = 4  # lanes per driver's path: a vehicle's 3 route lanes (padded), the ego's 4
 
 
 class BackgroundTraffic:
@@ -90,33 +105,39 @@ class BackgroundTraffic:
         return self.town.table.pose(self.lane, self.s, self.lateral)
 
     # -- one tick -------------------------------------------------------------------------
-    def step(self, dt: float, lights: TrafficLights, crossers: tuple[np.ndarray, np.ndarray], ego: Occupant | None) -> np.ndarray:
+    def step(self, dt: float, lights: TrafficLights, crossers: tuple[np.ndarray, np.ndarray], ego: Occupant) -> Perception:
         """Advance all vehicles by ``dt``. crossers: positions and walking directions of
-        crossing pedestrians. Returns which of them must hold for a vehicle."""
+        crossing pedestrians. Leaders and pedestrians are found for the vehicles and the ego
+        in one pass (the ego's row is the last)."""
         topo, table, spec = self.topo, self.town.table, self.spec
         n = len(self)
-        if n == 0:
-            return np.zeros(len(crossers[0]), dtype=bool)
         lanes = self.route
         base = np.zeros((n, 3))
         base[:, 0] = -self.s
         base[:, 1] = table.length[lanes[:, 0]] - self.s
         base[:, 2] = base[:, 1] + table.length[lanes[:, 1]]
+        paths = np.vstack([np.column_stack([lanes, lanes[:, 2]]), ego.path_lanes])  # (n + 1, PATH_WIDTH)
+        bases = np.vstack([np.column_stack([base, np.full(n, 1e6)]), ego.path_base])
+        lengths = np.append(self.length, ego.length)
+        speeds = np.append(self.speed, ego.speed)
 
         # Leaders: every vehicle (twice while it changes lanes) and the ego.
-        ego_lanes = ego.lanes if ego is not None else np.zeros(0, dtype=int)
-        cand_lanes = np.concatenate([lanes[:, 0], np.where(self.prev_lane >= 0, self.prev_lane, -2), ego_lanes])
-        cand_s = np.concatenate([self.s, self.s, ego.s if ego is not None else np.zeros(0)])
-        cand_len = np.concatenate([self.length, self.length, np.full(len(ego_lanes), ego.length if ego else 0.0)])
-        cand_speed = np.concatenate([self.speed, self.speed, np.full(len(ego_lanes), ego.speed if ego else 0.0)])
-        exclude = np.zeros((n, len(cand_lanes)), dtype=bool)
-        exclude[:, :n] = np.eye(n, dtype=bool)
-        exclude[:, n:2 * n] = np.eye(n, dtype=bool)
-        lead_gap, lead_speed = vehicle_gaps(lanes, base, self.length, cand_lanes, cand_s, cand_len, cand_speed, exclude)
+        k = len(ego.lanes)
+        cand_lanes = np.concatenate([lanes[:, 0], np.where(self.prev_lane >= 0, self.prev_lane, -2), ego.lanes])
+        cand_s = np.concatenate([self.s, self.s, ego.s])
+        cand_len = np.concatenate([self.length, self.length, np.full(k, ego.length)])
+        cand_speed = np.concatenate([self.speed, self.speed, np.full(k, ego.speed)])
+        all_gaps, all_speeds = vehicle_gaps(paths, bases, lengths, cand_lanes, cand_s, cand_len, cand_speed)
+        lead_gap, lead_speed = all_gaps[:n], all_speeds[:n]
+        ped_gaps, hold = pedestrian_gaps(table, paths, bases, lengths, speeds, *crossers, BLOCKING_HALF_WIDTH)
+        perception = Perception(float(all_gaps[n]), float(ped_gaps[n]), hold)
+        ped_gap = ped_gaps[:n]
+        if n == 0:
+            return perception
 
         # Stop lines: red (or stoppable yellow), or green into a box another approach occupies.
         box = np.zeros(len(lights.state), dtype=bool)
-        on_conn = np.concatenate([topo.connector_approach[lanes[:, 0]], topo.connector_approach[ego_lanes]])
+        on_conn = np.concatenate([topo.connector_approach[lanes[:, 0]], topo.connector_approach[ego.lanes]])
         box[on_conn[on_conn >= 0]] = True
         blocked = (topo.approach_conflict & box[None, :]).any(axis=1)
         stop_gap = np.full(n, FAR)
@@ -127,7 +148,6 @@ class BackgroundTraffic:
             stop = has & (gap > 0) & (must_stop(lights.state[app], gap, self.speed, spec.idm_comfort_decel) | blocked[app])
             stop_gap = np.where(stop, np.minimum(stop_gap, gap), stop_gap)
 
-        ped_gap, hold = pedestrian_gaps(table, lanes, base, self.length, self.speed, *crossers, BLOCKING_HALF_WIDTH)
 
         # Curve speeds: slow down ahead of arcs to v = sqrt(a_lat R).
         arc_speed = np.sqrt(spec.lateral_accel_max * table.radius[lanes])
@@ -152,7 +172,7 @@ class BackgroundTraffic:
                 self.route[i, 2] = self._plan_after(self.route[i, 1])
                 self.prev_lane[i], self.lateral[i] = -1, 0.0
         self.position, self.heading = self.poses()
-        return hold
+        return perception
 
     def _change_lanes(self, dt: float, cand_lanes, cand_s, cand_len) -> None:
         """Start the lane changes routes need, when the target lane has room; finish those

@@ -17,10 +17,9 @@ from highway_env.road.road import Road
 
 from ia_bench.sim.collision import discs_touch_rectangle, rectangles_overlap
 from ia_bench.sim.ego import EgoVehicle
-from ia_bench.sim.idm import FAR, MOVING_SPEED, pedestrian_gaps, vehicle_gaps
+from ia_bench.sim.idm import FAR, MOVING_SPEED
 from ia_bench.sim.lanes import clamp, wrap_angle
 from ia_bench.sim.lights import TrafficLights, must_stop
-from ia_bench.sim.pedestrians import BLOCKING_HALF_WIDTH
 from ia_bench.sim.pedestrians import RADIUS as PEDESTRIAN_RADIUS
 from ia_bench.sim.pedestrians import Pedestrians
 from ia_bench.sim.route import Route
@@ -28,7 +27,7 @@ from ia_bench.sim.scenario import Scenario
 from ia_bench.sim.spec import TownSpec, TrafficSpec, WorldSpec, town_spec, traffic_spec
 from ia_bench.sim.surface import Ground
 from ia_bench.sim.town import LaneKind, Town, build_town
-from ia_bench.sim.traffic import BackgroundTraffic, Occupant
+from ia_bench.sim.traffic import PATH_WIDTH, BackgroundTraffic, Occupant
 from ia_bench.vocab import Command, LightState
 
 PATH_HORIZON_M = 80.0  # how far along the route the ego looks for obstacles
@@ -126,9 +125,8 @@ class World:
         self._hurt: set[int] = set()
         self.s, self.r = s, 0.0
         self._front_before = -np.inf
-        self._pedestrian_gap = FAR
-        self.path = self.route.path(s, PATH_HORIZON_M)
-        self.obstacle = self._obstacle_distance()
+        self.path = self.route.path(s, PATH_HORIZON_M, PATH_WIDTH)
+        self.obstacle = FAR  # perceived from the first tick on
         return self._observe(dict.fromkeys(EVENTS, 0), terminal=None)
 
     def _draw_spawn_delay(self) -> float:
@@ -145,15 +143,14 @@ class World:
         self.t += dt
         self.lights.update(self.t)
         self._track_route(events)
-        self.path = self.route.path(self.s, PATH_HORIZON_M)
+        self.path = self.route.path(self.s, PATH_HORIZON_M, PATH_WIDTH)
         crossers = (self.pedestrians.crossing_positions(), self.pedestrians.crossing_motion())
-        hold = self.traffic.step(dt, self.lights, crossers, self.occupant())
-        self._pedestrian_gap, ego_hold = self._ego_pedestrian_gaps(crossers)
-        self.obstacle = self._obstacle_distance()
+        seen = self.traffic.step(dt, self.lights, crossers, self.occupant())
+        self.obstacle = min(seen.vehicle_gap, seen.pedestrian_gap)
         traffic, ego = self.traffic, self.ego
         bodies = (np.vstack([traffic.position, ego.position]), np.append(traffic.heading, ego.heading),
                   np.append(traffic.length, ego.LENGTH), np.append(traffic.width, ego.WIDTH), np.append(traffic.speed, ego.speed))
-        self.pedestrians.step(dt, self.lights, hold | ego_hold, bodies)
+        self.pedestrians.step(dt, self.lights, seen.hold, bodies)
         if self.t >= self._next_pedestrian_spawn:
             self._spawn_pedestrian_ahead()
         self._collisions(events)
@@ -196,7 +193,7 @@ class World:
             lanes.append(topo.left[lane])
         elif self.r < -margin and topo.right[lane] >= 0:
             lanes.append(topo.right[lane])
-        return Occupant(np.array(lanes), np.full(len(lanes), self.s), self.ego.LENGTH, self.ego.speed)
+        return Occupant(np.array(lanes), np.full(len(lanes), self.s), self.ego.LENGTH, self.ego.speed, *self.path)
 
     def _spawn_pedestrian_ahead(self) -> None:
         """Evaluation protocol: a pedestrian starts crossing 25-40 m ahead on the route."""
@@ -256,21 +253,6 @@ class World:
         self._hurt |= ids
 
     # -- observation ----------------------------------------------------------------------
-    def _ego_pedestrian_gaps(self, crossers) -> tuple[float, np.ndarray]:
-        lanes, base = self.path
-        gap, hold = pedestrian_gaps(self.town.table, lanes[None], base[None], np.array([self.ego.LENGTH]),
-                                    np.array([self.ego.speed]), *crossers, BLOCKING_HALF_WIDTH)
-        return float(gap[0]), hold
-
-    def _obstacle_distance(self) -> float:
-        """Bumper gap to the nearest vehicle or crossing pedestrian on the route ahead."""
-        lanes, base = self.path
-        traffic = self.traffic
-        cand = np.concatenate([traffic.lane, np.where(traffic.prev_lane >= 0, traffic.prev_lane, -2)])
-        two = lambda a: np.concatenate([a, a])  # noqa: E731
-        gap, _ = vehicle_gaps(lanes[None], base[None], np.array([self.ego.LENGTH]), cand, two(traffic.s), two(traffic.length), two(traffic.speed))
-        return float(min(gap[0], self._pedestrian_gap))
-
     def light_ahead(self) -> tuple[int, float]:
         """(approach, distance from the front bumper to its stop line) or (-1, inf)."""
         lane = self.route.leg.lane
