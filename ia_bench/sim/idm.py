@@ -57,7 +57,8 @@ def vehicle_gaps(path_lanes, path_base, own_length, lanes, s, lengths, speeds):
     return nearest, np.where(nearest < FAR, speeds[leader[rows, best]], 0.0)
 
 
-def pedestrian_gaps(table: LaneTable, path_lanes, path_base, own_length, own_speed, points, motion, blocking_half_width):
+def pedestrian_gaps(table: LaneTable, path_lanes, path_base, own_length, own_speed, own_position, reach,
+                    points, motion, blocking_half_width):
     """Drivers and crossing pedestrians, in each driver's path frame.
 
     A pedestrian within ``blocking_half_width`` of a path lane's centre, ahead of the front
@@ -66,24 +67,31 @@ def pedestrian_gaps(table: LaneTable, path_lanes, path_base, own_length, own_spe
     not step in front of moving cars. One that blocks any of a driver's lanes never holds
     for that driver, and nobody holds for a stopped one (they walk around it, see
     ``Pedestrians.step``), so drivers and pedestrians never wait for each other in a cycle.
+    Only pairs closer than the driver's ``reach`` (m) are examined.
 
-    path_lanes, path_base: (N, M); own_length, own_speed: (N,); points, motion: (P, 2)
-    positions and walking directions. Returns gaps (N,) and hold (P,) bool.
+    path_lanes, path_base: (N, M); own_length, own_speed, reach: (N,); own_position: (N, 2);
+    points, motion: (P, 2) positions and walking directions. Returns gaps (N,), hold (P,).
     """
     n, p = len(path_lanes), len(points)
+    gaps, hold = np.full(n, FAR), np.zeros(p, dtype=bool)
     if p == 0 or n == 0:
-        return np.full(n, FAR), np.zeros(p, dtype=bool)
-    lanes = np.broadcast_to(path_lanes[:, :, None], path_lanes.shape + (p,))
-    s, r, heading = table.local(lanes, np.broadcast_to(points, lanes.shape + (2,)), with_heading=True)
+        return gaps, hold
+    offset = points[None, :, :] - own_position[:, None, :]
+    driver, ped = np.nonzero(offset[..., 0] ** 2 + offset[..., 1] ** 2 < (reach**2)[:, None])
+    if len(driver) == 0:
+        return gaps, hold
+    lanes = path_lanes[driver]  # (K, M) for the K close pairs
+    s, r, heading = table.local(lanes, np.broadcast_to(points[ped][:, None, :], lanes.shape + (2,)), with_heading=True)
     on_lane = (s >= 0.0) & (s <= table.length[lanes])
-    gap = path_base[:, :, None] + s - 0.5 * own_length[:, None, None]  # (N, M, P) front bumper to pedestrian
+    length = own_length[driver][:, None]
+    gap = path_base[driver] + s - 0.5 * length  # (K, M) front bumper to pedestrian
     blocking = on_lane & (np.abs(r) < blocking_half_width) & (gap > -0.3)
-    gaps = np.where(blocking, np.maximum(gap, 0.0), FAR).min(axis=(1, 2))
-    inward = -(motion[None, None, :, 0] * -np.sin(heading) + motion[None, None, :, 1] * np.cos(heading)) * np.sign(r) > 0
-    stopping_zone = 2.0 + 1.5 * own_speed  # ahead of the front bumper
+    np.minimum.at(gaps, driver, np.where(blocking, np.maximum(gap, 0.0), FAR).min(axis=1))
+    walk = motion[ped][:, None, :]
+    inward = (walk[..., 0] * np.sin(heading) - walk[..., 1] * np.cos(heading)) * np.sign(r) > 0
+    speed = own_speed[driver][:, None]
     beside = (np.abs(r) >= blocking_half_width) & (np.abs(r) < blocking_half_width + 1.8)
-    moving = (own_speed > MOVING_SPEED)[:, None, None]
-    near = on_lane & beside & inward & moving & (gap > -own_length[:, None, None]) & (gap < stopping_zone[:, None, None])
+    near = on_lane & beside & inward & (speed > MOVING_SPEED) & (gap > -length) & (gap < 2.0 + 1.5 * speed)
     # A pedestrian already blocking one of a driver's lanes walks on (that driver waits).
-    hold = near.any(axis=1) & ~blocking.any(axis=1)  # (N, P)
-    return gaps, hold.any(axis=0)
+    hold[ped[near.any(axis=1) & ~blocking.any(axis=1)]] = True
+    return gaps, hold

@@ -23,6 +23,7 @@ from ia_bench.sim.town import LaneKind, Town
 VEHICLE_LENGTH = 4.6
 VEHICLE_WIDTH = 1.9
 MAX_DECEL = 8.0  # physical braking limit (m/s^2)
+VEHICLE_REACH_M = 60.0  # background drivers look for pedestrians this far (farther ones cannot matter to IDM)
 
 
 @dataclass
@@ -36,6 +37,8 @@ class Occupant:
     speed: float
     path_lanes: np.ndarray  # (PATH_WIDTH,) route lanes ahead
     path_base: np.ndarray  # (PATH_WIDTH,) distance from its centre to each lane's s = 0
+    position: np.ndarray  # (2,)
+    reach: float  # how far it looks for pedestrians (m)
 
 
 @dataclass
@@ -129,7 +132,9 @@ class BackgroundTraffic:
         cand_speed = np.concatenate([self.speed, self.speed, np.full(k, ego.speed)])
         all_gaps, all_speeds = vehicle_gaps(paths, bases, lengths, cand_lanes, cand_s, cand_len, cand_speed)
         lead_gap, lead_speed = all_gaps[:n], all_speeds[:n]
-        ped_gaps, hold = pedestrian_gaps(table, paths, bases, lengths, speeds, *crossers, BLOCKING_HALF_WIDTH)
+        positions = np.vstack([self.position, ego.position])
+        reach = np.append(np.full(n, VEHICLE_REACH_M), ego.reach)
+        ped_gaps, hold = pedestrian_gaps(table, paths, bases, lengths, speeds, positions, reach, *crossers, BLOCKING_HALF_WIDTH)
         perception = Perception(float(all_gaps[n]), float(ped_gaps[n]), hold)
         ped_gap = ped_gaps[:n]
         if n == 0:

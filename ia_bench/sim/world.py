@@ -193,7 +193,8 @@ class World:
             lanes.append(topo.left[lane])
         elif self.r < -margin and topo.right[lane] >= 0:
             lanes.append(topo.right[lane])
-        return Occupant(np.array(lanes), np.full(len(lanes), self.s), self.ego.LENGTH, self.ego.speed, *self.path)
+        return Occupant(np.array(lanes), np.full(len(lanes), self.s), self.ego.LENGTH, self.ego.speed, *self.path,
+                        self.ego.position, PATH_HORIZON_M)
 
     def _spawn_pedestrian_ahead(self) -> None:
         """Evaluation protocol: a pedestrian starts crossing 25-40 m ahead on the route."""
