@@ -22,7 +22,7 @@ def idm_acceleration(speed, desired_speed, gaps, obstacle_speeds, max_accel, com
     speed, desired_speed: (N,); gaps, obstacle_speeds: (N, K) for K obstacle kinds (the
     interaction term of the most constraining one is used). Returns (N,) m/s^2.
     """
-    free = 1.0 - (speed / np.maximum(desired_speed, 0.1)) ** 4
+    free = np.where(desired_speed > 0.01, 1.0 - (speed / np.maximum(desired_speed, 0.01)) ** 4, -1.0)  # v0 = 0: brake
     dv = speed[:, None] - obstacle_speeds
     s_star = min_gap + np.maximum(0.0, speed[:, None] * headway + speed[:, None] * dv / (2.0 * np.sqrt(max_accel * comfort_decel)))
     interaction = (s_star / np.maximum(gaps, 0.05)) ** 2

@@ -35,6 +35,7 @@ class TrafficLights:
 
     def update(self, t: float) -> None:
         """Set ``state`` (LightState per approach) and ``red_remaining`` (s until green)."""
+        self.time = t
         since_slot = (t + self.offset - self.slot_start) % self.cycle
         self.state = np.where(since_slot < self.green, GREEN, np.where(since_slot < self.green + self.yellow, YELLOW, RED)).astype(np.int8)
         self.red_remaining = np.where(self.state == RED, self.cycle - since_slot, 0.0)

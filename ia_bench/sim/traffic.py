@@ -190,7 +190,7 @@ class BackgroundTraffic:
             target = np.where(topo.number[depart] < topo.number[lane], topo.left[lane], topo.right[lane])
             near = (cand_lanes[None, :] == target[:, None]) & (
                 np.abs(cand_s[None, :] - self.s[:, None]) < 0.5 * (cand_len[None, :] + self.length[:, None]) + 3.0 + 0.8 * self.speed[:, None])
-            go = need & ~near.any(axis=1) & (self.s > 2.0)
+            go = need & ~near.any(axis=1) & (self.s > 10.0)  # not where traffic merges in from the box
             for i in np.flatnonzero(go):
                 self.prev_lane[i], self.route[i, 0] = lane[i], target[i]
                 self.lateral[i] = w if target[i] == topo.right[lane[i]] else -w

@@ -314,7 +314,8 @@ class World:
         leg = self.route.leg
         lateral = self.r - float(leg.reference(self.s)[0])
         moving = self.ego.speed > 0.5
-        reason_to_stop = self.adaptive_desired_speed(self.obstacle, self.stop_gap()) < 1.0
+        # A reason to stand: a red light or an obstacle close enough to slow down for.
+        reason_to_stop = min(self.obstacle, self.stop_gap()) < spec.reward.slow_down_distance_m
         self._stuck_time = 0.0 if moving or reason_to_stop else self._stuck_time + spec.dt
         if events["route_complete"]:
             return True, False, "route_complete"

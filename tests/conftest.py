@@ -1,0 +1,50 @@
+"""Shared helpers: small real towns and worlds (no mocks: the real code at a tiny scale)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ia_bench.sim.scenario import Scenario
+from ia_bench.sim.spec import TownSpec
+from ia_bench.sim.town import build_town
+from ia_bench.sim.traffic import Occupant
+from ia_bench.sim.world import World
+
+# Two lanes per direction, US lights, 2x3 grid: every intersection is a T or a corner.
+SMALL = dict(name="small", rows=2, cols=3, block_length=80.0, lanes_per_direction=2, light_placement="us")
+# 3x3 single-lane EU town: the centre intersection has four arms.
+CROSS = dict(name="cross", rows=3, cols=3, block_length=80.0, lanes_per_direction=1, light_placement="eu")
+
+
+@pytest.fixture(scope="session")
+def small_town():
+    return build_town(TownSpec.from_dict(SMALL))
+
+
+@pytest.fixture(scope="session")
+def cross_town():
+    return build_town(TownSpec.from_dict(CROSS))
+
+
+def empty_world(town=CROSS, mode="train", **world) -> World:
+    """A world with no background vehicles or pedestrians."""
+    return World(town, {"vehicles": 0, "pedestrians": 0}, {"mode": mode, **world})
+
+
+def start_on(world: World, start: str = "r1c0:E", lane: int = 0, s: float = 10.0, orders=("straight",), seed: int = 0):
+    return world.reset(np.random.default_rng(seed), Scenario.from_dict({"start": start, "lane": lane, "s": s, "orders": list(orders)}))
+
+
+def force_light(lights, approach: int, green: bool) -> None:
+    """Shift ``approach``'s controller so that it is green (or red) for the next ~12 s."""
+    phase = 0.0 if green else lights.green + lights.yellow + 0.5
+    lights.offset[approach] = phase + lights.slot_start[approach] - lights.time
+    lights.update(lights.time)
+
+
+def far_ego(town) -> Occupant:
+    """An ego parked far from everything, for traffic-only tests."""
+    lane = int(town.road_lanes()[-1])
+    return Occupant(np.array([lane]), np.array([0.0]), 4.6, 0.0, np.full(4, lane), np.array([0.0, 1e6, 1e6, 1e6]),
+                    np.array([1e5, 1e5]), 80.0)

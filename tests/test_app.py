@@ -1,0 +1,62 @@
+"""The Hydra app end to end: a real run into a real SQLite MLflow store; bad configs."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import mlflow
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def app(cwd: Path, *overrides: str, env: dict | None = None) -> subprocess.CompletedProcess:
+    environment = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"} | (env or {})
+    return subprocess.run([sys.executable, "-m", "ia_bench", *overrides], cwd=cwd, env=environment,
+                          capture_output=True, text=True, timeout=300)
+
+
+def test_drive_job_logs_a_summary_to_the_default_store(tmp_path):
+    done = app(tmp_path, "town=town02", "traffic.vehicles=20", "seed=3")
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "mlflow.db").is_file() and (tmp_path / "mlruns").is_dir()
+    mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    runs = mlflow.search_runs(experiment_names=["ia_bench"])
+    assert len(runs) == 1
+    run = runs.iloc[0]
+    assert run["status"] == "FINISHED"
+    assert run["tags.town"] == "town02" and run["tags.traffic"] == "default" and run["tags.seed"] == "3"
+    assert run["params.traffic.vehicles"] == "20"
+    assert run["metrics.intersections_pct"] == 100.0 and run["metrics.red_lights"] == 0.0
+    assert run["metrics.sim_steps_per_s"] > 0 and run["metrics.distance_m"] > 300
+    artifacts = {a.path for a in mlflow.MlflowClient().list_artifacts(run["run_id"])}
+    assert {"config.yaml", "drive_records.csv"} <= artifacts
+
+
+def test_tracking_uri_from_the_environment(tmp_path):
+    store = tmp_path / "elsewhere.db"
+    done = app(tmp_path, "town=town02", "traffic.vehicles=10", "drive.scenarios=[1]", env={"MLFLOW_TRACKING_URI": f"sqlite:///{store}"})
+    assert done.returncode == 0, done.stderr
+    assert store.is_file() and not (tmp_path / "mlflow.db").exists()
+
+
+@pytest.mark.parametrize("override, message", [
+    ("traffic.vehicles=-3", "traffic.vehicles: must be >= 0"),
+    ("drive.scenarios=[12]", "drive.scenarios"),
+    ("+town.colour=red", "unknown field"),
+    ("world.mode=race", "world.mode"),
+    ("stages=[fly]", "unknown stage"),
+])
+def test_bad_config_fails_before_work_naming_the_field(tmp_path, override, message):
+    done = app(tmp_path, override)
+    assert done.returncode != 0
+    assert message in done.stderr and "Traceback" not in done.stderr
+    assert not (tmp_path / "mlflow.db").exists()
+
+
+def test_unknown_town_lists_the_options(tmp_path):
+    done = app(tmp_path, "town=atlantis")
+    assert done.returncode != 0 and "town05" in done.stderr

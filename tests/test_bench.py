@@ -1,0 +1,13 @@
+"""The benchmark command runs and prints its ratio (the figures themselves are not asserted)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+
+def test_bench_sim_prints_rates_and_ratio():
+    done = subprocess.run([sys.executable, "-m", "ia_bench.bench", "sim", "--town", "town02", "--steps", "60",
+                           "--baseline-steps", "3", "--repeats", "1"], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "policy steps/s" in done.stdout and "ratio (World.step / highway-env)" in done.stdout

@@ -1,0 +1,99 @@
+"""Background traffic: IDM stops at red lines, behind stopped leaders, for pedestrians;
+lane changes where routes need them; no overlaps in a busy town."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from conftest import far_ego, force_light
+from ia_bench.sim.lights import TrafficLights
+from ia_bench.sim.spec import TrafficSpec, town_spec
+from ia_bench.sim.town import LaneKind, build_town
+from ia_bench.sim.traffic import BackgroundTraffic
+from ia_bench.vocab import Manoeuvre
+
+NO_CROSSERS = (np.zeros((0, 2)), np.zeros((0, 2)))
+
+
+def setup(town, count, lane, s_list, speed):
+    traffic = BackgroundTraffic(town, TrafficSpec(), np.random.default_rng(0), count)
+    app = town.lanes[lane].approach
+    connector = town.approaches[app].connectors[next(iter(town.approaches[app].connectors))][0]
+    for i, s in enumerate(s_list):
+        traffic.route[i] = [lane, connector, town.lanes[connector].successors[0]]
+        traffic.s[i], traffic.speed[i] = s, speed
+    lights = TrafficLights(town.spec, np.array([a.intersection for a in town.approaches]),
+                           np.array([a.arm for a in town.approaches]), np.random.default_rng(0))
+    return traffic, lights, app
+
+
+def approach_lane(town):
+    return next(l.index for l in town.lanes if l.kind == LaneKind.ROAD and l.approach >= 0)
+
+
+def test_idm_stops_at_a_red_stop_line(cross_town):
+    lane = approach_lane(cross_town)
+    traffic, lights, app = setup(cross_town, 1, lane, [2.0], 11.0)
+    stop_s = cross_town.topology.stop_s[lane]
+    for k in range(150):
+        force_light(lights, app, green=False)
+        traffic.step(0.1, lights, NO_CROSSERS, far_ego(cross_town))
+        assert traffic.s[0] + traffic.length[0] / 2 <= stop_s  # never over the line
+    assert traffic.speed[0] < 0.05 and stop_s - (traffic.s[0] + traffic.length[0] / 2) < 4.0
+
+
+def test_idm_stops_behind_a_stopped_leader_without_touching(cross_town):
+    lane = approach_lane(cross_town)
+    traffic, lights, app = setup(cross_town, 2, lane, [5.0, 30.0], 11.0)
+    traffic.desired_speed[1] = traffic.speed[1] = 0.0  # a broken-down car
+    for _ in range(300):
+        force_light(lights, app, green=True)
+        traffic.step(0.1, lights, NO_CROSSERS, far_ego(cross_town))
+        gap = traffic.s[1] - traffic.s[0] - traffic.length[0]
+        assert gap > 0.5
+    assert traffic.speed[0] < 0.05 and gap < 2 * TrafficSpec().idm_min_gap_m
+
+
+def test_idm_stops_for_a_pedestrian_in_the_lane(cross_town):
+    lane = approach_lane(cross_town)
+    traffic, lights, app = setup(cross_town, 1, lane, [2.0], 11.0)
+    pedestrian, _ = cross_town.table.pose(np.array([lane]), np.array([35.0]), 0.3)
+    crossers = (pedestrian, np.array([[0.0, 1.0]]))
+    for _ in range(150):
+        force_light(lights, app, green=True)
+        traffic.step(0.1, lights, crossers, far_ego(cross_town))
+        assert traffic.s[0] + traffic.length[0] / 2 < 35.0
+    assert traffic.speed[0] < 0.05
+
+
+def test_vehicles_change_lanes_where_their_route_needs_it(small_town):
+    topo = small_town.topology
+    left_turns = [c for app in small_town.approaches for c in app.connectors.get(Manoeuvre.LEFT, [])
+                  if len(app.connectors) > 1]
+    connector = left_turns[0]
+    lane0 = int(topo.departs_from[connector])
+    lane1 = int(topo.right[lane0])
+    traffic, lights, app = setup(small_town, 1, lane1, [2.0], 8.0)
+    traffic.route[0] = [lane1, connector, small_town.lanes[connector].successors[0]]
+    reached = False
+    for _ in range(100):
+        force_light(lights, app, green=False)
+        traffic.step(0.1, lights, NO_CROSSERS, far_ego(small_town))
+        reached |= traffic.route[0, 0] == lane0 and traffic.prev_lane[0] < 0
+    assert reached and traffic.route[0, 1] == connector
+
+
+def test_no_two_vehicles_overlap_in_a_busy_town():
+    town = build_town(town_spec("town05"))
+    traffic = BackgroundTraffic(town, TrafficSpec(vehicles=50), np.random.default_rng(4), 50)
+    lights = TrafficLights(town.spec, np.array([a.intersection for a in town.approaches]),
+                           np.array([a.arm for a in town.approaches]), np.random.default_rng(4))
+    for k in range(600):
+        lights.update(0.1 * k)
+        traffic.step(0.1, lights, NO_CROSSERS, far_ego(town))
+        lane, s = traffic.lane, traffic.s
+        same = (lane[:, None] == lane[None, :]) & ~np.eye(len(lane), dtype=bool)
+        ahead = s[None, :] - s[:, None]
+        bumper = ahead - traffic.length[0]
+        assert not np.any(same & (ahead >= 0) & (bumper < 0.0)), "two vehicles overlap on a lane"
+    assert traffic.speed.mean() > 1.0  # and the town is not gridlocked
