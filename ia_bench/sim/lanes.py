@@ -50,8 +50,6 @@ class LaneTable:
             else:
                 raise TypeError(f"lane {i}: unsupported lane class {type(lane).__name__}")
         self.heading0 = np.arctan2(self.direction[:, 1], self.direction[:, 0])
-        # Curvature (1/m, signed like `turn`) for speed limits in curves.
-        self.curvature = np.where(self.is_arc, self.turn / self.radius, 0.0)
 
     def __len__(self) -> int:
         return len(self.length)

@@ -160,18 +160,6 @@ class Town:
         """Indices of lanes where vehicles may spawn (roads and highway, no connectors)."""
         return np.array([l.index for l in self.lanes if l.kind != LaneKind.CONNECTOR])
 
-    def entry_lanes(self, lane: int) -> list[int]:
-        """Lanes of the same road and direction as ``lane`` (left to right)."""
-        info = self.lanes[lane]
-        return [self.lane_index((info.key[0], info.key[1], k)) for k in range(len(self.network.graph[info.key[0]][info.key[1]]))]
-
-    def connector(self, approach: int, manoeuvre: Manoeuvre, from_lane: int) -> int | None:
-        """The connector of ``manoeuvre`` leaving ``approach`` from lane ``from_lane``."""
-        for c in self.approaches[approach].connectors.get(manoeuvre, []):
-            if self.lane_predecessor[c] == from_lane:
-                return c
-        return None
-
     @cached_property
     def lane_predecessor(self) -> dict[int, int]:
         """Connector -> the road lane it departs from."""
@@ -243,43 +231,51 @@ def build_town(spec: TownSpec) -> Town:
     """Build the road network, lights, sidewalks and walking graph of ``spec``."""
     spec.validate()
     town = Town(spec)
-    w, n_lanes = spec.lane_width, spec.lanes_per_direction
-    h = town.half_size
-    road_half = n_lanes * w
     xs, ys = _grid_coordinates(spec)
-
     arms: dict[tuple[int, int], set[int]] = {(r, c): set() for r in range(spec.rows) for c in range(spec.cols)}
     for (r, c), arm in _links(spec):
         dr, dc = GRID_STEP[arm]
         arms[(r, c)].add(arm)
         arms[(r + dr, c + dc)].add(arm + 2)
     _check_connected(spec, arms)
-
     for r in range(spec.rows):
         for c in range(spec.cols):
             town.intersections.append(Intersection(len(town.intersections), f"r{r}c{c}", r, c, np.array([xs[c], ys[r]])))
-    by_rc = {(i.row, i.col): i for i in town.intersections}
+    incoming, outgoing = _add_roads(town)
+    for inter in town.intersections:
+        present = arms[(inter.row, inter.col)]
+        _add_approaches(town, inter, present, incoming)
+        _add_connectors(town, inter, present, outgoing)
+        _add_intersection_sidewalks(town, inter, present)
+    if spec.highway_loop:
+        _add_highway_loop(town, xs, ys)
+    town.walk = _walk_graph(town, arms)
+    town.table = LaneTable(town.hw_lanes)
+    town.topology = TopologyArrays.of(town)
+    return town
 
-    # Road lanes, both directions of every link.
-    incoming: dict[tuple[int, int], list[int]] = {}  # (intersection, arm it enters from) -> lanes
+
+def _add_roads(town: Town) -> tuple[dict, dict]:
+    """Road lanes, both directions of every link; returns the lanes entering and leaving
+    each (intersection, arm)."""
+    spec = town.spec
+    w, n_lanes, h = spec.lane_width, spec.lanes_per_direction, town.half_size
+    road_half = n_lanes * w
+    by_rc = {(i.row, i.col): i for i in town.intersections}
+    incoming: dict[tuple[int, int], list[int]] = {}
     outgoing: dict[tuple[int, int], list[int]] = {}
     for (r, c), arm in sorted(_links(spec)):
         dr, dc = GRID_STEP[arm]
         for a_rc, b_rc, out_arm in (((r, c), (r + dr, c + dc), arm), ((r + dr, c + dc), (r, c), arm + 2)):
             a, b = by_rc[a_rc], by_rc[b_rc]
-            u = ARM_UNIT[out_arm]
-            nrm = left_normal(u)
+            u, nrm = ARM_UNIT[out_arm], left_normal(ARM_UNIT[out_arm])
             in_arm = (out_arm + 2) % 4
             frm, to = f"{a.name}.{ARM_NAMES[out_arm]}o", f"{b.name}.{ARM_NAMES[in_arm]}i"
             for k in range(n_lanes):
                 offset = -(k + 0.5) * w
-                lane = StraightLane(
-                    a.center + u * h + nrm * offset,
-                    b.center - u * h + nrm * offset,
-                    width=w,
-                    line_types=(LineType.CONTINUOUS if k == n_lanes - 1 else LineType.STRIPED,
-                                LineType.CONTINUOUS_LINE if k == 0 else LineType.STRIPED),
-                )
+                lane = StraightLane(a.center + u * h + nrm * offset, b.center - u * h + nrm * offset, width=w,
+                                    line_types=(LineType.CONTINUOUS if k == n_lanes - 1 else LineType.STRIPED,
+                                                LineType.CONTINUOUS_LINE if k == 0 else LineType.STRIPED))
                 stop_s = lane.length - spec.crosswalk_width - 1.0
                 idx = town._add_lane(lane, frm, to, LaneKind.ROAD, k, intersection=b.index, stop_s=stop_s)
                 incoming.setdefault((b.index, in_arm), []).append(idx)
@@ -288,65 +284,72 @@ def build_town(spec: TownSpec) -> Town:
             town.road_polygons.append(_rect(a.center, u, h, h + road_len, -road_half, 0.0))
             # Kerb-side sidewalk of this direction (the other direction adds the other side).
             town.sidewalk_polygons.append(_rect(a.center, u, h, h + road_len, -road_half - spec.sidewalk_width, -road_half))
-
     for lanes in incoming.values():
         for k, idx in enumerate(lanes):
             town.lanes[idx].left = lanes[k - 1] if k > 0 else -1
             town.lanes[idx].right = lanes[k + 1] if k + 1 < len(lanes) else -1
+    return incoming, outgoing
 
-    # Approaches, lights, connectors, crosswalks.
-    for inter in town.intersections:
-        center = inter.center
-        town.road_polygons.append(_rect(center, ARM_UNIT[0], -h, h, -h, h))
-        for arm in sorted(arms[(inter.row, inter.col)]):
-            u, nrm = ARM_UNIT[arm], left_normal(ARM_UNIT[arm])
-            lanes = incoming[(inter.index, arm)]
-            if spec.light_placement == "eu":
-                light = center + u * (h + spec.crosswalk_width + 1.0) + nrm * (road_half + 0.5 * spec.sidewalk_width)
-            else:
-                light = center - u * (h + 1.0) + nrm * (0.5 * road_half)
-            app = Approach(len(town.approaches), inter.index, arm, lanes, town.lanes[lanes[0]].stop_s, light, float(np.arctan2(u[1], u[0])))
-            town.approaches.append(app)
-            inter.approaches[arm] = app.index
-            for idx in lanes:
-                town.lanes[idx].approach = app.index
-            town.crosswalk_polygons.append(_rect(center, u, h, h + spec.crosswalk_width, -road_half, road_half))
-            line_x = h + spec.crosswalk_width + 1.0
-            town.stop_lines.append(np.array([center + u * line_x, center + u * line_x + nrm * road_half]))
-        for arm in sorted(arms[(inter.row, inter.col)]):
-            app = town.approaches[inter.approaches[arm]]
-            possible = [m for m in Manoeuvre if exit_arm(arm, m) in arms[(inter.row, inter.col)]]
-            lanes_for = {Manoeuvre.STRAIGHT: range(n_lanes), Manoeuvre.LEFT: [0], Manoeuvre.RIGHT: [n_lanes - 1]}
-            for k in range(n_lanes):  # a lane no manoeuvre leaves from gets them all (k -> k)
-                if not any(k in lanes_for[m] for m in possible):
-                    lanes_for = {m: sorted({*lanes_for[m], k}) for m in lanes_for}
-            for manoeuvre in possible:
-                out = exit_arm(arm, manoeuvre)
-                for k_in in lanes_for[manoeuvre]:
-                    k_out = k_in
-                    src, dst = app.lanes[k_in], outgoing[(inter.index, out)][k_out]
-                    lane = _connector(town.hw_lanes[src].end, town.hw_lanes[src].heading, town.hw_lanes[dst].start, manoeuvre, w)
-                    key_from, key_to = f"{inter.name}.{ARM_NAMES[arm]}i", f"{inter.name}.{ARM_NAMES[out]}o"
-                    idx = town._add_lane(lane, key_from, key_to, LaneKind.CONNECTOR, k_in, approach=app.index,
-                                         intersection=inter.index, manoeuvre=manoeuvre, successors=[dst])
-                    town.lanes[src].successors.append(idx)
-                    app.connectors.setdefault(manoeuvre, []).append(idx)
-        # Sidewalk: quarter discs at the corners, bands along missing arms.
-        rho = h - road_half
-        for arm in range(4):
-            corner = center + h * (ARM_UNIT[arm] + ARM_UNIT[(arm + 1) % 4])
-            start = np.arctan2(*(-(ARM_UNIT[arm] + ARM_UNIT[(arm + 1) % 4]))[::-1]) - np.pi / 4
-            angles = np.linspace(start, start + np.pi / 2, 7)
-            town.sidewalk_polygons.append(np.vstack([corner, corner + rho * np.stack([np.cos(angles), np.sin(angles)], 1)]))
-            if arm not in arms[(inter.row, inter.col)]:
-                town.sidewalk_polygons.append(_rect(center, ARM_UNIT[arm], road_half, h + spec.sidewalk_width, -h - spec.sidewalk_width, h + spec.sidewalk_width))
 
-    if spec.highway_loop:
-        _add_highway_loop(town, xs, ys)
-    town.walk = _walk_graph(town, arms)
-    town.table = LaneTable(town.hw_lanes)
-    town.topology = TopologyArrays.of(town)
-    return town
+def _add_approaches(town: Town, inter: Intersection, present: set[int], incoming: dict) -> None:
+    """One approach per arm: its light (EU near side, US far side), stop line, crosswalk."""
+    spec, h = town.spec, town.half_size
+    road_half = spec.lanes_per_direction * spec.lane_width
+    center = inter.center
+    town.road_polygons.append(_rect(center, ARM_UNIT[0], -h, h, -h, h))
+    for arm in sorted(present):
+        u, nrm = ARM_UNIT[arm], left_normal(ARM_UNIT[arm])
+        lanes = incoming[(inter.index, arm)]
+        if spec.light_placement == "eu":
+            light = center + u * (h + spec.crosswalk_width + 1.0) + nrm * (road_half + 0.5 * spec.sidewalk_width)
+        else:
+            light = center - u * (h + 1.0) + nrm * (0.5 * road_half)
+        app = Approach(len(town.approaches), inter.index, arm, lanes, town.lanes[lanes[0]].stop_s, light, float(np.arctan2(u[1], u[0])))
+        town.approaches.append(app)
+        inter.approaches[arm] = app.index
+        for idx in lanes:
+            town.lanes[idx].approach = app.index
+        town.crosswalk_polygons.append(_rect(center, u, h, h + spec.crosswalk_width, -road_half, road_half))
+        line_x = h + spec.crosswalk_width + 1.0
+        town.stop_lines.append(np.array([center + u * line_x, center + u * line_x + nrm * road_half]))
+
+
+def _add_connectors(town: Town, inter: Intersection, present: set[int], outgoing: dict) -> None:
+    """Connectors k -> k: straight from every lane, left from lane 0, right from the kerb
+    lane; a lane that no manoeuvre would leave from (at a corner) gets all of them."""
+    n_lanes, w = town.spec.lanes_per_direction, town.spec.lane_width
+    for arm in sorted(present):
+        app = town.approaches[inter.approaches[arm]]
+        possible = [m for m in Manoeuvre if exit_arm(arm, m) in present]
+        lanes_for = {Manoeuvre.STRAIGHT: range(n_lanes), Manoeuvre.LEFT: [0], Manoeuvre.RIGHT: [n_lanes - 1]}
+        for k in range(n_lanes):
+            if not any(k in lanes_for[m] for m in possible):
+                lanes_for = {m: sorted({*lanes_for[m], k}) for m in lanes_for}
+        for manoeuvre in possible:
+            out = exit_arm(arm, manoeuvre)
+            for k in lanes_for[manoeuvre]:
+                src, dst = app.lanes[k], outgoing[(inter.index, out)][k]
+                lane = _connector(town.hw_lanes[src].end, town.hw_lanes[src].heading, town.hw_lanes[dst].start, manoeuvre, w)
+                idx = town._add_lane(lane, f"{inter.name}.{ARM_NAMES[arm]}i", f"{inter.name}.{ARM_NAMES[out]}o", LaneKind.CONNECTOR, k,
+                                     approach=app.index, intersection=inter.index, manoeuvre=manoeuvre, successors=[dst])
+                town.lanes[src].successors.append(idx)
+                app.connectors.setdefault(manoeuvre, []).append(idx)
+
+
+def _add_intersection_sidewalks(town: Town, inter: Intersection, present: set[int]) -> None:
+    """Quarter discs at the box corners (clear of the turning lanes), bands along missing arms."""
+    spec, h = town.spec, town.half_size
+    road_half = spec.lanes_per_direction * spec.lane_width
+    rho = h - road_half
+    for arm in range(4):
+        diagonal = ARM_UNIT[arm] + ARM_UNIT[(arm + 1) % 4]
+        corner = inter.center + h * diagonal
+        start = np.arctan2(-diagonal[1], -diagonal[0]) - np.pi / 4
+        angles = np.linspace(start, start + np.pi / 2, 7)
+        town.sidewalk_polygons.append(np.vstack([corner, corner + rho * np.stack([np.cos(angles), np.sin(angles)], 1)]))
+        if arm not in present:
+            reach = h + spec.sidewalk_width
+            town.sidewalk_polygons.append(_rect(inter.center, ARM_UNIT[arm], road_half, reach, -reach, reach))
 
 
 @dataclass

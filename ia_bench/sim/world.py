@@ -237,7 +237,13 @@ class World:
         self._touching_pedestrians = ids
         if self.town.surface.at(ego.position) != Ground.ROAD:
             events["collision_static"] += 1
-        # Pedestrians met: crossing in front of the ego; passed once behind it, unhurt.
+        self._hurt |= ids
+        self._count_pedestrians_met(events, active)
+
+    def _count_pedestrians_met(self, events: dict[str, int], active: np.ndarray) -> None:
+        """A pedestrian is met when crossing within 25 m ahead of the ego, and passed once it
+        is behind the ego (or gone) without having been hit: the paper's Ped. metric."""
+        ego, peds = self.ego, self.pedestrians
         c, s = np.cos(ego.heading), np.sin(ego.heading)
         rel = peds.position[active] - ego.position
         lon, lat = rel @ np.array([c, s]), rel @ np.array([-s, c])
@@ -251,7 +257,6 @@ class World:
             self._encountered.discard(pid)
             if pid not in self._hurt:
                 events["pedestrian_passed"] += 1
-        self._hurt |= ids
 
     # -- observation ----------------------------------------------------------------------
     def light_ahead(self) -> tuple[int, float]:
