@@ -21,3 +21,14 @@ def test_autopilot_crosses_intersections_without_infractions(town, index):
     assert record.intersections_crossed == 4 and record.lights_passed == 4
     assert record.red_lights == record.collisions_vehicle == record.collisions_pedestrian == record.collisions_static == 0
     assert record.mean_abs_rotation_deg < 5.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("town", ["town05", "town02", "town04", "town01", "unseen_eu", "unseen_us"])
+def test_autopilot_on_the_whole_suite(town):
+    """The issue's bar: >= 98% of intersections, no red light, no vehicle collision."""
+    world = World(town, "default", {"mode": "eval"})
+    records = [run_episode(world, Autopilot, np.random.default_rng([1, i]), s) for i, s in enumerate(scenario_suite(world.town, 10, seed=0))]
+    crossed = sum(r.intersections_crossed for r in records)
+    assert crossed >= 0.98 * sum(r.intersections_total for r in records)
+    assert sum(r.red_lights for r in records) == 0 and sum(r.collisions_vehicle for r in records) == 0
