@@ -39,10 +39,11 @@ class Autopilot:
         return target
 
     def _box_blocked(self, approach: int) -> bool:
+        """Whether traffic from another approach of this intersection is still in its box."""
         topo = self.world.town.topology
         inside = topo.connector_approach[self.world.traffic.lane]
-        inside = inside[inside >= 0]
-        return bool(topo.approach_conflict[approach, inside].any())
+        inside = inside[(inside >= 0) & (inside != approach)]
+        return bool(np.any(topo.approach_intersection[inside] == topo.approach_intersection[approach]))
 
     def __call__(self) -> tuple[float, float, float]:
         return self.act()

@@ -97,12 +97,16 @@ class Pedestrians:
     def _stride_touches(self, idx, dt, positions, headings, lengths, widths, speeds) -> np.ndarray:
         step = self.goal[idx] - self.position[idx]
         step *= np.minimum(1.0, self.speed[idx] * dt / np.maximum(np.hypot(step[:, 0], step[:, 1]), 1e-9))[:, None]
+        d = self.position[idx][:, None, :] - positions[None]  # (P, K, 2)
+        close = ((d[..., 0] ** 2 + d[..., 1] ** 2) < 100.0).any(axis=0) & (speeds > MOVING)  # moving, within 10 m
+        if not close.any():
+            return np.zeros(len(idx), dtype=bool)
+        positions, headings, lengths, widths = positions[close], headings[close], lengths[close], widths[close]
         rel = (self.position[idx] + step)[:, None, :] - positions[None]  # (P, K, 2)
         c, s = np.cos(headings), np.sin(headings)
         lon = rel[..., 0] * c + rel[..., 1] * s
         lat = -rel[..., 0] * s + rel[..., 1] * c
-        touch = (np.abs(lon) < 0.5 * lengths + RADIUS + 0.1) & (np.abs(lat) < 0.5 * widths + RADIUS + 0.1)
-        return (touch & (speeds > MOVING)).any(axis=1)
+        return ((np.abs(lon) < 0.5 * lengths + RADIUS + 0.1) & (np.abs(lat) < 0.5 * widths + RADIUS + 0.1)).any(axis=1)
 
     def _arrive(self, i: int) -> None:
         if self.waypoints[i]:

@@ -365,7 +365,7 @@ class TopologyArrays:
     stop_s: np.ndarray
     departs_from: np.ndarray  # connectors: the road lane they leave from; else -1
     connector_approach: np.ndarray  # connectors: the approach they leave; else -1
-    approach_conflict: np.ndarray  # (A, A): different approaches of one intersection
+    approach_intersection: np.ndarray  # (A,) the intersection of each approach
 
     @classmethod
     def of(cls, town: Town) -> TopologyArrays:
@@ -384,7 +384,7 @@ class TopologyArrays:
             stop_s=arr(lambda l: l.stop_s if l.kind == LaneKind.ROAD else np.inf, float),
             departs_from=np.array([town.lane_predecessor.get(l.index, -1) for l in lanes]),
             connector_approach=np.where(is_conn, arr(lambda l: l.approach), -1),
-            approach_conflict=(inter[:, None] == inter[None, :]) & ~np.eye(len(inter), dtype=bool),
+            approach_intersection=inter,
         )
 
 

@@ -67,6 +67,8 @@ class BackgroundTraffic:
         self.lateral = np.zeros(n)  # remaining offset of a lane change in progress (m, left +)
         self.prev_lane = np.full(n, -1)  # the lane a vehicle is leaving while ``lateral`` != 0
         self.color = rng.integers(0, 1 << 24, n)  # RGB packed; the camera picks its palette from it
+        # Per lane, the square of its curve speed sqrt(a_lat R) (inf on straight lanes).
+        self._curve_speed2 = np.where(town.table.is_arc, spec.lateral_accel_max * town.table.radius, np.inf)
         self._spawn(keep_clear)
         self.position, self.heading = self.poses()
 
@@ -140,24 +142,23 @@ class BackgroundTraffic:
         if n == 0:
             return perception
 
-        # Stop lines: red (or stoppable yellow), or green into a box another approach occupies.
-        box = np.zeros(len(lights.state), dtype=bool)
+        # Stop lines (on the current and next lane): red (or stoppable yellow), or green into
+        # a box that another approach's traffic still occupies.
         on_conn = np.concatenate([topo.connector_approach[lanes[:, 0]], topo.connector_approach[ego.lanes]])
-        box[on_conn[on_conn >= 0]] = True
-        blocked = (topo.approach_conflict & box[None, :]).any(axis=1)
-        stop_gap = np.full(n, FAR)
-        for m in (0, 1):
-            app = topo.stop_approach[lanes[:, m]]
-            has = app >= 0
-            gap = base[:, m] + topo.stop_s[lanes[:, m]] - 0.5 * self.length
-            stop = has & (gap > 0) & (must_stop(lights.state[app], gap, self.speed, spec.idm_comfort_decel) | blocked[app])
-            stop_gap = np.where(stop, np.minimum(stop_gap, gap), stop_gap)
-
+        in_box = np.zeros(len(lights.state), dtype=bool)
+        in_box[on_conn[on_conn >= 0]] = True
+        busy = np.bincount(topo.approach_intersection[in_box], minlength=len(self.town.intersections))
+        blocked = busy[topo.approach_intersection] > in_box  # someone else's traffic is in the box
+        ahead = lanes[:, :2]
+        app = topo.stop_approach[ahead]
+        gap = base[:, :2] + topo.stop_s[ahead] - 0.5 * self.length[:, None]
+        speed2 = np.broadcast_to(self.speed[:, None], gap.shape)
+        stop = (app >= 0) & (gap > 0) & (must_stop(lights.state[app], gap, speed2, spec.idm_comfort_decel) | blocked[app])
+        stop_gap = np.where(stop, gap, FAR).min(axis=1)
 
         # Curve speeds: slow down ahead of arcs to v = sqrt(a_lat R).
-        arc_speed = np.sqrt(spec.lateral_accel_max * table.radius[lanes])
-        reach = np.sqrt(arc_speed**2 + 2.0 * spec.idm_comfort_decel * np.maximum(base, 0.0))
-        v0 = np.minimum(self.desired_speed, np.where(table.is_arc[lanes], reach, np.inf).min(axis=1))
+        reach = np.sqrt(self._curve_speed2[lanes] + 2.0 * spec.idm_comfort_decel * np.maximum(base, 0.0))
+        v0 = np.minimum(self.desired_speed, reach.min(axis=1))
 
         gaps = np.stack([lead_gap, stop_gap, ped_gap], axis=1)
         self.gaps = gaps  # (N, 3): leader, stop line, pedestrian; kept for inspection
@@ -185,19 +186,20 @@ class BackgroundTraffic:
         topo, table, w = self.topo, self.town.table, self.town.spec.lane_width
         lane = self.route[:, 0]
         depart = topo.departs_from[self.route[:, 1]]
-        need = (topo.kind[lane] == LaneKind.ROAD) & (depart >= 0) & (depart != lane) & (self.prev_lane < 0)
-        if need.any():
-            target = np.where(topo.number[depart] < topo.number[lane], topo.left[lane], topo.right[lane])
-            near = (cand_lanes[None, :] == target[:, None]) & (
-                np.abs(cand_s[None, :] - self.s[:, None]) < 0.5 * (cand_len[None, :] + self.length[:, None]) + 3.0 + 0.8 * self.speed[:, None])
-            go = need & ~near.any(axis=1) & (self.s > 10.0)  # not where traffic merges in from the box
-            for i in np.flatnonzero(go):
-                self.prev_lane[i], self.route[i, 0] = lane[i], target[i]
-                self.lateral[i] = w if target[i] == topo.right[lane[i]] else -w
-            late = need & ~go & (self.s > table.length[lane] - 20.0)
-            for i in np.flatnonzero(late):  # missed it: take any manoeuvre from this lane
-                app = self.town.approaches[topo.stop_approach[lane[i]]]
-                options = [c for cs in app.connectors.values() for c in cs if topo.departs_from[c] == lane[i]]
+        need = np.flatnonzero((depart >= 0) & (depart != lane) & (self.prev_lane < 0) & (topo.kind[lane] == LaneKind.ROAD))
+        if len(need):
+            lane, s = lane[need], self.s[need]
+            target = np.where(topo.number[depart[need]] < topo.number[lane], topo.left[lane], topo.right[lane])
+            room = 0.5 * (cand_len[None, :] + self.length[need, None]) + 3.0 + 0.8 * self.speed[need, None]
+            blocked = ((cand_lanes[None, :] == target[:, None]) & (np.abs(cand_s[None, :] - s[:, None]) < room)).any(axis=1)
+            go = ~blocked & (s > 10.0)  # not where traffic merges in from the box
+            for i, old, new in zip(need[go], lane[go], target[go]):
+                self.prev_lane[i], self.route[i, 0] = old, new
+                self.lateral[i] = w if new == topo.right[old] else -w
+            late = ~go & (s > table.length[lane] - 20.0)
+            for i, old in zip(need[late], lane[late]):  # missed it: take any manoeuvre from this lane
+                app = self.town.approaches[topo.stop_approach[old]]
+                options = [c for cs in app.connectors.values() for c in cs if topo.departs_from[c] == old]
                 self.route[i, 1] = options[self.rng.integers(len(options))]
                 self.route[i, 2] = self._plan_after(self.route[i, 1])
         moving = self.prev_lane >= 0

@@ -223,40 +223,46 @@ class World:
         return int(lanes[np.argmin(np.where(inside, np.abs(r), np.inf))])
 
     def _collisions(self, events: dict[str, int]) -> None:
+        """Count new contacts (rising edges) with vehicles and pedestrians, and off-road."""
         ego, traffic, peds = self.ego, self.traffic, self.pedestrians
-        near = np.flatnonzero(np.hypot(*(traffic.position - ego.position).T) < 0.5 * (ego.LENGTH + traffic.length) + 1.0)
+        d = traffic.position - ego.position
+        near = np.flatnonzero(d[:, 0] ** 2 + d[:, 1] ** 2 < (0.5 * (ego.LENGTH + traffic.length) + 1.0) ** 2)
         hit = near[rectangles_overlap(ego.position, ego.heading, ego.LENGTH, ego.WIDTH, traffic.position[near],
                                       traffic.heading[near], traffic.length[near], traffic.width[near])]
         touching = set(hit.tolist())
         events["collision_vehicle"] += len(touching - self._touching_vehicles)
         self._touching_vehicles = touching
-        active = np.flatnonzero(peds.active)
-        touch = active[discs_touch_rectangle(ego.position, ego.heading, ego.LENGTH, ego.WIDTH, peds.position[active], PEDESTRIAN_RADIUS)]
-        ids = set(peds.ids[touch].tolist()) if ego.speed > MOVING_SPEED else set()  # a stopped car hits nobody
+        d = peds.position - ego.position
+        close = np.flatnonzero(peds.active & (d[:, 0] ** 2 + d[:, 1] ** 2 < 30.0**2))
+        ids = set()
+        if ego.speed > MOVING_SPEED:  # a stopped car hits nobody
+            touch = close[discs_touch_rectangle(ego.position, ego.heading, ego.LENGTH, ego.WIDTH, peds.position[close], PEDESTRIAN_RADIUS)]
+            ids = set(peds.ids[touch].tolist())
         events["collision_pedestrian"] += len(ids - self._touching_pedestrians)
         self._touching_pedestrians = ids
         if self.town.surface.at(ego.position) != Ground.ROAD:
             events["collision_static"] += 1
         self._hurt |= ids
-        self._count_pedestrians_met(events, active)
+        self._count_pedestrians_met(events, close)
 
-    def _count_pedestrians_met(self, events: dict[str, int], active: np.ndarray) -> None:
+    def _count_pedestrians_met(self, events: dict[str, int], nearby: np.ndarray) -> None:
         """A pedestrian is met when crossing within 25 m ahead of the ego, and passed once it
-        is behind the ego (or gone) without having been hit: the paper's Ped. metric."""
+        is behind the ego (or gone, or > 30 m away) without having been hit: the paper's
+        Ped. metric. ``nearby``: indices of the active pedestrians within 30 m."""
         ego, peds = self.ego, self.pedestrians
         c, s = np.cos(ego.heading), np.sin(ego.heading)
-        rel = peds.position[active] - ego.position
+        rel = peds.position[nearby] - ego.position
         lon, lat = rel @ np.array([c, s]), rel @ np.array([-s, c])
-        ids_active = peds.ids[active]
-        for pid in ids_active[peds.crossing[active] & (lon > 0) & (lon < 25.0) & (np.abs(lat) < 3.0)]:
+        ids = peds.ids[nearby]
+        for pid in ids[peds.crossing[nearby] & (lon > 0) & (lon < 25.0) & (np.abs(lat) < 3.0)].tolist():
             if pid not in self._encountered:
-                self._encountered.add(int(pid))
+                self._encountered.add(pid)
                 events["pedestrian_encountered"] += 1
-        behind = {int(p) for p in ids_active[lon < -0.5 * ego.LENGTH - 1.0]} | ({*self._encountered} - set(ids_active.tolist()))
-        for pid in behind & self._encountered:
-            self._encountered.discard(pid)
-            if pid not in self._hurt:
-                events["pedestrian_passed"] += 1
+        if self._encountered:
+            behind = set(ids[lon < -0.5 * ego.LENGTH - 1.0].tolist()) | (self._encountered - set(ids.tolist()))
+            for pid in behind & self._encountered:
+                self._encountered.discard(pid)
+                events["pedestrian_passed"] += pid not in self._hurt
 
     # -- observation ----------------------------------------------------------------------
     def light_ahead(self) -> tuple[int, float]:
