@@ -1,45 +1,57 @@
-"""The Gymnasium env ``ia_bench/UrbanDriving-v0``: the world behind the standard API.
+"""The Gymnasium env ``ia_bench/UrbanDriving-v0``: the world and its camera behind the standard API.
 
-Action: ``[steer, throttle, brake]`` in ``[-1, 1] x [0, 1] x [0, 1]`` (steer > 0 turns
-left). Observation (until the camera exists): a small state vector, see ``OBSERVATION``.
-``info`` carries the affordance ground truth, the command, the reward terms, the events of
-the step and, when an episode ends, why.
+Action: ``[steer, throttle, brake]`` in ``[-1, 1] x [0, 1] x [0, 1]`` (steer > 0 turns left).
+Observation, the paper's network input: ``image`` the frame stack (K, H, W, 3) uint8,
+``speed`` and ``steer`` the last 4 speeds (m/s) and steering commands, ``command`` the
+navigation command. ``info`` carries the affordance ground truth (for the camera's
+viewpoint), the command, the reward terms, the events of the step, why an episode ended,
+and with ``camera.labels`` the label stack (K, H, W).
 """
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import asdict
 
 import gymnasium as gym
 import numpy as np
 
+from ia_bench.camera.overlay import HumanView
+from ia_bench.camera.renderer import Camera
+from ia_bench.camera.spec import camera_spec
+from ia_bench.camera.stack import FrameStack
 from ia_bench.sim.scenario import Scenario
 from ia_bench.sim.world import StepResult, World
 from ia_bench.vocab import Command
 
-OBSERVATION = (
-    "speed / max_speed", "steer", "throttle", "brake", "lateral / d_max", "rotation (rad)",
-    "light present", "light green", "light distance / range", "in intersection",
-    *(f"command={c.name.lower()}" for c in Command),
-)
-
-SPEED_BOUND = 3.0  # observation bounds: speeds up to 3x the maximum desired speed,
-LATERAL_BOUND = 10.0  # lateral errors up to 10 D_max (evaluation mode lets the ego stray)
+HISTORY = 4  # the last 4 speeds and steering values, as the paper's network takes them
+MAX_SPEED = 30.0  # m/s, observation bound
 
 
 class UrbanDrivingEnv(gym.Env):
-    metadata = {"render_modes": [], "render_fps": 10}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
-    def __init__(self, town="town05", traffic="default", world: dict | None = None,
+    def __init__(self, town="town05", traffic="default", world: dict | None = None, camera: dict | None = None,
                  scenario: Scenario | dict | None = None, render_mode: str | None = None):
-        if render_mode is not None:
-            raise ValueError(f"render_mode={render_mode!r} is not supported yet (the camera issue adds 'rgb_array')")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode={render_mode!r}: only 'rgb_array' (or None) is supported")
+        self.render_mode = render_mode
         self.world = World(town, traffic, world)
+        self.camera_spec = camera_spec(camera)
+        self.camera = Camera(self.world, self.camera_spec)
+        self.frames = FrameStack(self.camera_spec.frame_offsets)
+        self.label_frames = FrameStack(self.camera_spec.frame_offsets)
+        self.human_view = HumanView(self.camera) if render_mode == "rgb_array" else None
         self.scenario = _scenario(scenario)
-        low = np.array([0, -1, 0, 0, -LATERAL_BOUND, -np.pi, 0, 0, 0, 0] + [0] * len(Command), np.float32)
-        high = np.array([SPEED_BOUND, 1, 1, 1, LATERAL_BOUND, np.pi, 1, 1, 1, 1] + [1] * len(Command), np.float32)
-        self.observation_space = gym.spaces.Box(low, high, dtype=np.float32)
+        n, k = self.camera_spec.resolution, len(self.camera_spec.frame_offsets)
+        self.observation_space = gym.spaces.Dict({
+            "image": gym.spaces.Box(0, 255, (k, n, n, 3), np.uint8),
+            "speed": gym.spaces.Box(0.0, MAX_SPEED, (HISTORY,), np.float32),
+            "steer": gym.spaces.Box(-1.0, 1.0, (HISTORY,), np.float32),
+            "command": gym.spaces.Discrete(len(Command)),
+        })
         self.action_space = gym.spaces.Box(np.array([-1, 0, 0], np.float32), np.array([1, 1, 1], np.float32))
+        self.viewpoint = (0.0, 0.0)
 
     @property
     def road(self):
@@ -50,6 +62,15 @@ class UrbanDrivingEnv(gym.Env):
         super().reset(seed=seed)
         scenario = _scenario((options or {}).get("scenario", self.scenario))
         result = self.world.reset(self.np_random, scenario)
+        rng = self.np_random.spawn(1)[0]
+        self.camera.begin_episode(rng)
+        spec = self.camera_spec
+        # Viewpoint augmentation: the camera moved around the car for the whole episode.
+        self.viewpoint = (float(rng.uniform(-1, 1) * spec.lateral_augment_m), float(np.deg2rad(rng.uniform(-1, 1) * spec.yaw_augment_deg)))
+        rgb, labels = self.camera.render(*self.viewpoint)
+        self.frames.reset(rgb)
+        self.label_frames.reset(labels)
+        self.speeds, self.steers = deque([0.0] * HISTORY, maxlen=HISTORY), deque([0.0] * HISTORY, maxlen=HISTORY)
         return self._observation(result), self._info(result)
 
     def step(self, action):
@@ -57,23 +78,38 @@ class UrbanDrivingEnv(gym.Env):
         if action.shape != (3,) or not np.all(np.isfinite(action)):
             raise ValueError(f"action must be 3 finite numbers [steer, throttle, brake], got {action!r}")
         result = self.world.step(*action)
+        rgb, labels = self.camera.render(*self.viewpoint)
+        self.frames.push(rgb)
+        self.label_frames.push(labels)
+        self.speeds.append(self.world.ego.speed)
+        self.steers.append(float(self.world.ego.control_input[0]))
         return self._observation(result), result.reward, result.terminated, result.truncated, self._info(result)
 
-    def _observation(self, result: StepResult) -> np.ndarray:
-        w, a = self.world, result.affordances
-        command = np.zeros(len(Command), np.float32)
-        command[int(a.command)] = 1.0
-        state = [a.speed / w.spec.max_speed, *w.ego.control_input, a.lateral_distance / w.spec.reward.d_max_m, a.rotation,
-                 float(a.light_present), float(a.light_green), a.light_distance / w.spec.light_range_m, float(a.in_intersection)]
-        observation = np.concatenate([np.array(state, np.float32), command])
-        return np.clip(observation, self.observation_space.low, self.observation_space.high)
+    def render(self):
+        if self.human_view is None:
+            return None
+        return self.human_view.render()
 
-    @staticmethod
-    def _info(result: StepResult) -> dict:
+    def _observation(self, result: StepResult) -> dict:
+        return {
+            "image": self.frames.stack(),
+            "speed": np.clip(np.array(self.speeds, np.float32), 0.0, MAX_SPEED),
+            "steer": np.array(self.steers, np.float32),
+            "command": int(result.affordances.command),
+        }
+
+    def _info(self, result: StepResult) -> dict:
         affordances = asdict(result.affordances)
         affordances["command"] = int(result.affordances.command)
-        return {"affordances": affordances, "command": affordances["command"], "reward_terms": dict(result.reward_terms),
-                "desired_speed": result.desired_speed, "events": dict(result.events), "reason": result.reason}
+        lateral, yaw = self.viewpoint  # labels describe the camera's viewpoint
+        affordances["lateral_distance"] += lateral
+        affordances["rotation"] += yaw
+        info = {"affordances": affordances, "command": affordances["command"], "reward_terms": dict(result.reward_terms),
+                "desired_speed": result.desired_speed, "events": dict(result.events), "reason": result.reason,
+                "weather": self.camera.weather.name, "viewpoint": self.viewpoint}
+        if self.camera_spec.labels:
+            info["labels"] = self.label_frames.stack()
+        return info
 
 
 def _scenario(scenario: Scenario | dict | None) -> Scenario | None:

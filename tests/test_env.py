@@ -10,6 +10,7 @@ from highway_env.road.road import RoadNetwork
 
 import ia_bench
 from conftest import CROSS
+from ia_bench.sim.spec import ConfigError
 
 
 @pytest.fixture
@@ -38,11 +39,40 @@ def test_observation_and_info_contract(env):
 def test_same_seed_same_episode(env):
     def rollout(seed):
         obs, _ = env.reset(seed=seed)
-        out = [obs]
+        out = [obs["image"]]
         for _ in range(30):
-            out.append(env.step(np.array([0.05, 0.6, 0.0], np.float32))[0])
+            out.append(env.step(np.array([0.05, 0.6, 0.0], np.float32))[0]["image"])
         return np.array(out)
     assert np.array_equal(rollout(3), rollout(3))
+    assert not np.array_equal(rollout(3), rollout(4))
+
+
+def test_observation_is_the_papers_network_input(env):
+    obs, _ = env.reset(seed=1)
+    assert obs["image"].shape == (4, 96, 96, 3) and obs["image"].dtype == np.uint8
+    for _ in range(5):
+        obs, *_ = env.step(np.array([0.2, 1.0, 0.0], np.float32))
+    assert obs["speed"].shape == (4,) and np.all(np.diff(obs["speed"]) > 0)  # accelerating: oldest first
+    assert np.allclose(obs["steer"], 0.2) and 0 <= obs["command"] < 6
+
+
+def test_labels_travel_in_info_only_when_asked():
+    plain = gym.make(ia_bench.ENV_ID, town=CROSS)
+    assert "labels" not in plain.reset(seed=0)[1]
+    labelled = gym.make(ia_bench.ENV_ID, town=CROSS, camera={"labels": True, "resolution": 64})
+    obs, info = labelled.reset(seed=0)
+    assert info["labels"].shape == (4, 64, 64) and obs["image"].shape == (4, 64, 64, 3)
+
+
+def test_rgb_array_render_and_bad_camera_configs():
+    env = gym.make(ia_bench.ENV_ID, town=CROSS, render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.shape == (384, 384, 3) and frame.dtype == np.uint8
+    for camera, field in (({"resolution": 100}, "camera.resolution"), ({"weathers": ["snow"]}, "camera.weathers"),
+                          ({"frame_offsets": [-2, -1]}, "camera.frame_offsets"), ({"lateral_augment_m": 9}, "camera.lateral_augment_m")):
+        with pytest.raises(ConfigError, match=field):
+            gym.make(ia_bench.ENV_ID, town=CROSS, camera=camera)
 
 
 def test_bad_actions_are_refused_with_a_message(env):

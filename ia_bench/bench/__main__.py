@@ -1,18 +1,20 @@
-"""``python -m ia_bench.bench {sim} [options]`` (``--help`` on each)."""
+"""``python -m ia_bench.bench {sim,render} [options]`` (``--help`` on each)."""
 
 from __future__ import annotations
 
 import argparse
 
-from ia_bench.bench import sim
+from ia_bench.bench import render, sim
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m ia_bench.bench", description=__doc__)
     sub = parser.add_subparsers(dest="bench", required=True)
-    sim.add_arguments(sub.add_parser("sim", help=sim.__doc__.splitlines()[0]))
+    benches = {"sim": sim, "render": render}
+    for name, module in benches.items():
+        module.add_arguments(sub.add_parser(name, help=module.__doc__.splitlines()[0]))
     args = parser.parse_args(argv)
-    {"sim": sim.run}[args.bench](args)
+    benches[args.bench].run(args)
 
 
 if __name__ == "__main__":

@@ -20,7 +20,7 @@ class ConfigError(ValueError):
     """A bad configuration value; the message names the field."""
 
 
-def _from_dict(cls, data: dict[str, Any], where: str):
+def spec_from_dict(cls, data: dict[str, Any], where: str):
     """Build dataclass ``cls`` from ``data``, rejecting unknown keys by name."""
     if not isinstance(data, dict):
         raise ConfigError(f"{where}: expected a mapping, got {type(data).__name__}")
@@ -33,7 +33,7 @@ def _from_dict(cls, data: dict[str, Any], where: str):
     return obj
 
 
-def _check(condition: bool, where: str, name: str, message: str) -> None:
+def check_field(condition: bool, where: str, name: str, message: str) -> None:
     if not condition:
         raise ConfigError(f"{where}.{name}: {message}")
 
@@ -66,7 +66,7 @@ class TownSpec:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], where: str = "town") -> TownSpec:
-        return _from_dict(cls, dict(data), where)
+        return spec_from_dict(cls, dict(data), where)
 
     def __post_init__(self):
         try:
@@ -76,25 +76,25 @@ class TownSpec:
         object.__setattr__(self, "removed_links", links)
 
     def validate(self, where: str = "town") -> None:
-        _check(self.rows >= 2 and self.cols >= 2, where, "rows/cols", "a town needs at least a 2x2 grid")
-        _check(self.lanes_per_direction in (1, 2), where, "lanes_per_direction", "must be 1 or 2")
-        _check(self.highway_lanes in (1, 2, 3), where, "highway_lanes", "must be 1, 2 or 3")
-        _check(self.light_placement in ("us", "eu"), where, "light_placement", f"must be 'us' or 'eu', got {self.light_placement!r}")
-        _check(self.lane_width >= 2.5, where, "lane_width", "must be >= 2.5 m")
+        check_field(self.rows >= 2 and self.cols >= 2, where, "rows/cols", "a town needs at least a 2x2 grid")
+        check_field(self.lanes_per_direction in (1, 2), where, "lanes_per_direction", "must be 1 or 2")
+        check_field(self.highway_lanes in (1, 2, 3), where, "highway_lanes", "must be 1, 2 or 3")
+        check_field(self.light_placement in ("us", "eu"), where, "light_placement", f"must be 'us' or 'eu', got {self.light_placement!r}")
+        check_field(self.lane_width >= 2.5, where, "lane_width", "must be >= 2.5 m")
         half = self.lanes_per_direction * self.lane_width + self.corner_margin
-        _check(self.corner_margin >= 4.0, where, "corner_margin", "must be >= 4 m (turn radius)")
-        _check(0 <= self.block_jitter < self.block_length / 3, where, "block_jitter", "must be in [0, block_length/3)")
+        check_field(self.corner_margin >= 4.0, where, "corner_margin", "must be >= 4 m (turn radius)")
+        check_field(0 <= self.block_jitter < self.block_length / 3, where, "block_jitter", "must be in [0, block_length/3)")
         shortest = self.block_length - self.block_jitter - 2 * half
-        _check(shortest >= 30.0, where, "block_length", f"roads would be {shortest:.1f} m long; need >= 30 m between intersections")
+        check_field(shortest >= 30.0, where, "block_length", f"roads would be {shortest:.1f} m long; need >= 30 m between intersections")
         for link in self.removed_links:
-            _check(len(link) == 2 and all(len(node) == 2 for node in link), where, "removed_links", f"{link} is not a pair of [row, col]")
+            check_field(len(link) == 2 and all(len(node) == 2 for node in link), where, "removed_links", f"{link} is not a pair of [row, col]")
             (r1, c1), (r2, c2) = link
-            _check(abs(r1 - r2) + abs(c1 - c2) == 1, where, "removed_links", f"{link} are not grid neighbours")
+            check_field(abs(r1 - r2) + abs(c1 - c2) == 1, where, "removed_links", f"{link} are not grid neighbours")
             for r, c in link:
-                _check(0 <= r < self.rows and 0 <= c < self.cols, where, "removed_links", f"{link} is outside the {self.rows}x{self.cols} grid")
+                check_field(0 <= r < self.rows and 0 <= c < self.cols, where, "removed_links", f"{link} is outside the {self.rows}x{self.cols} grid")
         for name in ("green_s", "yellow_s"):
-            _check(getattr(self, name) > 0, where, name, "must be > 0")
-        _check(self.all_red_s >= 0, where, "all_red_s", "must be >= 0")
+            check_field(getattr(self, name) > 0, where, name, "must be > 0")
+        check_field(self.all_red_s >= 0, where, "all_red_s", "must be >= 0")
 
 
 @dataclass(frozen=True)
@@ -123,19 +123,19 @@ class TrafficSpec:
         for key in ("pedestrian_speed", "eval_pedestrian_interval_s", "eval_pedestrian_ahead_m"):
             if key in data:
                 data[key] = tuple(float(v) for v in data[key])
-        return _from_dict(cls, data, where)
+        return spec_from_dict(cls, data, where)
 
     def validate(self, where: str = "traffic") -> None:
-        _check(self.vehicles >= 0, where, "vehicles", f"must be >= 0, got {self.vehicles}")
-        _check(self.pedestrians >= 0, where, "pedestrians", f"must be >= 0, got {self.pedestrians}")
-        _check(self.desired_speed_kmh > 0, where, "desired_speed_kmh", "must be > 0")
-        _check(0 <= self.speed_spread < 1, where, "speed_spread", "must be in [0, 1)")
+        check_field(self.vehicles >= 0, where, "vehicles", f"must be >= 0, got {self.vehicles}")
+        check_field(self.pedestrians >= 0, where, "pedestrians", f"must be >= 0, got {self.pedestrians}")
+        check_field(self.desired_speed_kmh > 0, where, "desired_speed_kmh", "must be > 0")
+        check_field(0 <= self.speed_spread < 1, where, "speed_spread", "must be in [0, 1)")
         for name in ("idm_time_headway_s", "idm_min_gap_m", "idm_max_accel", "idm_comfort_decel", "lateral_accel_max", "lane_change_s"):
-            _check(getattr(self, name) > 0, where, name, "must be > 0")
-        _check(0 <= self.jaywalk_prob <= 1, where, "jaywalk_prob", "must be in [0, 1]")
+            check_field(getattr(self, name) > 0, where, name, "must be > 0")
+        check_field(0 <= self.jaywalk_prob <= 1, where, "jaywalk_prob", "must be in [0, 1]")
         for name in ("pedestrian_speed", "eval_pedestrian_interval_s", "eval_pedestrian_ahead_m"):
             lo_hi = getattr(self, name)
-            _check(len(lo_hi) == 2 and 0 < lo_hi[0] <= lo_hi[1], where, name, f"must be [min, max] with 0 < min <= max, got {list(lo_hi)}")
+            check_field(len(lo_hi) == 2 and 0 < lo_hi[0] <= lo_hi[1], where, name, f"must be [min, max] with 0 < min <= max, got {list(lo_hi)}")
 
 
 @dataclass(frozen=True)
@@ -152,12 +152,12 @@ class RewardSpec:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], where: str = "reward") -> RewardSpec:
-        return _from_dict(cls, dict(data), where)
+        return spec_from_dict(cls, dict(data), where)
 
     def validate(self, where: str = "reward") -> None:
-        _check(self.slow_down_distance_m > self.stop_buffer_m >= 0, where, "slow_down_distance_m", "must be > stop_buffer_m >= 0")
-        _check(self.d_max_m > 0, where, "d_max_m", "must be > 0")
-        _check(self.angle_max_deg > 0, where, "angle_max_deg", "must be > 0")
+        check_field(self.slow_down_distance_m > self.stop_buffer_m >= 0, where, "slow_down_distance_m", "must be > stop_buffer_m >= 0")
+        check_field(self.d_max_m > 0, where, "d_max_m", "must be > 0")
+        check_field(self.angle_max_deg > 0, where, "angle_max_deg", "must be > 0")
 
 
 @dataclass(frozen=True)
@@ -181,13 +181,13 @@ class WorldSpec:
         data = dict(data)
         if isinstance(data.get("reward"), dict):
             data["reward"] = RewardSpec.from_dict(data["reward"], f"{where}.reward")
-        return _from_dict(cls, data, where)
+        return spec_from_dict(cls, data, where)
 
     def validate(self, where: str = "world") -> None:
-        _check(self.mode in ("train", "eval"), where, "mode", f"must be 'train' or 'eval', got {self.mode!r}")
-        _check(0 < self.dt <= 0.5, where, "dt", "must be in (0, 0.5] s")
+        check_field(self.mode in ("train", "eval"), where, "mode", f"must be 'train' or 'eval', got {self.mode!r}")
+        check_field(0 < self.dt <= 0.5, where, "dt", "must be in (0, 0.5] s")
         for name in ("max_speed_kmh", "max_steer_deg", "episode_s", "eval_timeout_s", "stuck_s", "command_distance_m", "light_range_m", "lost_route_m"):
-            _check(getattr(self, name) > 0, where, name, "must be > 0")
+            check_field(getattr(self, name) > 0, where, name, "must be > 0")
 
     @property
     def max_speed(self) -> float:
