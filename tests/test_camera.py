@@ -112,3 +112,24 @@ def test_frame_stack_offsets():
     for t in range(1, 15):
         stack.push(np.full((2, 2), t))
     assert stack.stack()[:, 0, 0].tolist() == [4, 12, 13, 14]
+
+
+def test_episode_frames_written_to_mp4_read_back(tmp_path):
+    import cv2
+    import gymnasium as gym
+
+    import ia_bench
+    from ia_bench.camera.overlay import write_mp4
+
+    env = gym.make(ia_bench.ENV_ID, town=CROSS, render_mode="rgb_array")
+    env.reset(seed=0)
+    frames = []
+    for _ in range(6):
+        env.step(np.array([0.0, 0.5, 0.0], np.float32))
+        frames.append(env.render())
+    path = write_mp4(frames, tmp_path / "episode.mp4")
+    video = cv2.VideoCapture(str(path))
+    count = 0
+    while video.read()[0]:
+        count += 1
+    assert count == 6
