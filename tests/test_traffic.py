@@ -35,7 +35,7 @@ def test_idm_stops_at_a_red_stop_line(cross_town):
     lane = approach_lane(cross_town)
     traffic, lights, app = setup(cross_town, 1, lane, [2.0], 11.0)
     stop_s = cross_town.topology.stop_s[lane]
-    for k in range(150):
+    for _ in range(150):
         force_light(lights, app, green=False)
         traffic.step(0.1, lights, NO_CROSSERS, far_ego(cross_town))
         assert traffic.s[0] + traffic.length[0] / 2 <= stop_s  # never over the line

@@ -431,7 +431,7 @@ def _add_highway_loop(town: Town, xs: np.ndarray, ys: np.ndarray) -> None:
                 offset = left_normal(u) * (-(k + 0.5) * w)
                 return StraightLane(a + rc * o + offset, b + rc * o + offset, width=w, line_types=line_types(k))
 
-            def arc(k, c=arc_centre, phase=phase):
+            def arc(k, c=arc_centre, phase=phase, direction=direction):
                 radius = rc + direction * (k + 0.5) * w
                 return CircularLane(c, radius, phase, phase + direction * np.pi / 2, clockwise=direction > 0, width=w, line_types=line_types(k))
 

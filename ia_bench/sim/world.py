@@ -90,12 +90,10 @@ class World:
         self.spec = spec if isinstance(spec, WorldSpec) else WorldSpec.from_dict(spec or {})
         self._approach_intersection = np.array([a.intersection for a in self.town.approaches], dtype=int)
         self._approach_arm = np.array([a.arm for a in self.town.approaches], dtype=int)
-        self.scenario: Scenario | None = None
 
     # -- reset ----------------------------------------------------------------------------
     def reset(self, rng: np.random.Generator, scenario: Scenario | None = None) -> StepResult:
         town, spec = self.town, self.spec
-        self.scenario = scenario
         rngs = rng.spawn(5)
         self.rng_events = rngs[4]
         self.lights = TrafficLights(town.spec, self._approach_intersection, self._approach_arm, rngs[0])
@@ -308,9 +306,7 @@ class World:
             obstacle_distance=obstacle,
         )
         adaptive = self.adaptive_desired_speed(obstacle, self.stop_gap())
-
         desired = adaptive if rw.adaptive_speed else spec.max_speed
-        self._adaptive_desired = adaptive
         terminated, truncated, reason = terminal or (False, False, None)
         terms = reward_terms(float(ego.speed), desired, spec.max_speed, lateral, rotation, rw, terminated and reason != "route_complete")
         if terminal is not None:
