@@ -3,6 +3,7 @@
 defaults:
   - town: town05
   - traffic: default
+  - camera: default
   - _self_
 
 seed: 1
@@ -19,6 +20,8 @@ drive:
   scenarios: [0]  # indices into the suite, or "all"
   suite_size: 10
   suite_seed: 0  # the suite is drawn once from this seed: fixed per town
+  video: false  # log the start of the first scenario as drive.mp4 (the human view: route, command, light, speed)
+  video_s: 60.0  # ...its first this many simulated seconds
 
 mlflow:
   tracking_uri: null  # null: $MLFLOW_TRACKING_URI if set, else sqlite:///<launch dir>/mlflow.db

@@ -36,6 +36,13 @@ def test_drive_job_logs_a_summary_to_the_default_store(tmp_path):
     assert {"config.yaml", "drive_records.csv"} <= artifacts
 
 
+def test_drive_video_is_logged(tmp_path):
+    done = app(tmp_path, "town=town02", "traffic.vehicles=10", "drive.scenarios=[2]", "drive.video=true", "drive.video_s=5")
+    assert done.returncode == 0, done.stderr
+    videos = list((tmp_path / "mlruns").rglob("drive.mp4"))
+    assert len(videos) == 1 and videos[0].stat().st_size > 10_000
+
+
 def test_tracking_uri_from_the_environment(tmp_path):
     store = tmp_path / "elsewhere.db"
     done = app(tmp_path, "town=town02", "traffic.vehicles=10", "drive.scenarios=[1]", env={"MLFLOW_TRACKING_URI": f"sqlite:///{store}"})
@@ -49,6 +56,7 @@ def test_tracking_uri_from_the_environment(tmp_path):
     ("+town.colour=red", "unknown field"),
     ("world.mode=race", "world.mode"),
     ("stages=[fly]", "unknown stage"),
+    ("camera.resolution=100", "camera.resolution"),
 ])
 def test_bad_config_fails_before_work_naming_the_field(tmp_path, override, message):
     done = app(tmp_path, override)

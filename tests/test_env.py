@@ -64,6 +64,14 @@ def test_labels_travel_in_info_only_when_asked():
     assert info["labels"].shape == (4, 64, 64) and obs["image"].shape == (4, 64, 64, 3)
 
 
+def test_camera_presets():
+    from ia_bench.camera.spec import camera_spec
+
+    assert camera_spec("paper").resolution == 288 and camera_spec("paper").frame_offsets == (-10, -2, -1, 0)
+    with pytest.raises(ConfigError, match="known presets"):
+        camera_spec("fisheye")
+
+
 def test_rgb_array_render_and_bad_camera_configs():
     env = gym.make(ia_bench.ENV_ID, town=CROSS, render_mode="rgb_array")
     env.reset(seed=0)

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from ia_bench.sim.spec import check_field, spec_from_dict
+from ia_bench.sim.spec import check_field, preset, spec_from_dict
 
 SUPPORTED_RESOLUTIONS = (64, 96, 128, 288)  # the encoder's input sizes (288: the paper's)
 WEATHERS = ("clear", "overcast", "wet_road", "rain", "fog", "dusk", "night", "low_sun")
@@ -71,8 +71,11 @@ class CameraSpec:
         check_field(0.0 <= self.noise <= 50.0, where, "noise", "must be in [0, 50]")
 
 
-def camera_spec(camera: dict | CameraSpec | None) -> CameraSpec:
+def camera_spec(camera: str | dict | CameraSpec | None) -> CameraSpec:
+    """A CameraSpec from a preset name (``conf/camera/``), a dict, or a CameraSpec."""
     if isinstance(camera, CameraSpec):
         camera.validate()
         return camera
+    if isinstance(camera, str):
+        return CameraSpec.from_dict(preset("camera", camera))
     return CameraSpec.from_dict(camera or {})

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import tempfile
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Callable
 
 import mlflow
@@ -11,6 +13,9 @@ import pandas as pd
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
+from ia_bench.camera.overlay import HumanView, write_mp4
+from ia_bench.camera.renderer import Camera
+from ia_bench.camera.spec import CameraSpec
 from ia_bench.evaluation.episode import run_episode
 from ia_bench.sim.autopilot import Autopilot
 from ia_bench.sim.scenario import scenario_suite
@@ -34,11 +39,27 @@ def plan(cfg: DictConfig) -> list[Stage]:
     town = TownSpec.from_dict(OmegaConf.to_container(cfg.town, resolve=True))
     traffic = TrafficSpec.from_dict(OmegaConf.to_container(cfg.traffic, resolve=True))
     world = WorldSpec.from_dict(OmegaConf.to_container(cfg.world, resolve=True))
+    camera = CameraSpec.from_dict(OmegaConf.to_container(cfg.camera, resolve=True))
     stages = []
     if "drive" in cfg.stages:
         indices = _scenario_indices(cfg)
-        stages.append(Stage("drive", lambda: drive(cfg, World(town, traffic, world), indices)))
+        stages.append(Stage("drive", lambda: drive(cfg, World(town, traffic, world), camera, indices)))
     return stages
+
+
+def _filmed(make_policy, camera: CameraSpec, rng: np.random.Generator, frames: list, limit: int):
+    """Wrap a policy factory so that its first ``limit`` decisions also record the human view."""
+    def factory(world: World):
+        policy = make_policy(world)
+        view = HumanView(Camera(world, camera))
+        view.agent_camera.begin_episode(rng.spawn(1)[0])
+
+        def act():
+            if len(frames) < limit:
+                frames.append(view.render())
+            return policy()
+        return act
+    return factory
 
 
 def _scenario_indices(cfg: DictConfig) -> list[int]:
@@ -52,13 +73,20 @@ def _scenario_indices(cfg: DictConfig) -> list[int]:
     return indices
 
 
-def drive(cfg: DictConfig, world: World, indices: list[int]) -> dict[str, float]:
-    """The autopilot through scenarios of the town's suite; logs a drive summary."""
+def drive(cfg: DictConfig, world: World, camera: CameraSpec, indices: list[int]) -> dict[str, float]:
+    """The autopilot through scenarios of the town's suite; logs a drive summary (and,
+    with ``drive.video``, the first scenario as an mp4 of the human view)."""
     suite = scenario_suite(world.town, int(cfg.drive.suite_size), int(cfg.drive.suite_seed))
     records = []
-    for i in tqdm(indices, desc=f"drive {world.town.spec.name}", unit="scenario"):
+    for k, i in enumerate(tqdm(indices, desc=f"drive {world.town.spec.name}", unit="scenario")):
         rng = np.random.default_rng([int(cfg.seed), i])
-        records.append(run_episode(world, Autopilot, rng, suite[i], scenario_index=i, seed=int(cfg.seed)).as_dict())
+        filming = bool(cfg.drive.video) and k == 0
+        limit = int(float(cfg.drive.video_s) / world.spec.dt)
+        make_policy = _filmed(Autopilot, camera, rng, frames := [], limit) if filming else Autopilot
+        records.append(run_episode(world, make_policy, rng, suite[i], scenario_index=i, seed=int(cfg.seed)).as_dict())
+        if filming:
+            with tempfile.TemporaryDirectory() as tmp:
+                mlflow.log_artifact(str(write_mp4(frames, Path(tmp) / "drive.mp4")))
     table = pd.DataFrame(records)
     total = lambda col: float(table[col].sum())  # noqa: E731
     metrics = {

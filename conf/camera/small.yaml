@@ -1,0 +1,5 @@
+# 64x64 for the smoke scale and quick tests.
+resolution: 64
+view_m: 64.0
+frame_offsets: [-3, -2, -1, 0]
+weathers: train
