@@ -1,0 +1,1 @@
+"""The supervised phase: affordance dataset (and, next, the encoder and its losses)."""

@@ -1,0 +1,189 @@
+"""The affordance dataset: the autopilot drives, the camera records, shards land on disk.
+
+Each sample is what the encoder learns from: the frame stack (K, H, W, 3), the label masks of
+the same K frames, and the affordances of the current frame (traffic light present, state,
+distance and US/EU type, in-intersection, lateral distance and rotation - for the camera's
+viewpoint, which is moved around the car per episode - the command and the speed).
+
+Layout of a dataset folder::
+
+    manifest.json        the config, and per finished shard: samples, episodes, sha256
+    shard-00000.npz      whole episodes; written to a temporary name, then renamed
+
+Shard ``k`` is fully determined by ``(seed, k)``, so an interrupted collection resumes at
+the first shard that is missing or whose checksum does not match (a partial or corrupt
+file is rewritten, never read as data), and gives the same dataset as an uninterrupted
+run. Episodes never straddle shards, and the validation split is by episode.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from ia_bench.camera.renderer import Camera
+from ia_bench.camera.spec import CameraSpec, camera_spec
+from ia_bench.camera.stack import FrameStack
+from ia_bench.sim.autopilot import Autopilot
+from ia_bench.sim.spec import ConfigError, check_field
+from ia_bench.sim.world import World
+
+MANIFEST = "manifest.json"
+AFFORDANCES = ("light_present", "light_green", "light_distance", "light_type", "in_intersection",
+               "lateral_distance", "rotation", "command", "speed", "obstacle_distance")
+
+
+@dataclass(frozen=True)
+class CollectSpec:
+    towns: tuple = ("town05",)
+    traffic: str = "default"
+    camera: dict = field(default_factory=lambda: {"lateral_augment_m": 1.0, "yaw_augment_deg": 10.0, "weathers": "train"})
+    shards: int = 4
+    episodes_per_shard: int = 2
+    episode_steps: int = 100  # frames recorded per episode (10 s at 10 FPS)
+    warmup_steps: int = 20  # driven before recording, so that the stack holds real history
+    validation_every: int = 10  # every 10th episode goes to the validation split
+    seed: int = 0
+
+    def validate(self, where: str = "dataset") -> None:
+        check_field(len(self.towns) > 0, where, "towns", "needs at least one town")
+        for name in ("shards", "episodes_per_shard", "episode_steps", "validation_every"):
+            check_field(getattr(self, name) > 0, where, name, "must be > 0")
+        check_field(self.warmup_steps >= 0, where, "warmup_steps", "must be >= 0")
+        camera_spec(self.camera)
+
+    def as_dict(self) -> dict:
+        return json.loads(json.dumps(asdict(self)))
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _episode(world: World, camera: Camera, spec: CameraSpec, rng: np.random.Generator, steps: int, warmup: int) -> dict:
+    """One recorded episode of the autopilot: arrays with a leading sample axis."""
+    world.reset(rng)
+    camera.begin_episode(rng)
+    viewpoint = (float(rng.uniform(-1, 1) * spec.lateral_augment_m), float(np.deg2rad(rng.uniform(-1, 1) * spec.yaw_augment_deg)))
+    pilot = Autopilot(world)
+    frames, masks = FrameStack(spec.frame_offsets), FrameStack(spec.frame_offsets)
+    rgb, labels = camera.render(*viewpoint)
+    frames.reset(rgb)
+    masks.reset(labels)
+    out: dict[str, list] = {"images": [], "labels": [], **{k: [] for k in AFFORDANCES}}
+    for t in range(warmup + steps):
+        result = world.step(*pilot())
+        rgb, labels = camera.render(*viewpoint)
+        frames.push(rgb)
+        masks.push(labels)
+        if result.terminated or result.truncated:
+            break
+        if t < warmup:
+            continue
+        out["images"].append(frames.stack())
+        out["labels"].append(masks.stack())
+        a = result.affordances
+        values = {k: getattr(a, k) for k in AFFORDANCES}
+        values["lateral_distance"] += viewpoint[0]  # the labels describe the camera's viewpoint
+        values["rotation"] += viewpoint[1]
+        for k, v in values.items():
+            out[k].append(float(v) if k not in ("light_type", "command") else int(v))
+    return {k: np.asarray(v) for k, v in out.items()}
+
+
+def _write_shard(folder: str, index: int, spec_dict: dict) -> dict:
+    """Collect and write shard ``index``; returns its manifest entry."""
+    spec = CollectSpec(**{**spec_dict, "towns": tuple(spec_dict["towns"])})
+    cam = camera_spec(spec.camera)
+    rng = np.random.default_rng([spec.seed, index])
+    parts = []
+    for e in range(spec.episodes_per_shard):
+        town = spec.towns[(index * spec.episodes_per_shard + e) % len(spec.towns)]
+        world = World(town, spec.traffic, {"mode": "train"})
+        episode = _episode(world, Camera(world, cam), cam, rng, spec.episode_steps, spec.warmup_steps)
+        episode_id = index * spec.episodes_per_shard + e
+        episode["episode"] = np.full(len(episode["speed"]), episode_id)
+        episode["validation"] = np.full(len(episode["speed"]), episode_id % spec.validation_every == 0)
+        parts.append(episode)
+    arrays = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    path = Path(folder) / f"shard-{index:05d}.npz"
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez(tmp, **arrays)
+    os.replace(tmp, path)  # a killed writer leaves only a .tmp file, never a partial shard
+    return {"file": path.name, "samples": int(len(arrays["speed"])), "episodes": spec.episodes_per_shard, "sha256": _sha256(path)}
+
+
+def collect(folder: str | Path, spec: CollectSpec, workers: int = 1) -> dict:
+    """Collect the dataset into ``folder`` (resuming what is already there); returns the manifest."""
+    spec.validate()
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    manifest_path = folder / MANIFEST
+    manifest = {"config": spec.as_dict(), "shards": {}}
+    if manifest_path.exists():
+        previous = json.loads(manifest_path.read_text())
+        if previous.get("config") != manifest["config"]:
+            raise ConfigError(f"{manifest_path}: holds a dataset of another config; use another folder (never overwritten)")
+        manifest = previous
+    todo = [k for k in range(spec.shards) if not _shard_ok(folder, manifest["shards"].get(str(k)))]
+
+    def record(k: int, entry: dict) -> None:
+        manifest["shards"][str(k)] = entry
+        tmp = manifest_path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(manifest, indent=1, sort_keys=True))
+        os.replace(tmp, manifest_path)
+
+    bar = tqdm(total=spec.shards, initial=spec.shards - len(todo), desc="collect", unit="shard")
+    if workers <= 1:
+        for k in todo:
+            record(k, _write_shard(str(folder), k, spec.as_dict()))
+            bar.update()
+    else:
+        with ProcessPoolExecutor(workers) as pool:
+            futures = {k: pool.submit(_write_shard, str(folder), k, spec.as_dict()) for k in todo}
+            for k, future in futures.items():
+                record(k, future.result())
+                bar.update()
+    bar.close()
+    return manifest
+
+
+def _shard_ok(folder: Path, entry: dict | None) -> bool:
+    if entry is None:
+        return False
+    path = folder / entry["file"]
+    return path.is_file() and _sha256(path) == entry["sha256"]
+
+
+def load(folder: str | Path, split: str = "train") -> dict[str, np.ndarray]:
+    """All samples of a split ("train" or "validation"), checked against the manifest."""
+    if split not in ("train", "validation"):
+        raise ValueError(f"split must be 'train' or 'validation', got {split!r}")
+    folder = Path(folder)
+    manifest_path = folder / MANIFEST
+    if not manifest_path.is_file():
+        raise FileNotFoundError(f"{folder}: no {MANIFEST}; collect the dataset first")
+    manifest = json.loads(manifest_path.read_text())
+    expected = manifest["config"]["shards"]
+    if len(manifest["shards"]) != expected:
+        raise ConfigError(f"{manifest_path}: {len(manifest['shards'])} of {expected} shards collected; resume the collection")
+    parts = []
+    for k in range(expected):
+        entry = manifest["shards"][str(k)]
+        if not _shard_ok(folder, entry):
+            raise ConfigError(f"{folder / entry['file']}: missing or corrupt (checksum mismatch); collect again to rewrite it")
+        with np.load(folder / entry["file"]) as shard:
+            keep = shard["validation"] == (split == "validation")
+            parts.append({k2: shard[k2][keep] for k2 in shard.files})
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}

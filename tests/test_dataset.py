@@ -1,0 +1,77 @@
+"""The affordance dataset: shards and manifest, resume, corruption, split by episode."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from conftest import CROSS
+from ia_bench.affordance.dataset import MANIFEST, CollectSpec, collect, load
+from ia_bench.sim.spec import ConfigError
+from ia_bench.vocab import SemanticClass
+
+SPEC = CollectSpec(towns=(CROSS,), shards=3, episodes_per_shard=2, episode_steps=15, warmup_steps=4, validation_every=3,
+                   camera={"resolution": 64, "lateral_augment_m": 1.0, "yaw_augment_deg": 10.0})
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("dataset")
+    return folder, collect(folder, SPEC)
+
+
+def test_samples_hold_stacks_masks_and_affordances(dataset):
+    folder, manifest = dataset
+    train = load(folder)
+    assert train["images"].shape[1:] == (4, 64, 64, 3) and train["images"].dtype == np.uint8
+    assert train["labels"].shape[1:] == (4, 64, 64) and train["labels"].max() < len(SemanticClass)
+    assert len(train["speed"]) == len(train["images"]) == len(train["command"])
+    assert sum(e["samples"] for e in manifest["shards"].values()) == len(train["speed"]) + len(load(folder, "validation")["speed"])
+
+
+def test_split_is_by_episode(dataset):
+    folder, _ = dataset
+    train, validation = load(folder), load(folder, "validation")
+    assert len(validation["speed"]) > 0
+    assert not set(train["episode"].tolist()) & set(validation["episode"].tolist())
+
+
+def test_a_corrupt_shard_is_detected_and_rewritten_identically(dataset, tmp_path):
+    folder, manifest = dataset
+    copy = tmp_path / "copy"
+    copy.mkdir()
+    for path in folder.iterdir():
+        (copy / path.name).write_bytes(path.read_bytes())
+    shard = copy / manifest["shards"]["1"]["file"]
+    shard.write_bytes(shard.read_bytes()[: shard.stat().st_size // 2])  # a half-written file
+    with pytest.raises(ConfigError, match="shard-00001.npz: missing or corrupt"):
+        load(copy)
+    again = collect(copy, SPEC)
+    assert again["shards"]["1"]["sha256"] == manifest["shards"]["1"]["sha256"]  # same seed, same shard
+    assert np.array_equal(load(copy)["images"], load(folder)["images"])
+
+
+def test_an_interrupted_collection_resumes_where_it_stopped(dataset, tmp_path):
+    folder, manifest = dataset
+    partial = tmp_path / "partial"
+    small = CollectSpec(**{**SPEC.as_dict(), "towns": SPEC.towns})
+    collect(partial, small)
+    kept = json.loads((partial / MANIFEST).read_text())
+    del kept["shards"]["2"]  # as if killed before the last shard was recorded
+    (partial / MANIFEST).write_text(json.dumps(kept))
+    first = (partial / "shard-00000.npz").stat().st_mtime_ns
+    with pytest.raises(ConfigError, match="2 of 3 shards"):
+        load(partial)
+    resumed = collect(partial, small)
+    assert (partial / "shard-00000.npz").stat().st_mtime_ns == first  # finished shards are not redone
+    assert resumed["shards"] == manifest["shards"]
+
+
+def test_another_config_never_overwrites_a_dataset(dataset):
+    folder, _ = dataset
+    with pytest.raises(ConfigError, match="another config"):
+        collect(folder, CollectSpec(**{**SPEC.as_dict(), "towns": SPEC.towns, "seed": 9}))
+    with pytest.raises(FileNotFoundError, match="collect the dataset first"):
+        load(folder / "nowhere")
