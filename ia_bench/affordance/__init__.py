@@ -1,1 +1,1 @@
-"""The supervised phase: affordance dataset (and, next, the encoder and its losses)."""
+"""The supervised phase: the affordance dataset and the ResNet-18 encoder (heads and losses next)."""
