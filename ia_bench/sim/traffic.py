@@ -161,7 +161,6 @@ class BackgroundTraffic:
         v0 = np.minimum(self.desired_speed, reach.min(axis=1))
 
         gaps = np.stack([lead_gap, stop_gap, ped_gap], axis=1)
-        self.gaps = gaps  # (N, 3): leader, stop line, pedestrian; kept for inspection
         obstacle_speed = np.stack([lead_speed, np.zeros(n), np.zeros(n)], axis=1)
         accel = idm_acceleration(self.speed, v0, gaps, obstacle_speed, spec.idm_max_accel, spec.idm_comfort_decel,
                                  spec.idm_time_headway_s, spec.idm_min_gap_m)
