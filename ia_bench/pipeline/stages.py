@@ -77,12 +77,12 @@ def drive(cfg: DictConfig, world: World, camera: CameraSpec, indices: list[int])
     """The autopilot through scenarios of the town's suite; logs a drive summary (and,
     with ``drive.video``, the first scenario as an mp4 of the human view)."""
     suite = scenario_suite(world.town, int(cfg.drive.suite_size), int(cfg.drive.suite_seed))
-    records = []
+    records, frames = [], []
+    limit = int(float(cfg.drive.video_s) / world.spec.dt)
     for k, i in enumerate(tqdm(indices, desc=f"drive {world.town.spec.name}", unit="scenario")):
         rng = np.random.default_rng([int(cfg.seed), i])
         filming = bool(cfg.drive.video) and k == 0
-        limit = int(float(cfg.drive.video_s) / world.spec.dt)
-        make_policy = _filmed(Autopilot, camera, rng, frames := [], limit) if filming else Autopilot
+        make_policy = _filmed(Autopilot, camera, rng, frames, limit) if filming else Autopilot
         records.append(run_episode(world, make_policy, rng, suite[i], scenario_index=i, seed=int(cfg.seed)).as_dict())
         if filming:
             with tempfile.TemporaryDirectory() as tmp:
