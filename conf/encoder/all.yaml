@@ -1,0 +1,2 @@
+# All affordance losses (the paper's encoder).
+name: all

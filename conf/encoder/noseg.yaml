@@ -1,0 +1,3 @@
+# No segmentation loss (Table 1, "No segmentation").
+name: noseg
+segmentation: false

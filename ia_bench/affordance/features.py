@@ -1,0 +1,68 @@
+"""The implicit affordances: a frozen encoder maps uint8 frame stacks to (B, 8192) features.
+
+Used by RL and by evaluation; also by the probes, which measure, before any RL, what each
+encoder variant's features know: linear classifiers for the traffic-light state and for an
+obstacle ahead, reported as balanced accuracy on the validation split.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ia_bench.affordance.model import AffordanceModel
+from ia_bench.affordance.train import load_model
+
+OBSTACLE_AHEAD_M = 15.0
+
+
+class FrozenEncoder:
+    def __init__(self, model: AffordanceModel | str | Path, dtype: torch.dtype | None = None):
+        self.model = load_model(Path(model))[0] if not isinstance(model, AffordanceModel) else model.eval()
+        self.encoder = self.model.encoder.eval().requires_grad_(False)
+        self.frames_in = self.model.variant.frames_in
+        self.dtype = dtype  # e.g. torch.bfloat16 for reduced-precision inference on CPU
+
+    @torch.no_grad()
+    def features(self, stacks: np.ndarray, batch_size: int = 64) -> np.ndarray:
+        """stacks (B, K, H, W, 3) uint8, oldest frame first -> features (B, 8192) float32."""
+        out = []
+        for start in range(0, len(stacks), batch_size):
+            images = torch.from_numpy(stacks[start:start + batch_size][:, -self.frames_in:])
+            b, k, h, w, _ = images.shape
+            x = images.permute(0, 1, 4, 2, 3).reshape(b, 3 * k, h, w).float().div_(255.0)
+            with torch.autocast("cpu", dtype=self.dtype, enabled=self.dtype is not None):
+                out.append(self.encoder(x).flatten(1).float())
+        return torch.cat(out).numpy()
+
+
+def linear_probe(train_x: np.ndarray, train_y: np.ndarray, val_x: np.ndarray, val_y: np.ndarray, seed: int = 0, epochs: int = 300) -> float:
+    """Balanced accuracy of a logistic regression (standardised features, Adam, L2) on val."""
+    mean, std = train_x.mean(0), train_x.std(0) + 1e-6
+    xt, xv = torch.from_numpy((train_x - mean) / std).float(), torch.from_numpy((val_x - mean) / std).float()
+    yt = torch.from_numpy(train_y.astype(np.int64))
+    torch.manual_seed(seed)
+    probe = torch.nn.Linear(xt.shape[1], 2)
+    optimiser = torch.optim.Adam(probe.parameters(), lr=1e-3, weight_decay=1e-3)
+    weights = torch.tensor([1.0 / max(1, int((yt == c).sum())) for c in (0, 1)]) * len(yt) / 2
+    for _ in range(epochs):
+        loss = torch.nn.functional.cross_entropy(probe(xt), yt, weight=weights)
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+    predicted = probe(xv).argmax(1).numpy()
+    recalls = [np.mean(predicted[val_y == c] == c) for c in (0, 1) if np.any(val_y == c)]
+    return float(np.mean(recalls))
+
+
+def probes(encoder: FrozenEncoder, train: dict[str, np.ndarray], val: dict[str, np.ndarray]) -> dict[str, float]:
+    """Light-state probe (on frames with a light ahead) and obstacle-ahead probe."""
+    ft, fv = encoder.features(train["images"]), encoder.features(val["images"])
+    results = {}
+    lt, lv = train["light_present"] > 0.5, val["light_present"] > 0.5
+    if lt.any() and lv.any():
+        results["probe_light_state"] = linear_probe(ft[lt], train["light_green"][lt] > 0.5, fv[lv], val["light_green"][lv] > 0.5)
+    results["probe_obstacle_ahead"] = linear_probe(ft, train["obstacle_distance"] < OBSTACLE_AHEAD_M, fv, val["obstacle_distance"] < OBSTACLE_AHEAD_M)
+    return results

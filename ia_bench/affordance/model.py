@@ -1,0 +1,154 @@
+"""The encoder with its training heads, and the supervised loss with the paper's variants.
+
+Heads on the 512 x 4 x 4 state (only the encoder is kept for RL):
+
+* a semantic decoder - nearest-neighbour upsampling back through the trunk's grid sizes,
+  two 3x3 conv + BatchNorm per step, no skip connections (``unet_skip`` adds them) - that
+  predicts the 6-class masks of the input frames (or of the current one);
+* fully connected heads with one hidden layer of 1024 on the flattened state: traffic-light
+  presence and state (red/green), distance to the stop line, in-intersection, lateral
+  distance and rotation of the current frame.
+
+Loss: cross-entropy for the masks and the classes, smooth L1 for the regressions; weight 10
+on the traffic-light terms, 1 on the others. Variants switch terms off or change what goes
+in and out: one training path, no copies.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ia_bench.affordance.encoder import STATE_CHANNELS, STATE_GRID, ResNet18Encoder
+from ia_bench.sim.spec import check_field, preset, spec_from_dict
+from ia_bench.vocab import SemanticClass
+
+CLASSES = len(SemanticClass)
+LIGHT_RANGE_M = 45.0  # distances are regressed as a fraction of the light range
+ROTATION_SCALE = 0.5  # rad: rotations are regressed in these units
+
+
+@dataclass(frozen=True)
+class EncoderVariant:
+    """The ``encoder`` config group: which losses train the encoder, what goes in and out."""
+
+    name: str = "all"
+    train: bool = True  # False: "random", frozen random weights
+    segmentation: bool = True  # False: "noseg"
+    light_state: bool = True  # False: "notl"
+    frames_in: int = 4  # 1: "one_in_one_out"
+    masks_out: int = 4  # 1: "one_in_one_out", "four_in_one_out"
+    skip: bool = False  # True: "unet_skip"
+    shortcut_kernel: int = 2  # 2: the paper's downsampling shortcuts; 1: the authors' release
+    light_weight: float = 10.0
+
+    @classmethod
+    def from_dict(cls, data: dict, where: str = "encoder") -> EncoderVariant:
+        return spec_from_dict(cls, dict(data), where)
+
+    @classmethod
+    def preset(cls, name: str) -> EncoderVariant:
+        """A variant of ``conf/encoder/`` by name."""
+        return cls.from_dict(preset("encoder", name))
+
+    def validate(self, where: str = "encoder") -> None:
+        check_field(self.frames_in in (1, 4), where, "frames_in", "must be 1 or 4")
+        check_field(self.masks_out in (1, self.frames_in), where, "masks_out", f"must be 1 or frames_in ({self.frames_in})")
+        check_field(self.shortcut_kernel in (1, 2), where, "shortcut_kernel", "must be 1 (release) or 2 (paper)")
+        check_field(self.light_weight > 0, where, "light_weight", "must be > 0")
+
+
+def _mlp(outputs: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(STATE_CHANNELS * STATE_GRID**2, 1024), nn.ReLU(inplace=True), nn.Linear(1024, outputs))
+
+
+class Decoder(nn.Module):
+    """State (B, 512, 4, 4) -> masks logits (B, masks, 6, H, W), upsampling through ``sizes``."""
+
+    def __init__(self, sizes: list[int], skips: list[int] | None, masks: int):
+        super().__init__()
+        widths = [STATE_CHANNELS, 256, 128, 64, 32, 32, 32][: len(sizes) + 1]
+        self.sizes, self.masks = sizes, masks
+        skips = (skips or []) + [0] * (len(sizes) - len(skips or []))
+        self.steps = nn.ModuleList(
+            nn.Sequential(nn.Conv2d(widths[i] + skips[i], widths[i + 1], 3, padding=1, bias=False), nn.BatchNorm2d(widths[i + 1]), nn.ReLU(inplace=True),
+                          nn.Conv2d(widths[i + 1], widths[i + 1], 3, padding=1, bias=False), nn.BatchNorm2d(widths[i + 1]), nn.ReLU(inplace=True))
+            for i in range(len(sizes)))
+        self.out = nn.Conv2d(widths[len(sizes)], masks * CLASSES, 1)
+
+    def forward(self, state: torch.Tensor, skips: list[torch.Tensor] | None = None) -> torch.Tensor:
+        x = state
+        for i, (size, step) in enumerate(zip(self.sizes, self.steps)):
+            x = F.interpolate(x, size=(size, size), mode="nearest")
+            if skips is not None and i < len(skips):
+                x = torch.cat([x, skips[i]], dim=1)
+            x = step(x)
+        logits = self.out(x)  # (B, masks * 6, H, W)
+        return logits.view(logits.shape[0], self.masks, CLASSES, *logits.shape[-2:])
+
+
+class AffordanceModel(nn.Module):
+    def __init__(self, resolution: int, variant: EncoderVariant):
+        super().__init__()
+        variant.validate()
+        self.variant, self.resolution = variant, resolution
+        self.encoder = ResNet18Encoder(resolution, variant.frames_in, variant.shortcut_kernel)
+        sizes = self._trunk_sizes()  # grid after layer4, layer3, layer2, layer1, stem, and the input
+        skip_channels = [512, 256, 128, 64] if variant.skip else None
+        self.decoder = Decoder(sizes, skip_channels, variant.masks_out)
+        self.light_presence, self.light_state, self.intersection = _mlp(2), _mlp(2), _mlp(2)
+        self.regression = _mlp(3)  # light distance, lateral distance, rotation
+
+    def _trunk_sizes(self) -> list[int]:
+        with torch.no_grad():
+            x = torch.zeros(1, 3 * self.variant.frames_in, self.resolution, self.resolution)
+            x = self.encoder.stem(x)
+            grids = [x.shape[-1]]
+            for block in range(0, 8, 2):
+                x = self.encoder.trunk[block + 1](self.encoder.trunk[block](x))
+                grids.append(x.shape[-1])
+        return [grids[4], grids[3], grids[2], grids[1], grids[0], self.resolution]
+
+    def forward(self, frames: torch.Tensor) -> dict[str, torch.Tensor]:
+        """frames: (B, 3 * frames_in, H, W) float in [0, 1]."""
+        skips = None
+        if self.variant.skip:
+            x = self.encoder.stem(frames)
+            outs = []
+            for block in range(0, 8, 2):
+                x = self.encoder.trunk[block + 1](self.encoder.trunk[block](x))
+                outs.append(x)
+            state = self.encoder.to_state(x)
+            skips = outs[::-1]  # layer4, layer3, layer2, layer1
+        else:
+            state = self.encoder(frames)
+        flat = state.flatten(1)  # (B, 8192)
+        return {"masks": self.decoder(state, skips), "light_presence": self.light_presence(flat),
+                "light_state": self.light_state(flat), "intersection": self.intersection(flat), "regression": self.regression(flat)}
+
+
+def affordance_loss(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], variant: EncoderVariant) -> dict[str, torch.Tensor]:
+    """Each term of the supervised loss, and their weighted sum under ``"total"``.
+
+    batch: labels (B, masks, H, W) long, light_present / light_green / in_intersection (B,)
+    long, light_distance / lateral_distance / rotation (B,) float (SI units).
+    """
+    present = batch["light_present"].bool()
+    terms: dict[str, torch.Tensor] = {}
+    if variant.segmentation:
+        logits = out["masks"].flatten(0, 1)  # (B * masks, 6, H, W)
+        terms["segmentation"] = F.cross_entropy(logits, batch["labels"].flatten(0, 1))
+    terms["light_presence"] = variant.light_weight * F.cross_entropy(out["light_presence"], batch["light_present"])
+    if variant.light_state and present.any():
+        terms["light_state"] = variant.light_weight * F.cross_entropy(out["light_state"][present], batch["light_green"][present])
+    if present.any():
+        distance = out["regression"][present, 0]
+        terms["light_distance"] = variant.light_weight * F.smooth_l1_loss(distance, batch["light_distance"][present] / LIGHT_RANGE_M)
+    terms["intersection"] = F.cross_entropy(out["intersection"], batch["in_intersection"])
+    terms["lateral"] = F.smooth_l1_loss(out["regression"][:, 1], batch["lateral_distance"])
+    terms["rotation"] = F.smooth_l1_loss(out["regression"][:, 2], batch["rotation"] / ROTATION_SCALE)
+    terms["total"] = sum(terms.values())
+    return terms

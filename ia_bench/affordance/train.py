@@ -1,0 +1,149 @@
+"""Training the affordance model on a collected dataset, with a checkpoint every epoch.
+
+A killed run resumes from its last checkpoint; a checkpoint of another architecture
+(resolution or variant) is refused with a message naming the file, never overwritten.
+Validation metrics per epoch: each loss term, mIoU and per-class IoU, traffic-light
+presence and state accuracy, distance, lateral and rotation errors (SI units).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from ia_bench.affordance.model import LIGHT_RANGE_M, ROTATION_SCALE, AffordanceModel, EncoderVariant, affordance_loss
+from ia_bench.sim.spec import ConfigError, check_field
+from ia_bench.vocab import SemanticClass
+
+CHECKPOINT = "checkpoint.pt"
+
+
+@dataclass(frozen=True)
+class TrainSpec:
+    epochs: int = 20
+    batch_size: int = 32
+    lr: float = 5e-5
+    adam_eps: float = 3e-4
+    seed: int = 1
+
+    def validate(self, where: str = "pretrain") -> None:
+        for name in ("epochs", "batch_size"):
+            check_field(getattr(self, name) > 0, where, name, "must be > 0")
+        check_field(self.lr > 0 and self.adam_eps > 0, where, "lr", "lr and adam_eps must be > 0")
+
+
+def batch_tensors(arrays: dict[str, np.ndarray], idx: np.ndarray, variant: EncoderVariant) -> dict[str, torch.Tensor]:
+    """Samples ``idx`` as the model's inputs and targets."""
+    images = arrays["images"][idx][:, -variant.frames_in:]  # (B, K, H, W, 3) uint8, oldest first
+    b, k, h, w, _ = images.shape
+    frames = torch.from_numpy(images).permute(0, 1, 4, 2, 3).reshape(b, 3 * k, h, w).float().div_(255.0)
+    longs = {name: torch.from_numpy(arrays[name][idx].astype(np.int64)) for name in ("light_present", "light_green", "in_intersection")}
+    floats = {name: torch.from_numpy(arrays[name][idx].astype(np.float32)) for name in ("light_distance", "lateral_distance", "rotation")}
+    labels = torch.from_numpy(arrays["labels"][idx][:, -variant.masks_out:].astype(np.int64))  # (B, masks, H, W)
+    return {"frames": frames, "labels": labels, **longs, **floats}
+
+
+def _signature(resolution: int, variant: EncoderVariant) -> dict:
+    return {"resolution": resolution, **asdict(variant)}
+
+
+def load_model(path: Path, resolution: int | None = None, variant: EncoderVariant | None = None) -> tuple[AffordanceModel, dict]:
+    """A trained (or random) model from its checkpoint; refuses another architecture."""
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such encoder checkpoint")
+    state = torch.load(path, map_location="cpu", weights_only=False)
+    sig = state["signature"]
+    if resolution is not None and variant is not None and sig != _signature(resolution, variant):
+        raise ConfigError(f"{path}: a checkpoint of another architecture ({sig}); expected {_signature(resolution, variant)}")
+    model = AffordanceModel(sig["resolution"], EncoderVariant(**{k: v for k, v in sig.items() if k != "resolution"}))
+    model.load_state_dict(state["model"])
+    return model.eval(), state
+
+
+@torch.no_grad()
+def evaluate(model: AffordanceModel, arrays: dict[str, np.ndarray], batch_size: int = 64) -> dict[str, float]:
+    model.eval()
+    variant = model.variant
+    n = len(arrays["speed"])
+    sums: dict[str, float] = {}
+    inter, union = np.zeros(len(SemanticClass)), np.zeros(len(SemanticClass))
+    counts = {"present": 0, "state_ok": 0, "presence_ok": 0, "distance": 0.0, "lateral": 0.0, "rotation": 0.0}
+    for start in range(0, n, batch_size):
+        idx = np.arange(start, min(n, start + batch_size))
+        batch = batch_tensors(arrays, idx, variant)
+        out = model(batch["frames"])
+        for name, value in affordance_loss(out, batch, variant).items():
+            sums[name] = sums.get(name, 0.0) + float(value) * len(idx)
+        predicted = out["masks"].argmax(dim=2).numpy()
+        truth = batch["labels"].numpy()
+        for c in SemanticClass:
+            inter[c] += np.sum((predicted == c) & (truth == c))
+            union[c] += np.sum((predicted == c) | (truth == c))
+        present = batch["light_present"].bool()
+        counts["presence_ok"] += int((out["light_presence"].argmax(1) == batch["light_present"]).sum())
+        counts["present"] += int(present.sum())
+        counts["state_ok"] += int((out["light_state"].argmax(1)[present] == batch["light_green"][present]).sum())
+        counts["distance"] += float((out["regression"][present, 0] * LIGHT_RANGE_M - batch["light_distance"][present]).abs().sum())
+        counts["lateral"] += float((out["regression"][:, 1] - batch["lateral_distance"]).abs().sum())
+        counts["rotation"] += float((out["regression"][:, 2] * ROTATION_SCALE - batch["rotation"]).abs().sum())
+    iou = np.where(union > 0, inter / np.maximum(union, 1), np.nan)
+    metrics = {f"val_loss_{k}": v / n for k, v in sums.items()}
+    metrics.update({f"val_iou_{c.name.lower()}": float(iou[c]) for c in SemanticClass if not np.isnan(iou[c])})
+    metrics["val_miou"] = float(np.nanmean(iou))
+    metrics["val_light_presence_acc"] = counts["presence_ok"] / n
+    metrics["val_lateral_mae_m"] = counts["lateral"] / n
+    metrics["val_rotation_mae_deg"] = float(np.degrees(counts["rotation"] / n))
+    if counts["present"]:
+        metrics["val_light_state_acc"] = counts["state_ok"] / counts["present"]
+        metrics["val_light_distance_mae_m"] = counts["distance"] / counts["present"]
+    return metrics
+
+
+def train(train_arrays: dict[str, np.ndarray], val_arrays: dict[str, np.ndarray], out_dir: str | Path, resolution: int,
+          variant: EncoderVariant, spec: TrainSpec) -> list[dict[str, float]]:
+    """Train (or, for a frozen random encoder, only initialise) and return the per-epoch history."""
+    spec.validate()
+    variant.validate()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / CHECKPOINT
+    torch.manual_seed(spec.seed)
+    model = AffordanceModel(resolution, variant)
+    optimiser = torch.optim.Adam(model.parameters(), lr=spec.lr, eps=spec.adam_eps)
+    history: list[dict[str, float]] = []
+    if path.exists():
+        model, state = load_model(path, resolution, variant)
+        optimiser.load_state_dict(state["optimizer"])
+        history = state["history"]
+    epochs = spec.epochs if variant.train else 0
+    n = len(train_arrays["speed"])
+    for epoch in range(len(history), epochs):
+        model.train()
+        order = torch.randperm(n, generator=torch.Generator().manual_seed(spec.seed * 1000 + epoch)).numpy()
+        running = 0.0
+        batches = range(0, n, spec.batch_size)
+        for start in tqdm(batches, desc=f"pretrain {variant.name} epoch {epoch + 1}/{epochs}", unit="batch", leave=False):
+            batch = batch_tensors(train_arrays, order[start:start + spec.batch_size], variant)
+            loss = affordance_loss(model(batch["frames"]), batch, variant)["total"]
+            optimiser.zero_grad(set_to_none=True)
+            loss.backward()
+            optimiser.step()
+            running += loss.item()
+        history.append({"epoch": epoch + 1, "train_loss": running / len(batches), **evaluate(model, val_arrays)})
+        _save(path, model, optimiser, history, resolution, variant)
+    if not path.exists():  # the random encoder: its frozen initial weights
+        history.append({"epoch": 0, **evaluate(model, val_arrays)})
+        _save(path, model, optimiser, history, resolution, variant)
+    return history
+
+
+def _save(path: Path, model, optimiser, history, resolution, variant) -> None:
+    tmp = path.with_suffix(".tmp")
+    torch.save({"model": model.state_dict(), "optimizer": optimiser.state_dict(), "history": history,
+                "signature": _signature(resolution, variant)}, tmp)
+    os.replace(tmp, path)  # a killed run keeps its previous checkpoint whole

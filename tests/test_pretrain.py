@@ -1,0 +1,86 @@
+"""The supervised phase at a tiny scale: training, checkpoints and resume, variants, the
+frozen feature API and the probes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import CROSS
+from ia_bench.affordance.dataset import CollectSpec, collect, load
+from ia_bench.affordance.features import FrozenEncoder, probes
+from ia_bench.affordance.model import AffordanceModel, EncoderVariant, affordance_loss
+from ia_bench.affordance.train import CHECKPOINT, TrainSpec, batch_tensors, load_model, train
+from ia_bench.sim.spec import ConfigError
+
+VARIANTS = ["all", "notl", "noseg", "random", "one_in_one_out", "four_in_one_out", "unet_skip"]
+FAST = TrainSpec(epochs=2, batch_size=16, lr=1e-3)
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("data")
+    collect(folder, CollectSpec(towns=(CROSS,), shards=2, episodes_per_shard=2, episode_steps=20, warmup_steps=10,
+                                validation_every=2, camera={"resolution": 64}))
+    return load(folder), load(folder, "validation")
+
+
+@pytest.mark.parametrize("name", VARIANTS)
+def test_variants_switch_inputs_outputs_and_loss_terms(data, name):
+    variant = EncoderVariant.preset(name)
+    model = AffordanceModel(64, variant)
+    batch = batch_tensors(data[0], np.arange(4), variant)
+    assert batch["frames"].shape == (4, 3 * variant.frames_in, 64, 64) and batch["labels"].shape[1] == variant.masks_out
+    terms = affordance_loss(model(batch["frames"]), batch, variant)
+    assert ("segmentation" in terms) == variant.segmentation
+    if not variant.light_state:
+        assert "light_state" not in terms
+    assert terms["light_presence"] > 0 and torch.isfinite(terms["total"])
+
+
+def test_training_learns_and_reports_validation_metrics(data, tmp_path):
+    history = train(*data, tmp_path, 64, EncoderVariant.preset("all"), TrainSpec(epochs=3, batch_size=16, lr=1e-3))
+    assert [h["epoch"] for h in history] == [1, 2, 3]
+    assert history[-1]["train_loss"] < history[0]["train_loss"]
+    for key in ("val_loss_segmentation", "val_miou", "val_iou_road", "val_light_presence_acc", "val_lateral_mae_m", "val_rotation_mae_deg"):
+        assert key in history[-1]
+    assert (tmp_path / CHECKPOINT).is_file()
+
+
+def test_a_killed_run_resumes_from_its_last_epoch(data, tmp_path):
+    first = train(*data, tmp_path, 64, EncoderVariant.preset("notl"), TrainSpec(epochs=1, batch_size=16, lr=1e-3))
+    resumed = train(*data, tmp_path, 64, EncoderVariant.preset("notl"), FAST)
+    assert len(resumed) == 2 and resumed[0] == first[0]  # epoch 1 is not redone
+
+
+def test_a_checkpoint_of_another_architecture_is_refused(data, tmp_path):
+    train(*data, tmp_path, 64, EncoderVariant.preset("random"), FAST)
+    with pytest.raises(ConfigError, match="checkpoint.pt: a checkpoint of another architecture"):
+        train(*data, tmp_path, 64, EncoderVariant.preset("noseg"), FAST)
+    with pytest.raises(FileNotFoundError, match="no such encoder checkpoint"):
+        load_model(tmp_path / "missing.pt")
+
+
+def test_the_random_encoder_is_never_trained(data, tmp_path):
+    history = train(*data, tmp_path, 64, EncoderVariant.preset("random"), FAST)
+    assert [h["epoch"] for h in history] == [0]
+    torch.manual_seed(FAST.seed)
+    fresh = AffordanceModel(64, EncoderVariant.preset("random"))
+    saved, _ = load_model(tmp_path / CHECKPOINT)
+    for a, b in zip(fresh.encoder.parameters(), saved.encoder.parameters()):
+        assert torch.equal(a, b)
+
+
+def test_frozen_features_and_probes(data, tmp_path):
+    train(*data, tmp_path, 64, EncoderVariant.preset("all"), TrainSpec(epochs=1, batch_size=16, lr=1e-3))
+    encoder = FrozenEncoder(tmp_path / CHECKPOINT)
+    stacks = data[0]["images"][:6]
+    features = encoder.features(stacks, batch_size=4)
+    assert features.shape == (6, 8192) and features.dtype == np.float32
+    assert np.array_equal(features, encoder.features(stacks))  # eval mode: deterministic
+    assert not any(p.requires_grad for p in encoder.encoder.parameters())
+    low = FrozenEncoder(tmp_path / CHECKPOINT, dtype=torch.bfloat16).features(stacks)
+    assert np.allclose(low, features, rtol=0.1, atol=0.1 * np.abs(features).max())
+    results = probes(encoder, *data)
+    assert 0.0 <= results["probe_obstacle_ahead"] <= 1.0
