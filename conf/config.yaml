@@ -4,10 +4,13 @@ defaults:
   - town: town05
   - traffic: default
   - camera: default
+  - encoder: all
   - _self_
+  - scale: smoke  # after _self_: a scale sets the sizes (camera resolution, dataset, epochs)
 
 seed: 1
-stages: [drive]  # later issues add collect, pretrain, train, evaluate
+stages: [drive]  # drive | collect | pretrain (later issues add train, evaluate)
+cache_dir: null  # stage outputs, keyed by the config that makes them; null: <launch dir>/.ia_bench_cache
 
 # World settings (ia_bench.sim.spec.WorldSpec); the reward ablations live in world.reward.
 world:
@@ -22,6 +25,20 @@ drive:
   suite_seed: 0  # the suite is drawn once from this seed: fixed per town
   video: false  # log the start of the first scenario as drive.mp4 (the human view: route, command, light, speed)
   video_s: 60.0  # ...its first this many simulated seconds
+
+# The supervised phase: the dataset the autopilot collects, and the encoder's training.
+dataset:
+  towns: [town05, town02]  # the paper trains its encoder on a US and an EU town
+  traffic: default
+  lateral_augment_m: 1.0  # viewpoint augmentation, mandatory for good RL (the paper)
+  yaw_augment_deg: 10.0
+  warmup_steps: 20
+  validation_every: 10  # every 10th episode is validation
+  seed: 0
+  workers: 2  # collector processes
+pretrain:
+  lr: 5.0e-5
+  adam_eps: 3.0e-4
 
 mlflow:
   tracking_uri: null  # null: $MLFLOW_TRACKING_URI if set, else sqlite:///<launch dir>/mlflow.db

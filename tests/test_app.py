@@ -68,3 +68,27 @@ def test_bad_config_fails_before_work_naming_the_field(tmp_path, override, messa
 def test_unknown_town_lists_the_options(tmp_path):
     done = app(tmp_path, "town=atlantis")
     assert done.returncode != 0 and "town05" in done.stderr
+
+
+def test_supervised_phase_collects_once_and_trains_each_encoder(tmp_path):
+    """stages=[collect,pretrain] at the smoke scale: one MLflow run per variant; the second
+    variant finds the dataset in the cache (same key, one dataset folder)."""
+    small = ("dataset.towns=[town02]", "dataset.shards=2", "dataset.episodes_per_shard=1", "dataset.episode_steps=20",
+             "dataset.warmup_steps=5", "dataset.validation_every=2", "dataset.workers=1", "pretrain.epochs=1")
+    for variant in ("all", "noseg"):
+        done = app(tmp_path, "stages=[collect,pretrain]", f"encoder={variant}", *small)
+        assert done.returncode == 0, done.stderr
+    assert len(list((tmp_path / ".ia_bench_cache" / "dataset").iterdir())) == 1
+    assert len(list((tmp_path / ".ia_bench_cache" / "encoder").iterdir())) == 2
+    mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    runs = mlflow.search_runs(experiment_names=["ia_bench"])
+    assert sorted(runs["tags.encoder"]) == ["all", "noseg"] and runs["tags.dataset_key"].nunique() == 1
+    assert runs["tags.encoder_key"].nunique() == 2
+    for run_id in runs["run_id"]:
+        assert {"encoder.pt", "samples.png", "confusion.csv"} <= {a.path for a in mlflow.MlflowClient().list_artifacts(run_id)}
+    assert runs["metrics.val_miou"].notna().all() and runs["metrics.probe_obstacle_ahead"].notna().all()
+
+
+def test_pretrain_without_a_dataset_says_so(tmp_path):
+    done = app(tmp_path, "stages=[pretrain]", "dataset.towns=[town02]")
+    assert done.returncode != 0 and "not collected yet" in done.stderr and "Traceback" not in done.stderr

@@ -104,6 +104,28 @@ def evaluate(model: AffordanceModel, arrays: dict[str, np.ndarray], batch_size: 
     return metrics
 
 
+@torch.no_grad()
+def confusion_and_samples(model: AffordanceModel, arrays: dict[str, np.ndarray], samples: int = 4) -> tuple[np.ndarray, dict]:
+    """The (true, predicted) confusion counts of the current frame's mask over a split, and the
+    first ``samples`` samples' predictions (for a picture)."""
+    model.eval()
+    matrix = np.zeros((len(SemanticClass), len(SemanticClass)), np.int64)
+    shown: dict[str, np.ndarray] = {}
+    n = len(arrays["speed"])
+    for start in range(0, n, 64):
+        idx = np.arange(start, min(n, start + 64))
+        batch = batch_tensors(arrays, idx, model.variant)
+        out = model(batch["frames"])
+        predicted, truth = out["masks"][:, -1].argmax(1).numpy(), batch["labels"][:, -1].numpy()
+        matrix += np.bincount(truth.ravel() * len(SemanticClass) + predicted.ravel(), minlength=len(SemanticClass) ** 2).reshape(matrix.shape)
+        if not shown:
+            k = min(samples, len(idx))
+            shown = {"rgb": arrays["images"][idx[:k], -1], "truth": truth[:k], "predicted": predicted[:k],
+                     "light_green": arrays["light_green"][idx[:k]], "light_present": arrays["light_present"][idx[:k]],
+                     "light_green_predicted": out["light_state"][:k].argmax(1).numpy()}
+    return matrix, shown
+
+
 def train(train_arrays: dict[str, np.ndarray], val_arrays: dict[str, np.ndarray], out_dir: str | Path, resolution: int,
           variant: EncoderVariant, spec: TrainSpec) -> list[dict[str, float]]:
     """Train (or, for a frozen random encoder, only initialise) and return the per-epoch history."""
