@@ -16,7 +16,13 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from ia_bench.affordance.model import LIGHT_RANGE_M, ROTATION_SCALE, AffordanceModel, EncoderVariant, affordance_loss
+from ia_bench.affordance.model import (
+    LIGHT_RANGE_M,
+    ROTATION_SCALE,
+    AffordanceModel,
+    EncoderVariant,
+    affordance_loss,
+)
 from ia_bench.sim.spec import ConfigError, check_field
 from ia_bench.vocab import SemanticClass
 

@@ -10,7 +10,6 @@ import cv2
 import numpy as np
 
 from ia_bench.camera.renderer import Camera
-
 from ia_bench.vocab import LightState
 
 ROUTE_BGR = (0, 220, 255)

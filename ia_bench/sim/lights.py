@@ -13,7 +13,6 @@ import numpy as np
 from ia_bench.sim.spec import TownSpec
 from ia_bench.vocab import LightState
 
-
 RED, YELLOW, GREEN = int(LightState.RED), int(LightState.YELLOW), int(LightState.GREEN)  # plain ints: fast in numpy
 
 

@@ -1,0 +1,89 @@
+"""The supervised phase's stages: collect the affordance dataset, pretrain an encoder variant."""
+
+from __future__ import annotations
+
+import tempfile
+from dataclasses import asdict
+from pathlib import Path
+
+import cv2
+import mlflow
+import numpy as np
+import pandas as pd
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from ia_bench.affordance.dataset import CollectSpec, collect, load
+from ia_bench.affordance.features import FrozenEncoder, probes
+from ia_bench.affordance.model import EncoderVariant
+from ia_bench.affordance.train import (
+    CHECKPOINT,
+    TrainSpec,
+    confusion_and_samples,
+    load_model,
+    train,
+)
+from ia_bench.camera.samples import colour_labels
+from ia_bench.pipeline import cache
+from ia_bench.sim.spec import town_spec, traffic_spec
+from ia_bench.vocab import SemanticClass
+
+
+def collect_spec(cfg: DictConfig) -> CollectSpec:
+    """The dataset's full config: resolved town and traffic specs, so that editing a preset
+    changes the cache key."""
+    d = cfg.dataset
+    camera = {**OmegaConf.to_container(cfg.camera, resolve=True), "lateral_augment_m": float(d.lateral_augment_m),
+              "yaw_augment_deg": float(d.yaw_augment_deg), "labels": False}
+    towns = tuple(asdict(town_spec(t)) for t in d.towns)
+    spec = CollectSpec(towns=towns, traffic=asdict(traffic_spec(d.traffic)), camera=camera, shards=int(d.shards),
+                       episodes_per_shard=int(d.episodes_per_shard), episode_steps=int(d.episode_steps), warmup_steps=int(d.warmup_steps),
+                       validation_every=int(d.validation_every), seed=int(d.seed))
+    spec.validate()
+    return spec
+
+
+def collect_stage(spec: CollectSpec, folder: Path, workers: int) -> dict[str, float]:
+    with cache.locked(folder):
+        manifest = collect(folder, spec, workers)
+    samples = sum(e["samples"] for e in manifest["shards"].values())
+    mlflow.set_tags({"dataset_key": folder.name})
+    metrics = {"dataset_samples": float(samples), "dataset_shards": float(len(manifest["shards"]))}
+    mlflow.log_metrics(metrics)
+    return metrics
+
+
+def pretrain_stage(data_folder: Path, folder: Path, resolution: int, variant: EncoderVariant, spec: TrainSpec) -> dict[str, float]:
+    """Train (or resume) the encoder variant on the dataset; log its epochs, probes, artifacts."""
+    train_arrays, val_arrays = load(data_folder), load(data_folder, "validation")
+    with cache.locked(folder):
+        history = train(train_arrays, val_arrays, folder, resolution, variant, spec)
+    mlflow.set_tags({"dataset_key": data_folder.name, "encoder_key": folder.name})
+    for entry in history:
+        mlflow.log_metrics({k: float(v) for k, v in entry.items() if k != "epoch"}, step=int(entry["epoch"]))
+    model, _ = load_model(folder / CHECKPOINT, resolution, variant)
+    metrics = {k: float(v) for k, v in history[-1].items() if k != "epoch"}
+    metrics.update(probes(FrozenEncoder(model), train_arrays, val_arrays))
+    mlflow.log_metrics({k: v for k, v in metrics.items() if k.startswith("probe_")})
+    matrix, shown = confusion_and_samples(model, val_arrays)
+    names = [c.name.lower() for c in SemanticClass]
+    mlflow.log_text(pd.DataFrame(matrix, index=[f"true_{n}" for n in names], columns=[f"predicted_{n}" for n in names]).to_csv(), "confusion.csv")
+    with tempfile.TemporaryDirectory() as tmp:
+        torch.save({k: v.half() for k, v in model.encoder.state_dict().items()}, Path(tmp) / "encoder.pt")
+        cv2.imwrite(str(Path(tmp) / "samples.png"), cv2.cvtColor(sample_grid(shown), cv2.COLOR_RGB2BGR))
+        mlflow.log_artifacts(tmp)
+    return metrics
+
+
+def sample_grid(shown: dict) -> np.ndarray:
+    """Rows of RGB | true labels | predicted labels, the light state true / predicted written on."""
+    rows = []
+    for k in range(len(shown["rgb"])):
+        row = np.hstack([shown["rgb"][k], colour_labels(shown["truth"][k]), colour_labels(shown["predicted"][k])]).copy()
+        if shown["light_present"][k]:
+            text = f"light {'green' if shown['light_green'][k] else 'red'} / {'green' if shown['light_green_predicted'][k] else 'red'}"
+            cv2.putText(row, text, (2, 10), cv2.FONT_HERSHEY_SIMPLEX, 0.3, (255, 255, 255), 1, cv2.LINE_AA)
+        rows.append(row)
+    return np.vstack(rows)
+
+
