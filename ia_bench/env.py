@@ -18,7 +18,7 @@ import numpy as np
 
 from ia_bench.camera.overlay import HumanView
 from ia_bench.camera.renderer import Camera
-from ia_bench.camera.spec import camera_spec
+from ia_bench.camera.spec import camera_spec, viewpoint_affordances
 from ia_bench.camera.stack import FrameStack
 from ia_bench.sim.scenario import Scenario
 from ia_bench.sim.world import StepResult, World
@@ -66,7 +66,7 @@ class UrbanDrivingEnv(gym.Env):
         self.camera.begin_episode(rng)
         spec = self.camera_spec
         # Viewpoint augmentation: the camera moved around the car for the whole episode.
-        self.viewpoint = (float(rng.uniform(-1, 1) * spec.lateral_augment_m), float(np.deg2rad(rng.uniform(-1, 1) * spec.yaw_augment_deg)))
+        self.viewpoint = spec.draw_viewpoint(rng)
         rgb, labels = self.camera.render(*self.viewpoint)
         self.frames.reset(rgb)
         self.label_frames.reset(labels)
@@ -101,9 +101,8 @@ class UrbanDrivingEnv(gym.Env):
     def _info(self, result: StepResult) -> dict:
         affordances = asdict(result.affordances)
         affordances["command"] = int(result.affordances.command)
-        lateral, yaw = self.viewpoint  # labels describe the camera's viewpoint
-        affordances["lateral_distance"] += lateral
-        affordances["rotation"] += yaw
+        affordances["lateral_distance"], affordances["rotation"] = viewpoint_affordances(
+            affordances["lateral_distance"], affordances["rotation"], self.viewpoint)
         info = {"affordances": affordances, "command": affordances["command"], "reward_terms": dict(result.reward_terms),
                 "desired_speed": result.desired_speed, "events": dict(result.events), "reason": result.reason,
                 "weather": self.camera.weather.name, "viewpoint": self.viewpoint}

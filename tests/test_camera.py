@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from conftest import CROSS, force_light, start_on
+
 from ia_bench.camera.renderer import LAMP_RGB, VEHICLE_RGB, Camera
 from ia_bench.camera.spec import WEATHERS, CameraSpec
 from ia_bench.camera.stack import FrameStack

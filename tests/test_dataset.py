@@ -6,8 +6,8 @@ import json
 
 import numpy as np
 import pytest
-
 from conftest import CROSS
+
 from ia_bench.affordance.dataset import MANIFEST, CollectSpec, collect, load
 from ia_bench.sim.spec import ConfigError
 from ia_bench.vocab import SemanticClass

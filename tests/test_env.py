@@ -5,11 +5,11 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import CROSS
 from gymnasium.utils.env_checker import check_env
 from highway_env.road.road import RoadNetwork
 
 import ia_bench
-from conftest import CROSS
 from ia_bench.sim.spec import ConfigError
 
 

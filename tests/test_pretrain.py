@@ -6,12 +6,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-
 from conftest import CROSS
+
 from ia_bench.affordance.dataset import CollectSpec, collect, load
 from ia_bench.affordance.features import FrozenEncoder, probes
 from ia_bench.affordance.model import AffordanceModel, EncoderVariant, affordance_loss
-from ia_bench.affordance.train import CHECKPOINT, TrainSpec, batch_tensors, load_model, train
+from ia_bench.affordance.train import (
+    CHECKPOINT,
+    TrainSpec,
+    batch_tensors,
+    load_model,
+    train,
+)
 from ia_bench.sim.spec import ConfigError
 
 VARIANTS = ["all", "notl", "noseg", "random", "one_in_one_out", "four_in_one_out", "unet_skip"]

@@ -4,8 +4,8 @@ lane changes where routes need them; no overlaps in a busy town."""
 from __future__ import annotations
 
 import numpy as np
-
 from conftest import far_ego, force_light
+
 from ia_bench.sim.lights import TrafficLights
 from ia_bench.sim.spec import TrafficSpec, town_spec
 from ia_bench.sim.town import LaneKind, build_town

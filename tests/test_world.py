@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from conftest import CROSS, empty_world, force_light, start_on
+
 from ia_bench.sim.autopilot import Autopilot
 from ia_bench.sim.spec import RewardSpec
 from ia_bench.sim.world import LIGHT_TYPES, World, reward_terms

@@ -29,7 +29,7 @@ import numpy as np
 from tqdm import tqdm
 
 from ia_bench.camera.renderer import Camera
-from ia_bench.camera.spec import CameraSpec, camera_spec
+from ia_bench.camera.spec import CameraSpec, camera_spec, viewpoint_affordances
 from ia_bench.camera.stack import FrameStack
 from ia_bench.sim.autopilot import Autopilot
 from ia_bench.sim.spec import ConfigError, check_field
@@ -75,7 +75,7 @@ def _episode(world: World, camera: Camera, spec: CameraSpec, rng: np.random.Gene
     """One recorded episode of the autopilot: arrays with a leading sample axis."""
     world.reset(rng)
     camera.begin_episode(rng)
-    viewpoint = (float(rng.uniform(-1, 1) * spec.lateral_augment_m), float(np.deg2rad(rng.uniform(-1, 1) * spec.yaw_augment_deg)))
+    viewpoint = spec.draw_viewpoint(rng)
     pilot = Autopilot(world)
     frames, masks = FrameStack(spec.frame_offsets), FrameStack(spec.frame_offsets)
     rgb, labels = camera.render(*viewpoint)
@@ -95,8 +95,7 @@ def _episode(world: World, camera: Camera, spec: CameraSpec, rng: np.random.Gene
         out["labels"].append(masks.stack())
         a = result.affordances
         values = {k: getattr(a, k) for k in AFFORDANCES}
-        values["lateral_distance"] += viewpoint[0]  # the labels describe the camera's viewpoint
-        values["rotation"] += viewpoint[1]
+        values["lateral_distance"], values["rotation"] = viewpoint_affordances(values["lateral_distance"], values["rotation"], viewpoint)
         for k, v in values.items():
             out[k].append(float(v) if k not in ("light_type", "command") else int(v))
     return {k: np.asarray(v) for k, v in out.items()}

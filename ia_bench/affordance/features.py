@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ia_bench.affordance.model import AffordanceModel
+from ia_bench.affordance.model import AffordanceModel, frames_tensor
 from ia_bench.affordance.train import load_model
 
 OBSTACLE_AHEAD_M = 15.0
@@ -30,9 +30,7 @@ class FrozenEncoder:
         """stacks (B, K, H, W, 3) uint8, oldest frame first -> features (B, 8192) float32."""
         out = []
         for start in range(0, len(stacks), batch_size):
-            images = torch.from_numpy(stacks[start:start + batch_size][:, -self.frames_in:])
-            b, k, h, w, _ = images.shape
-            x = images.permute(0, 1, 4, 2, 3).reshape(b, 3 * k, h, w).float().div_(255.0)
+            x = frames_tensor(stacks[start:start + batch_size], self.frames_in)
             with torch.autocast("cpu", dtype=self.dtype, enabled=self.dtype is not None):
                 out.append(self.encoder(x).flatten(1).float())
         return torch.cat(out).numpy()

@@ -61,6 +61,14 @@ class EncoderVariant:
         check_field(self.light_weight > 0, where, "light_weight", "must be > 0")
 
 
+def frames_tensor(images, frames_in: int) -> torch.Tensor:
+    """uint8 stacks (B, K, H, W, 3), oldest first -> the model's input (B, 3 * frames_in, H, W)
+    in [0, 1], keeping the last ``frames_in`` frames."""
+    images = torch.as_tensor(images[:, -frames_in:])
+    b, k, h, w, _ = images.shape
+    return images.permute(0, 1, 4, 2, 3).reshape(b, 3 * k, h, w).float().div_(255.0)
+
+
 def _mlp(outputs: int) -> nn.Sequential:
     return nn.Sequential(nn.Linear(STATE_CHANNELS * STATE_GRID**2, 1024), nn.ReLU(inplace=True), nn.Linear(1024, outputs))
 

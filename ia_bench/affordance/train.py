@@ -22,6 +22,7 @@ from ia_bench.affordance.model import (
     AffordanceModel,
     EncoderVariant,
     affordance_loss,
+    frames_tensor,
 )
 from ia_bench.sim.spec import ConfigError, check_field
 from ia_bench.vocab import SemanticClass
@@ -45,9 +46,7 @@ class TrainSpec:
 
 def batch_tensors(arrays: dict[str, np.ndarray], idx: np.ndarray, variant: EncoderVariant) -> dict[str, torch.Tensor]:
     """Samples ``idx`` as the model's inputs and targets."""
-    images = arrays["images"][idx][:, -variant.frames_in:]  # (B, K, H, W, 3) uint8, oldest first
-    b, k, h, w, _ = images.shape
-    frames = torch.from_numpy(images).permute(0, 1, 4, 2, 3).reshape(b, 3 * k, h, w).float().div_(255.0)
+    frames = frames_tensor(arrays["images"][idx], variant.frames_in)
     longs = {name: torch.from_numpy(arrays[name][idx].astype(np.int64)) for name in ("light_present", "light_green", "in_intersection")}
     floats = {name: torch.from_numpy(arrays[name][idx].astype(np.float32)) for name in ("light_distance", "lateral_distance", "rotation")}
     labels = torch.from_numpy(arrays["labels"][idx][:, -variant.masks_out:].astype(np.int64))  # (B, masks, H, W)

@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from ia_bench.sim.spec import check_field, preset, spec_from_dict
 
 SUPPORTED_RESOLUTIONS = (64, 96, 128, 288)  # the encoder's input sizes (288: the paper's)
@@ -48,6 +50,10 @@ class CameraSpec:
     def weather_choices(self) -> tuple[str, ...]:
         return WEATHER_SETS[self.weathers] if isinstance(self.weathers, str) else tuple(self.weathers)
 
+    def draw_viewpoint(self, rng) -> tuple[float, float]:
+        """Viewpoint augmentation: (lateral m, yaw rad) drawn uniformly within the ranges."""
+        return float(rng.uniform(-1, 1) * self.lateral_augment_m), float(np.deg2rad(rng.uniform(-1, 1) * self.yaw_augment_deg))
+
     @property
     def history(self) -> int:
         """How many past frames the stack keeps."""
@@ -79,3 +85,9 @@ def camera_spec(camera: str | dict | CameraSpec | None) -> CameraSpec:
     if isinstance(camera, str):
         return CameraSpec.from_dict(preset("camera", camera))
     return CameraSpec.from_dict(camera or {})
+
+
+def viewpoint_affordances(lateral_distance: float, rotation: float, viewpoint: tuple[float, float]) -> tuple[float, float]:
+    """The lateral distance and rotation as seen from a camera moved by ``viewpoint``
+    (lateral m to the left, yaw rad): the labels that agree with the augmented image."""
+    return lateral_distance + viewpoint[0], rotation + viewpoint[1]
