@@ -36,9 +36,13 @@ dataset:
   validation_every: 10  # every 10th episode is validation
   seed: 0
   workers: 2  # collector processes
+  test_towns: [unseen_eu, unseen_us]  # a held-out test set from towns never trained on ([] for none): test_* metrics
+  test_shards: 1
 pretrain:
-  lr: 5.0e-5
+  lr: 5.0e-5  # the paper's; the mini scale raises it for its ~100x fewer updates
   adam_eps: 3.0e-4
+  precision: fp32  # fp32 | bf16 (autocast; ~3x faster on CPUs with AVX512-BF16)
+  device: cpu  # cpu | cuda
 
 mlflow:
   tracking_uri: null  # null: $MLFLOW_TRACKING_URI if set, else sqlite:///<launch dir>/mlflow.db

@@ -7,6 +7,7 @@ dataset:
   shards: 1000
   episodes_per_shard: 5
   episode_steps: 200
+  test_shards: 50
 pretrain:
   epochs: 20
   batch_size: 32

@@ -166,9 +166,10 @@ def _shard_ok(folder: Path, entry: dict | None) -> bool:
 
 
 def load(folder: str | Path, split: str = "train") -> dict[str, np.ndarray]:
-    """All samples of a split ("train" or "validation"), checked against the manifest."""
-    if split not in ("train", "validation"):
-        raise ValueError(f"split must be 'train' or 'validation', got {split!r}")
+    """All samples of a split ("train", "validation", or "all": a test set's every episode),
+    checked against the manifest."""
+    if split not in ("train", "validation", "all"):
+        raise ValueError(f"split must be 'train', 'validation' or 'all', got {split!r}")
     folder = Path(folder)
     manifest_path = folder / MANIFEST
     if not manifest_path.is_file():
@@ -183,6 +184,6 @@ def load(folder: str | Path, split: str = "train") -> dict[str, np.ndarray]:
         if not _shard_ok(folder, entry):
             raise ConfigError(f"{folder / entry['file']}: missing or corrupt (checksum mismatch); collect again to rewrite it")
         with np.load(folder / entry["file"]) as shard:
-            keep = shard["validation"] == (split == "validation")
+            keep = np.full(len(shard["validation"]), True) if split == "all" else shard["validation"] == (split == "validation")
             parts.append({k2: shard[k2][keep] for k2 in shard.files})
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}

@@ -4,6 +4,10 @@ A killed run resumes from its last checkpoint; a checkpoint of another architect
 (resolution or variant) is refused with a message naming the file, never overwritten.
 Validation metrics per epoch: each loss term, mIoU and per-class IoU, traffic-light
 presence and state accuracy, distance, lateral and rotation errors (SI units).
+
+``precision="bf16"`` trains under ``torch.autocast`` (weights, optimiser state and the loss
+stay float32): on a CPU with AVX512-BF16 it is about 3x faster than float32 at 96x96
+(``python -m ia_bench.bench pretrain``), which is what makes the mini scale fit a CPU.
 """
 
 from __future__ import annotations
@@ -28,6 +32,8 @@ from ia_bench.sim.spec import ConfigError, check_field
 from ia_bench.vocab import SemanticClass
 
 CHECKPOINT = "checkpoint.pt"
+STATIC_CLASSES = (SemanticClass.ROAD, SemanticClass.SIDEWALK, SemanticClass.BACKGROUND)
+PRECISIONS = {"fp32": None, "bf16": torch.bfloat16}
 
 
 @dataclass(frozen=True)
@@ -37,20 +43,28 @@ class TrainSpec:
     lr: float = 5e-5
     adam_eps: float = 3e-4
     seed: int = 1
+    precision: str = "fp32"  # fp32 | bf16 (autocast)
+    device: str = "cpu"  # cpu | cuda
 
     def validate(self, where: str = "pretrain") -> None:
         for name in ("epochs", "batch_size"):
             check_field(getattr(self, name) > 0, where, name, "must be > 0")
         check_field(self.lr > 0 and self.adam_eps > 0, where, "lr", "lr and adam_eps must be > 0")
+        check_field(self.precision in PRECISIONS, where, "precision", f"must be one of {sorted(PRECISIONS)}")
+        check_field(self.device == "cpu" or (self.device == "cuda" and torch.cuda.is_available()), where, "device",
+                    "must be 'cpu', or 'cuda' on a machine with a CUDA GPU")
+
+    def autocast(self):
+        return torch.autocast(self.device, dtype=PRECISIONS[self.precision], enabled=self.precision != "fp32")
 
 
-def batch_tensors(arrays: dict[str, np.ndarray], idx: np.ndarray, variant: EncoderVariant) -> dict[str, torch.Tensor]:
-    """Samples ``idx`` as the model's inputs and targets."""
+def batch_tensors(arrays: dict[str, np.ndarray], idx: np.ndarray, variant: EncoderVariant, device: str = "cpu") -> dict[str, torch.Tensor]:
+    """Samples ``idx`` as the model's inputs and targets, on ``device``."""
     frames = frames_tensor(arrays["images"][idx], variant.frames_in)
     longs = {name: torch.from_numpy(arrays[name][idx].astype(np.int64)) for name in ("light_present", "light_green", "in_intersection")}
     floats = {name: torch.from_numpy(arrays[name][idx].astype(np.float32)) for name in ("light_distance", "lateral_distance", "rotation")}
     labels = torch.from_numpy(arrays["labels"][idx][:, -variant.masks_out:].astype(np.int64))  # (B, masks, H, W)
-    return {"frames": frames, "labels": labels, **longs, **floats}
+    return {k: v.to(device) for k, v in {"frames": frames, "labels": labels, **longs, **floats}.items()}
 
 
 def _signature(resolution: int, variant: EncoderVariant) -> dict:
@@ -71,17 +85,23 @@ def load_model(path: Path, resolution: int | None = None, variant: EncoderVarian
 
 
 @torch.no_grad()
-def evaluate(model: AffordanceModel, arrays: dict[str, np.ndarray], batch_size: int = 64) -> dict[str, float]:
+def evaluate(model: AffordanceModel, arrays: dict[str, np.ndarray], prefix: str = "val", spec: TrainSpec = TrainSpec(),
+             batch_size: int = 64) -> dict[str, float]:
+    """The metrics of a split, each named ``<prefix>_<metric>``; ``<prefix>_miou_static`` is the
+    mIoU over road, sidewalk and background (the classes a town's layout consists of)."""
     model.eval()
     variant = model.variant
     n = len(arrays["speed"])
     sums: dict[str, float] = {}
     inter, union = np.zeros(len(SemanticClass)), np.zeros(len(SemanticClass))
     counts = {"present": 0, "state_ok": 0, "presence_ok": 0, "distance": 0.0, "lateral": 0.0, "rotation": 0.0}
+    state_confusion = np.zeros((2, 2))  # (true red/green, predicted red/green) where a light is present
     for start in range(0, n, batch_size):
         idx = np.arange(start, min(n, start + batch_size))
-        batch = batch_tensors(arrays, idx, variant)
-        out = model(batch["frames"])
+        batch = batch_tensors(arrays, idx, variant, spec.device)
+        with spec.autocast():
+            out = {k: v.float() for k, v in model(batch["frames"]).items()}
+        batch, out = {k: v.cpu() for k, v in batch.items()}, {k: v.cpu() for k, v in out.items()}
         for name, value in affordance_loss(out, batch, variant).items():
             sums[name] = sums.get(name, 0.0) + float(value) * len(idx)
         predicted = out["masks"].argmax(dim=2).numpy()
@@ -93,20 +113,26 @@ def evaluate(model: AffordanceModel, arrays: dict[str, np.ndarray], batch_size: 
         counts["presence_ok"] += int((out["light_presence"].argmax(1) == batch["light_present"]).sum())
         counts["present"] += int(present.sum())
         counts["state_ok"] += int((out["light_state"].argmax(1)[present] == batch["light_green"][present]).sum())
+        np.add.at(state_confusion, (batch["light_green"][present].numpy(), out["light_state"].argmax(1)[present].numpy()), 1)
         counts["distance"] += float((out["regression"][present, 0] * LIGHT_RANGE_M - batch["light_distance"][present]).abs().sum())
         counts["lateral"] += float((out["regression"][:, 1] - batch["lateral_distance"]).abs().sum())
         counts["rotation"] += float((out["regression"][:, 2] * ROTATION_SCALE - batch["rotation"]).abs().sum())
     iou = np.where(union > 0, inter / np.maximum(union, 1), np.nan)
-    metrics = {f"val_loss_{k}": v / n for k, v in sums.items()}
-    metrics.update({f"val_iou_{c.name.lower()}": float(iou[c]) for c in SemanticClass if not np.isnan(iou[c])})
-    metrics["val_miou"] = float(np.nanmean(iou))
-    metrics["val_light_presence_acc"] = counts["presence_ok"] / n
-    metrics["val_lateral_mae_m"] = counts["lateral"] / n
-    metrics["val_rotation_mae_deg"] = float(np.degrees(counts["rotation"] / n))
+    metrics = {f"loss_{k}": v / n for k, v in sums.items()}
+    metrics.update({f"iou_{c.name.lower()}": float(iou[c]) for c in SemanticClass if not np.isnan(iou[c])})
+    metrics["miou"] = float(np.nanmean(iou))
+    metrics["miou_static"] = float(np.nanmean(iou[list(STATIC_CLASSES)]))
+    metrics["light_presence_acc"] = counts["presence_ok"] / n
+    metrics["lateral_mae_m"] = counts["lateral"] / n
+    metrics["rotation_mae_deg"] = float(np.degrees(counts["rotation"] / n))
     if counts["present"]:
-        metrics["val_light_state_acc"] = counts["state_ok"] / counts["present"]
-        metrics["val_light_distance_mae_m"] = counts["distance"] / counts["present"]
-    return metrics
+        metrics["light_state_acc"] = counts["state_ok"] / counts["present"]
+        # the mean of the red and the green recall: a light is red most of the time an
+        # autopilot sees it (it waits at red), so plain accuracy flatters a red-only guess
+        recalls = np.diag(state_confusion) / np.maximum(state_confusion.sum(1), 1)
+        metrics["light_state_balanced_acc"] = float(recalls[state_confusion.sum(1) > 0].mean())
+        metrics["light_distance_mae_m"] = counts["distance"] / counts["present"]
+    return {f"{prefix}_{k}": v for k, v in metrics.items()}
 
 
 @torch.no_grad()
@@ -141,12 +167,15 @@ def train(train_arrays: dict[str, np.ndarray], val_arrays: dict[str, np.ndarray]
     path = out_dir / CHECKPOINT
     torch.manual_seed(spec.seed)
     model = AffordanceModel(resolution, variant)
-    optimiser = torch.optim.Adam(model.parameters(), lr=spec.lr, eps=spec.adam_eps)
     history: list[dict[str, float]] = []
+    state = None
     if path.exists():
         model, state = load_model(path, resolution, variant)
-        optimiser.load_state_dict(state["optimizer"])
         history = state["history"]
+    model.to(spec.device)
+    optimiser = torch.optim.Adam(model.parameters(), lr=spec.lr, eps=spec.adam_eps)
+    if state is not None:
+        optimiser.load_state_dict(state["optimizer"])
     epochs = spec.epochs if variant.train else 0
     n = len(train_arrays["speed"])
     for epoch in range(len(history), epochs):
@@ -155,22 +184,24 @@ def train(train_arrays: dict[str, np.ndarray], val_arrays: dict[str, np.ndarray]
         running = 0.0
         batches = range(0, n, spec.batch_size)
         for start in tqdm(batches, desc=f"pretrain {variant.name} epoch {epoch + 1}/{epochs}", unit="batch", leave=False):
-            batch = batch_tensors(train_arrays, order[start:start + spec.batch_size], variant)
-            loss = affordance_loss(model(batch["frames"]), batch, variant)["total"]
+            batch = batch_tensors(train_arrays, order[start:start + spec.batch_size], variant, spec.device)
+            with spec.autocast():
+                out = model(batch["frames"])
+            loss = affordance_loss({k: v.float() for k, v in out.items()}, batch, variant)["total"]
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
             optimiser.step()
             running += loss.item()
-        history.append({"epoch": epoch + 1, "train_loss": running / len(batches), **evaluate(model, val_arrays)})
+        history.append({"epoch": epoch + 1, "train_loss": running / len(batches), **evaluate(model, val_arrays, spec=spec)})
         _save(path, model, optimiser, history, resolution, variant)
     if not path.exists():  # the random encoder: its frozen initial weights
-        history.append({"epoch": 0, **evaluate(model, val_arrays)})
+        history.append({"epoch": 0, **evaluate(model, val_arrays, spec=spec)})
         _save(path, model, optimiser, history, resolution, variant)
     return history
 
 
 def _save(path: Path, model, optimiser, history, resolution, variant) -> None:
     tmp = path.with_suffix(".tmp")
-    torch.save({"model": model.state_dict(), "optimizer": optimiser.state_dict(), "history": history,
+    torch.save({"model": {k: v.cpu() for k, v in model.state_dict().items()}, "optimizer": optimiser.state_dict(), "history": history,
                 "signature": _signature(resolution, variant)}, tmp)
     os.replace(tmp, path)  # a killed run keeps its previous checkpoint whole

@@ -39,18 +39,22 @@ def plan(cfg: DictConfig) -> list[Stage]:
         indices = scenario_indices(cfg)
         stages.append(Stage("drive", lambda: drive(cfg, World(town, traffic, world), camera, indices)))
     if "collect" in cfg.stages or "pretrain" in cfg.stages:
-        data = collect_spec(cfg)
-        data_folder = cache.cache_root(cfg.cache_dir) / "dataset" / cache.key(data.as_dict())
+        datasets = {name: (spec, cache.cache_root(cfg.cache_dir) / "dataset" / cache.key(spec.as_dict()))
+                    for name, spec in (("dataset", collect_spec(cfg)), ("test_dataset", collect_spec(cfg, test=True))) if spec is not None}
+        data_folder = datasets["dataset"][1]
+        test_folder = datasets["test_dataset"][1] if "test_dataset" in datasets else None
         if "collect" in cfg.stages:
-            stages.append(Stage("collect", lambda: collect_stage(data, data_folder, int(cfg.dataset.workers))))
+            stages.append(Stage("collect", lambda: collect_stage(datasets, int(cfg.dataset.workers))))
         if "pretrain" in cfg.stages:
-            if "collect" not in cfg.stages and not (data_folder / "manifest.json").is_file():
-                raise ConfigError(f"pretrain: the dataset {data_folder.name} is not collected yet; add 'collect' to stages")
+            missing = [folder.name for _, folder in datasets.values() if not (folder / "manifest.json").is_file()]
+            if "collect" not in cfg.stages and missing:
+                raise ConfigError(f"pretrain: the dataset(s) {missing} are not collected yet; add 'collect' to stages")
             variant = EncoderVariant.from_dict(OmegaConf.to_container(cfg.encoder, resolve=True))
             variant.validate()
             spec = TrainSpec(epochs=int(cfg.pretrain.epochs), batch_size=int(cfg.pretrain.batch_size), lr=float(cfg.pretrain.lr),
-                             adam_eps=float(cfg.pretrain.adam_eps), seed=int(cfg.seed))
+                             adam_eps=float(cfg.pretrain.adam_eps), seed=int(cfg.seed), precision=str(cfg.pretrain.precision),
+                             device=str(cfg.pretrain.device))
             spec.validate()
-            encoder_folder = cache.cache_root(cfg.cache_dir) / "encoder" / cache.key([data_folder.name, asdict(variant), asdict(spec), camera.resolution])
-            stages.append(Stage("pretrain", lambda: pretrain_stage(data_folder, encoder_folder, camera.resolution, variant, spec)))
+            encoder_folder = cache.cache_root(cfg.cache_dir) / "encoder" / cache.key([data_folder.name, asdict(variant), {**asdict(spec), "device": None}, camera.resolution])
+            stages.append(Stage("pretrain", lambda: pretrain_stage(data_folder, test_folder, encoder_folder, camera.resolution, variant, spec)))
     return stages

@@ -18,8 +18,10 @@ from ia_bench.affordance.features import FrozenEncoder, probes
 from ia_bench.affordance.model import EncoderVariant
 from ia_bench.affordance.train import (
     CHECKPOINT,
+    PRECISIONS,
     TrainSpec,
     confusion_and_samples,
+    evaluate,
     load_model,
     train,
 )
@@ -29,32 +31,43 @@ from ia_bench.sim.spec import town_spec, traffic_spec
 from ia_bench.vocab import SemanticClass
 
 
-def collect_spec(cfg: DictConfig) -> CollectSpec:
-    """The dataset's full config: resolved town and traffic specs, so that editing a preset
-    changes the cache key."""
+TEST_SEED_OFFSET = 10_000  # the test set's seed: dataset.seed + this, so it never repeats training shards
+
+
+def collect_spec(cfg: DictConfig, test: bool = False) -> CollectSpec | None:
+    """The dataset's full config (resolved town and traffic specs, so that editing a preset
+    changes the cache key); with ``test``, that of the held-out test set from
+    ``dataset.test_towns`` (None when there are none)."""
     d = cfg.dataset
+    if test and not d.test_towns:
+        return None
     camera = {**OmegaConf.to_container(cfg.camera, resolve=True), "lateral_augment_m": float(d.lateral_augment_m),
               "yaw_augment_deg": float(d.yaw_augment_deg), "labels": False}
-    towns = tuple(asdict(town_spec(t)) for t in d.towns)
-    spec = CollectSpec(towns=towns, traffic=asdict(traffic_spec(d.traffic)), camera=camera, shards=int(d.shards),
+    towns = tuple(asdict(town_spec(t)) for t in (d.test_towns if test else d.towns))
+    spec = CollectSpec(towns=towns, traffic=asdict(traffic_spec(d.traffic)), camera=camera, shards=int(d.test_shards if test else d.shards),
                        episodes_per_shard=int(d.episodes_per_shard), episode_steps=int(d.episode_steps), warmup_steps=int(d.warmup_steps),
-                       validation_every=int(d.validation_every), seed=int(d.seed))
-    spec.validate()
+                       validation_every=int(d.validation_every), seed=int(d.seed) + (TEST_SEED_OFFSET if test else 0))
+    spec.validate("dataset.test_towns" if test else "dataset")
     return spec
 
 
-def collect_stage(spec: CollectSpec, folder: Path, workers: int) -> dict[str, float]:
-    with cache.locked(folder):
-        manifest = collect(folder, spec, workers)
-    samples = sum(e["samples"] for e in manifest["shards"].values())
-    mlflow.set_tags({"dataset_key": folder.name})
-    metrics = {"dataset_samples": float(samples), "dataset_shards": float(len(manifest["shards"]))}
+def collect_stage(datasets: dict[str, tuple[CollectSpec, Path]], workers: int) -> dict[str, float]:
+    """Collect (or resume) each dataset: ``{"dataset": ..., "test_dataset": ...}``."""
+    metrics = {}
+    for name, (spec, folder) in datasets.items():
+        with cache.locked(folder):
+            manifest = collect(folder, spec, workers)
+        mlflow.set_tag(f"{name}_key", folder.name)
+        metrics[f"{name}_samples"] = float(sum(e["samples"] for e in manifest["shards"].values()))
+        metrics[f"{name}_shards"] = float(len(manifest["shards"]))
     mlflow.log_metrics(metrics)
     return metrics
 
 
-def pretrain_stage(data_folder: Path, folder: Path, resolution: int, variant: EncoderVariant, spec: TrainSpec) -> dict[str, float]:
-    """Train (or resume) the encoder variant on the dataset; log its epochs, probes, artifacts."""
+def pretrain_stage(data_folder: Path, test_folder: Path | None, folder: Path, resolution: int, variant: EncoderVariant,
+                   spec: TrainSpec) -> dict[str, float]:
+    """Train (or resume) the encoder variant on the dataset; log its epochs, the test towns'
+    metrics (``test_*``), the probes and the artifacts."""
     train_arrays, val_arrays = load(data_folder), load(data_folder, "validation")
     with cache.locked(folder):
         history = train(train_arrays, val_arrays, folder, resolution, variant, spec)
@@ -63,7 +76,12 @@ def pretrain_stage(data_folder: Path, folder: Path, resolution: int, variant: En
         mlflow.log_metrics({k: float(v) for k, v in entry.items() if k != "epoch"}, step=int(entry["epoch"]))
     model, _ = load_model(folder / CHECKPOINT, resolution, variant)
     metrics = {k: float(v) for k, v in history[-1].items() if k != "epoch"}
-    metrics.update(probes(FrozenEncoder(model), train_arrays, val_arrays))
+    if test_folder is not None:
+        mlflow.set_tag("test_dataset_key", test_folder.name)
+        test = evaluate(model, load(test_folder, "all"), "test", spec)
+        mlflow.log_metrics(test)
+        metrics.update(test)
+    metrics.update(probes(FrozenEncoder(model, PRECISIONS[spec.precision]), train_arrays, val_arrays))
     mlflow.log_metrics({k: v for k, v in metrics.items() if k.startswith("probe_")})
     matrix, shown = confusion_and_samples(model, val_arrays)
     names = [c.name.lower() for c in SemanticClass]
