@@ -5,11 +5,14 @@ defaults:
   - traffic: default
   - camera: default
   - encoder: all
+  - reward: full
+  - actions: steer27
+  - apex: inline
   - _self_
   - scale: smoke  # after _self_: a scale sets the sizes (camera resolution, dataset, epochs)
 
 seed: 1
-stages: [drive]  # drive | collect | pretrain (later issues add train, evaluate)
+stages: [drive]  # drive | collect | pretrain | train (the evaluate stage comes with the evaluation protocol)
 cache_dir: null  # stage outputs, keyed by the config that makes them; null: <launch dir>/.ia_bench_cache
 
 # World settings (ia_bench.sim.spec.WorldSpec); the reward ablations live in world.reward.
@@ -17,6 +20,7 @@ world:
   mode: eval  # the drive stage runs the evaluation protocol's rules (count infractions)
   dt: 0.1
   max_speed_kmh: 40.0
+  spawn: roads  # without a scenario, start on any road; "highway": on the loop (town04), the RL learning check
 
 # The drive stage: the autopilot through scenarios of the town's fixed suite.
 drive:
@@ -51,3 +55,33 @@ mlflow:
 hydra:
   job:
     chdir: false
+
+# The RL phase (ia_bench.rl.spec.AgentSpec): Rainbow-IQN on the frozen encoder's features. The
+# defaults are the paper's; conf/scale/ shrinks the sizes. Ape-X actors: the apex group.
+rl:
+  hidden: 1024
+  branch_hidden: 512
+  embedding: 64
+  noisy_std: 0.1
+  n_taus: 64
+  n_target_taus: 64
+  k_taus: 32
+  kappa: 1.0
+  n_step: 3
+  gamma: 0.99
+  optimizer: radam  # radam (the paper) | adam
+  lr: 5.0e-5
+  adam_eps: 3.0e-4
+  batch_size: 32
+  grad_clip: 10.0
+  memory: 90000  # 450000 for multi-town training
+  priority_exponent: 0.2
+  beta_start: 0.4
+  learn_start: 80000
+  update_every: 4
+  target_update: 32000
+  steps: 20000000
+  snapshot_every: 1000000
+  checkpoint_every: 100000
+  checkpoint_replay: false
+  encoder_precision: fp32

@@ -57,9 +57,13 @@ def test_tracking_uri_from_the_environment(tmp_path):
     ("world.mode=race", "world.mode"),
     ("stages=[fly]", "unknown stage"),
     ("camera.resolution=100", "camera.resolution"),
+    ("stages=[train] rl.learn_start=1", "rl.learn_start"),
+    ("stages=[train] apex.actors=0", "apex.actors: must be > 0"),
+    ("stages=[train] actions.steer_values=8", "actions.steer_values"),
+    ("stages=[train] world.spawn=sky", "world.spawn"),
 ])
 def test_bad_config_fails_before_work_naming_the_field(tmp_path, override, message):
-    done = app(tmp_path, override)
+    done = app(tmp_path, *override.split())
     assert done.returncode != 0
     assert message in done.stderr and "Traceback" not in done.stderr
     assert not (tmp_path / "mlflow.db").exists()
@@ -92,3 +96,29 @@ def test_supervised_phase_collects_once_and_trains_each_encoder(tmp_path):
 def test_pretrain_without_a_dataset_says_so(tmp_path):
     done = app(tmp_path, "stages=[pretrain]", "dataset.towns=[town02]")
     assert done.returncode != 0 and "not collected yet" in done.stderr and "Traceback" not in done.stderr
+
+
+def test_rl_stage_trains_on_the_frozen_encoder_and_logs_to_mlflow(tmp_path):
+    """stages=[collect,pretrain,train] at the smoke scale with the random encoder (never trained):
+    the agent's rounds, its snapshots as artifacts, and a rerun that finds the agent finished."""
+    small = ("encoder=random", "town=town02", "dataset.towns=[town02]", "dataset.test_towns=[]", "dataset.shards=1",
+             "dataset.episodes_per_shard=2", "dataset.episode_steps=10", "dataset.warmup_steps=5", "dataset.validation_every=2",
+             "dataset.workers=1", "rl.steps=400")
+    done = app(tmp_path, "stages=[collect,pretrain,train]", "actions=steer9", "reward=no_angle", *small)
+    assert done.returncode == 0, done.stderr
+    mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    run = mlflow.search_runs(experiment_names=["ia_bench"]).iloc[0]
+    assert run["tags.actions"] == "steer9" and run["tags.reward"] == "no_angle" and run["params.world.reward.angle_term"] == "False"
+    assert run["metrics.train_actor_steps"] == 400 and run["metrics.replay_size"] > 200
+    history = mlflow.MlflowClient().get_metric_history(run["run_id"], "replay_size")
+    assert [m.step for m in history] == list(range(100, 401, 100))
+    snapshots = {a.path for a in mlflow.MlflowClient().list_artifacts(run["run_id"], "snapshots")}
+    assert snapshots == {"snapshots/snapshot-000000000200.pt", "snapshots/snapshot-000000000400.pt"}
+    again = app(tmp_path, "stages=[train]", "actions=steer9", "reward=no_angle", *small)  # cached: nothing to redo
+    assert again.returncode == 0, again.stderr
+    assert "train:" in again.stderr and len(list((tmp_path / ".ia_bench_cache" / "agent").iterdir())) == 1
+
+
+def test_train_without_an_encoder_says_so(tmp_path):
+    done = app(tmp_path, "stages=[train]")
+    assert done.returncode != 0 and "not trained yet" in done.stderr and "Traceback" not in done.stderr

@@ -88,5 +88,6 @@ def test_frozen_features_and_probes(data, tmp_path):
     assert not any(p.requires_grad for p in encoder.encoder.parameters())
     low = FrozenEncoder(tmp_path / CHECKPOINT, dtype=torch.bfloat16).features(stacks)
     assert np.allclose(low, features, rtol=0.1, atol=0.1 * np.abs(features).max())
-    results = probes(encoder, *data)
+    results = probes(encoder, data[0], {"": data[1], "test_": data[0]})
     assert 0.0 <= results["probe_obstacle_ahead"] <= 1.0
+    assert results["test_probe_obstacle_ahead"] > 0.5  # scored on its own training data, a fit probe beats chance

@@ -15,3 +15,25 @@ pretrain:
   batch_size: 32
   lr: 5.0e-4
   precision: bf16
+# RL on CPU: a smaller head (256 / 128, N = N' = K = 8) and schedule, the learning rate 4x the
+# paper's for ~100x fewer updates (the learning check: lane following on town04's highway loop,
+# see the README).
+rl:
+  hidden: 256
+  branch_hidden: 128
+  n_taus: 8
+  n_target_taus: 8
+  k_taus: 8
+  lr: 2.0e-4
+  memory: 40000
+  learn_start: 2000
+  target_update: 2000
+  steps: 30000
+  snapshot_every: 5000
+  checkpoint_every: 5000
+  encoder_precision: bf16
+apex:
+  actors: 2
+  envs_per_actor: 2
+  local_buffer: 200
+  sync_every: 200

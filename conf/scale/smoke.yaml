@@ -9,3 +9,19 @@ dataset:
 pretrain:
   epochs: 2
   batch_size: 16
+rl:
+  hidden: 64
+  branch_hidden: 32
+  n_taus: 8
+  n_target_taus: 8
+  k_taus: 8
+  memory: 2000
+  learn_start: 200
+  target_update: 400
+  steps: 600
+  snapshot_every: 200
+  checkpoint_every: 200
+apex:
+  actors: 2
+  local_buffer: 100
+  sync_every: 100

@@ -55,12 +55,17 @@ def linear_probe(train_x: np.ndarray, train_y: np.ndarray, val_x: np.ndarray, va
     return float(np.mean(recalls))
 
 
-def probes(encoder: FrozenEncoder, train: dict[str, np.ndarray], val: dict[str, np.ndarray]) -> dict[str, float]:
-    """Light-state probe (on frames with a light ahead) and obstacle-ahead probe."""
-    ft, fv = encoder.features(train["images"]), encoder.features(val["images"])
+def probes(encoder: FrozenEncoder, train: dict[str, np.ndarray], evaluations: dict[str, dict[str, np.ndarray]]) -> dict[str, float]:
+    """Light-state probe (on frames with a light ahead) and obstacle-ahead probe, fit on
+    ``train`` and scored on each split of ``evaluations`` (``{prefix: arrays}``): metrics
+    ``<prefix>probe_light_state`` and ``<prefix>probe_obstacle_ahead``."""
+    ft = encoder.features(train["images"])
+    lt = train["light_present"] > 0.5
     results = {}
-    lt, lv = train["light_present"] > 0.5, val["light_present"] > 0.5
-    if lt.any() and lv.any():
-        results["probe_light_state"] = linear_probe(ft[lt], train["light_green"][lt] > 0.5, fv[lv], val["light_green"][lv] > 0.5)
-    results["probe_obstacle_ahead"] = linear_probe(ft, train["obstacle_distance"] < OBSTACLE_AHEAD_M, fv, val["obstacle_distance"] < OBSTACLE_AHEAD_M)
+    for prefix, split in evaluations.items():
+        fv, lv = encoder.features(split["images"]), split["light_present"] > 0.5
+        if lt.any() and lv.any():
+            results[f"{prefix}probe_light_state"] = linear_probe(ft[lt], train["light_green"][lt] > 0.5, fv[lv], split["light_green"][lv] > 0.5)
+        results[f"{prefix}probe_obstacle_ahead"] = linear_probe(ft, train["obstacle_distance"] < OBSTACLE_AHEAD_M, fv,
+                                                                split["obstacle_distance"] < OBSTACLE_AHEAD_M)
     return results

@@ -193,15 +193,17 @@ def train(train_arrays: dict[str, np.ndarray], val_arrays: dict[str, np.ndarray]
             optimiser.step()
             running += loss.item()
         history.append({"epoch": epoch + 1, "train_loss": running / len(batches), **evaluate(model, val_arrays, spec=spec)})
-        _save(path, model, optimiser, history, resolution, variant)
+        save_model(path, model, optimiser, history)
     if not path.exists():  # the random encoder: its frozen initial weights
         history.append({"epoch": 0, **evaluate(model, val_arrays, spec=spec)})
-        _save(path, model, optimiser, history, resolution, variant)
+        save_model(path, model, optimiser, history)
     return history
 
 
-def _save(path: Path, model, optimiser, history, resolution, variant) -> None:
+def save_model(path: Path, model: AffordanceModel, optimiser: torch.optim.Optimizer | None = None, history: list | None = None) -> None:
+    """A checkpoint ``load_model`` reads (and ``train`` resumes from, given the optimiser)."""
+    path = Path(path)
     tmp = path.with_suffix(".tmp")
-    torch.save({"model": {k: v.cpu() for k, v in model.state_dict().items()}, "optimizer": optimiser.state_dict(), "history": history,
-                "signature": _signature(resolution, variant)}, tmp)
+    torch.save({"model": {k: v.cpu() for k, v in model.state_dict().items()}, "optimizer": optimiser.state_dict() if optimiser else None,
+                "history": history or [], "signature": _signature(model.resolution, model.variant)}, tmp)
     os.replace(tmp, path)  # a killed run keeps its previous checkpoint whole

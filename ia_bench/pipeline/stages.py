@@ -1,22 +1,32 @@
-"""Stages of a job: each validated up front (``plan``), then run inside the job's MLflow run."""
+"""Stages of a job: each validated up front (``plan``), then run inside the job's MLflow run.
+
+Each stage's output lives in the cache under a key of exactly the config that makes it: the
+dataset (towns, camera, sizes, seed), the encoder (dataset, variant, training), the agent
+(encoder, world and reward, camera, action set, agent, actors, seed).
+"""
 
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Callable
 
 from omegaconf import DictConfig, OmegaConf
 
+from ia_bench.affordance.encoder import STATE_CHANNELS, STATE_GRID
 from ia_bench.affordance.model import EncoderVariant
-from ia_bench.affordance.train import TrainSpec
+from ia_bench.affordance.train import CHECKPOINT, TrainSpec
 from ia_bench.camera.spec import CameraSpec
 from ia_bench.pipeline import cache
 from ia_bench.pipeline.drive import drive, scenario_indices
+from ia_bench.pipeline.reinforce import train_stage
 from ia_bench.pipeline.supervised import collect_spec, collect_stage, pretrain_stage
+from ia_bench.rl.actions import ActionSet
+from ia_bench.rl.spec import ActorConfig, AgentSpec, ApexSpec
 from ia_bench.sim.spec import ConfigError, TownSpec, TrafficSpec, WorldSpec
 from ia_bench.sim.world import World
 
-KNOWN_STAGES = ("drive", "collect", "pretrain")
+KNOWN_STAGES = ("drive", "collect", "pretrain", "train")
 
 
 @dataclass
@@ -25,36 +35,67 @@ class Stage:
     run: Callable[[], dict[str, float]]
 
 
+def _container(node) -> dict:
+    return OmegaConf.to_container(node, resolve=True)
+
+
 def plan(cfg: DictConfig) -> list[Stage]:
     """Validate the config for the asked stages and return them, ready to run in order."""
     unknown = [s for s in cfg.stages if s not in KNOWN_STAGES]
     if unknown:
         raise ConfigError(f"stages: unknown stage(s) {unknown}; known: {list(KNOWN_STAGES)}")
-    town = TownSpec.from_dict(OmegaConf.to_container(cfg.town, resolve=True))
-    traffic = TrafficSpec.from_dict(OmegaConf.to_container(cfg.traffic, resolve=True))
-    world = WorldSpec.from_dict(OmegaConf.to_container(cfg.world, resolve=True))
-    camera = CameraSpec.from_dict(OmegaConf.to_container(cfg.camera, resolve=True))
+    town, traffic = TownSpec.from_dict(_container(cfg.town)), TrafficSpec.from_dict(_container(cfg.traffic))
+    world, camera = WorldSpec.from_dict(_container(cfg.world)), CameraSpec.from_dict(_container(cfg.camera))
     stages = []
     if "drive" in cfg.stages:
         indices = scenario_indices(cfg)
         stages.append(Stage("drive", lambda: drive(cfg, World(town, traffic, world), camera, indices)))
-    if "collect" in cfg.stages or "pretrain" in cfg.stages:
-        datasets = {name: (spec, cache.cache_root(cfg.cache_dir) / "dataset" / cache.key(spec.as_dict()))
-                    for name, spec in (("dataset", collect_spec(cfg)), ("test_dataset", collect_spec(cfg, test=True))) if spec is not None}
-        data_folder = datasets["dataset"][1]
-        test_folder = datasets["test_dataset"][1] if "test_dataset" in datasets else None
-        if "collect" in cfg.stages:
-            stages.append(Stage("collect", lambda: collect_stage(datasets, int(cfg.dataset.workers))))
-        if "pretrain" in cfg.stages:
-            missing = [folder.name for _, folder in datasets.values() if not (folder / "manifest.json").is_file()]
-            if "collect" not in cfg.stages and missing:
-                raise ConfigError(f"pretrain: the dataset(s) {missing} are not collected yet; add 'collect' to stages")
-            variant = EncoderVariant.from_dict(OmegaConf.to_container(cfg.encoder, resolve=True))
-            variant.validate()
-            spec = TrainSpec(epochs=int(cfg.pretrain.epochs), batch_size=int(cfg.pretrain.batch_size), lr=float(cfg.pretrain.lr),
-                             adam_eps=float(cfg.pretrain.adam_eps), seed=int(cfg.seed), precision=str(cfg.pretrain.precision),
-                             device=str(cfg.pretrain.device))
-            spec.validate()
-            encoder_folder = cache.cache_root(cfg.cache_dir) / "encoder" / cache.key([data_folder.name, asdict(variant), {**asdict(spec), "device": None}, camera.resolution])
-            stages.append(Stage("pretrain", lambda: pretrain_stage(data_folder, test_folder, encoder_folder, camera.resolution, variant, spec)))
+    if any(s in cfg.stages for s in ("collect", "pretrain", "train")):
+        stages += _supervised_and_rl(cfg, camera)
     return stages
+
+
+def _supervised_and_rl(cfg: DictConfig, camera: CameraSpec) -> list[Stage]:
+    root, stages = cache.cache_root(cfg.cache_dir), []
+    datasets = {name: (spec, root / "dataset" / cache.key(spec.as_dict()))
+                for name, spec in (("dataset", collect_spec(cfg)), ("test_dataset", collect_spec(cfg, test=True))) if spec is not None}
+    data_folder = datasets["dataset"][1]
+    test_folder = datasets["test_dataset"][1] if "test_dataset" in datasets else None
+    if "collect" in cfg.stages:
+        stages.append(Stage("collect", lambda: collect_stage(datasets, int(cfg.dataset.workers))))
+    variant = EncoderVariant.from_dict(_container(cfg.encoder))
+    spec = TrainSpec(epochs=int(cfg.pretrain.epochs), batch_size=int(cfg.pretrain.batch_size), lr=float(cfg.pretrain.lr),
+                     adam_eps=float(cfg.pretrain.adam_eps), seed=int(cfg.seed), precision=str(cfg.pretrain.precision),
+                     device=str(cfg.pretrain.device))
+    spec.validate()
+    encoder_folder = root / "encoder" / cache.key([data_folder.name, asdict(variant), {**asdict(spec), "device": None}, camera.resolution])
+    if "pretrain" in cfg.stages:
+        missing = [folder.name for _, folder in datasets.values() if not (folder / "manifest.json").is_file()]
+        if "collect" not in cfg.stages and missing:
+            raise ConfigError(f"pretrain: the dataset(s) {missing} are not collected yet; add 'collect' to stages")
+        stages.append(Stage("pretrain", lambda: pretrain_stage(data_folder, test_folder, encoder_folder, camera.resolution, variant, spec)))
+    if "train" in cfg.stages:
+        actor_config = rl_config(cfg, encoder_folder / CHECKPOINT)
+        if "pretrain" not in cfg.stages and not (encoder_folder / CHECKPOINT).is_file():
+            raise ConfigError(f"train: the encoder {encoder_folder.name} ({variant.name}) is not trained yet; add 'pretrain' to stages")
+        agent_folder = root / "agent" / cache.key(agent_key(actor_config, encoder_folder.name))
+        stages.append(Stage("train", lambda: train_stage(actor_config, agent_folder)))
+    return stages
+
+
+def rl_config(cfg: DictConfig, encoder: Path) -> ActorConfig:
+    """The RL stage's config: the world in training mode with the chosen reward, the camera,
+    the action set, the agent and its actors."""
+    world = WorldSpec.from_dict({**_container(cfg.world), "mode": "train"})
+    env = {"town": asdict(TownSpec.from_dict(_container(cfg.town))), "traffic": asdict(TrafficSpec.from_dict(_container(cfg.traffic))),
+           "world": {**asdict(world), "reward": asdict(world.reward)}, "camera": _container(cfg.camera)}
+    return ActorConfig(env=env, encoder=str(encoder), actions=ActionSet.from_dict(_container(cfg.actions)),
+                       agent=AgentSpec.from_dict(_container(cfg.rl)), apex=ApexSpec.from_dict(_container(cfg.apex)),
+                       state_size=STATE_CHANNELS * STATE_GRID**2, seed=int(cfg.seed))
+
+
+def agent_key(config: ActorConfig, encoder_key: str) -> dict:
+    """What determines a trained agent; where its actors run (backend, cluster) does not."""
+    apex = {k: v for k, v in asdict(config.apex).items() if k not in ("backend", "ray_address")}
+    return {"encoder": encoder_key, "env": config.env, "actions": asdict(config.actions), "agent": asdict(config.agent),
+            "apex": apex, "seed": config.seed}

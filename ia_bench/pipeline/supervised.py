@@ -30,7 +30,6 @@ from ia_bench.pipeline import cache
 from ia_bench.sim.spec import town_spec, traffic_spec
 from ia_bench.vocab import SemanticClass
 
-
 TEST_SEED_OFFSET = 10_000  # the test set's seed: dataset.seed + this, so it never repeats training shards
 
 
@@ -76,13 +75,16 @@ def pretrain_stage(data_folder: Path, test_folder: Path | None, folder: Path, re
         mlflow.log_metrics({k: float(v) for k, v in entry.items() if k != "epoch"}, step=int(entry["epoch"]))
     model, _ = load_model(folder / CHECKPOINT, resolution, variant)
     metrics = {k: float(v) for k, v in history[-1].items() if k != "epoch"}
+    splits = {"": val_arrays}
     if test_folder is not None:
         mlflow.set_tag("test_dataset_key", test_folder.name)
-        test = evaluate(model, load(test_folder, "all"), "test", spec)
+        splits["test_"] = load(test_folder, "all")
+        test = evaluate(model, splits["test_"], "test", spec)
         mlflow.log_metrics(test)
         metrics.update(test)
-    metrics.update(probes(FrozenEncoder(model, PRECISIONS[spec.precision]), train_arrays, val_arrays))
-    mlflow.log_metrics({k: v for k, v in metrics.items() if k.startswith("probe_")})
+    probed = probes(FrozenEncoder(model, PRECISIONS[spec.precision]), train_arrays, splits)
+    mlflow.log_metrics(probed)
+    metrics.update(probed)
     matrix, shown = confusion_and_samples(model, val_arrays)
     names = [c.name.lower() for c in SemanticClass]
     mlflow.log_text(pd.DataFrame(matrix, index=[f"true_{n}" for n in names], columns=[f"predicted_{n}" for n in names]).to_csv(), "confusion.csv")

@@ -174,6 +174,7 @@ class WorldSpec:
     command_distance_m: float = 30.0  # turn commands are issued this far before the intersection
     light_range_m: float = 45.0  # the traffic-light affordance sees lights this far ahead
     lost_route_m: float = 8.0  # evaluation: this far from the route (a wrong turn) ends it
+    spawn: str = "roads"  # without a scenario, start on any road or highway lane; "highway": on the loop only
     reward: RewardSpec = field(default_factory=RewardSpec)
 
     @classmethod
@@ -186,6 +187,7 @@ class WorldSpec:
     def validate(self, where: str = "world") -> None:
         check_field(self.mode in ("train", "eval"), where, "mode", f"must be 'train' or 'eval', got {self.mode!r}")
         check_field(0 < self.dt <= 0.5, where, "dt", "must be in (0, 0.5] s")
+        check_field(self.spawn in ("roads", "highway"), where, "spawn", f"must be 'roads' or 'highway', got {self.spawn!r}")
         for name in ("max_speed_kmh", "max_steer_deg", "episode_s", "eval_timeout_s", "stuck_s", "command_distance_m", "light_range_m", "lost_route_m"):
             check_field(getattr(self, name) > 0, where, name, "must be > 0")
 

@@ -24,7 +24,14 @@ from ia_bench.sim.pedestrians import RADIUS as PEDESTRIAN_RADIUS
 from ia_bench.sim.pedestrians import Pedestrians
 from ia_bench.sim.route import Route
 from ia_bench.sim.scenario import Scenario
-from ia_bench.sim.spec import TownSpec, TrafficSpec, WorldSpec, town_spec, traffic_spec
+from ia_bench.sim.spec import (
+    ConfigError,
+    TownSpec,
+    TrafficSpec,
+    WorldSpec,
+    town_spec,
+    traffic_spec,
+)
 from ia_bench.sim.surface import Ground
 from ia_bench.sim.town import LaneKind, Town, build_town
 from ia_bench.sim.traffic import PATH_WIDTH, BackgroundTraffic, Occupant
@@ -88,6 +95,8 @@ class World:
         self.town = town if isinstance(town, Town) else build_town(town_spec(town))
         self.traffic_spec = traffic_spec(traffic)
         self.spec = spec if isinstance(spec, WorldSpec) else WorldSpec.from_dict(spec or {})
+        if self.spec.spawn == "highway" and not self.town.spec.highway_loop:
+            raise ConfigError(f"world.spawn: 'highway' needs a town with a highway loop; {self.town.spec.name} has none")
         self._approach_intersection = np.array([a.intersection for a in self.town.approaches], dtype=int)
         self._approach_arm = np.array([a.arm for a in self.town.approaches], dtype=int)
 
@@ -103,6 +112,8 @@ class World:
             orders = list(scenario.orders)
         else:
             roads = town.road_lanes()
+            if spec.spawn == "highway":
+                roads = roads[[town.lanes[i].kind == LaneKind.HIGHWAY for i in roads]]
             lane = int(rngs[1].choice(roads, p=town.table.length[roads] / town.table.length[roads].sum()))
             s = float(rngs[1].uniform(2.0, max(2.5, town.table.length[lane] - 30.0)))
             orders = None

@@ -1,0 +1,9 @@
+# Every actor in the job's process, in turn: deterministic for a seed (the CPU default).
+backend: inline
+actors: 3
+envs_per_actor: 1
+local_buffer: 1000
+sync_every: 400
+synchronised: true
+lag: 800
+ray_address: null

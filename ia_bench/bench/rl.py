@@ -1,0 +1,141 @@
+"""The RL phase's throughput: learner updates/s, actor steps/s (inline, Ray), replay memory.
+
+Sizes: the ``rl`` and ``apex`` blocks of ``conf/config.yaml`` with a scale's overrides
+(``--scales mini paper``), the camera at that scale's resolution, the frozen encoder a
+random ResNet-18 (speed does not depend on its weights), on ``--town`` with its traffic.
+
+Baselines measured in the same run:
+* the learner's update with every command branch computed and the active one masked (the
+  authors' release) against ours, which routes each sample through its own branch only;
+* the replay's bytes per transition against a pixel replay's 4 x 288 x 288 x 3 uint8 stack.
+Medians of ``--repeats``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+import yaml
+
+from ia_bench.affordance.model import AffordanceModel, EncoderVariant
+from ia_bench.affordance.train import save_model
+from ia_bench.pipeline.reinforce import PIXEL_STACK_BYTES
+from ia_bench.rl.actions import ActionSet
+from ia_bench.rl.apex import RayBackend, build_actor
+from ia_bench.rl.learner import Learner, make_network
+from ia_bench.rl.networks import ConditionalIQN
+from ia_bench.rl.replay import PrioritizedReplay
+from ia_bench.rl.spec import ActorConfig, AgentSpec, ApexSpec
+from ia_bench.sim.spec import conf_dir, preset
+
+STATE = 8192
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--scales", nargs="+", default=["mini", "paper"])
+    parser.add_argument("--town", default="town05")
+    parser.add_argument("--updates", type=int, default=10)
+    parser.add_argument("--actor-steps", type=int, default=200)
+    parser.add_argument("--ray", action=argparse.BooleanOptionalAction, default=True, help="also time 2 Ray actors")
+    parser.add_argument("--repeats", type=int, default=3)
+
+
+def scale_config(scale: str) -> tuple[AgentSpec, ApexSpec, int]:
+    """(agent, actors, camera resolution) of a scale, as the app composes them."""
+    base = yaml.safe_load((conf_dir() / "config.yaml").read_text())
+    apex = preset("apex", "inline")
+    override = preset("scale", scale)
+    agent = AgentSpec.from_dict({**base["rl"], **override.get("rl", {})})
+    return agent, ApexSpec.from_dict({**apex, **override.get("apex", {})}), int(override.get("camera", {}).get("resolution", 96))
+
+
+def released_forward(net: ConditionalIQN, state, speed, steer, command, taus) -> torch.Tensor:
+    """The release's conditional head: every branch on every sample, then the command's mask."""
+    b, n = taus.shape
+    phi = torch.relu(net.tau_embedding(torch.cos(taus[..., None] * net.frequencies)))
+    h = torch.relu(net.hidden(state[:, None, :] * phi))
+    history = torch.cat([speed / net.speed_scale, steer], dim=1).repeat_interleave(net.history_tiles, dim=1)
+    z = torch.cat([h, history[:, None, :].expand(b, n, -1)], dim=2)
+    every = torch.stack([branch(z) for branch in net.branches], dim=1)  # (B, commands, N, A)
+    mask = torch.nn.functional.one_hot(command, len(net.branches)).float()[:, :, None, None]
+    return (every * mask).sum(dim=1)
+
+
+def _filled_replay(agent: AgentSpec, rng: np.random.Generator) -> PrioritizedReplay:
+    n = min(agent.memory, 4 * agent.batch_size * 20)
+    replay = PrioritizedReplay(n + 8, 1, STATE, n_step=agent.n_step, gamma=agent.gamma, seed=0)
+    action = rng.integers(0, 108, n)
+    replay.add(0, 0, {"features": rng.normal(size=(n, STATE)), "speed": rng.random((n, 4)), "steer": rng.random((n, 4)),
+                      "command": rng.integers(0, 6, n), "action": action, "reward": rng.random(n), "terminal": np.zeros(n, bool)})
+    replay.set_priorities(0, np.arange(n - agent.n_step), np.ones(n - agent.n_step))
+    return replay
+
+
+def learner_rate(agent: AgentSpec, updates: int, released: bool) -> float:
+    torch.manual_seed(0)
+    learner = Learner(make_network(agent, 108, STATE), _filled_replay(agent, np.random.default_rng(0)), agent, seed=0)
+    if released:
+        for net in (learner.online, learner.target):
+            net.forward = released_forward.__get__(net)
+    learner.update(0.4)  # warm-up
+    start = time.perf_counter()
+    for _ in range(updates):
+        learner.update(0.4)
+    return updates / (time.perf_counter() - start)
+
+
+def actor_config(agent: AgentSpec, apex: ApexSpec, resolution: int, town: str, encoder: str) -> ActorConfig:
+    env = {"town": town, "traffic": "default", "world": {"mode": "train"}, "camera": {"resolution": resolution}}
+    return ActorConfig(env=env, encoder=encoder, actions=ActionSet.preset("steer27"), agent=agent, apex=apex, state_size=STATE, seed=0)
+
+
+def inline_actor_rate(config: ActorConfig, steps: int) -> float:
+    actor = build_actor(config, 0)
+    actor.run(config.apex.local_buffer)  # warm-up, one push included
+    start = time.perf_counter()
+    done = actor.run(steps).steps
+    return done / (time.perf_counter() - start)
+
+
+def ray_actor_rate(config: ActorConfig, steps: int) -> float:
+    """Env steps/s of 2 Ray actors together, each running rounds of ``steps``."""
+    config = replace(config, apex=replace(config.apex, backend="ray", actors=2))
+    backend = RayBackend(config, 0, [0] * config.apex.streams)
+    weights = make_network(config.agent, config.actions.n, STATE).state_dict()
+    try:
+        ref = backend.ray.put(weights)
+        backend.ray.get([a.run.remote(ref, config.apex.local_buffer) for a in backend.actors])  # warm-up
+        start = time.perf_counter()
+        reports = backend.ray.get([a.run.remote(ref, steps) for a in backend.actors])
+        return sum(r.steps for r in reports) / (time.perf_counter() - start)
+    finally:
+        backend.close()
+
+
+def run(args: argparse.Namespace) -> None:
+    for scale in args.scales:
+        agent, apex, resolution = scale_config(scale)
+        print(f"[{scale}] head {agent.hidden}/{agent.branch_hidden}, N = N' = {agent.n_taus}/{agent.n_target_taus}, K = {agent.k_taus}, "
+              f"batch {agent.batch_size}, camera {resolution}x{resolution}, {apex.envs_per_actor} env(s) per actor")
+        ours = statistics.median(learner_rate(agent, args.updates, False) for _ in range(args.repeats))
+        release = statistics.median(learner_rate(agent, args.updates, True) for _ in range(args.repeats))
+        print(f"  learner updates/s: {ours:.2f} (every branch, masked: {release:.2f}; ratio {ours / release:.2f}x)")
+        with tempfile.TemporaryDirectory() as tmp:
+            encoder = Path(tmp) / "encoder.pt"
+            save_model(encoder, AffordanceModel(resolution, EncoderVariant.preset("random")))
+            config = actor_config(replace(agent, encoder_precision="bf16"), apex, resolution, args.town, str(encoder))
+            inline = statistics.median(inline_actor_rate(config, args.actor_steps) for _ in range(args.repeats))
+            print(f"  actor steps/s, inline, 1 actor: {inline:.1f}")
+            if args.ray:
+                rate = statistics.median(ray_actor_rate(config, args.actor_steps) for _ in range(args.repeats))
+                print(f"  actor steps/s, Ray, 2 actors together: {rate:.1f} (ratio to inline {rate / inline:.2f}x)")
+    replay = PrioritizedReplay(64, 1, STATE)
+    print(f"replay bytes per transition: {replay.nbytes_per_transition} (features fp16 + history + action/reward), "
+          f"a 4x288x288x3 pixel stack: {PIXEL_STACK_BYTES}; ratio {PIXEL_STACK_BYTES / replay.nbytes_per_transition:.1f}x less memory")

@@ -1,0 +1,75 @@
+"""The learner: samples the prioritised replay, takes IQN steps, returns the new priorities.
+
+It owns the online and target networks and the optimiser; actors only ever receive copies
+of the online weights (``weights``). Everything it needs to resume is in ``state_dict``.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+
+import numpy as np
+import torch
+
+from ia_bench.rl.loss import iqn_loss
+from ia_bench.rl.networks import ConditionalIQN
+from ia_bench.rl.replay import PrioritizedReplay
+from ia_bench.rl.spec import AgentSpec
+
+INT_KEYS = ("command", "action", "next_command")
+
+
+def make_network(spec: AgentSpec, actions: int, state_size: int) -> ConditionalIQN:
+    return ConditionalIQN(actions, state_size, spec.hidden, spec.branch_hidden, spec.embedding, noisy_std=spec.noisy_std)
+
+
+def as_tensors(batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+    return {k: torch.as_tensor(v, dtype=torch.int64 if k in INT_KEYS else torch.float32) for k, v in batch.items() if k != "slots"}
+
+
+class Learner:
+    def __init__(self, network: ConditionalIQN, replay: PrioritizedReplay, spec: AgentSpec, seed: int):
+        self.spec, self.replay = spec, replay
+        self.online = network.train()
+        self.target = copy.deepcopy(network).train()  # noisy in the target too, as in the authors' code
+        self.target.requires_grad_(False)
+        optimiser = torch.optim.RAdam if spec.optimizer == "radam" else torch.optim.Adam
+        self.optimiser = optimiser(self.online.parameters(), lr=spec.lr, eps=spec.adam_eps)
+        self.generator = torch.Generator().manual_seed(seed)
+        self.updates = 0
+
+    def update(self, beta: float) -> dict[str, float]:
+        """One learning step on a batch drawn with importance-sampling exponent ``beta``."""
+        spec, started = self.spec, time.perf_counter()
+        sample = self.replay.sample(spec.batch_size, beta)
+        batch = as_tensors(sample)
+        self.online.reset_noise(self.generator)
+        self.target.reset_noise(self.generator)
+        losses = iqn_loss(self.online, self.target, batch, spec.n_taus, spec.n_target_taus, spec.k_taus, spec.kappa, self.generator)  # (B,)
+        loss = (batch["weights"] * losses).mean()  # importance-weighted (Schaul et al. 2016)
+        self.optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(self.online.parameters(), spec.grad_clip)
+        self.optimiser.step()
+        self.replay.update_priorities(sample["slots"], losses.detach().numpy())
+        self.updates += 1
+        if self.updates % (spec.target_update // spec.update_every) == 0:
+            self.target.load_state_dict(self.online.state_dict())
+        return {"loss": float(loss.detach()), "priority": float(np.mean(losses.detach().numpy() ** spec.priority_exponent)),
+                "seconds": time.perf_counter() - started}
+
+    def weights(self) -> dict[str, torch.Tensor]:
+        """A copy of the online weights, for the actors."""
+        return {k: v.detach().clone() for k, v in self.online.state_dict().items()}
+
+    def state_dict(self) -> dict:
+        return {"online": self.online.state_dict(), "target": self.target.state_dict(), "optimiser": self.optimiser.state_dict(),
+                "generator": self.generator.get_state(), "updates": self.updates}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.online.load_state_dict(state["online"])
+        self.target.load_state_dict(state["target"])
+        self.optimiser.load_state_dict(state["optimiser"])
+        self.generator.set_state(state["generator"])
+        self.updates = state["updates"]

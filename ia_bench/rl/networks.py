@@ -1,0 +1,97 @@
+"""The RL network on the implicit affordances: a conditional IQN with noisy layers, no dueling.
+
+Following the authors' release (see ``REFERENCE.md``):
+
+    phi(tau)  = ReLU(Linear_64->S(cos(pi * i * tau)), i = 1..64)     the IQN quantile embedding
+    h         = ReLU(Noisy_S->H(state * phi(tau)))                    state: the frozen features
+    z         = [h, speeds x 10, steers x 10]                        the last 4 of each, tiled
+    Z(s, a)   = Noisy_512->A(ReLU(Noisy_(H+80)->512(z)))[command]     one branch per command
+
+Each sample goes through the branch of its own command only (about twice as fast on CPU as
+computing every branch and masking, which the release does; the result is identical).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ia_bench.vocab import Command
+
+
+class NoisyLinear(nn.Module):
+    """Factorised Gaussian NoisyNet layer (Fortunato et al. 2018, eq. 10-11):
+    ``y = (mu_w + sigma_w * f(e_out) f(e_in)^T) x + mu_b + sigma_b * f(e_out)``, f(x) = sgn(x) sqrt|x|.
+    Without noise in eval mode (the mean weights)."""
+
+    def __init__(self, inputs: int, outputs: int, std_init: float = 0.1):
+        super().__init__()
+        self.inputs, self.outputs, self.std_init = inputs, outputs, std_init
+        self.weight_mu = nn.Parameter(torch.empty(outputs, inputs))
+        self.weight_sigma = nn.Parameter(torch.empty(outputs, inputs))
+        self.bias_mu = nn.Parameter(torch.empty(outputs))
+        self.bias_sigma = nn.Parameter(torch.empty(outputs))
+        self.register_buffer("epsilon_in", torch.zeros(inputs))
+        self.register_buffer("epsilon_out", torch.zeros(outputs))
+        bound = 1.0 / math.sqrt(inputs)
+        nn.init.uniform_(self.weight_mu, -bound, bound)
+        nn.init.uniform_(self.bias_mu, -bound, bound)
+        nn.init.constant_(self.weight_sigma, std_init / math.sqrt(inputs))
+        nn.init.constant_(self.bias_sigma, std_init / math.sqrt(outputs))
+
+    @staticmethod
+    def _scaled(size: int, generator: torch.Generator | None) -> torch.Tensor:
+        x = torch.randn(size, generator=generator)
+        return x.sign() * x.abs().sqrt()
+
+    def reset_noise(self, generator: torch.Generator | None = None) -> None:
+        self.epsilon_in.copy_(self._scaled(self.inputs, generator))
+        self.epsilon_out.copy_(self._scaled(self.outputs, generator))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.training:
+            return F.linear(x, self.weight_mu, self.bias_mu)
+        weight = self.weight_mu + self.weight_sigma * torch.outer(self.epsilon_out, self.epsilon_in)
+        return F.linear(x, weight, self.bias_mu + self.bias_sigma * self.epsilon_out)
+
+
+class ConditionalIQN(nn.Module):
+    """(state (B, S), speed (B, 4), steer (B, 4), command (B,), taus (B, N)) -> quantiles (B, N, A)."""
+
+    def __init__(self, actions: int, state_size: int = 8192, hidden: int = 1024, branch_hidden: int = 512, embedding: int = 64,
+                 history: int = 4, history_tiles: int = 10, noisy_std: float = 0.1, speed_scale: float = 40.0 / 3.6):
+        super().__init__()
+        self.actions, self.embedding, self.history_tiles, self.speed_scale = actions, embedding, history_tiles, speed_scale
+        self.register_buffer("frequencies", math.pi * torch.arange(1, embedding + 1, dtype=torch.float32))  # pi * i
+        self.tau_embedding = nn.Linear(embedding, state_size)
+        self.hidden = NoisyLinear(state_size, hidden, noisy_std)
+        extra = 2 * history * history_tiles
+        self.branches = nn.ModuleList(
+            nn.Sequential(NoisyLinear(hidden + extra, branch_hidden, noisy_std), nn.ReLU(), NoisyLinear(branch_hidden, actions, noisy_std))
+            for _ in Command)
+
+    def noisy_layers(self) -> list[NoisyLinear]:
+        return [m for m in self.modules() if isinstance(m, NoisyLinear)]
+
+    def reset_noise(self, generator: torch.Generator | None = None) -> None:
+        for layer in self.noisy_layers():
+            layer.reset_noise(generator)
+
+    def forward(self, state: torch.Tensor, speed: torch.Tensor, steer: torch.Tensor, command: torch.Tensor, taus: torch.Tensor) -> torch.Tensor:
+        b, n = taus.shape
+        phi = F.relu(self.tau_embedding(torch.cos(taus[..., None] * self.frequencies)))  # (B, N, S)
+        h = F.relu(self.hidden(state[:, None, :] * phi))  # (B, N, H)
+        history = torch.cat([speed / self.speed_scale, steer], dim=1).repeat_interleave(self.history_tiles, dim=1)  # (B, 80)
+        z = torch.cat([h, history[:, None, :].expand(b, n, -1)], dim=2)  # (B, N, H + 80)
+        out = z.new_zeros(b, n, self.actions)  # (B, N, A)
+        for c in torch.unique(command).tolist():
+            rows = (command == c).nonzero(as_tuple=True)[0]
+            out[rows] = self.branches[c](z[rows])
+        return out
+
+    def q_values(self, state, speed, steer, command, taus: torch.Tensor) -> torch.Tensor:
+        """Q(s, a) = the mean of Z over the K sampled taus (B, K): (B, A)."""
+        return self(state, speed, steer, command, taus).mean(dim=1)

@@ -1,0 +1,111 @@
+"""What an RL run leaves on disk: snapshots of the online network (for bagging and curves)
+and a checkpoint to resume from.
+
+    config.json                the run's ActorConfig (world, encoder, actions, agent, actors, seed)
+    snapshot-000001000000.pt   online weights at actor step 1M, with the network's signature
+    checkpoint.pt              learner (networks, optimiser, generator), counters, [replay]
+
+Both are written to a temporary name and renamed, so a killed run keeps the previous file
+whole. A snapshot records the action set and the network sizes it was trained with, and
+loading it into another architecture fails naming both.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import asdict
+from pathlib import Path
+
+import torch
+
+from ia_bench.rl.actions import ActionSet
+from ia_bench.rl.networks import ConditionalIQN
+from ia_bench.rl.spec import ActorConfig, AgentSpec, ApexSpec
+from ia_bench.sim.spec import ConfigError
+
+CHECKPOINT = "checkpoint.pt"
+CONFIG = "config.json"
+NETWORK_FIELDS = ("hidden", "branch_hidden", "embedding")
+
+
+def signature(config) -> dict:
+    """The architecture of a run's network: action set, state size and layer sizes."""
+    agent = asdict(config.agent)
+    return {"actions": asdict(config.actions), "state_size": config.state_size, **{k: agent[k] for k in NETWORK_FIELDS}}
+
+
+def save_config(folder: Path, config: ActorConfig) -> None:
+    (Path(folder) / CONFIG).write_text(json.dumps(asdict(config), indent=1, sort_keys=True))
+
+
+def load_config(folder: Path) -> ActorConfig:
+    """The ActorConfig an agent folder was trained with."""
+    path = Path(folder) / CONFIG
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: not an agent folder (no {CONFIG})")
+    d = json.loads(path.read_text())
+    return ActorConfig(env=d["env"], encoder=d["encoder"], actions=ActionSet.from_dict(d["actions"]), agent=AgentSpec.from_dict(d["agent"]),
+                       apex=ApexSpec.from_dict(d["apex"]), state_size=d["state_size"], seed=d["seed"])
+
+
+def snapshot_path(folder: Path, step: int) -> Path:
+    return Path(folder) / f"snapshot-{step:012d}.pt"
+
+
+def _atomic_save(obj, path: Path) -> None:
+    tmp = path.with_suffix(".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def save_snapshot(folder: Path, step: int, network: ConditionalIQN, config) -> Path:
+    path = snapshot_path(folder, step)
+    _atomic_save({"step": step, "signature": signature(config), "network": network.state_dict()}, path)
+    return path
+
+
+def load_snapshot(path: Path, config=None) -> tuple[dict, dict]:
+    """(weights, signature) of a snapshot; with ``config``, refuse another architecture."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such snapshot")
+    state = torch.load(path, map_location="cpu", weights_only=False)
+    if config is not None and state["signature"] != signature(config):
+        raise ConfigError(f"{path}: a snapshot of another network ({state['signature']}); this run's is {signature(config)}")
+    return state["network"], state["signature"]
+
+
+class Checkpoint:
+    def __init__(self, folder: Path, config):
+        self.folder, self.config = Path(folder), config
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.path = self.folder / CHECKPOINT
+        self._last = 0
+
+    def due(self, actor_steps: int) -> bool:
+        return actor_steps - self._last >= self.config.agent.checkpoint_every
+
+    def save(self, learner, replay, progress) -> None:
+        state = {"signature": signature(self.config), "learner": learner.state_dict(), "progress": progress}
+        if self.config.agent.checkpoint_replay:
+            state["replay"] = replay.state_dict()
+        _atomic_save(state, self.path)
+        self._last = progress.actor_steps
+
+    def restore(self, learner, replay):
+        """The saved progress (learner and, if saved, replay restored in place), or None."""
+        if not self.path.is_file():
+            return None
+        state = torch.load(self.path, map_location="cpu", weights_only=False)
+        if state["signature"] != signature(self.config):
+            raise ConfigError(f"{self.path}: a checkpoint of another network ({state['signature']}); this run's is {signature(self.config)}")
+        learner.load_state_dict(state["learner"])
+        progress = state["progress"]
+        progress.resumes += 1
+        if "replay" in state:
+            replay.load_state_dict(state["replay"])
+        else:  # the replay starts empty: learning waits until it holds learn_start transitions again
+            progress.learning_began = None
+        self._last = progress.actor_steps
+        return progress

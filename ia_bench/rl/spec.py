@@ -1,0 +1,105 @@
+"""The RL phase's config: the agent (``rl``), how its actors run (``apex``), and together with
+the world and the action set, everything an actor needs (``ActorConfig``).
+
+Defaults are the paper's and its authors' Rainbow-IQN Ape-X code (``REFERENCE.md``); the
+scales (``conf/scale/``) shrink the sizes, never the algorithm.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ia_bench.rl.actions import ActionSet
+from ia_bench.sim.spec import check_field, spec_from_dict
+
+OPTIMISERS = ("radam", "adam")
+BACKENDS = ("inline", "ray")
+
+
+@dataclass(frozen=True)
+class AgentSpec:
+    # network
+    hidden: int = 1024  # Noisy 8192 -> hidden after the quantile embedding
+    branch_hidden: int = 512  # each command branch's hidden layer
+    embedding: int = 64  # cos(pi i tau), i = 1..64
+    noisy_std: float = 0.1
+    # IQN
+    n_taus: int = 64  # N, quantiles of Z(s, a) in the loss
+    n_target_taus: int = 64  # N', quantiles of the target
+    k_taus: int = 32  # K, quantiles averaged to act (and to pick a* in the double-Q target)
+    kappa: float = 1.0
+    n_step: int = 3
+    gamma: float = 0.99
+    # optimisation
+    optimizer: str = "radam"  # radam (the paper) | adam
+    lr: float = 5e-5
+    adam_eps: float = 3e-4
+    batch_size: int = 32
+    grad_clip: float = 10.0  # max gradient norm (the authors' Rainbow code)
+    # replay and schedule, in actor steps (all actors together)
+    memory: int = 90_000  # 90k single town, 450k multi-town
+    priority_exponent: float = 0.2  # priority = loss ** 0.2
+    beta_start: float = 0.4  # importance-sampling exponent, annealed linearly to 1 over the run
+    learn_start: int = 80_000  # transitions in the replay before the first update
+    update_every: int = 4  # one learner update per this many actor steps
+    target_update: int = 32_000
+    steps: int = 20_000_000
+    snapshot_every: int = 1_000_000  # kept for bagging and curves
+    checkpoint_every: int = 100_000  # resume point (network, optimiser, counters)
+    checkpoint_replay: bool = False  # also save the replay (its size: memory x ~16 kB)
+    encoder_precision: str = "fp32"  # the frozen encoder on the actors: fp32 | bf16
+
+    @classmethod
+    def from_dict(cls, data: dict, where: str = "rl") -> AgentSpec:
+        return spec_from_dict(cls, dict(data), where)
+
+    def validate(self, where: str = "rl") -> None:
+        for name in ("hidden", "branch_hidden", "embedding", "n_taus", "n_target_taus", "k_taus", "n_step", "batch_size", "memory",
+                     "update_every", "target_update", "steps", "snapshot_every", "checkpoint_every"):
+            check_field(getattr(self, name) > 0, where, name, "must be > 0")
+        check_field(0 < self.gamma <= 1, where, "gamma", "must be in (0, 1]")
+        check_field(self.optimizer in OPTIMISERS, where, "optimizer", f"must be one of {list(OPTIMISERS)}")
+        check_field(self.lr > 0 and self.adam_eps > 0, where, "lr", "lr and adam_eps must be > 0")
+        check_field(0 <= self.beta_start <= 1, where, "beta_start", "must be in [0, 1]")
+        check_field(self.batch_size <= self.learn_start <= self.memory, where, "learn_start", "must be in [batch_size, memory]")
+        check_field(self.target_update % self.update_every == 0, where, "target_update", "must be a multiple of update_every")
+        check_field(self.encoder_precision in ("fp32", "bf16"), where, "encoder_precision", "must be fp32 or bf16")
+
+
+@dataclass(frozen=True)
+class ApexSpec:
+    backend: str = "inline"  # inline: one process, deterministic | ray: Ray actors
+    actors: int = 3  # 3 single town, 9 multi-town
+    envs_per_actor: int = 1  # an actor steps its envs together and encodes their frames in one batch
+    local_buffer: int = 1000  # transitions an actor keeps before pushing them with their priorities
+    sync_every: int = 400  # actor steps between weight syncs (one round of an actor's work)
+    synchronised: bool = True  # an actor waits while learn_start + T_learner + lag <= T_actors
+    lag: int = 800  # the slack of the synchronised mode, in actor steps
+    ray_address: str | None = None  # None: a local Ray; "auto" or "ray://host:10001": a cluster
+
+    @classmethod
+    def from_dict(cls, data: dict, where: str = "apex") -> ApexSpec:
+        return spec_from_dict(cls, dict(data), where)
+
+    def validate(self, where: str = "apex") -> None:
+        check_field(self.backend in BACKENDS, where, "backend", f"must be one of {list(BACKENDS)}")
+        for name in ("actors", "envs_per_actor", "local_buffer", "sync_every", "lag"):
+            check_field(getattr(self, name) > 0, where, name, "must be > 0")
+
+    @property
+    def streams(self) -> int:
+        """Replay streams: one per env of every actor (each a time-ordered sequence)."""
+        return self.actors * self.envs_per_actor
+
+
+@dataclass(frozen=True)
+class ActorConfig:
+    """Everything an actor process needs to build itself (picklable, for Ray)."""
+
+    env: dict  # UrbanDrivingEnv keyword arguments: town, traffic, world, camera
+    encoder: str  # the frozen encoder's checkpoint
+    actions: ActionSet
+    agent: AgentSpec
+    apex: ApexSpec
+    state_size: int
+    seed: int

@@ -1,0 +1,197 @@
+"""The RL phase's pieces at a tiny scale: action sets, noisy layers, the conditional IQN, its
+loss, the learner, an actor's chunks, and the Ape-X loop inline (deterministic, resumable)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+from conftest import CROSS
+
+from ia_bench.affordance.model import AffordanceModel, EncoderVariant
+from ia_bench.affordance.train import save_model
+from ia_bench.rl.actions import ActionSet
+from ia_bench.rl.apex import train
+from ia_bench.rl.learner import Learner, as_tensors, make_network
+from ia_bench.rl.loss import quantile_huber_loss
+from ia_bench.rl.networks import ConditionalIQN, NoisyLinear
+from ia_bench.rl.replay import PrioritizedReplay
+from ia_bench.rl.snapshots import load_snapshot
+from ia_bench.rl.spec import ActorConfig, AgentSpec, ApexSpec
+from ia_bench.sim.spec import ConfigError
+from ia_bench.vocab import Command
+
+TINY = AgentSpec(hidden=32, branch_hidden=16, embedding=8, n_taus=8, n_target_taus=8, k_taus=4, memory=600, learn_start=64,
+                 target_update=64, steps=400, snapshot_every=200, checkpoint_every=200, batch_size=16, lr=1e-3)
+
+
+def test_the_released_action_layout():
+    actions = ActionSet.preset("steer27")
+    assert actions.n == 108 and ActionSet.preset("steer9").n == 36
+    controls = actions.control(np.array([0, 13, 26, 27 + 13, 54 + 26, 81 + 13]), np.zeros(6))
+    np.testing.assert_allclose(controls[:, 0], [-0.6, 0.0, 0.6, 0.0, 0.6, 0.0])  # (a mod 27 - 13) * 0.6 / 13
+    np.testing.assert_allclose(controls[:, 1], [0.0, 0.0, 0.0, 0.5, 1.0, 0.0])
+    np.testing.assert_allclose(controls[:, 2], [0, 0, 0, 0, 0, 1])
+    with pytest.raises(ValueError, match=r"in \[0, 108\)"):
+        actions.control(np.array([108]), np.zeros(1))
+
+
+def test_derivative_steering_changes_the_previous_command():
+    actions = ActionSet.preset("derivative27")
+    controls = actions.control(np.array([26, 0, 13, 26]), np.array([0.0, 0.3, 0.3, 0.55]))
+    np.testing.assert_allclose(controls[:, 0], [0.1, 0.2, 0.3, 0.6])  # +0.1, -0.1, +0, then clipped at max_steer
+
+
+def test_a_bad_action_set_names_the_field():
+    with pytest.raises(ConfigError, match="actions.steer_values"):
+        ActionSet.from_dict({"steer_values": 8})
+
+
+def test_noisy_layers_resample_their_noise_and_are_exact_in_eval():
+    layer = NoisyLinear(5, 3, std_init=0.5)
+    x = torch.randn(2, 5)
+    layer.reset_noise(torch.Generator().manual_seed(0))
+    first = layer(x)
+    layer.reset_noise(torch.Generator().manual_seed(1))
+    assert not torch.allclose(first, layer(x))
+    layer.eval()
+    torch.testing.assert_close(layer(x), x @ layer.weight_mu.T + layer.bias_mu)
+
+
+def test_each_sample_uses_its_own_commands_branch():
+    torch.manual_seed(0)
+    net = ConditionalIQN(actions=4, state_size=12, hidden=8, branch_hidden=6, embedding=4).eval()
+    state, speed, steer, taus = torch.randn(3, 12), torch.rand(3, 4), torch.rand(3, 4), torch.rand(3, 5)
+    mixed = net(state, speed, steer, torch.tensor([Command.LEFT, Command.RIGHT, Command.LEFT]), taus)  # (3, 5, 4)
+    assert mixed.shape == (3, 5, 4)
+    for c in (Command.LEFT, Command.RIGHT):  # the same rows through one branch only
+        alone = net(state, speed, steer, torch.full((3,), int(c)), taus)
+        rows = [0, 2] if c == Command.LEFT else [1]
+        torch.testing.assert_close(mixed[rows], alone[rows])
+    with torch.no_grad():  # changing the STRAIGHT branch leaves LEFT/RIGHT samples alone
+        net.branches[Command.STRAIGHT][0].weight_mu.add_(1.0)
+    torch.testing.assert_close(net(state, speed, steer, torch.tensor([1, 2, 1]), taus), mixed)
+
+
+def test_quantile_huber_loss_by_hand():
+    quantiles, taus = torch.tensor([[0.0, 1.0]]), torch.tensor([[0.25, 0.75]])
+    # target 0.5: deltas +0.5, -0.5 -> huber 0.125 each, weights |0.25 - 0| and |0.75 - 1|: 0.0625
+    # target 3.0: deltas 3, 2 -> huber 2.5, 1.5, weights 0.25, 0.75: 1.75; mean over the 2 targets
+    loss = quantile_huber_loss(quantiles, taus, torch.tensor([[0.5, 3.0]]), kappa=1.0)
+    torch.testing.assert_close(loss, torch.tensor([(0.0625 + 1.75) / 2]))
+
+
+def _filled_replay(spec: AgentSpec, rng: np.random.Generator, state_size: int = 16) -> PrioritizedReplay:
+    replay = PrioritizedReplay(spec.memory, 1, state_size, n_step=spec.n_step, gamma=spec.gamma, seed=0)
+    n = 200
+    action = rng.integers(0, 36, n)
+    action[[60, 140]] = -1  # two episode ends
+    replay.add(0, 0, {"features": rng.normal(size=(n, state_size)), "speed": rng.random((n, 4)), "steer": rng.random((n, 4)),
+                      "command": rng.integers(0, 6, n), "action": action, "reward": (action % 2).astype(float),
+                      "terminal": np.isin(np.arange(n), [60])})
+    replay.set_priorities(0, np.arange(n - spec.n_step), np.ones(n - spec.n_step))
+    return replay
+
+
+def test_the_learner_fits_its_replay_and_refreshes_priorities():
+    spec = dataclasses.replace(TINY, gamma=0.01, lr=1e-2)  # nearly no bootstrap: Z(s, a) must fit the reward, a % 2
+    replay = _filled_replay(spec, np.random.default_rng(0))
+    torch.manual_seed(0)
+    learner = Learner(make_network(spec, 36, 16), replay, spec, seed=0)
+    before = learner.replay.tree.leaves.copy()
+    losses = [learner.update(beta=0.4)["loss"] for _ in range(160)]
+    assert np.mean(losses[-20:]) < 0.25 * np.mean(losses[:20])
+    assert not np.allclose(before, learner.replay.tree.leaves)
+    assert learner.updates == 160  # target synced every 64 / 4 = 16 updates
+    assert torch.equal(learner.target.hidden.weight_mu, learner.online.hidden.weight_mu)
+
+
+def test_replay_batches_become_tensors_with_integer_indices():
+    batch = as_tensors(_filled_replay(TINY, np.random.default_rng(1)).sample(8, 0.4))
+    assert batch["action"].dtype == torch.int64 and batch["features"].dtype == torch.float32 and "slots" not in batch
+
+
+def test_bad_rl_configs_name_the_field():
+    with pytest.raises(ConfigError, match="rl.learn_start"):
+        AgentSpec.from_dict({"learn_start": 10, "batch_size": 32})
+    with pytest.raises(ConfigError, match="apex.backend"):
+        ApexSpec.from_dict({"backend": "mpi"})
+    with pytest.raises(ConfigError, match="unknown field"):
+        AgentSpec.from_dict({"learning_rate": 1e-3})
+
+
+@pytest.fixture(scope="module")
+def encoder_path(tmp_path_factory):
+    """A frozen random encoder at 64x64 (the paper's random baseline: never trained)."""
+    path = tmp_path_factory.mktemp("encoder") / "checkpoint.pt"
+    torch.manual_seed(0)
+    save_model(path, AffordanceModel(64, EncoderVariant.preset("random")))
+    return str(path)
+
+
+def _config(encoder_path: str, steps: int, **apex) -> ActorConfig:
+    env = {"town": CROSS, "traffic": {"vehicles": 0, "pedestrians": 0}, "camera": {"resolution": 64}}
+    apex = ApexSpec(**{"actors": 2, "local_buffer": 50, "sync_every": 50, **apex})
+    return ActorConfig(env=env, encoder=encoder_path, actions=ActionSet.preset("steer9"), agent=dataclasses.replace(TINY, steps=steps),
+                       apex=apex, state_size=8192, seed=3)
+
+
+def _run(config: ActorConfig, folder) -> list:
+    logs = []
+    train(config, folder, lambda metrics, step: logs.append((step, metrics)), progress_bar=False)
+    return logs
+
+
+def test_apex_inline_learns_from_what_its_actors_push_and_is_deterministic(encoder_path, tmp_path):
+    config = _config(encoder_path, steps=400)
+    first, second = _run(config, tmp_path / "a"), _run(config, tmp_path / "b")
+    untimed = [[(step, {k: v for k, v in m.items() if not k.endswith("_per_s")}) for step, m in logs] for logs in (first, second)]
+    assert untimed[0] == untimed[1]  # same seed, same numbers
+    steps = [s for s, _ in first]
+    assert steps == list(range(50, 401, 50))
+    last = first[-1][1]
+    assert last["replay_size"] > 300 and "loss" in last and last["replay_bytes_per_transition"] > 8192 * 2
+    assert sorted(p.name for p in (tmp_path / "a").glob("snapshot-*.pt")) == ["snapshot-000000000200.pt", "snapshot-000000000400.pt"]
+
+
+def test_a_killed_run_resumes_from_its_checkpoint(encoder_path, tmp_path):
+    _run(_config(encoder_path, steps=200), tmp_path)  # "killed" after its checkpoint at 200
+    state = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
+    logs = _run(_config(encoder_path, steps=400), tmp_path)
+    assert logs[0][0] == 250  # continues after step 200
+    resumed = torch.load(tmp_path / "checkpoint.pt", weights_only=False)["progress"]
+    assert resumed.resumes == 1 and resumed.actor_steps == 400 and resumed.snapshots == [200, 400]
+    assert resumed.learning_began > 200  # the replay was not saved: it refilled before learning again
+    assert torch.load(tmp_path / "checkpoint.pt", weights_only=False)["learner"]["updates"] > state["learner"]["updates"]
+
+
+def test_a_snapshot_of_another_action_set_is_refused(encoder_path, tmp_path):
+    config = _config(encoder_path, steps=200)
+    _run(config, tmp_path)
+    other = dataclasses.replace(config, actions=ActionSet.preset("steer27"))
+    with pytest.raises(ConfigError, match="snapshot of another network"):
+        load_snapshot(tmp_path / "snapshot-000000000200.pt", other)
+    with pytest.raises(ConfigError, match="checkpoint of another network"):
+        _run(other, tmp_path)
+
+
+def test_the_ray_backend_runs_the_same_actors_in_ray_workers(encoder_path, tmp_path):
+    ray = pytest.importorskip("ray")
+    config = _config(encoder_path, steps=200, backend="ray", synchronised=False)
+    try:
+        logs = _run(config, tmp_path)
+    finally:
+        ray.shutdown()
+    assert sum(1 for _ in logs) == 4 and logs[-1][0] == 200  # 4 rounds of 50 steps from 2 actors
+    assert logs[-1][1]["replay_size"] > 100 and (tmp_path / "snapshot-000000000200.pt").is_file()
+
+
+def test_more_actors_than_ray_can_start_is_a_clear_error(encoder_path, tmp_path):
+    ray = pytest.importorskip("ray")
+    try:
+        with pytest.raises(RuntimeError, match="apex.actors=64, but the Ray cluster has"):
+            _run(_config(encoder_path, steps=100, backend="ray", actors=64), tmp_path)
+    finally:
+        ray.shutdown()
