@@ -14,11 +14,12 @@ from ia_bench.affordance.model import AffordanceModel, EncoderVariant
 from ia_bench.affordance.train import save_model
 from ia_bench.rl.actions import ActionSet
 from ia_bench.rl.apex import train
+from ia_bench.rl.check import distances
 from ia_bench.rl.learner import Learner, as_tensors, make_network
 from ia_bench.rl.loss import quantile_huber_loss
 from ia_bench.rl.networks import ConditionalIQN, NoisyLinear
 from ia_bench.rl.replay import PrioritizedReplay
-from ia_bench.rl.snapshots import load_snapshot
+from ia_bench.rl.snapshots import load_config, load_snapshot
 from ia_bench.rl.spec import ActorConfig, AgentSpec, ApexSpec
 from ia_bench.sim.spec import ConfigError
 from ia_bench.vocab import Command
@@ -170,6 +171,9 @@ def test_a_killed_run_resumes_from_its_checkpoint(encoder_path, tmp_path):
 def test_a_snapshot_of_another_action_set_is_refused(encoder_path, tmp_path):
     config = _config(encoder_path, steps=200)
     _run(config, tmp_path)
+    assert load_config(tmp_path) == config  # the learning check reads the run's config back
+    greedy = distances(config, tmp_path / "snapshot-000000000200.pt", episodes=2, max_steps=30)
+    assert len(greedy) == 2 and all(d >= 0 for d in greedy) and greedy == distances(config, tmp_path / "snapshot-000000000200.pt", 2, 30)
     other = dataclasses.replace(config, actions=ActionSet.preset("steer27"))
     with pytest.raises(ConfigError, match="snapshot of another network"):
         load_snapshot(tmp_path / "snapshot-000000000200.pt", other)
@@ -191,7 +195,7 @@ def test_the_ray_backend_runs_the_same_actors_in_ray_workers(encoder_path, tmp_p
 def test_more_actors_than_ray_can_start_is_a_clear_error(encoder_path, tmp_path):
     ray = pytest.importorskip("ray")
     try:
-        with pytest.raises(RuntimeError, match="apex.actors=64, but the Ray cluster has"):
+        with pytest.raises(ConfigError, match="apex.actors: 64 actors, but the Ray cluster has"):
             _run(_config(encoder_path, steps=100, backend="ray", actors=64), tmp_path)
     finally:
         ray.shutdown()

@@ -28,5 +28,9 @@ def main(cfg: DictConfig) -> dict[str, float]:
     with mlflow.start_run(experiment_id=experiment, run_name=name):
         tracking.log_config(cfg, choices)
         for stage in plan:
-            metrics.update(stage.run())
+            try:
+                metrics.update(stage.run())
+            except ConfigError as err:  # found only once the stage runs (e.g. more actors than Ray has CPUs)
+                print(f"ia_bench: {stage.name}: {err}", file=sys.stderr)
+                sys.exit(2)
     return metrics

@@ -26,14 +26,14 @@ import torch
 from tqdm import tqdm
 
 from ia_bench.affordance.features import FrozenEncoder
+from ia_bench.affordance.train import PRECISIONS
 from ia_bench.env import UrbanDrivingEnv
 from ia_bench.rl.actor import Actor, Report
 from ia_bench.rl.learner import Learner, make_network
 from ia_bench.rl.replay import PrioritizedReplay
 from ia_bench.rl.snapshots import Checkpoint, save_config, save_snapshot
 from ia_bench.rl.spec import ActorConfig, AgentSpec, ApexSpec
-
-PRECISIONS = {"fp32": None, "bf16": torch.bfloat16}
+from ia_bench.sim.spec import ConfigError
 
 
 def build_actor(config: ActorConfig, index: int, round_seed: int = 0, stream_starts: list[int] | None = None) -> Actor:
@@ -72,13 +72,13 @@ class RayBackend:
         try:
             import ray
         except ImportError:
-            raise RuntimeError("apex.backend=ray needs Ray: pip install 'ia_bench[ray]'") from None
+            raise ConfigError("apex.backend: 'ray' needs Ray: pip install -e '.[ray]'") from None
         self.ray, self.apex = ray, config.apex
         if not ray.is_initialized():
             ray.init(address=config.apex.ray_address, include_dashboard=False, log_to_driver=False)
         available = int(ray.cluster_resources().get("CPU", 0))
         if config.apex.actors > available:
-            raise RuntimeError(f"apex.actors={config.apex.actors}, but the Ray cluster has {available} CPUs (one per actor)")
+            raise ConfigError(f"apex.actors: {config.apex.actors} actors, but the Ray cluster has {available} CPUs (one per actor)")
         host = ray.remote(num_cpus=1)(_RayActorHost)
         self.actors = [host.remote(config, i, round_seed, _starts(written, config.apex, i)) for i in range(config.apex.actors)]
         self.running: dict = {}  # future -> actor index

@@ -15,8 +15,8 @@ import numpy as np
 import torch
 
 from ia_bench.affordance.features import FrozenEncoder
+from ia_bench.affordance.train import PRECISIONS
 from ia_bench.env import UrbanDrivingEnv
-from ia_bench.rl.apex import PRECISIONS
 from ia_bench.rl.learner import make_network
 from ia_bench.rl.snapshots import load_config, load_snapshot
 from ia_bench.rl.spec import ActorConfig
