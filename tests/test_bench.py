@@ -11,3 +11,11 @@ def test_bench_sim_prints_rates_and_ratio():
                            "--baseline-steps", "3", "--repeats", "1"], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     assert "policy steps/s" in done.stdout and "ratio (World.step / highway-env)" in done.stdout
+
+
+def test_bench_rl_prints_rates_ratios_and_replay_memory():
+    done = subprocess.run([sys.executable, "-m", "ia_bench.bench", "rl", "--scales", "smoke", "--no-ray", "--repeats", "1",
+                           "--updates", "2", "--town", "town02"], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "learner updates/s" in done.stdout and "actor steps/s, inline" in done.stdout
+    assert "replay bytes per transition: 16424" in done.stdout and "60.6x less memory" in done.stdout

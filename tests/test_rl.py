@@ -181,9 +181,10 @@ def test_a_snapshot_of_another_action_set_is_refused(encoder_path, tmp_path):
         _run(other, tmp_path)
 
 
+@pytest.mark.slow  # Ray's start and its workers' imports: ~1-2 minutes on 2 cores
 def test_the_ray_backend_runs_the_same_actors_in_ray_workers(encoder_path, tmp_path):
     ray = pytest.importorskip("ray")
-    config = _config(encoder_path, steps=200, backend="ray", synchronised=False)
+    config = _config(encoder_path, steps=200, backend="ray")
     try:
         logs = _run(config, tmp_path)
     finally:

@@ -36,13 +36,13 @@ from ia_bench.rl.spec import ActorConfig, AgentSpec, ApexSpec
 from ia_bench.sim.spec import conf_dir, preset
 
 STATE = 8192
+WARM_UP = 20  # actor steps before timing (first calls, lazy allocations)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scales", nargs="+", default=["mini", "paper"])
     parser.add_argument("--town", default="town05")
-    parser.add_argument("--updates", type=int, default=10)
-    parser.add_argument("--actor-steps", type=int, default=200)
+    parser.add_argument("--updates", type=int, default=5)
     parser.add_argument("--ray", action=argparse.BooleanOptionalAction, default=True, help="also time 2 Ray actors")
     parser.add_argument("--repeats", type=int, default=3)
 
@@ -96,24 +96,26 @@ def actor_config(agent: AgentSpec, apex: ApexSpec, resolution: int, town: str, e
     return ActorConfig(env=env, encoder=encoder, actions=ActionSet.preset("steer27"), agent=agent, apex=apex, state_size=STATE, seed=0)
 
 
-def inline_actor_rate(config: ActorConfig, steps: int) -> float:
+def inline_actor_rate(config: ActorConfig) -> float:
+    """Env steps/s of one actor over one local buffer's worth of steps (one push with its
+    priorities included)."""
     actor = build_actor(config, 0)
-    actor.run(config.apex.local_buffer)  # warm-up, one push included
+    actor.run(WARM_UP)
     start = time.perf_counter()
-    done = actor.run(steps).steps
+    done = actor.run(config.apex.local_buffer).steps
     return done / (time.perf_counter() - start)
 
 
-def ray_actor_rate(config: ActorConfig, steps: int) -> float:
-    """Env steps/s of 2 Ray actors together, each running rounds of ``steps``."""
+def ray_actor_rate(config: ActorConfig) -> float:
+    """Env steps/s of 2 Ray actors together, each over one local buffer's worth of steps."""
     config = replace(config, apex=replace(config.apex, backend="ray", actors=2))
     backend = RayBackend(config, 0, [0] * config.apex.streams)
     weights = make_network(config.agent, config.actions.n, STATE).state_dict()
     try:
         ref = backend.ray.put(weights)
-        backend.ray.get([a.run.remote(ref, config.apex.local_buffer) for a in backend.actors])  # warm-up
+        backend.ray.get([a.run.remote(ref, WARM_UP) for a in backend.actors])
         start = time.perf_counter()
-        reports = backend.ray.get([a.run.remote(ref, steps) for a in backend.actors])
+        reports = backend.ray.get([a.run.remote(ref, config.apex.local_buffer) for a in backend.actors])
         return sum(r.steps for r in reports) / (time.perf_counter() - start)
     finally:
         backend.close()
@@ -131,10 +133,10 @@ def run(args: argparse.Namespace) -> None:
             encoder = Path(tmp) / "encoder.pt"
             save_model(encoder, AffordanceModel(resolution, EncoderVariant.preset("random")))
             config = actor_config(replace(agent, encoder_precision="bf16"), apex, resolution, args.town, str(encoder))
-            inline = statistics.median(inline_actor_rate(config, args.actor_steps) for _ in range(args.repeats))
+            inline = statistics.median(inline_actor_rate(config) for _ in range(args.repeats))
             print(f"  actor steps/s, inline, 1 actor: {inline:.1f}")
             if args.ray:
-                rate = statistics.median(ray_actor_rate(config, args.actor_steps) for _ in range(args.repeats))
+                rate = statistics.median(ray_actor_rate(config) for _ in range(args.repeats))
                 print(f"  actor steps/s, Ray, 2 actors together: {rate:.1f} (ratio to inline {rate / inline:.2f}x)")
     replay = PrioritizedReplay(64, 1, STATE)
     print(f"replay bytes per transition: {replay.nbytes_per_transition} (features fp16 + history + action/reward), "
