@@ -58,11 +58,7 @@ def scale_config(scale: str) -> tuple[AgentSpec, ApexSpec, int]:
 
 def released_forward(net: ConditionalIQN, state, speed, steer, command, taus) -> torch.Tensor:
     """The release's conditional head: every branch on every sample, then the command's mask."""
-    b, n = taus.shape
-    phi = torch.relu(net.tau_embedding(torch.cos(taus[..., None] * net.frequencies)))
-    h = torch.relu(net.hidden(state[:, None, :] * phi))
-    history = torch.cat([speed / net.speed_scale, steer], dim=1).repeat_interleave(net.history_tiles, dim=1)
-    z = torch.cat([h, history[:, None, :].expand(b, n, -1)], dim=2)
+    z = net.trunk(state, speed, steer, taus)  # (B, N, H + 80)
     every = torch.stack([branch(z) for branch in net.branches], dim=1)  # (B, commands, N, A)
     mask = torch.nn.functional.one_hot(command, len(net.branches)).float()[:, :, None, None]
     return (every * mask).sum(dim=1)

@@ -23,7 +23,7 @@ from ia_bench.rl.actions import ActionSet
 from ia_bench.rl.learner import as_tensors
 from ia_bench.rl.loss import iqn_loss, sample_taus
 from ia_bench.rl.networks import ConditionalIQN
-from ia_bench.rl.replay import n_step_targets
+from ia_bench.rl.replay import n_step_targets, transitions
 from ia_bench.rl.spec import AgentSpec
 
 ENTRY_KEYS = ("features", "speed", "steer", "command", "action", "reward", "terminal")
@@ -155,10 +155,7 @@ class Actor:
             waiting = local[(arrays["action"][local] != -1) & ~complete[local]]
             cut = int(waiting[0]) if len(waiting) else len(s)  # the first still waiting for its look-ahead
             ready = local[(local < cut) & complete[local]]
-            batch = {k: arrays[k][ready] for k in ("features", "speed", "steer", "command", "action")}
-            batch.update({"returns": returns[ready], "discounts": discounts[ready]})
-            batch.update({f"next_{k}": arrays[k][ready + offsets[ready]] for k in ("features", "speed", "steer", "command")})
-            batches.append(batch)
+            batches.append(transitions(arrays, ready, ready + offsets[ready], returns[ready], discounts[ready]))
             new = slice(s.pushed - s.first, len(s))
             chunks.append(Chunk(0, s.pushed, {k: v[new] for k, v in arrays.items()}, s.first + ready, np.zeros(len(ready))))
             s.pushed, s.prioritised = s.first + len(s), s.first + cut

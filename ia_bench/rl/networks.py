@@ -80,13 +80,17 @@ class ConditionalIQN(nn.Module):
         for layer in self.noisy_layers():
             layer.reset_noise(generator)
 
-    def forward(self, state: torch.Tensor, speed: torch.Tensor, steer: torch.Tensor, command: torch.Tensor, taus: torch.Tensor) -> torch.Tensor:
+    def trunk(self, state: torch.Tensor, speed: torch.Tensor, steer: torch.Tensor, taus: torch.Tensor) -> torch.Tensor:
+        """What every branch reads: z (B, N, H + 80)."""
         b, n = taus.shape
         phi = F.relu(self.tau_embedding(torch.cos(taus[..., None] * self.frequencies)))  # (B, N, S)
         h = F.relu(self.hidden(state[:, None, :] * phi))  # (B, N, H)
         history = torch.cat([speed / self.speed_scale, steer], dim=1).repeat_interleave(self.history_tiles, dim=1)  # (B, 80)
-        z = torch.cat([h, history[:, None, :].expand(b, n, -1)], dim=2)  # (B, N, H + 80)
-        out = z.new_zeros(b, n, self.actions)  # (B, N, A)
+        return torch.cat([h, history[:, None, :].expand(b, n, -1)], dim=2)  # (B, N, H + 80)
+
+    def forward(self, state: torch.Tensor, speed: torch.Tensor, steer: torch.Tensor, command: torch.Tensor, taus: torch.Tensor) -> torch.Tensor:
+        z = self.trunk(state, speed, steer, taus)  # (B, N, H + 80)
+        out = z.new_zeros(*z.shape[:2], self.actions)  # (B, N, A)
         for c in torch.unique(command).tolist():
             rows = (command == c).nonzero(as_tuple=True)[0]
             out[rows] = self.branches[c](z[rows])

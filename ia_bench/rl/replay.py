@@ -104,6 +104,25 @@ def _lookahead(reward: np.ndarray, action: np.ndarray, terminal: np.ndarray, kno
     return np.where(complete, returns, 0.0), np.where(complete, discounts, 0.0), np.where(complete, offsets, 0), complete
 
 
+def transitions(entries: dict[str, np.ndarray], index: np.ndarray, following: np.ndarray, returns: np.ndarray,
+                discounts: np.ndarray) -> dict[str, np.ndarray]:
+    """The learning batch of the transitions starting at entries ``index`` (k,) and bootstrapping
+    from ``following`` (k,): what the learner's loss and an actor's initial priorities read."""
+    return {
+        "features": entries["features"][index].astype(np.float32),  # (k, F)
+        "speed": entries["speed"][index],  # (k, history)
+        "steer": entries["steer"][index],  # (k, history)
+        "command": entries["command"][index].astype(np.int64),  # (k,)
+        "action": entries["action"][index].astype(np.int64),  # (k,)
+        "returns": np.asarray(returns, np.float32),  # (k,)
+        "discounts": np.asarray(discounts, np.float32),  # (k,)
+        "next_features": entries["features"][following].astype(np.float32),  # (k, F)
+        "next_speed": entries["speed"][following],  # (k, history)
+        "next_steer": entries["steer"][following],  # (k, history)
+        "next_command": entries["command"][following].astype(np.int64),  # (k,)
+    }
+
+
 def _copy_into(target: np.ndarray, source: np.ndarray, name: str) -> None:
     """Copy a saved array in place, refusing a shape that would merely broadcast."""
     if np.shape(source) != target.shape:
@@ -212,22 +231,8 @@ class PrioritizedReplay:
         returns, discounts, offsets, _ = self._transitions(slots, last - (last - position) % self.segment)
         following = slots + offsets  # (B,) the bootstrap entries
         weights = (len(self) * self.tree.leaves[slots] / total) ** -beta  # (B,)
-        s = self.storage
-        return {
-            "slots": slots,
-            "features": s["features"][slots].astype(np.float32),  # (B, F)
-            "speed": s["speed"][slots],  # (B, history)
-            "steer": s["steer"][slots],  # (B, history)
-            "command": s["command"][slots].astype(np.int64),  # (B,)
-            "action": s["action"][slots].astype(np.int64),  # (B,)
-            "returns": returns.astype(np.float32),  # (B,)
-            "discounts": discounts.astype(np.float32),  # (B,)
-            "next_features": s["features"][following].astype(np.float32),  # (B, F)
-            "next_speed": s["speed"][following],  # (B, history)
-            "next_steer": s["steer"][following],  # (B, history)
-            "next_command": s["command"][following].astype(np.int64),  # (B,)
-            "weights": (weights / weights.max()).astype(np.float32),  # (B,)
-        }
+        return {"slots": slots, **transitions(self.storage, slots, following, returns, discounts),
+                "weights": (weights / weights.max()).astype(np.float32)}  # (B,)
 
     def state_dict(self) -> dict:
         """Every array, the tree, the streams' counters and the generator's state: a resumed run samples as an
