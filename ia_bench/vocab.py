@@ -61,3 +61,8 @@ class LightState(IntEnum):
     RED = 0
     YELLOW = 1
     GREEN = 2
+
+
+# What the RL network reads its state with (ia_bench.rl.inputs): "frozen", the frozen encoder's
+# features (implicit affordances); the others, pixels and a torso trained by RL alone (Figure 7).
+RL_TORSOS = ("frozen", "dqn84", "dqn", "resnet18")

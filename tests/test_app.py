@@ -120,6 +120,18 @@ def test_rl_stage_trains_on_the_frozen_encoder_and_logs_to_mlflow(tmp_path):
     assert "train:" in again.stderr and len(list((tmp_path / ".ia_bench_cache" / "agent").iterdir())) == 1
 
 
+def test_a_pixel_baseline_skips_the_supervised_phase_and_trains_from_images(tmp_path):
+    """encoder=dqn84 (Figure 7): nothing to pretrain, no encoder needed; its replay holds frames."""
+    done = app(tmp_path, "stages=[pretrain,train]", "encoder=dqn84", "town=town02", "rl.steps=200")
+    assert done.returncode == 0, done.stderr
+    assert "pretrain: skipped, encoder=dqn84 has no supervised phase" in done.stderr
+    assert not (tmp_path / ".ia_bench_cache" / "encoder").exists()
+    mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    run = mlflow.search_runs(experiment_names=["ia_bench"]).iloc[0]
+    assert run["tags.encoder"] == "dqn84" and run["metrics.train_actor_steps"] == 200
+    assert run["metrics.replay_bytes_per_transition"] > 4 * 84 * 84
+
+
 def test_train_without_an_encoder_says_so(tmp_path):
     done = app(tmp_path, "stages=[train]")
     assert done.returncode != 0 and "not trained yet" in done.stderr and "Traceback" not in done.stderr

@@ -18,4 +18,6 @@ def test_bench_rl_prints_rates_ratios_and_replay_memory():
                            "--updates", "2", "--town", "town02"], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     assert "learner updates/s" in done.stdout and "actor steps/s, inline" in done.stdout
-    assert "replay bytes per transition: 16424" in done.stdout and "60.6x less memory" in done.stdout
+    per_entry = 2 * 4 * 4 + 1 + 2 + 4 + 1  # speed and steer histories (float32), command, action, reward, terminal
+    assert f"frozen: {8192 * 2 + per_entry:>9,}" in done.stdout  # fp16 features
+    assert f"dqn84: {4 * 84 * 84 + per_entry:>9,}" in done.stdout and f"dqn: {4 * 288 * 288 * 3 + per_entry:>9,}  (60.6x frozen)" in done.stdout

@@ -89,7 +89,7 @@ def _filled_replay(spec: AgentSpec, rng: np.random.Generator, state_size: int = 
     n = 200
     action = rng.integers(0, 36, n)
     action[[60, 140]] = -1  # two episode ends
-    replay.add(0, 0, {"features": rng.normal(size=(n, state_size)), "speed": rng.random((n, 4)), "steer": rng.random((n, 4)),
+    replay.add(0, 0, {"state": rng.normal(size=(n, state_size)), "speed": rng.random((n, 4)), "steer": rng.random((n, 4)),
                       "command": rng.integers(0, 6, n), "action": action, "reward": (action % 2).astype(float),
                       "terminal": np.isin(np.arange(n), [60])})
     replay.set_priorities(0, np.arange(n - spec.n_step), np.ones(n - spec.n_step))
@@ -100,7 +100,7 @@ def test_the_learner_fits_its_replay_and_refreshes_priorities():
     spec = dataclasses.replace(TINY, gamma=0.01, lr=1e-2)  # nearly no bootstrap: Z(s, a) must fit the reward, a % 2
     replay = _filled_replay(spec, np.random.default_rng(0))
     torch.manual_seed(0)
-    learner = Learner(make_network(spec, 36, 16), replay, spec, seed=0)
+    learner = Learner(ConditionalIQN(36, 16, spec.hidden, spec.branch_hidden, spec.embedding), replay, spec, seed=0)
     before = learner.replay.tree.leaves.copy()
     losses = [learner.update(beta=0.4)["loss"] for _ in range(160)]
     assert np.mean(losses[-20:]) < 0.25 * np.mean(losses[:20])
@@ -111,7 +111,8 @@ def test_the_learner_fits_its_replay_and_refreshes_priorities():
 
 def test_replay_batches_become_tensors_with_integer_indices():
     batch = as_tensors(_filled_replay(TINY, np.random.default_rng(1)).sample(8, 0.4))
-    assert batch["action"].dtype == torch.int64 and batch["features"].dtype == torch.float32 and "slots" not in batch
+    assert batch["action"].dtype == torch.int64 and batch["returns"].dtype == torch.float32 and "slots" not in batch
+    assert batch["state"].dtype == torch.float16  # as stored: the network's torso casts it
 
 
 def test_bad_rl_configs_name_the_field():
@@ -132,11 +133,11 @@ def encoder_path(tmp_path_factory):
     return str(path)
 
 
-def _config(encoder_path: str, steps: int, **apex) -> ActorConfig:
+def _config(encoder_path: str | None, steps: int, torso: str = "frozen", **apex) -> ActorConfig:
     env = {"town": CROSS, "traffic": {"vehicles": 0, "pedestrians": 0}, "camera": {"resolution": 64}}
     apex = ApexSpec(**{"actors": 2, "local_buffer": 50, "sync_every": 50, **apex})
     return ActorConfig(env=env, encoder=encoder_path, actions=ActionSet.preset("steer9"), agent=dataclasses.replace(TINY, steps=steps),
-                       apex=apex, state_size=8192, seed=3)
+                       apex=apex, seed=3, torso=torso)
 
 
 def _run(config: ActorConfig, folder) -> list:
@@ -200,3 +201,24 @@ def test_more_actors_than_ray_can_start_is_a_clear_error(encoder_path, tmp_path)
             _run(_config(encoder_path, steps=100, backend="ray", actors=64), tmp_path)
     finally:
         ray.shutdown()
+
+
+def test_a_pixel_baseline_trains_its_torso_by_rl_from_an_image_replay(tmp_path):
+    """Figure 7's DQN at 84x84: no encoder, the replay holds the grayscale frames, and the
+    learner's updates change the convolutions (the frozen encoder's never change)."""
+    config = _config(None, steps=200, torso="dqn84")
+    torch.manual_seed(config.seed)  # train() builds its network after this seed: the same initial weights
+    initial = make_network(config).torso.state_dict()
+    logs = _run(config, tmp_path)
+    assert logs[-1][1]["replay_bytes_per_transition"] > 4 * 84 * 84 and "loss" in logs[-1][1]
+    trained, _ = load_snapshot(tmp_path / "snapshot-000000000200.pt", config)
+    changed = [k for k, v in initial.items() if not torch.equal(trained[f"torso.{k}"], v)]
+    assert changed and all(k.startswith("convs.") for k in changed)
+    assert distances(config, tmp_path / "snapshot-000000000200.pt", episodes=1, max_steps=20)[0] >= 0
+
+
+def test_an_actor_config_pairs_the_frozen_torso_with_an_encoder(encoder_path):
+    with pytest.raises(ConfigError, match="encoder.rl_torso"):
+        _config(None, steps=100).validate()
+    with pytest.raises(ConfigError, match="encoder.rl_torso"):
+        _config(encoder_path, steps=100, torso="dqn").validate()

@@ -24,7 +24,7 @@ from torch import nn
 
 from ia_bench.affordance.encoder import STATE_CHANNELS, STATE_GRID, ResNet18Encoder
 from ia_bench.sim.spec import check_field, preset, spec_from_dict
-from ia_bench.vocab import SemanticClass
+from ia_bench.vocab import RL_TORSOS, SemanticClass
 
 CLASSES = len(SemanticClass)
 LIGHT_RANGE_M = 45.0  # distances are regressed as a fraction of the light range
@@ -44,6 +44,12 @@ class EncoderVariant:
     skip: bool = False  # True: "unet_skip"
     shortcut_kernel: int = 2  # 2: the paper's downsampling shortcuts; 1: the authors' release
     light_weight: float = 10.0
+    rl_torso: str = "frozen"  # "frozen": RL reads this encoder's features; else no supervised phase, RL from pixels (Figure 7)
+
+    @property
+    def supervised(self) -> bool:
+        """Whether the variant has a supervised phase (an encoder to pretrain), or RL trains from pixels."""
+        return self.rl_torso == "frozen"
 
     @classmethod
     def from_dict(cls, data: dict, where: str = "encoder") -> EncoderVariant:
@@ -59,6 +65,7 @@ class EncoderVariant:
         check_field(self.masks_out in (1, self.frames_in), where, "masks_out", f"must be 1 or frames_in ({self.frames_in})")
         check_field(self.shortcut_kernel in (1, 2), where, "shortcut_kernel", "must be 1 (release) or 2 (paper)")
         check_field(self.light_weight > 0, where, "light_weight", "must be > 0")
+        check_field(self.rl_torso in RL_TORSOS, where, "rl_torso", f"must be one of {list(RL_TORSOS)}")
 
 
 def frames_tensor(images, frames_in: int) -> torch.Tensor:

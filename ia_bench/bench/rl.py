@@ -7,7 +7,8 @@ random ResNet-18 (speed does not depend on its weights), on ``--town`` with its 
 Baselines measured in the same run:
 * the learner's update with every command branch computed and the active one masked (the
   authors' release) against ours, which routes each sample through its own branch only;
-* the replay's bytes per transition against a pixel replay's 4 x 288 x 288 x 3 uint8 stack.
+* the replay's bytes per transition against the pixel replays of the Figure 7 baselines
+  (4 x 84 x 84 grayscale, 4 x 288 x 288 x 3 RGB), which RL trains from images.
 Medians of ``--repeats``.
 """
 
@@ -26,7 +27,7 @@ import yaml
 
 from ia_bench.affordance.model import AffordanceModel, EncoderVariant
 from ia_bench.affordance.train import save_model
-from ia_bench.pipeline.reinforce import PIXEL_STACK_BYTES
+from ia_bench.rl import inputs
 from ia_bench.rl.actions import ActionSet
 from ia_bench.rl.apex import RayBackend, build_actor
 from ia_bench.rl.learner import Learner, make_network
@@ -34,8 +35,10 @@ from ia_bench.rl.networks import ConditionalIQN
 from ia_bench.rl.replay import PrioritizedReplay
 from ia_bench.rl.spec import ActorConfig, AgentSpec, ApexSpec
 from ia_bench.sim.spec import conf_dir, preset
+from ia_bench.vocab import RL_TORSOS
 
 STATE = 8192
+PAPER_RESOLUTION = 288
 WARM_UP = 20  # actor steps before timing (first calls, lazy allocations)
 
 
@@ -68,15 +71,16 @@ def _filled_replay(agent: AgentSpec, rng: np.random.Generator) -> PrioritizedRep
     n = min(agent.memory, 4 * agent.batch_size * 20)
     replay = PrioritizedReplay(n + 8, 1, STATE, n_step=agent.n_step, gamma=agent.gamma, seed=0)
     action = rng.integers(0, 108, n)
-    replay.add(0, 0, {"features": rng.normal(size=(n, STATE)), "speed": rng.random((n, 4)), "steer": rng.random((n, 4)),
+    replay.add(0, 0, {"state": rng.normal(size=(n, STATE)), "speed": rng.random((n, 4)), "steer": rng.random((n, 4)),
                       "command": rng.integers(0, 6, n), "action": action, "reward": rng.random(n), "terminal": np.zeros(n, bool)})
     replay.set_priorities(0, np.arange(n - agent.n_step), np.ones(n - agent.n_step))
     return replay
 
 
-def learner_rate(agent: AgentSpec, updates: int, released: bool) -> float:
+def learner_rate(config: ActorConfig, updates: int, released: bool) -> float:
     torch.manual_seed(0)
-    learner = Learner(make_network(agent, 108, STATE), _filled_replay(agent, np.random.default_rng(0)), agent, seed=0)
+    agent = config.agent
+    learner = Learner(make_network(config), _filled_replay(agent, np.random.default_rng(0)), agent, seed=0)
     if released:
         for net in (learner.online, learner.target):
             net.forward = released_forward.__get__(net)
@@ -89,7 +93,7 @@ def learner_rate(agent: AgentSpec, updates: int, released: bool) -> float:
 
 def actor_config(agent: AgentSpec, apex: ApexSpec, resolution: int, town: str, encoder: str) -> ActorConfig:
     env = {"town": town, "traffic": "default", "world": {"mode": "train"}, "camera": {"resolution": resolution}}
-    return ActorConfig(env=env, encoder=encoder, actions=ActionSet.preset("steer27"), agent=agent, apex=apex, state_size=STATE, seed=0)
+    return ActorConfig(env=env, encoder=encoder, actions=ActionSet.preset("steer27"), agent=agent, apex=apex, seed=0)
 
 
 def inline_actor_rate(config: ActorConfig) -> float:
@@ -106,7 +110,7 @@ def ray_actor_rate(config: ActorConfig) -> float:
     """Env steps/s of 2 Ray actors together, each over one local buffer's worth of steps."""
     config = replace(config, apex=replace(config.apex, backend="ray", actors=2))
     backend = RayBackend(config, 0, [0] * config.apex.streams)
-    weights = make_network(config.agent, config.actions.n, STATE).state_dict()
+    weights = make_network(config).state_dict()
     try:
         ref = backend.ray.put(weights)
         backend.ray.get([a.run.remote(ref, WARM_UP) for a in backend.actors])
@@ -122,18 +126,25 @@ def run(args: argparse.Namespace) -> None:
         agent, apex, resolution = scale_config(scale)
         print(f"[{scale}] head {agent.hidden}/{agent.branch_hidden}, N = N' = {agent.n_taus}/{agent.n_target_taus}, K = {agent.k_taus}, "
               f"batch {agent.batch_size}, camera {resolution}x{resolution}, {apex.envs_per_actor} env(s) per actor")
-        ours = statistics.median(learner_rate(agent, args.updates, False) for _ in range(args.repeats))
-        release = statistics.median(learner_rate(agent, args.updates, True) for _ in range(args.repeats))
-        print(f"  learner updates/s: {ours:.2f} (every branch, masked: {release:.2f}; ratio {ours / release:.2f}x)")
         with tempfile.TemporaryDirectory() as tmp:
             encoder = Path(tmp) / "encoder.pt"
             save_model(encoder, AffordanceModel(resolution, EncoderVariant.preset("random")))
             config = actor_config(replace(agent, encoder_precision="bf16"), apex, resolution, args.town, str(encoder))
+            ours = statistics.median(learner_rate(config, args.updates, False) for _ in range(args.repeats))
+            release = statistics.median(learner_rate(config, args.updates, True) for _ in range(args.repeats))
+            print(f"  learner updates/s: {ours:.2f} (every branch, masked: {release:.2f}; ratio {ours / release:.2f}x)")
             inline = statistics.median(inline_actor_rate(config) for _ in range(args.repeats))
             print(f"  actor steps/s, inline, 1 actor: {inline:.1f}")
             if args.ray:
                 rate = statistics.median(ray_actor_rate(config) for _ in range(args.repeats))
                 print(f"  actor steps/s, Ray, 2 actors together: {rate:.1f} (ratio to inline {rate / inline:.2f}x)")
-    replay = PrioritizedReplay(64, 1, STATE)
-    print(f"replay bytes per transition: {replay.nbytes_per_transition} (features fp16 + history + action/reward), "
-          f"a 4x288x288x3 pixel stack: {PIXEL_STACK_BYTES}; ratio {PIXEL_STACK_BYTES / replay.nbytes_per_transition:.1f}x less memory")
+    print(f"replay bytes per transition at {PAPER_RESOLUTION}x{PAPER_RESOLUTION} (state + history + action/reward), by RL torso:")
+    frozen = replay_bytes("frozen")
+    for torso in RL_TORSOS:
+        size = replay_bytes(torso)
+        print(f"  {torso:>9}: {size:>9,}" + ("  (the frozen encoder's features, fp16)" if torso == "frozen" else f"  ({size / frozen:.1f}x frozen)"))
+
+
+def replay_bytes(torso: str) -> int:
+    """Bytes per transition of the replay an agent with this torso trains from, at the paper's size."""
+    return PrioritizedReplay(64, 1, inputs.state_shape(torso, PAPER_RESOLUTION), inputs.state_dtype(torso)).nbytes_per_transition

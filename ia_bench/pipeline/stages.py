@@ -7,13 +7,13 @@ dataset (towns, camera, sizes, seed), the encoder (dataset, variant, training), 
 
 from __future__ import annotations
 
+import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable
 
 from omegaconf import DictConfig, OmegaConf
 
-from ia_bench.affordance.encoder import STATE_CHANNELS, STATE_GRID
 from ia_bench.affordance.model import EncoderVariant
 from ia_bench.affordance.train import CHECKPOINT, TrainSpec
 from ia_bench.camera.spec import CameraSpec
@@ -69,29 +69,35 @@ def _supervised_and_rl(cfg: DictConfig, camera: CameraSpec) -> list[Stage]:
                      device=str(cfg.pretrain.device))
     spec.validate()
     encoder_folder = root / "encoder" / cache.key([data_folder.name, asdict(variant), {**asdict(spec), "device": None}, camera.resolution])
-    if "pretrain" in cfg.stages:
+    if "pretrain" in cfg.stages and not variant.supervised:
+        print(f"ia_bench: pretrain: skipped, encoder={variant.name} has no supervised phase (RL trains it from pixels)", file=sys.stderr)
+    elif "pretrain" in cfg.stages:
         missing = [folder.name for _, folder in datasets.values() if not (folder / "manifest.json").is_file()]
         if "collect" not in cfg.stages and missing:
             raise ConfigError(f"pretrain: the dataset(s) {missing} are not collected yet; add 'collect' to stages")
         stages.append(Stage("pretrain", lambda: pretrain_stage(data_folder, test_folder, encoder_folder, camera.resolution, variant, spec)))
     if "train" in cfg.stages:
-        actor_config = rl_config(cfg, encoder_folder / CHECKPOINT)
-        if "pretrain" not in cfg.stages and not (encoder_folder / CHECKPOINT).is_file():
+        actor_config = rl_config(cfg, encoder_folder / CHECKPOINT if variant.supervised else None, variant.rl_torso)
+        if variant.supervised and "pretrain" not in cfg.stages and not (encoder_folder / CHECKPOINT).is_file():
             raise ConfigError(f"train: the encoder {encoder_folder.name} ({variant.name}) is not trained yet; add 'pretrain' to stages")
-        agent_folder = root / "agent" / cache.key(agent_key(actor_config, encoder_folder.name))
+        encoder_key = encoder_folder.name if variant.supervised else f"rl_torso={variant.rl_torso}"  # no dataset behind a pixel torso
+        agent_folder = root / "agent" / cache.key(agent_key(actor_config, encoder_key))
         stages.append(Stage("train", lambda: train_stage(actor_config, agent_folder)))
     return stages
 
 
-def rl_config(cfg: DictConfig, encoder: Path) -> ActorConfig:
+def rl_config(cfg: DictConfig, encoder: Path | None, torso: str = "frozen") -> ActorConfig:
     """The RL stage's config: the world in training mode with the chosen reward, the camera,
-    the action set, the agent and its actors."""
+    the action set, the agent and its actors; the frozen ``encoder``'s features or, without
+    one, pixels read by an RL-trained ``torso``."""
     world = WorldSpec.from_dict({**_container(cfg.world), "mode": "train"})
     env = {"town": asdict(TownSpec.from_dict(_container(cfg.town))), "traffic": asdict(TrafficSpec.from_dict(_container(cfg.traffic))),
            "world": {**asdict(world), "reward": asdict(world.reward)}, "camera": _container(cfg.camera)}
-    return ActorConfig(env=env, encoder=str(encoder), actions=ActionSet.from_dict(_container(cfg.actions)),
-                       agent=AgentSpec.from_dict(_container(cfg.rl)), apex=ApexSpec.from_dict(_container(cfg.apex)),
-                       state_size=STATE_CHANNELS * STATE_GRID**2, seed=int(cfg.seed))
+    config = ActorConfig(env=env, encoder=None if encoder is None else str(encoder), actions=ActionSet.from_dict(_container(cfg.actions)),
+                         agent=AgentSpec.from_dict(_container(cfg.rl)), apex=ApexSpec.from_dict(_container(cfg.apex)),
+                         seed=int(cfg.seed), torso=torso)
+    config.validate()
+    return config
 
 
 def agent_key(config: ActorConfig, encoder_key: str) -> dict:

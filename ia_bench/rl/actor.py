@@ -1,8 +1,9 @@
 """An Ape-X actor: its own copy of the network (noisy exploration, no epsilon), its envs, and
-the frozen encoder run where the actor runs, batched over the actor's envs.
+the frozen encoder run where the actor runs, batched over the actor's envs (its *observer*:
+``ia_bench.rl.inputs``; for the pixel torsos, the preprocessed frames).
 
 Every env is one replay *stream*: a time-ordered sequence of entries (the observation's
-features, speed/steer history and command, the action, the reward), plus an entry for each
+state, speed/steer history and command, the action, the reward), plus an entry for each
 episode's final observation (action -1) so that the last transitions can bootstrap from it.
 The actor keeps the entries in a local buffer and pushes them in ``Chunk``s with the initial
 priorities of the transitions whose n-step look-ahead has arrived, computed with its own
@@ -13,12 +14,12 @@ a Ray actor.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 
-from ia_bench.affordance.features import FrozenEncoder
 from ia_bench.rl.actions import ActionSet
 from ia_bench.rl.learner import as_tensors
 from ia_bench.rl.loss import iqn_loss, sample_taus
@@ -26,7 +27,7 @@ from ia_bench.rl.networks import ConditionalIQN
 from ia_bench.rl.replay import n_step_targets, transitions
 from ia_bench.rl.spec import AgentSpec
 
-ENTRY_KEYS = ("features", "speed", "steer", "command", "action", "reward", "terminal")
+ENTRY_KEYS = ("state", "speed", "steer", "command", "action", "reward", "terminal")
 
 
 @dataclass
@@ -67,9 +68,10 @@ class _Stream:
 
 
 class Actor:
-    def __init__(self, index: int, envs: list, encoder: FrozenEncoder, network: ConditionalIQN, actions: ActionSet,
-                 spec: AgentSpec, local_buffer: int, seed: int, stream_starts: list[int] | None = None):
-        self.envs, self.encoder, self.network, self.actions, self.spec = envs, encoder, network.train(), actions, spec
+    def __init__(self, index: int, envs: list, observe: Callable[[np.ndarray], np.ndarray], network: ConditionalIQN,
+                 actions: ActionSet, spec: AgentSpec, local_buffer: int, seed: int, stream_starts: list[int] | None = None):
+        self.envs, self.observe, self.network, self.actions, self.spec = envs, observe, network.train(), actions, spec
+        self.network.torso.eval()  # a BatchNorm torso normalises with the learner's statistics, not those of a few envs
         self.network.requires_grad_(False)
         self.local_buffer = local_buffer
         starts = stream_starts or [0] * len(envs)
@@ -89,19 +91,19 @@ class Actor:
     def set_weights(self, weights: dict[str, torch.Tensor]) -> None:
         self.network.load_state_dict(weights)
 
-    def _features(self, observations: list[dict]) -> np.ndarray:
-        return self.encoder.features(np.stack([o["image"] for o in observations]))  # (E, 8192)
+    def _states(self, observations: list[dict]) -> np.ndarray:
+        return self.observe(np.stack([o["image"] for o in observations]))  # (E, *state_shape)
 
     @torch.no_grad()
     def act(self) -> list[dict]:
         """One step of every env; returns the episodes that ended (their records)."""
         obs = self.obs
-        features = self._features(obs)  # (E, S)
+        states = self._states(obs)  # (E, *state_shape)
         speed = np.stack([o["speed"] for o in obs])  # (E, 4)
         steer = np.stack([o["steer"] for o in obs])  # (E, 4)
         command = np.array([o["command"] for o in obs])  # (E,)
         taus = sample_taus(len(obs), self.spec.k_taus, self.generator)
-        q = self.network.q_values(torch.from_numpy(features), torch.from_numpy(speed), torch.from_numpy(steer),
+        q = self.network.q_values(torch.from_numpy(states), torch.from_numpy(speed), torch.from_numpy(steer),
                                   torch.from_numpy(command), taus)  # (E, A)
         best = q.max(dim=1)
         self._q_sum, self._q_count = self._q_sum + float(best.values.sum()), self._q_count + len(obs)
@@ -110,7 +112,7 @@ class Actor:
         ended, finals = [], []
         for e, env in enumerate(self.envs):
             nxt, reward, terminated, truncated, info = env.step(controls[e])
-            self.streams[e].append(features=features[e].astype(np.float16), speed=speed[e], steer=steer[e], command=command[e],
+            self.streams[e].append(state=states[e], speed=speed[e], steer=steer[e], command=command[e],
                                    action=actions[e], reward=reward, terminal=False)
             record = self.episode[e]
             record["return"] += reward
@@ -125,9 +127,9 @@ class Actor:
                 nxt = env.reset()[0]
             self.obs[e] = nxt
         if finals:  # the final observations, encoded together
-            final_features = self._features([o for _, o, _ in finals])
-            for (e, o, terminated), f in zip(finals, final_features):
-                self.streams[e].append(features=f.astype(np.float16), speed=o["speed"], steer=o["steer"], command=o["command"],
+            final_states = self._states([o for _, o, _ in finals])
+            for (e, o, terminated), state in zip(finals, final_states):
+                self.streams[e].append(state=state, speed=o["speed"], steer=o["steer"], command=o["command"],
                                        action=-1, reward=0.0, terminal=terminated)
         self.steps += len(self.envs)
         if self.steps // len(self.envs) % self.spec.update_every == 0:

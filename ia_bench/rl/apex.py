@@ -29,6 +29,7 @@ from ia_bench.affordance.features import FrozenEncoder
 from ia_bench.affordance.train import PRECISIONS
 from ia_bench.env import UrbanDrivingEnv
 from ia_bench.rl.actor import Actor, Report
+from ia_bench.rl.inputs import make_observer
 from ia_bench.rl.learner import Learner, make_network
 from ia_bench.rl.replay import PrioritizedReplay
 from ia_bench.rl.snapshots import Checkpoint, save_config, save_snapshot
@@ -40,10 +41,16 @@ def build_actor(config: ActorConfig, index: int, round_seed: int = 0, stream_sta
     """Actor ``index``; ``round_seed`` varies its env seeds across resumes of a run, whose
     streams continue at ``stream_starts`` (the replay's entries written so far)."""
     envs = [UrbanDrivingEnv(**config.env) for _ in range(config.apex.envs_per_actor)]
-    encoder = FrozenEncoder(config.encoder, PRECISIONS[config.agent.encoder_precision])
-    network = make_network(config.agent, config.actions.n, config.state_size)
     seed = int(np.random.SeedSequence([config.seed, index, round_seed]).generate_state(1)[0])
-    return Actor(index, envs, encoder, network, config.actions, config.agent, config.apex.local_buffer, seed, stream_starts)
+    return Actor(index, envs, observer(config), make_network(config), config.actions, config.agent, config.apex.local_buffer, seed,
+                 stream_starts)
+
+
+def observer(config: ActorConfig):
+    """What the actors store of a batch of frame stacks: the frozen encoder's features (run
+    where the actor runs), or the pixels for a torso trained by RL."""
+    encoder = FrozenEncoder(config.encoder, PRECISIONS[config.agent.encoder_precision]) if config.torso == "frozen" else None
+    return make_observer(config.torso, encoder)
 
 
 def _starts(written: list[int], apex: ApexSpec, index: int) -> list[int]:
@@ -145,10 +152,10 @@ def train(config: ActorConfig, folder: str | Path, log: Callable[[dict[str, floa
     folder = Path(folder)
     checkpoint = Checkpoint(folder, config)
     save_config(folder, config)
-    replay = PrioritizedReplay(agent.memory, apex.streams, config.state_size, n_step=agent.n_step, gamma=agent.gamma,
-                               priority_exponent=agent.priority_exponent, seed=config.seed)
+    replay = PrioritizedReplay(agent.memory, apex.streams, config.state_shape, config.state_dtype, n_step=agent.n_step,
+                               gamma=agent.gamma, priority_exponent=agent.priority_exponent, seed=config.seed)
     torch.manual_seed(config.seed)
-    learner = Learner(make_network(agent, config.actions.n, config.state_size), replay, agent, config.seed)
+    learner = Learner(make_network(config), replay, agent, config.seed)
     progress = checkpoint.restore(learner, replay) or Progress()
     backend = BACKENDS[apex.backend](config, progress.resumes, replay.written.tolist())
     bar = tqdm(total=agent.steps, initial=progress.actor_steps, desc="train", unit="step", disable=not progress_bar)

@@ -14,9 +14,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ia_bench.affordance.features import FrozenEncoder
-from ia_bench.affordance.train import PRECISIONS
 from ia_bench.env import UrbanDrivingEnv
+from ia_bench.rl.apex import observer
 from ia_bench.rl.learner import make_network
 from ia_bench.rl.snapshots import load_config, load_snapshot
 from ia_bench.rl.spec import ActorConfig
@@ -28,9 +27,9 @@ def distances(config: ActorConfig, snapshot: Path | None, episodes: int, max_ste
     env = UrbanDrivingEnv(**config.env)
     rng = np.random.default_rng(seed)
     if snapshot is not None:
-        network = make_network(config.agent, config.actions.n, config.state_size).eval()
+        network = make_network(config).eval()
         network.load_state_dict(load_snapshot(snapshot, config)[0])
-        encoder = FrozenEncoder(config.encoder, PRECISIONS[config.agent.encoder_precision])
+        observe = observer(config)
         taus = torch.linspace(0.0, 1.0, config.agent.k_taus + 2)[1:-1][None]  # (1, K) evenly spread: a deterministic mean
     out = []
     for episode in range(episodes):
@@ -39,8 +38,8 @@ def distances(config: ActorConfig, snapshot: Path | None, episodes: int, max_ste
             if snapshot is None:
                 action = rng.integers(config.actions.n)
             else:
-                features = torch.from_numpy(encoder.features(obs["image"][None]))
-                q = network.q_values(features, torch.from_numpy(obs["speed"][None]), torch.from_numpy(obs["steer"][None]),
+                state = torch.from_numpy(observe(obs["image"][None]))
+                q = network.q_values(state, torch.from_numpy(obs["speed"][None]), torch.from_numpy(obs["steer"][None]),
                                      torch.tensor([obs["command"]]), taus)  # (1, A)
                 action = int(q.argmax())
             obs, _, terminated, truncated, _ = env.step(config.actions.control(np.array([action]), obs["steer"][-1:])[0])

@@ -12,20 +12,28 @@ import time
 import numpy as np
 import torch
 
+from ia_bench.rl.inputs import make_torso
 from ia_bench.rl.loss import iqn_loss
 from ia_bench.rl.networks import ConditionalIQN
 from ia_bench.rl.replay import PrioritizedReplay
-from ia_bench.rl.spec import AgentSpec
+from ia_bench.rl.spec import ActorConfig, AgentSpec
 
 INT_KEYS = ("command", "action", "next_command")
+STATE_KEYS = ("state", "next_state")  # kept as stored (float16 features or uint8 pixels): the torso casts them
 
 
-def make_network(spec: AgentSpec, actions: int, state_size: int) -> ConditionalIQN:
-    return ConditionalIQN(actions, state_size, spec.hidden, spec.branch_hidden, spec.embedding, noisy_std=spec.noisy_std)
+def make_network(config: ActorConfig) -> ConditionalIQN:
+    agent = config.agent
+    return ConditionalIQN(config.actions.n, config.state_size, agent.hidden, agent.branch_hidden, agent.embedding,
+                          noisy_std=agent.noisy_std, torso=make_torso(config.torso, config.resolution))
 
 
 def as_tensors(batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
-    return {k: torch.as_tensor(v, dtype=torch.int64 if k in INT_KEYS else torch.float32) for k, v in batch.items() if k != "slots"}
+    def tensor(key: str, value: np.ndarray) -> torch.Tensor:
+        if key in STATE_KEYS:
+            return torch.as_tensor(value)
+        return torch.as_tensor(value, dtype=torch.int64 if key in INT_KEYS else torch.float32)
+    return {k: tensor(k, v) for k, v in batch.items() if k != "slots"}
 
 
 class Learner:

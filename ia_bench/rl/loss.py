@@ -38,7 +38,7 @@ def double_q_targets(online: ConditionalIQN, target: ConditionalIQN, batch: dict
                      generator: torch.Generator | None) -> torch.Tensor:
     """T_j = R + gamma^n (1 - done) Z_target(s', a*; tau'_j): (B, N')."""
     b = batch["returns"].shape[0]
-    nxt = (batch["next_features"], batch["next_speed"], batch["next_steer"], batch["next_command"])
+    nxt = (batch["next_state"], batch["next_speed"], batch["next_steer"], batch["next_command"])
     best = online.q_values(*nxt, sample_taus(b, k, generator)).argmax(dim=1)  # (B,) a*
     z_next = target(*nxt, sample_taus(b, n_target, generator))  # (B, N', A)
     z_best = z_next.gather(2, best[:, None, None].expand(b, n_target, 1)).squeeze(2)  # (B, N')
@@ -51,6 +51,6 @@ def iqn_loss(online: ConditionalIQN, target: ConditionalIQN, batch: dict[str, to
     targets = double_q_targets(online, target, batch, n_target, k, generator)  # (B, N')
     b = targets.shape[0]
     taus = sample_taus(b, n, generator)  # (B, N)
-    z = online(batch["features"], batch["speed"], batch["steer"], batch["command"], taus)  # (B, N, A)
+    z = online(batch["state"], batch["speed"], batch["steer"], batch["command"], taus)  # (B, N, A)
     chosen = z.gather(2, batch["action"][:, None, None].expand(b, n, 1)).squeeze(2)  # (B, N): Z(s, a; tau_i)
     return quantile_huber_loss(chosen, taus, targets, kappa)

@@ -2,10 +2,14 @@
 
 Following the authors' release (see ``REFERENCE.md``):
 
+    state     = torso(x)                                             (B, S), ``ia_bench.rl.inputs``
     phi(tau)  = ReLU(Linear_64->S(cos(pi * i * tau)), i = 1..64)     the IQN quantile embedding
     h         = ReLU(Noisy_S->H(state * phi(tau)))                    state: the frozen features
     z         = [h, speeds x 10, steers x 10]                        the last 4 of each, tiled
     Z(s, a)   = Noisy_512->A(ReLU(Noisy_(H+80)->512(z)))[command]     one branch per command
+
+With implicit affordances, x is the frozen encoder's features and the torso only casts them;
+the Figure 7 baselines read pixels with a torso that the loss trains too.
 
 Each sample goes through the branch of its own command only (about twice as fast on CPU as
 computing every branch and masking, which the release does; the result is identical).
@@ -19,6 +23,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ia_bench.rl.inputs import FeatureTorso
 from ia_bench.vocab import Command
 
 
@@ -59,11 +64,14 @@ class NoisyLinear(nn.Module):
 
 
 class ConditionalIQN(nn.Module):
-    """(state (B, S), speed (B, 4), steer (B, 4), command (B,), taus (B, N)) -> quantiles (B, N, A)."""
+    """(x (B, ...), speed (B, 4), steer (B, 4), command (B,), taus (B, N)) -> quantiles (B, N, A);
+    ``torso`` maps x to the state (B, S), S = ``state_size`` (default: x is the state, cast to float32)."""
 
     def __init__(self, actions: int, state_size: int = 8192, hidden: int = 1024, branch_hidden: int = 512, embedding: int = 64,
-                 history: int = 4, history_tiles: int = 10, noisy_std: float = 0.1, speed_scale: float = 40.0 / 3.6):
+                 history: int = 4, history_tiles: int = 10, noisy_std: float = 0.1, speed_scale: float = 40.0 / 3.6,
+                 torso: nn.Module | None = None):
         super().__init__()
+        self.torso = torso if torso is not None else FeatureTorso()
         self.actions, self.embedding, self.history_tiles, self.speed_scale = actions, embedding, history_tiles, speed_scale
         self.register_buffer("frequencies", math.pi * torch.arange(1, embedding + 1, dtype=torch.float32))  # pi * i
         self.tau_embedding = nn.Linear(embedding, state_size)
@@ -80,22 +88,23 @@ class ConditionalIQN(nn.Module):
         for layer in self.noisy_layers():
             layer.reset_noise(generator)
 
-    def trunk(self, state: torch.Tensor, speed: torch.Tensor, steer: torch.Tensor, taus: torch.Tensor) -> torch.Tensor:
+    def trunk(self, x: torch.Tensor, speed: torch.Tensor, steer: torch.Tensor, taus: torch.Tensor) -> torch.Tensor:
         """What every branch reads: z (B, N, H + 80)."""
         b, n = taus.shape
+        state = self.torso(x)  # (B, S)
         phi = F.relu(self.tau_embedding(torch.cos(taus[..., None] * self.frequencies)))  # (B, N, S)
         h = F.relu(self.hidden(state[:, None, :] * phi))  # (B, N, H)
         history = torch.cat([speed / self.speed_scale, steer], dim=1).repeat_interleave(self.history_tiles, dim=1)  # (B, 80)
         return torch.cat([h, history[:, None, :].expand(b, n, -1)], dim=2)  # (B, N, H + 80)
 
-    def forward(self, state: torch.Tensor, speed: torch.Tensor, steer: torch.Tensor, command: torch.Tensor, taus: torch.Tensor) -> torch.Tensor:
-        z = self.trunk(state, speed, steer, taus)  # (B, N, H + 80)
+    def forward(self, x: torch.Tensor, speed: torch.Tensor, steer: torch.Tensor, command: torch.Tensor, taus: torch.Tensor) -> torch.Tensor:
+        z = self.trunk(x, speed, steer, taus)  # (B, N, H + 80)
         out = z.new_zeros(*z.shape[:2], self.actions)  # (B, N, A)
         for c in torch.unique(command).tolist():
             rows = (command == c).nonzero(as_tuple=True)[0]
             out[rows] = self.branches[c](z[rows])
         return out
 
-    def q_values(self, state, speed, steer, command, taus: torch.Tensor) -> torch.Tensor:
+    def q_values(self, x, speed, steer, command, taus: torch.Tensor) -> torch.Tensor:
         """Q(s, a) = the mean of Z over the K sampled taus (B, K): (B, A)."""
-        return self(state, speed, steer, command, taus).mean(dim=1)
+        return self(x, speed, steer, command, taus).mean(dim=1)

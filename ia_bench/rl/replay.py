@@ -1,8 +1,9 @@
-"""Prioritised n-step replay of the frozen encoder's features, laid out as Ape-X actor streams.
+"""Prioritised n-step replay of RL states, laid out as Ape-X actor streams.
 
-The replay stores features, never images: at paper scale one entry is 8192 float16 features (16 KiB)
-where a pixel replay would hold a 4 x 288 x 288 x 3 uint8 stack (972 KiB), which is what lets a
-million-transition replay fit in memory.
+With implicit affordances the state is the frozen encoder's features, never images: at paper scale
+one entry is 8192 float16 features (16 KiB) where a pixel replay would hold a 4 x 288 x 288 x 3 uint8
+stack (972 KiB), which is what lets a million-transition replay fit in memory. The Figure 7
+baselines, trained by RL from pixels, do store the stacks (``ia_bench.rl.inputs``).
 
 Each actor owns a contiguous ring segment and writes its entries in time order, so an n-step
 transition is read straight from consecutive slots at sample time and nothing but the entries is
@@ -109,14 +110,14 @@ def transitions(entries: dict[str, np.ndarray], index: np.ndarray, following: np
     """The learning batch of the transitions starting at entries ``index`` (k,) and bootstrapping
     from ``following`` (k,): what the learner's loss and an actor's initial priorities read."""
     return {
-        "features": entries["features"][index].astype(np.float32),  # (k, F)
+        "state": entries["state"][index],  # (k, *state_shape) as stored: the torso casts it
         "speed": entries["speed"][index],  # (k, history)
         "steer": entries["steer"][index],  # (k, history)
         "command": entries["command"][index].astype(np.int64),  # (k,)
         "action": entries["action"][index].astype(np.int64),  # (k,)
         "returns": np.asarray(returns, np.float32),  # (k,)
         "discounts": np.asarray(discounts, np.float32),  # (k,)
-        "next_features": entries["features"][following].astype(np.float32),  # (k, F)
+        "next_state": entries["state"][following],  # (k, *state_shape)
         "next_speed": entries["speed"][following],  # (k, history)
         "next_steer": entries["steer"][following],  # (k, history)
         "next_command": entries["command"][following].astype(np.int64),  # (k,)
@@ -138,8 +139,8 @@ class PrioritizedReplay:
     built across the segment's wrap point, so the few that would cross it are never sampleable.
     """
 
-    def __init__(self, capacity: int, streams: int, feature_size: int, history: int = 4, n_step: int = 3, gamma: float = 0.99,
-                 priority_exponent: float = 0.2, seed: int = 0):
+    def __init__(self, capacity: int, streams: int, state_shape: int | tuple[int, ...], state_dtype=np.float16, history: int = 4,
+                 n_step: int = 3, gamma: float = 0.99, priority_exponent: float = 0.2, seed: int = 0):
         self.segment = capacity // streams
         if n_step < 1:
             raise ValueError(f"n_step must be >= 1, got {n_step}")
@@ -149,7 +150,7 @@ class PrioritizedReplay:
         self.streams, self.n_step, self.gamma, self.priority_exponent = streams, n_step, gamma, priority_exponent
         self.capacity = self.segment * streams  # the remainder of capacity // streams is left unused
         self.storage = {
-            "features": np.zeros((self.capacity, feature_size), np.float16),  # (S, F) half precision: half the memory
+            "state": np.zeros((self.capacity, *np.atleast_1d(state_shape)), state_dtype),  # (S, *state_shape) features in half precision, or pixels
             "speed": np.zeros((self.capacity, history), np.float32),  # (S, history)
             "steer": np.zeros((self.capacity, history), np.float32),  # (S, history)
             "command": np.zeros(self.capacity, np.int8),  # (S,)

@@ -30,9 +30,9 @@ NETWORK_FIELDS = ("hidden", "branch_hidden", "embedding")
 
 
 def signature(config) -> dict:
-    """The architecture of a run's network: action set, state size and layer sizes."""
+    """The architecture of a run's network: action set, torso, state size and layer sizes."""
     agent = asdict(config.agent)
-    return {"actions": asdict(config.actions), "state_size": config.state_size, **{k: agent[k] for k in NETWORK_FIELDS}}
+    return {"actions": asdict(config.actions), "torso": config.torso, "state_size": config.state_size, **{k: agent[k] for k in NETWORK_FIELDS}}
 
 
 def save_config(folder: Path, config: ActorConfig) -> None:
@@ -46,7 +46,7 @@ def load_config(folder: Path) -> ActorConfig:
         raise FileNotFoundError(f"{path}: not an agent folder (no {CONFIG})")
     d = json.loads(path.read_text())
     return ActorConfig(env=d["env"], encoder=d["encoder"], actions=ActionSet.from_dict(d["actions"]), agent=AgentSpec.from_dict(d["agent"]),
-                       apex=ApexSpec.from_dict(d["apex"]), state_size=d["state_size"], seed=d["seed"])
+                       apex=ApexSpec.from_dict(d["apex"]), seed=d["seed"], torso=d["torso"])
 
 
 def snapshot_path(folder: Path, step: int) -> Path:

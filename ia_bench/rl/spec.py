@@ -9,8 +9,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from ia_bench.rl import inputs
 from ia_bench.rl.actions import ActionSet
 from ia_bench.sim.spec import check_field, spec_from_dict
+from ia_bench.vocab import RL_TORSOS
 
 OPTIMISERS = ("radam", "adam")
 BACKENDS = ("inline", "ray")
@@ -97,9 +99,32 @@ class ActorConfig:
     """Everything an actor process needs to build itself (picklable, for Ray)."""
 
     env: dict  # UrbanDrivingEnv keyword arguments: town, traffic, world, camera
-    encoder: str  # the frozen encoder's checkpoint
+    encoder: str | None  # the frozen encoder's checkpoint (torso "frozen"); None for the pixel torsos
     actions: ActionSet
     agent: AgentSpec
     apex: ApexSpec
-    state_size: int
     seed: int
+    torso: str = "frozen"  # ia_bench.rl.inputs: the frozen encoder's features, or pixels and an RL-trained torso
+
+    @property
+    def resolution(self) -> int:
+        return int(self.env["camera"]["resolution"])
+
+    @property
+    def state_size(self) -> int:
+        """S, what the torso gives the IQN head."""
+        return inputs.state_size(self.torso)
+
+    @property
+    def state_shape(self) -> tuple[int, ...]:
+        """One replay entry's state."""
+        return inputs.state_shape(self.torso, self.resolution)
+
+    @property
+    def state_dtype(self):
+        return inputs.state_dtype(self.torso)
+
+    def validate(self, where: str = "encoder") -> None:
+        check_field(self.torso in RL_TORSOS, where, "rl_torso", f"must be one of {list(RL_TORSOS)}")
+        check_field((self.encoder is not None) == (self.torso == "frozen"), where, "rl_torso",
+                    "the frozen torso reads a trained encoder's features; the pixel torsos have none")

@@ -1,0 +1,124 @@
+"""The RL state: what the actors store in the replay, and the torso the network reads it with.
+
+* ``frozen`` (implicit affordances, the paper's method): actors run the frozen encoder and
+  store its (8192,) features in float16; the torso only casts them to float32.
+* The paper's Figure 7 baselines have no supervised phase: actors store pixels (uint8) and RL
+  trains the torso with the rest of the network, which is why their replay holds images:
+  - ``dqn84``: DQN's network (Mnih et al. 2015: conv 32 8x8/4, 64 4x4/2, 64 3x3/1) on the 4
+    frames in grayscale at 84x84, as DQN and IQN take Atari frames;
+  - ``dqn``: "a simple upgrade of the DQN network which takes 288x288x3 images": the same
+    convolutions on the 4 RGB frames at the camera's resolution, the last grid average-pooled
+    to DQN's 7x7 so that the head keeps DQN's 3136 inputs (the paper gives no more detail);
+  - ``resnet18``: the paper's ResNet-18 encoder (the supervised phase's), from random weights.
+
+Each torso ends in the (B, S) state that ``ConditionalIQN`` multiplies with the quantile
+embedding; ``state_size`` is that S.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import cv2
+import numpy as np
+import torch
+from torch import nn
+
+from ia_bench.affordance.encoder import STATE_CHANNELS, STATE_GRID, ResNet18Encoder
+from ia_bench.vocab import RL_TORSOS
+
+FRAMES = 4  # the stack's frames, oldest first
+DQN_SIZE = 84
+DQN_GRID = 7  # DQN's last grid at 84x84: 64 x 7 x 7 = 3136 features
+LUMA = np.array([0.299, 0.587, 0.114], np.float32)  # ITU-R BT.601, as Atari preprocessing's grayscale
+
+
+def _check(torso: str) -> None:
+    if torso not in RL_TORSOS:
+        raise ValueError(f"unknown RL torso {torso!r}; known: {list(RL_TORSOS)}")
+
+
+def state_shape(torso: str, resolution: int) -> tuple[int, ...]:
+    """One replay entry's state: features (8192,), or the pixels (C, H, W)."""
+    _check(torso)
+    if torso == "frozen":
+        return (STATE_CHANNELS * STATE_GRID**2,)
+    if torso == "dqn84":
+        return (FRAMES, DQN_SIZE, DQN_SIZE)
+    return (3 * FRAMES, resolution, resolution)
+
+
+def state_dtype(torso: str) -> np.dtype:
+    _check(torso)
+    return np.dtype(np.float16 if torso == "frozen" else np.uint8)
+
+
+def state_size(torso: str) -> int:
+    """S, the torso's output size, which the IQN's quantile embedding matches."""
+    _check(torso)
+    return DQN_GRID**2 * 64 if torso in ("dqn84", "dqn") else STATE_CHANNELS * STATE_GRID**2
+
+
+class FeatureTorso(nn.Module):
+    """The frozen encoder ran on the actor: float16 features (B, S) -> float32 (B, S)."""
+
+    def forward(self, state: torch.Tensor) -> torch.Tensor:
+        return state.float()
+
+
+class NatureCNN(nn.Module):
+    """DQN's convolutions (Mnih et al. 2015) on uint8 frames (B, C, H, W) -> (B, 3136); grids
+    other than 84x84's are average-pooled to its 7x7."""
+
+    def __init__(self, channels: int):
+        super().__init__()
+        self.convs = nn.Sequential(nn.Conv2d(channels, 32, 8, 4), nn.ReLU(), nn.Conv2d(32, 64, 4, 2), nn.ReLU(),
+                                   nn.Conv2d(64, 64, 3, 1), nn.ReLU(), nn.AdaptiveAvgPool2d(DQN_GRID))
+
+    def forward(self, pixels: torch.Tensor) -> torch.Tensor:
+        return self.convs(pixels.float() / 255.0).flatten(1)
+
+
+class ResNetTorso(nn.Module):
+    """The paper's ResNet-18 encoder trained by RL: uint8 frames (B, 12, H, W) -> (B, 8192)."""
+
+    def __init__(self, resolution: int):
+        super().__init__()
+        self.encoder = ResNet18Encoder(resolution, FRAMES)
+
+    def forward(self, pixels: torch.Tensor) -> torch.Tensor:
+        return self.encoder(pixels.float() / 255.0).flatten(1)
+
+
+def make_torso(torso: str, resolution: int) -> nn.Module:
+    _check(torso)
+    if torso == "frozen":
+        return FeatureTorso()
+    if torso == "resnet18":
+        return ResNetTorso(resolution)
+    return NatureCNN(FRAMES if torso == "dqn84" else 3 * FRAMES)
+
+
+def grayscale_84(stacks: np.ndarray) -> np.ndarray:
+    """uint8 stacks (B, K, H, W, 3) -> (B, K, 84, 84) uint8: luminance, area-resized."""
+    luma = (stacks.astype(np.float32) @ LUMA).round().clip(0, 255).astype(np.uint8)  # (B, K, H, W)
+    flat = luma.reshape(-1, *luma.shape[2:])
+    resized = [cv2.resize(frame, (DQN_SIZE, DQN_SIZE), interpolation=cv2.INTER_AREA) for frame in flat]
+    return np.stack(resized).reshape(*luma.shape[:2], DQN_SIZE, DQN_SIZE)
+
+
+def channels_first(stacks: np.ndarray) -> np.ndarray:
+    """uint8 stacks (B, K, H, W, 3) -> (B, 3K, H, W) uint8, the frames' channels in the encoder's order."""
+    b, k, h, w, _ = stacks.shape
+    return np.ascontiguousarray(stacks.transpose(0, 1, 4, 2, 3)).reshape(b, 3 * k, h, w)
+
+
+def make_observer(torso: str, encoder=None) -> Callable[[np.ndarray], np.ndarray]:
+    """What an actor stores for a batch of stacks (B, K, H, W, 3): a (B, *state_shape) array
+    of ``state_dtype``. ``encoder`` (a FrozenEncoder) is needed for ``frozen`` only."""
+    _check(torso)
+    if torso == "frozen":
+        if encoder is None:
+            raise ValueError("the frozen torso needs the frozen encoder")
+        return lambda stacks: encoder.features(stacks).astype(np.float16)
+    return grayscale_84 if torso == "dqn84" else channels_first

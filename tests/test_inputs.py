@@ -1,0 +1,43 @@
+"""What the actors store and the network's torso reads: the frozen encoder's features, or the
+pixels of the Figure 7 baselines (DQN at 84x84 grayscale, DQN and ResNet-18 at full size)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from ia_bench.affordance.model import frames_tensor
+from ia_bench.rl import inputs
+from ia_bench.vocab import RL_TORSOS
+
+
+@pytest.mark.parametrize("torso", RL_TORSOS)
+def test_each_torso_reads_its_stored_state_into_the_iqn_state(torso):
+    resolution = 64
+    stacks = np.random.default_rng(0).integers(0, 256, (2, 4, resolution, resolution, 3), dtype=np.uint8)
+    stored = np.random.default_rng(1).normal(size=(2, 8192)).astype(np.float16) if torso == "frozen" else \
+        inputs.make_observer(torso)(stacks)
+    assert stored.shape == (2, *inputs.state_shape(torso, resolution)) and stored.dtype == inputs.state_dtype(torso)
+    state = inputs.make_torso(torso, resolution).eval()(torch.from_numpy(stored))
+    assert state.shape == (2, inputs.state_size(torso)) and state.dtype == torch.float32
+
+
+def test_dqn84_frames_are_luminance_at_84x84():
+    stacks = np.zeros((1, 4, 96, 96, 3), np.uint8)
+    stacks[0, 1] = (200, 100, 50)  # frame 1 a flat colour: 0.299 * 200 + 0.587 * 100 + 0.114 * 50 = 124.2
+    frames = inputs.grayscale_84(stacks)
+    assert frames.shape == (1, 4, 84, 84) and frames.dtype == np.uint8
+    assert np.all(frames[0, 1] == 124) and np.all(frames[0, [0, 2, 3]] == 0)
+
+
+def test_full_size_pixels_keep_the_encoders_channel_order():
+    stacks = np.random.default_rng(2).integers(0, 256, (3, 4, 64, 64, 3), dtype=np.uint8)
+    torch.testing.assert_close(torch.from_numpy(inputs.channels_first(stacks)).float() / 255, frames_tensor(stacks, 4))
+
+
+def test_the_frozen_torso_needs_an_encoder_and_unknown_torsos_are_named():
+    with pytest.raises(ValueError, match="needs the frozen encoder"):
+        inputs.make_observer("frozen")
+    with pytest.raises(ValueError, match="unknown RL torso 'vit'"):
+        inputs.state_shape("vit", 64)
