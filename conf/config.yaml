@@ -12,7 +12,7 @@ defaults:
   - scale: smoke  # after _self_: a scale sets the sizes (camera resolution, dataset, epochs)
 
 seed: 1
-stages: [drive]  # drive | collect | pretrain | train (the evaluate stage comes with the evaluation protocol)
+stages: [drive]  # drive | collect | pretrain | train | evaluate
 cache_dir: null  # stage outputs, keyed by the config that makes them; null: <launch dir>/.ia_bench_cache
 
 # World settings (ia_bench.sim.spec.WorldSpec); the reward ablations live in world.reward.
@@ -20,13 +20,12 @@ world:
   mode: eval  # the drive stage runs the evaluation protocol's rules (count infractions)
   dt: 0.1
   max_speed_kmh: 40.0
+  eval_timeout_s: 900.0  # an evaluation episode's time limit (simulated seconds)
   spawn: roads  # without a scenario, start on any road; "highway": on the loop (town04), the RL learning check
 
-# The drive stage: the autopilot through scenarios of the town's fixed suite.
+# The drive stage: the autopilot through scenarios of the town's fixed suite (conf/scenarios/<town>.yaml).
 drive:
   scenarios: [0]  # indices into the suite, or "all"
-  suite_size: 10
-  suite_seed: 0  # the suite is drawn once from this seed: fixed per town
   video: false  # log the start of the first scenario as drive.mp4 (the human view: route, command, light, speed)
   video_s: 60.0  # ...its first this many simulated seconds
 
@@ -85,3 +84,18 @@ rl:
   checkpoint_every: 100000
   checkpoint_replay: false
   encoder_precision: fp32
+
+# The test protocol (ia_bench.evaluation): suites in conf/scenarios/, test weathers, the world in
+# eval mode (only going off-road ends an episode; world.eval_timeout_s its time limit).
+evaluate:
+  policies: [agent, autopilot, random]  # the rows: the trained agent (bagged), the expert, a random policy
+  suite: null  # conf/scenarios/<suite>.yaml; null: the job's town's
+  scenarios: all  # indices into the suite, or "all"
+  runs: 10  # each scenario this many times (weather and traffic redrawn from the seed)
+  highway: true  # also town04's loop (town04_highway): the Osc. measure, as highway_<policy>_osc_deg
+  bagging: q_mean  # q_mean | release (the authors' code) | none: how the 3 last snapshots are averaged
+  curves: false  # also every snapshot's bag on the suite: curve_<metric> over actor steps (Figure 7)
+  curve_runs: 1
+  agent: null  # an agent folder (.ia_bench_cache/agent/<key>) to evaluate instead of this job's
+  workers: 2  # episode worker processes
+  video_s: 0.0  # film the first episode of each policy this long (eval/<policy>-<suite>.mp4)

@@ -30,7 +30,7 @@ def test_drive_job_logs_a_summary_to_the_default_store(tmp_path):
     assert run["status"] == "FINISHED"
     assert run["tags.town"] == "town02" and run["tags.traffic"] == "default" and run["tags.seed"] == "3"
     assert run["params.traffic.vehicles"] == "20"
-    assert run["metrics.intersections_pct"] == 100.0 and run["metrics.red_lights"] == 0.0
+    assert run["metrics.inters_pct"] == 100.0 and run["metrics.tl_pct"] == 100.0 and run["metrics.red_lights"] == 0.0
     assert run["metrics.sim_steps_per_s"] > 0 and run["metrics.distance_m"] > 300
     artifacts = {a.path for a in mlflow.MlflowClient().list_artifacts(run["run_id"])}
     assert {"config.yaml", "drive_records.csv"} <= artifacts
@@ -99,13 +99,15 @@ def test_pretrain_without_a_dataset_says_so(tmp_path):
     assert done.returncode != 0 and "not collected yet" in done.stderr and "Traceback" not in done.stderr
 
 
-def test_rl_stage_trains_on_the_frozen_encoder_and_logs_to_mlflow(tmp_path):
-    """stages=[collect,pretrain,train] at the smoke scale with the random encoder (never trained):
-    the agent's rounds, its snapshots as artifacts, and a rerun that finds the agent finished."""
+def test_the_whole_pipeline_trains_evaluates_and_logs_to_mlflow(tmp_path):
+    """stages=[collect,pretrain,train,evaluate] at the smoke scale with the random encoder (never
+    trained): the agent's rounds, its snapshots as artifacts, the protocol's rows, and a rerun
+    that finds the agent finished."""
     small = ("encoder=random", "town=town02", "dataset.towns=[town02]", "dataset.test_towns=[]", "dataset.shards=1",
              "dataset.episodes_per_shard=2", "dataset.episode_steps=10", "dataset.warmup_steps=5", "dataset.validation_every=2",
              "dataset.workers=1", "rl.steps=400")
-    done = app(tmp_path, "stages=[collect,pretrain,train]", "actions=steer9", "reward=no_angle", *small)
+    done = app(tmp_path, "stages=[collect,pretrain,train,evaluate]", "actions=steer9", "reward=no_angle", "world.eval_timeout_s=15",
+               *small)
     assert done.returncode == 0, done.stderr
     mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
     run = mlflow.search_runs(experiment_names=["ia_bench"]).iloc[0]
@@ -115,6 +117,11 @@ def test_rl_stage_trains_on_the_frozen_encoder_and_logs_to_mlflow(tmp_path):
     assert [m.step for m in history] == list(range(100, 401, 100))
     snapshots = {a.path for a in mlflow.MlflowClient().list_artifacts(run["run_id"], "snapshots")}
     assert snapshots == {"snapshots/snapshot-000000000200.pt", "snapshots/snapshot-000000000400.pt"}
+    # the protocol's rows: the bagged agent, the expert and a random policy, each a CSV of its episodes
+    evaluated = {a.path for a in mlflow.MlflowClient().list_artifacts(run["run_id"], "eval")}
+    assert evaluated == {f"eval/{p}-town02.csv" for p in ("agent", "autopilot", "random")}
+    assert run["metrics.autopilot_distance_m"] > run["metrics.random_distance_m"] and run["metrics.agent_episodes"] == 1
+    assert 0 <= run["metrics.agent_inters_pct"] <= 100 and run["tags.eval_suite_town02"] == "v1"
     again = app(tmp_path, "stages=[train]", "actions=steer9", "reward=no_angle", *small)  # cached: nothing to redo
     assert again.returncode == 0, again.stderr
     assert "train:" in again.stderr and len(list((tmp_path / ".ia_bench_cache" / "agent").iterdir())) == 1

@@ -2,21 +2,21 @@
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 
+from ia_bench.env import UrbanDrivingEnv
 from ia_bench.evaluation.episode import run_episode
-from ia_bench.sim.autopilot import Autopilot
-from ia_bench.sim.scenario import Scenario, scenario_suite
-from ia_bench.sim.world import World
+from ia_bench.evaluation.policies import AutopilotPolicy
+from ia_bench.evaluation.suites import load_suite
+from ia_bench.sim.scenario import Scenario
 
 
 @pytest.mark.parametrize("town, index", [("town02", 0), ("town05", 1)])
 def test_autopilot_crosses_intersections_without_infractions(town, index):
-    world = World(town, "default", {"mode": "eval"})
-    full = scenario_suite(world.town, 10, seed=0)[index]
+    env = UrbanDrivingEnv(town, "default", {"mode": "eval"})
+    full = load_suite(town).scenarios[index]
     scenario = Scenario(full.start, full.lane, full.s, full.orders[:4])
-    record = run_episode(world, Autopilot, np.random.default_rng(index), scenario)
+    record = run_episode(env, AutopilotPolicy(), scenario, seed=index)
     assert record.reason == "route_complete"
     assert record.intersections_crossed == 4 and record.lights_passed == 4
     assert record.red_lights == record.collisions_vehicle == record.collisions_pedestrian == record.collisions_static == 0
@@ -27,8 +27,8 @@ def test_autopilot_crosses_intersections_without_infractions(town, index):
 @pytest.mark.parametrize("town", ["town05", "town02", "town04", "town01", "unseen_eu", "unseen_us"])
 def test_autopilot_on_the_whole_suite(town):
     """The issue's bar: >= 98% of intersections, no red light, no vehicle collision."""
-    world = World(town, "default", {"mode": "eval"})
-    records = [run_episode(world, Autopilot, np.random.default_rng([1, i]), s) for i, s in enumerate(scenario_suite(world.town, 10, seed=0))]
+    env = UrbanDrivingEnv(town, "default", {"mode": "eval"})
+    records = [run_episode(env, AutopilotPolicy(), s, seed=i) for i, s in enumerate(load_suite(town).scenarios)]
     crossed = sum(r.intersections_crossed for r in records)
     assert crossed >= 0.98 * sum(r.intersections_total for r in records)
     assert sum(r.red_lights for r in records) == 0 and sum(r.collisions_vehicle for r in records) == 0

@@ -21,3 +21,12 @@ def test_bench_rl_prints_rates_ratios_and_replay_memory():
     per_entry = 2 * 4 * 4 + 1 + 2 + 4 + 1  # speed and steer histories (float32), command, action, reward, terminal
     assert f"frozen: {8192 * 2 + per_entry:>9,}" in done.stdout  # fp16 features
     assert f"dqn84: {4 * 84 * 84 + per_entry:>9,}" in done.stdout and f"dqn: {4 * 288 * 288 * 3 + per_entry:>9,}  (60.6x frozen)" in done.stdout
+
+
+def test_bench_eval_prints_the_bagging_overhead():
+    done = subprocess.run([sys.executable, "-m", "ia_bench.bench", "eval", "--scales", "smoke", "--decisions", "5", "--repeats", "1",
+                           "--town", "town02"], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    overhead = [line for line in done.stdout.splitlines() if line.strip().startswith("bagging overhead:")]
+    assert len(overhead) == 1 and overhead[0].strip().endswith("%")
+    assert "protocol env steps/s with the bagged agent" in done.stdout

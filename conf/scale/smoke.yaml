@@ -25,3 +25,8 @@ apex:
   actors: 2
   local_buffer: 100
   sync_every: 100
+evaluate:
+  scenarios: [0]
+  runs: 1
+  highway: false
+  workers: 1

@@ -1,24 +1,33 @@
-"""Run one episode of the world with a policy and summarise it as a flat record."""
+"""Run one episode of the env with a policy and summarise it as a flat record."""
 
 from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass
-from typing import Callable
+from typing import Protocol
 
 import numpy as np
 
+from ia_bench.env import UrbanDrivingEnv
 from ia_bench.sim.scenario import Scenario
-from ia_bench.sim.world import World
 
-Policy = Callable[[], tuple[float, float, float]]  # reads the world, returns (steer, throttle, brake)
+
+class Policy(Protocol):
+    """What the protocol drives: told of each new episode, then asked for a control per step."""
+
+    def reset(self, env: UrbanDrivingEnv, seed: int) -> None: ...
+
+    def act(self, observation: dict) -> np.ndarray:  # [steer, throttle, brake]
+        ...
 
 
 @dataclass
 class EpisodeRecord:
     town: str
     scenario: int
+    run: int
     seed: int
+    weather: str
     reason: str
     steps: int
     sim_time_s: float
@@ -40,20 +49,27 @@ class EpisodeRecord:
         return asdict(self)
 
 
-def run_episode(world: World, make_policy: Callable[[World], Policy], rng: np.random.Generator,
-                scenario: Scenario | None = None, scenario_index: int = -1, seed: int = -1) -> EpisodeRecord:
-    """Reset ``world`` (with ``scenario``), drive ``make_policy(world)`` until the episode ends."""
-    world.reset(rng, scenario)
-    policy = make_policy(world)
-    start = time.perf_counter()
-    while True:
-        result = world.step(*policy())
-        if result.terminated or result.truncated:
+def run_episode(env: UrbanDrivingEnv, policy: Policy, scenario: Scenario | None, seed: int, scenario_index: int = -1, run: int = 0,
+                max_steps: int | None = None, frames: list | None = None, film_steps: int = 0) -> EpisodeRecord:
+    """Reset ``env`` with ``scenario`` and ``seed`` (weather, traffic), drive ``policy`` until the
+    episode ends or ``max_steps``; with ``frames``, the first ``film_steps`` human views go there."""
+    observation, info = env.reset(seed=seed, options={"scenario": scenario})
+    policy.reset(env, seed)
+    start, reason = time.perf_counter(), ""
+    while max_steps is None or env.world.stats.steps < max_steps:
+        if frames is not None and len(frames) < film_steps:
+            frames.append(env.render())
+        observation, _, terminated, truncated, info = env.step(policy.act(observation))
+        if terminated or truncated:
+            reason = info["reason"] or ""
             break
+    else:
+        reason = "duration"
     wall = time.perf_counter() - start
+    world = env.world
     stats, counts = world.stats, world.stats.counts
     return EpisodeRecord(
-        town=world.town.spec.name, scenario=scenario_index, seed=seed, reason=result.reason or "",
+        town=world.town.spec.name, scenario=scenario_index, run=run, seed=seed, weather=info["weather"], reason=reason,
         steps=stats.steps, sim_time_s=round(stats.time, 3), wall_s=round(wall, 3), steps_per_s=round(stats.steps / max(wall, 1e-9), 1),
         distance_m=round(stats.distance, 2), intersections_crossed=counts["intersection_crossed"],
         intersections_total=len(scenario.orders) if scenario is not None else counts["intersection_crossed"],

@@ -17,16 +17,19 @@ from omegaconf import DictConfig, OmegaConf
 from ia_bench.affordance.model import EncoderVariant
 from ia_bench.affordance.train import CHECKPOINT, TrainSpec
 from ia_bench.camera.spec import CameraSpec
+from ia_bench.env import UrbanDrivingEnv
+from ia_bench.evaluation.suites import load_suite
 from ia_bench.pipeline import cache
 from ia_bench.pipeline.drive import drive, scenario_indices
+from ia_bench.pipeline.evaluate import evaluate_stage, plan_evaluation
 from ia_bench.pipeline.reinforce import train_stage
 from ia_bench.pipeline.supervised import collect_spec, collect_stage, pretrain_stage
 from ia_bench.rl.actions import ActionSet
 from ia_bench.rl.spec import ActorConfig, AgentSpec, ApexSpec
 from ia_bench.sim.spec import ConfigError, TownSpec, TrafficSpec, WorldSpec
-from ia_bench.sim.world import World
+from ia_bench.sim.town import build_town
 
-KNOWN_STAGES = ("drive", "collect", "pretrain", "train")
+KNOWN_STAGES = ("drive", "collect", "pretrain", "train", "evaluate")
 
 
 @dataclass
@@ -48,9 +51,13 @@ def plan(cfg: DictConfig) -> list[Stage]:
     world, camera = WorldSpec.from_dict(_container(cfg.world)), CameraSpec.from_dict(_container(cfg.camera))
     stages = []
     if "drive" in cfg.stages:
-        indices = scenario_indices(cfg)
-        stages.append(Stage("drive", lambda: drive(cfg, World(town, traffic, world), camera, indices)))
-    if any(s in cfg.stages for s in ("collect", "pretrain", "train")):
+        suite = load_suite(town.name)
+        suite.validate(build_town(town), f"the suite of {town.name}")
+        indices = scenario_indices(cfg, suite)
+        env = {"town": asdict(town), "traffic": asdict(traffic), "world": {**asdict(world), "reward": asdict(world.reward)},
+               "camera": _container(cfg.camera)}
+        stages.append(Stage("drive", lambda: drive(cfg, UrbanDrivingEnv(**env, render_mode="rgb_array"), suite, indices)))
+    if any(s in cfg.stages for s in ("collect", "pretrain", "train", "evaluate")):
         stages += _supervised_and_rl(cfg, camera)
     return stages
 
@@ -76,13 +83,16 @@ def _supervised_and_rl(cfg: DictConfig, camera: CameraSpec) -> list[Stage]:
         if "collect" not in cfg.stages and missing:
             raise ConfigError(f"pretrain: the dataset(s) {missing} are not collected yet; add 'collect' to stages")
         stages.append(Stage("pretrain", lambda: pretrain_stage(data_folder, test_folder, encoder_folder, camera.resolution, variant, spec)))
+    actor_config = rl_config(cfg, encoder_folder / CHECKPOINT if variant.supervised else None, variant.rl_torso)
+    encoder_key = encoder_folder.name if variant.supervised else f"rl_torso={variant.rl_torso}"  # no dataset behind a pixel torso
+    agent_folder = root / "agent" / cache.key(agent_key(actor_config, encoder_key))
     if "train" in cfg.stages:
-        actor_config = rl_config(cfg, encoder_folder / CHECKPOINT if variant.supervised else None, variant.rl_torso)
         if variant.supervised and "pretrain" not in cfg.stages and not (encoder_folder / CHECKPOINT).is_file():
             raise ConfigError(f"train: the encoder {encoder_folder.name} ({variant.name}) is not trained yet; add 'pretrain' to stages")
-        encoder_key = encoder_folder.name if variant.supervised else f"rl_torso={variant.rl_torso}"  # no dataset behind a pixel torso
-        agent_folder = root / "agent" / cache.key(agent_key(actor_config, encoder_key))
         stages.append(Stage("train", lambda: train_stage(actor_config, agent_folder)))
+    if "evaluate" in cfg.stages:
+        evaluation = plan_evaluation(cfg, agent_folder, trained_here="train" in cfg.stages)
+        stages.append(Stage("evaluate", lambda: evaluate_stage(evaluation)))
     return stages
 
 
@@ -101,7 +111,9 @@ def rl_config(cfg: DictConfig, encoder: Path | None, torso: str = "frozen") -> A
 
 
 def agent_key(config: ActorConfig, encoder_key: str) -> dict:
-    """What determines a trained agent; where its actors run (backend, cluster) does not."""
+    """What determines a trained agent; where its actors run (backend, cluster) and the
+    evaluation's time limit (training episodes have their own) do not."""
     apex = {k: v for k, v in asdict(config.apex).items() if k not in ("backend", "ray_address")}
-    return {"encoder": encoder_key, "env": config.env, "actions": asdict(config.actions), "agent": asdict(config.agent),
+    env = {**config.env, "world": {k: v for k, v in config.env["world"].items() if k != "eval_timeout_s"}}
+    return {"encoder": encoder_key, "env": env, "actions": asdict(config.actions), "agent": asdict(config.agent),
             "apex": apex, "seed": config.seed}

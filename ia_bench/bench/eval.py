@@ -1,0 +1,97 @@
+"""The evaluation's cost: snapshot bagging's overhead, and the protocol's episode rate.
+
+For each scale (``--scales mini paper``: the ``rl`` sizes and camera resolution the app would
+use), an agent of random weights (3 snapshots, a random frozen encoder: speed does not depend
+on the weights) acts on real observations of ``--town``:
+
+* baseline: one snapshot (``bagging=none``): the frozen encoder and one head per step;
+* bagged: 3 snapshots (``bagging=q_mean``), sharing the encoder; the overhead is the extra
+  time per decision against the baseline (the paper: under 10%).
+
+Then the protocol's env steps/s with the bagged agent driving. Medians of ``--repeats``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ia_bench.affordance.model import AffordanceModel, EncoderVariant
+from ia_bench.affordance.train import save_model
+from ia_bench.bench.rl import actor_config, scale_config
+from ia_bench.env import UrbanDrivingEnv
+from ia_bench.evaluation.policies import BAG_SIZE, AgentPolicy
+from ia_bench.rl.learner import make_network
+from ia_bench.rl.snapshots import save_config, save_snapshot
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--scales", nargs="+", default=["mini", "paper"])
+    parser.add_argument("--town", default="town05")
+    parser.add_argument("--decisions", type=int, default=30, help="observations timed per repeat")
+    parser.add_argument("--repeats", type=int, default=3)
+
+
+def random_agent(folder: Path, scale: str, town: str) -> None:
+    """An agent folder of 3 random snapshots on a random frozen encoder, at a scale's sizes."""
+    agent, apex, resolution = scale_config(scale)
+    agent = replace(agent, snapshot_every=100)
+    encoder = folder / "encoder.pt"
+    save_model(encoder, AffordanceModel(resolution, EncoderVariant.preset("random")))
+    config = actor_config(agent, apex, resolution, town, str(encoder))
+    save_config(folder, config)
+    for k in range(1, BAG_SIZE + 1):
+        save_snapshot(folder, k * agent.snapshot_every, make_network(config), config)
+
+
+def observations(config_env: dict, count: int) -> list[dict]:
+    env = UrbanDrivingEnv(**config_env)
+    observation, _ = env.reset(seed=0)
+    out = []
+    for _ in range(count):
+        out.append(observation)
+        observation = env.step(np.array([0.0, 0.5, 0.0]))[0]
+    return out
+
+
+def decision_seconds(policy: AgentPolicy, seen: list[dict]) -> float:
+    """Seconds per decision (the encoder, the heads and the bagging), over ``seen``."""
+    policy.act(seen[0])  # warm-up
+    start = time.perf_counter()
+    for observation in seen:
+        policy.act(observation)
+    return (time.perf_counter() - start) / len(seen)
+
+
+def run(args: argparse.Namespace) -> None:
+    torch.set_num_threads(1)  # as in an evaluation worker process
+    for scale in args.scales:
+        with tempfile.TemporaryDirectory() as tmp:
+            folder = Path(tmp)
+            random_agent(folder, scale, args.town)
+            single, bagged = AgentPolicy(folder, bagging="none"), AgentPolicy(folder, bagging="q_mean")
+            seen = observations(single.config.env, args.decisions)
+            one = statistics.median(decision_seconds(single, seen) for _ in range(args.repeats))
+            three = statistics.median(decision_seconds(bagged, seen) for _ in range(args.repeats))
+            agent = single.config.agent
+            print(f"[{scale}] camera {single.config.resolution}x{single.config.resolution}, head {agent.hidden}/{agent.branch_hidden}, "
+                  f"K = {agent.k_taus}")
+            print(f"  decision, 1 snapshot: {1000 * one:.1f} ms; {BAG_SIZE} snapshots bagged: {1000 * three:.1f} ms")
+            print(f"  bagging overhead: {100 * (three - one) / one:.1f}%")
+            env = UrbanDrivingEnv(**{**single.config.env, "world": {**single.config.env["world"], "mode": "eval"}})
+            observation, _ = env.reset(seed=1)
+            bagged.reset(env, 1)
+            start, steps = time.perf_counter(), 0
+            while steps < args.decisions:
+                observation, _, terminated, truncated, _ = env.step(bagged.act(observation))
+                steps += 1
+                if terminated or truncated:
+                    observation, _ = env.reset(seed=steps)
+            print(f"  protocol env steps/s with the bagged agent (one process, one thread): {steps / (time.perf_counter() - start):.1f}")

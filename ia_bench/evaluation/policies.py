@@ -1,0 +1,145 @@
+"""The policies the protocol evaluates: the trained agent (a bag of snapshots), and the
+reference rows, the autopilot (the expert, an upper bound) and a random policy (a lower bound).
+
+**Snapshot bagging** (the paper, Section 4.4): the agent at step S is the average of its
+snapshots at S - 2D, S - D and S (D = ``rl.snapshot_every``), which share the frozen encoder,
+so a bag costs three small heads more than one agent. Two ways to average, by ``bagging``:
+
+* ``q_mean``: the mean of the snapshots' Q-values (each the mean over K quantiles), then the
+  argmax, one action;
+* ``release`` (the authors' code): each snapshot's argmax gives a control; steer and throttle
+  are averaged, and the brake is 0 if fewer than half of them brake, else the fraction that do;
+* ``none``: the snapshot at S alone.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ia_bench.env import UrbanDrivingEnv
+from ia_bench.rl.actions import ActionSet
+from ia_bench.rl.apex import observer
+from ia_bench.rl.learner import make_network
+from ia_bench.rl.snapshots import load_config, load_snapshot
+from ia_bench.sim.autopilot import Autopilot
+from ia_bench.sim.spec import ConfigError
+
+BAGGING = ("q_mean", "release", "none")
+BAG_SIZE = 3
+POLICIES = ("agent", "autopilot", "random")
+
+
+def snapshot_steps(folder: Path) -> list[int]:
+    """The actor steps of an agent folder's snapshots, in order."""
+    return sorted(int(p.stem.split("-")[1]) for p in Path(folder).glob("snapshot-*.pt"))
+
+
+def bag(steps: list[int], every: int, step: int, size: int = BAG_SIZE) -> list[int]:
+    """The snapshots averaged at ``step``: it and the ``size - 1`` before it, one per ``every``
+    steps (fewer at the start of training). A missing one in between is an error, not a
+    smaller bag."""
+    if step not in steps:
+        raise ConfigError(f"evaluate.step: no snapshot at step {step}; the agent has {steps}")
+    index = {s // every: s for s in steps}  # the k-th snapshot was taken once k * every steps had passed
+    k = step // every
+    wanted = range(max(1, k - size + 1), k + 1)
+    missing = [j * every for j in wanted if j not in index]
+    if missing:
+        raise ConfigError(f"evaluate: the bag at step {step} needs the snapshots near steps {missing}, which are missing "
+                          f"(snapshots every {every} steps: {steps})")
+    return [index[j] for j in wanted]
+
+
+def bagged_control(q: np.ndarray, actions: ActionSet, previous_steer: float, mode: str) -> np.ndarray:
+    """q (M, A): each snapshot's Q-values, the last one the newest -> a control (3,)."""
+    if mode == "q_mean":
+        return actions.control(np.array([q.mean(axis=0).argmax()]), np.array([previous_steer]))[0]
+    if mode == "none":
+        return actions.control(np.array([q[-1].argmax()]), np.array([previous_steer]))[0]
+    controls = actions.control(q.argmax(axis=1), np.full(len(q), previous_steer))  # (M, 3) release: one control each
+    braking = float(np.mean(controls[:, 2] > 0))
+    return np.array([controls[:, 0].mean(), controls[:, 1].mean(), 0.0 if braking < 0.5 else braking])
+
+
+class AgentPolicy:
+    """A trained agent's bag of snapshots, greedy (the noisy layers' mean weights), with K taus
+    spread evenly over (0, 1) so that the same observation always gives the same action."""
+
+    def __init__(self, folder: Path, step: int | None = None, bagging: str = "q_mean"):
+        self.config = config = load_config(folder)
+        steps = snapshot_steps(folder)
+        if not steps:
+            raise ConfigError(f"evaluate: the agent {folder} has no snapshots yet")
+        self.step = steps[-1] if step is None else step
+        members = [self.step] if bagging == "none" else bag(steps, config.agent.snapshot_every, self.step)
+        self.networks = []
+        for s in members:
+            network = make_network(config).eval()
+            network.load_state_dict(load_snapshot(Path(folder) / f"snapshot-{s:012d}.pt", config)[0])
+            self.networks.append(network)
+        self.members, self.bagging, self.actions = members, bagging, config.actions
+        self.observe = observer(config)
+        self.taus = torch.linspace(0.0, 1.0, config.agent.k_taus + 2)[1:-1][None]  # (1, K)
+
+    def reset(self, env: UrbanDrivingEnv, seed: int) -> None:
+        pass
+
+    @torch.no_grad()
+    def q_values(self, observation: dict) -> np.ndarray:
+        """(M, A): every snapshot's Q-values on one observation, the frozen encoder run once."""
+        state = torch.from_numpy(self.observe(observation["image"][None]))
+        rest = (torch.from_numpy(observation["speed"][None]), torch.from_numpy(observation["steer"][None]),
+                torch.tensor([observation["command"]]), self.taus)
+        return torch.cat([network.q_values(state, *rest) for network in self.networks]).numpy()
+
+    def act(self, observation: dict) -> np.ndarray:
+        return bagged_control(self.q_values(observation), self.actions, float(observation["steer"][-1]), self.bagging)
+
+
+class AutopilotPolicy:
+    """The expert that collected the dataset, reading the world's ground truth."""
+
+    def reset(self, env: UrbanDrivingEnv, seed: int) -> None:
+        self.autopilot = Autopilot(env.world)
+
+    def act(self, observation: dict) -> np.ndarray:
+        return np.asarray(self.autopilot(), dtype=np.float64)
+
+
+class RandomPolicy:
+    """Uniform over the agent's action set, drawn from each episode's seed."""
+
+    def __init__(self, actions: ActionSet):
+        self.actions = actions
+
+    def reset(self, env: UrbanDrivingEnv, seed: int) -> None:
+        self.rng = np.random.default_rng(seed)
+
+    def act(self, observation: dict) -> np.ndarray:
+        return self.actions.control(self.rng.integers(self.actions.n, size=1), observation["steer"][-1:])[0]
+
+
+@dataclass(frozen=True)
+class PolicySpec:
+    """A picklable recipe for a policy, so that worker processes build their own."""
+
+    kind: str  # agent | autopilot | random
+    agent: str | None = None  # the agent's folder (kind "agent")
+    step: int | None = None  # the snapshot (bag) to evaluate; None: the last
+    bagging: str = "q_mean"
+    actions: ActionSet = field(default_factory=ActionSet)  # the random policy's
+
+    def __post_init__(self):
+        if self.kind not in POLICIES:
+            raise ConfigError(f"evaluate.policies: unknown policy {self.kind!r}; choose from {list(POLICIES)}")
+        if self.bagging not in BAGGING:
+            raise ConfigError(f"evaluate.bagging: {self.bagging!r}; choose one of {list(BAGGING)}")
+
+    def build(self):
+        if self.kind == "agent":
+            return AgentPolicy(Path(self.agent), self.step, self.bagging)
+        return AutopilotPolicy() if self.kind == "autopilot" else RandomPolicy(self.actions)

@@ -1,0 +1,92 @@
+"""The test protocol (the paper, Section 5): every scenario of a suite, ``runs`` times each,
+with the weather drawn from the test weathers and the traffic reset, all from the seed; in
+evaluation mode only going off-road (or the time limit) ends an episode, infractions are
+counted. Episodes run in worker processes, each of which builds its own env and policy once.
+Same seed, same records, with any number of workers.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import tempfile
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import torch
+from tqdm import tqdm
+
+from ia_bench.camera.overlay import write_mp4
+from ia_bench.env import UrbanDrivingEnv
+from ia_bench.evaluation.episode import run_episode
+from ia_bench.evaluation.policies import PolicySpec
+from ia_bench.evaluation.suites import Suite
+from ia_bench.sim.spec import ConfigError
+
+
+@dataclass(frozen=True)
+class Protocol:
+    suite: Suite
+    env: dict  # UrbanDrivingEnv keyword arguments (town, traffic, world in eval mode, camera with the test weathers)
+    runs: int = 10
+    scenarios: tuple[int, ...] | None = None  # indices into the suite; None: all
+    seed: int = 0
+    workers: int = 2
+    video_s: float = 0.0  # film the first episode this long (an mp4 of the human view)
+
+    def episodes(self) -> list[tuple[int, int, int]]:
+        """(scenario index, run, env seed) of every episode."""
+        indices = range(len(self.suite.scenarios)) if self.scenarios is None else self.scenarios
+        bad = [i for i in indices if not 0 <= i < len(self.suite.scenarios)]
+        if bad:
+            raise ConfigError(f"evaluate.scenarios: {bad} not in suite {self.suite.name!r} of {len(self.suite.scenarios)}")
+        if self.runs < 1:
+            raise ConfigError(f"evaluate.runs: must be >= 1, got {self.runs}")
+        return [(i, run, int(np.random.SeedSequence([self.seed, i, run]).generate_state(1)[0]))
+                for i in indices for run in range(self.runs)]
+
+
+_worker: dict = {}
+
+
+def _start_worker(policy: PolicySpec, env: dict, filming: bool) -> None:
+    torch.set_num_threads(1)  # one core per worker process
+    _worker.update(policy=policy.build(), env=UrbanDrivingEnv(**env, render_mode="rgb_array" if filming else None))
+
+
+def _episode(protocol: Protocol, index: int, run: int, seed: int, video: str | None) -> dict:
+    env, suite = _worker["env"], protocol.suite
+    dt = env.world.spec.dt
+    max_steps = None if suite.duration_s is None else int(round(suite.duration_s / dt))
+    frames = [] if video else None
+    record = run_episode(env, _worker["policy"], suite.scenarios[index], seed, index, run, max_steps, frames,
+                         int(protocol.video_s / dt))
+    if video and frames:
+        write_mp4(frames, video)
+    return record.as_dict()
+
+
+def evaluate(policy: PolicySpec, protocol: Protocol, name: str = "evaluate") -> tuple[pd.DataFrame, Path | None]:
+    """The episode records (one row each, in episode order) and the first episode's video (or None)."""
+    episodes = protocol.episodes()
+    filming = protocol.video_s > 0
+    video = Path(tempfile.mkdtemp()) / f"{name}.mp4" if filming else None
+    jobs = [(i, run, seed, str(video) if filming and k == 0 else None) for k, (i, run, seed) in enumerate(episodes)]
+    bar = tqdm(total=len(jobs), desc=name, unit="episode")
+    records = []
+    if protocol.workers <= 1:
+        _start_worker(policy, protocol.env, filming)
+        for job in jobs:
+            records.append(_episode(protocol, *job))
+            bar.update()
+        _worker.clear()
+    else:  # spawn: a clean interpreter per worker, safe whatever threads torch started here
+        context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(min(protocol.workers, len(jobs)), context, _start_worker, (policy, protocol.env, filming)) as pool:
+            for future in [pool.submit(_episode, protocol, *job) for job in jobs]:
+                records.append(future.result())
+                bar.update()
+    bar.close()
+    return pd.DataFrame(records), video if video is not None and video.is_file() else None

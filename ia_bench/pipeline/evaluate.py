@@ -1,0 +1,112 @@
+"""The evaluate stage: the test protocol for each asked policy, logged to MLflow.
+
+Per policy (``evaluate.policies``: ``agent``, ``autopilot``, ``random``) and suite (the town's,
+and with ``evaluate.highway`` town04's loop for Osc.): the per-episode records as a CSV
+artifact (``eval/<policy>-<suite>.csv``) and the aggregate as metrics ``<policy>_<metric>``
+(``highway_<policy>_<metric>`` on the loop). With ``evaluate.curves``, every snapshot's bag is
+evaluated too: the metric series ``curve_<metric>`` over actor steps, the data of Figure 7.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import mlflow
+from omegaconf import DictConfig, OmegaConf
+
+from ia_bench.evaluation.metrics import aggregate
+from ia_bench.evaluation.policies import POLICIES, PolicySpec, snapshot_steps
+from ia_bench.evaluation.protocol import Protocol, evaluate
+from ia_bench.evaluation.suites import Suite, load_suite
+from ia_bench.rl.actions import ActionSet
+from ia_bench.rl.snapshots import load_config
+from ia_bench.sim.spec import ConfigError, town_spec
+from ia_bench.sim.town import build_town
+
+HIGHWAY_SUITE = "town04_highway"
+REPORTED = ("inters_pct", "tl_pct", "ped_pct", "osc_deg", "distance_m")
+
+
+@dataclass(frozen=True)
+class EvaluationPlan:
+    policies: tuple[PolicySpec, ...]
+    protocols: dict[str, Protocol]  # metric prefix ("" or "highway_") -> protocol
+    curves: Protocol | None  # every snapshot's bag on this protocol, or None
+
+
+def plan_evaluation(cfg: DictConfig, agent_folder: Path, trained_here: bool) -> EvaluationPlan:
+    """Validate ``evaluate`` (policies, suites, agent) before any work. The agent is the job's
+    own (``agent_folder``, trained by this job if ``trained_here``) or ``evaluate.agent``."""
+    e = cfg.evaluate
+    kinds = list(e.policies)
+    if not kinds or any(k not in POLICIES for k in kinds):
+        raise ConfigError(f"evaluate.policies: {kinds}; choose among {list(POLICIES)}")
+    agent = Path(e.agent) if e.agent else agent_folder
+    camera = OmegaConf.to_container(cfg.camera, resolve=True)
+    if "agent" in kinds and not (trained_here and not e.agent):
+        if not (agent / "config.json").is_file():
+            raise ConfigError(f"evaluate: no trained agent in {agent}; add 'train' to stages or set evaluate.agent to an agent folder")
+        camera = load_config(agent).env["camera"]  # the agent's eyes
+    scenarios = None if e.scenarios == "all" else tuple(int(i) for i in e.scenarios)
+    world = {**OmegaConf.to_container(cfg.world, resolve=True), "mode": "eval"}
+
+    def protocol(suite: Suite, indices) -> Protocol:
+        env = {"town": suite.town, "traffic": OmegaConf.to_container(cfg.traffic, resolve=True), "world": world,
+               "camera": {**camera, "weathers": "test"}}
+        return Protocol(suite, env, int(e.runs), indices, int(cfg.seed), int(e.workers), float(e.video_s))
+
+    urban = _suite(str(e.suite) if e.suite else str(cfg.town.name))
+    protocols = {"": protocol(urban, scenarios)}
+    if e.highway:
+        protocols["highway_"] = protocol(_suite(HIGHWAY_SUITE), None)
+    for p in protocols.values():
+        p.episodes()  # index and runs checks
+    actions = ActionSet.from_dict(OmegaConf.to_container(cfg.actions, resolve=True))
+    policies = tuple(PolicySpec(k, str(agent) if k == "agent" else None, bagging=str(e.bagging), actions=actions) for k in kinds)
+    curves = None
+    if e.curves:
+        if "agent" not in kinds:
+            raise ConfigError("evaluate.curves: needs the agent among evaluate.policies")
+        curves = Protocol(urban, protocols[""].env, int(e.curve_runs), scenarios, int(cfg.seed), int(e.workers))
+    return EvaluationPlan(policies, protocols, curves)
+
+
+def _suite(name: str) -> Suite:
+    suite = load_suite(name)
+    suite.validate(build_town(town_spec(suite.town)), f"evaluate.suite {name!r}")
+    return suite
+
+
+def evaluate_stage(plan: EvaluationPlan) -> dict[str, float]:
+    metrics: dict[str, float] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for policy in plan.policies:
+            for prefix, protocol in plan.protocols.items():
+                name = f"{policy.kind}-{protocol.suite.name}"
+                records, video = evaluate(policy, protocol, name)
+                path = Path(tmp) / f"{name}.csv"
+                records.to_csv(path, index=False)
+                mlflow.log_artifact(str(path), "eval")
+                if video is not None:
+                    mlflow.log_artifact(str(video), "eval")
+                metrics.update({f"{prefix}{policy.kind}_{k}": v for k, v in aggregate(records).items()})
+                mlflow.set_tag(f"eval_suite_{protocol.suite.name}", f"v{protocol.suite.version}")
+                _print_row(name, metrics, f"{prefix}{policy.kind}_")
+    mlflow.log_metrics(metrics)
+    if plan.curves is not None:
+        _curves(plan.policies[[p.kind for p in plan.policies].index("agent")], plan.curves)
+    return metrics
+
+
+def _curves(agent: PolicySpec, protocol: Protocol) -> None:
+    """Every snapshot's bag on the protocol: ``curve_<metric>`` at its actor step."""
+    for step in snapshot_steps(Path(agent.agent)):
+        records, _ = evaluate(PolicySpec("agent", agent.agent, step, agent.bagging), protocol, f"curve@{step}")
+        result = aggregate(records)
+        mlflow.log_metrics({f"curve_{k}": result[k] for k in REPORTED}, step=step)
+
+
+def _print_row(name: str, metrics: dict[str, float], prefix: str) -> None:
+    print(f"{name:>28}: " + "  ".join(f"{k} {metrics[prefix + k]:.1f}" for k in REPORTED), flush=True)

@@ -1,0 +1,139 @@
+"""The test protocol: metrics pinned on hand-made records, snapshot bagging, suites, and the
+protocol's episodes (seeded, the same with any number of worker processes)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+from conftest import CROSS
+
+from ia_bench.env import UrbanDrivingEnv
+from ia_bench.evaluation.episode import run_episode
+from ia_bench.evaluation.metrics import aggregate
+from ia_bench.evaluation.policies import PolicySpec, bag, bagged_control
+from ia_bench.evaluation.protocol import Protocol, evaluate
+from ia_bench.evaluation.suites import load_suite
+from ia_bench.rl.actions import ActionSet
+from ia_bench.sim.scenario import Scenario
+from ia_bench.sim.spec import ConfigError, town_spec
+from ia_bench.sim.town import build_town
+
+
+def record(**fields) -> dict:
+    base = {"intersections_crossed": 10, "intersections_total": 10, "lights_passed": 10, "red_lights": 0, "collisions_vehicle": 0,
+            "collisions_pedestrian": 0, "collisions_static": 0, "pedestrians_encountered": 0, "pedestrians_passed": 0,
+            "mean_abs_rotation_deg": 1.0, "distance_m": 1000.0, "reason": "route_complete"}
+    return base | fields
+
+
+def test_metrics_on_hand_made_episodes():
+    table = pd.DataFrame([
+        record(),  # a perfect episode
+        record(intersections_crossed=3, red_lights=1, lights_passed=4, reason="collision_static", distance_m=300.0),  # ran a red
+        record(intersections_crossed=5, lights_passed=6, pedestrians_encountered=3, pedestrians_passed=2, collisions_pedestrian=1,
+               mean_abs_rotation_deg=4.0),  # hit one of the three pedestrians it met
+    ])
+    m = aggregate(table)
+    assert m["inters_pct"] == pytest.approx((100 + 30 + 50) / 3)  # mean over episodes, not pooled
+    assert m["tl_pct"] == pytest.approx(100 * (20 - 1) / 20)
+    assert m["ped_pct"] == pytest.approx(100 * 2 / 3)
+    assert m["osc_deg"] == pytest.approx(2.0) and m["distance_m"] == pytest.approx(2300 / 3)
+    assert m["infractions"] == 2 and m["termination_route_complete"] == 2 and m["termination_collision_static"] == 1
+    assert np.isnan(aggregate(pd.DataFrame([record(pedestrians_passed=0)]))["ped_pct"])  # nobody met: no score
+
+
+def test_oscillation_is_the_mean_absolute_rotation_to_the_road_of_a_weaving_drive():
+    env = UrbanDrivingEnv(CROSS, {"vehicles": 0, "pedestrians": 0}, {"mode": "eval"}, {"resolution": 64})
+    rotations = []
+
+    class Weaving:  # throttle on, steering in a slow sine: a known oscillation
+        def reset(self, env, seed):
+            self.t = 0
+
+        def act(self, observation):
+            self.t += 1
+            return np.array([0.03 * np.sin(self.t / 6.0), 0.5, 0.0])
+
+    policy = Weaving()
+    original = env.step
+
+    def step(action):
+        out = original(action)
+        rotations.append(abs(out[4]["affordances"]["rotation"]))
+        return out
+    env.step = step
+    result = run_episode(env, policy, Scenario("r1c0:E", orders=()), seed=0, max_steps=150)
+    assert result.reason == "duration" and result.steps == 150
+    assert result.mean_abs_rotation_deg == pytest.approx(np.degrees(np.mean(rotations)), rel=1e-3)
+    assert 1.0 < result.mean_abs_rotation_deg < 30.0
+
+
+def test_bagging_modes_and_the_release_brake_rule():
+    actions = ActionSet.preset("steer9")  # 9 steering values x {0, 0.5, 1 throttle, brake}
+    q = np.zeros((3, actions.n))
+    q[0, 9 * 2 + 8], q[1, 9 * 3 + 0], q[2, 9 * 3 + 4] = 1.0, 1.0, 1.0  # full left at throttle 1; brake + right; brake straight
+    steer = actions.steering_grid()
+    release = bagged_control(q, actions, 0.0, "release")
+    assert release == pytest.approx([(steer[8] + steer[0] + steer[4]) / 3, 1.0 / 3, 2 / 3])  # 2 of 3 brake: brake 2/3
+    q[1, 9 * 3 + 0] = 0.0  # now one of three brakes: no brake at all
+    q[1, 9 * 1 + 4] = 1.0
+    assert bagged_control(q, actions, 0.0, "release")[2] == 0.0
+    q_mean = np.array([[0.0, 3.0, 0.0], [2.0, 0.0, 0.0], [2.0, 0.0, 0.0]])  # argmax of the mean: 0; of each: 1, 0, 0
+    three = ActionSet(steer_values=3)
+    assert bagged_control(np.pad(q_mean, ((0, 0), (0, 9))), three, 0.0, "q_mean") == pytest.approx(three.control(np.array([0]), np.zeros(1))[0])
+    assert bagged_control(np.pad(q_mean, ((0, 0), (0, 9))), three, 0.0, "none") == pytest.approx(three.control(np.array([0]), np.zeros(1))[0])
+
+
+def test_a_bag_is_the_last_three_snapshots_and_a_gap_is_an_error():
+    assert bag([100, 200, 300, 400], every=100, step=400) == [200, 300, 400]
+    assert bag([100, 200], every=100, step=200) == [100, 200]  # the start of training: a smaller bag
+    assert bag([104, 208, 300], every=100, step=300) == [104, 208, 300]  # taken on the first round past each multiple
+    with pytest.raises(ConfigError, match="near steps \\[200\\]"):
+        bag([100, 300, 400], every=100, step=400)
+    with pytest.raises(ConfigError, match="no snapshot at step 500"):
+        bag([100, 200], every=100, step=500)
+
+
+def test_suites_are_validated_against_their_town(tmp_path):
+    town = build_town(town_spec("town02"))
+    suite = load_suite("town02", town)  # the shipped suite: 10 scenarios of 10 orders
+    assert len(suite.scenarios) == 10 and all(len(s.orders) == 10 for s in suite.scenarios) and suite.version >= 1
+    (tmp_path / "empty.yaml").write_text("town: town02\nscenarios: []\n")
+    with pytest.raises(ConfigError, match="empty.yaml: the suite has no scenarios"):
+        load_suite("empty", folder=tmp_path)
+    (tmp_path / "nowhere.yaml").write_text("town: town02\nscenarios:\n- {start: 'r9c9:E', orders: [left]}\n")
+    with pytest.raises(ConfigError, match="nowhere.yaml: scenario 0: .*r9c9"):
+        load_suite("nowhere", town, folder=tmp_path)
+    (tmp_path / "typo.yaml").write_text("town: town02\nscenarios:\n- {start: 'r0c0:E', orders: [left, fly]}\n")
+    with pytest.raises(ConfigError, match="typo.yaml: scenario 0.orders: unknown manoeuvre 'fly'"):
+        load_suite("typo", folder=tmp_path)
+    with pytest.raises(ConfigError, match="a suite of town 'town02', evaluated in 'town05'"):
+        suite.validate(build_town(town_spec("town05")), "town02.yaml")
+
+
+def _protocol(workers: int) -> Protocol:
+    suite = load_suite("town02")
+    env = {"town": "town02", "traffic": {"vehicles": 5, "pedestrians": 5}, "world": {"mode": "eval", "eval_timeout_s": 8.0},
+           "camera": {"resolution": 64, "weathers": "test"}}
+    return Protocol(suite, env, runs=2, scenarios=(0,), seed=4, workers=workers)
+
+
+def test_the_protocol_is_seeded_and_the_same_with_worker_processes():
+    inline, _ = evaluate(PolicySpec("random", actions=ActionSet.preset("steer9")), _protocol(workers=1))
+    parallel, _ = evaluate(PolicySpec("random", actions=ActionSet.preset("steer9")), _protocol(workers=2))
+    timing = ["wall_s", "steps_per_s"]
+    pd.testing.assert_frame_equal(inline.drop(columns=timing), parallel.drop(columns=timing))
+    assert list(inline["run"]) == [0, 1] and inline["seed"].nunique() == 2  # two runs, two draws of weather and traffic
+    assert set(inline["weather"]) <= {"fog", "dusk", "night", "low_sun"}
+    expert, _ = evaluate(PolicySpec("autopilot"), _protocol(workers=1))
+    assert expert["distance_m"].mean() > inline["distance_m"].mean()
+
+
+def test_bad_protocol_inputs_name_the_field():
+    with pytest.raises(ConfigError, match="evaluate.scenarios: \\[12\\]"):
+        Protocol(load_suite("town02"), {}, scenarios=(12,)).episodes()
+    with pytest.raises(ConfigError, match="evaluate.policies: unknown policy 'human'"):
+        PolicySpec("human")
+    with pytest.raises(ConfigError, match="evaluate.bagging"):
+        PolicySpec("agent", "x", bagging="vote")
