@@ -3,6 +3,8 @@ protocol's episodes (seeded, the same with any number of worker processes)."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -105,6 +107,9 @@ def test_suites_are_validated_against_their_town(tmp_path):
     (tmp_path / "nowhere.yaml").write_text("town: town02\nscenarios:\n- {start: 'r9c9:E', orders: [left]}\n")
     with pytest.raises(ConfigError, match="nowhere.yaml: scenario 0: .*r9c9"):
         load_suite("nowhere", town, folder=tmp_path)
+    (tmp_path / "impossible.yaml").write_text("town: town02\nscenarios:\n- {start: 'r0c0:E', orders: [right]}\n")
+    with pytest.raises(ConfigError, match="impossible.yaml: scenario 0: scenario.orders\\[0\\]: right is impossible at r0c1"):
+        load_suite("impossible", town, folder=tmp_path)
     (tmp_path / "typo.yaml").write_text("town: town02\nscenarios:\n- {start: 'r0c0:E', orders: [left, fly]}\n")
     with pytest.raises(ConfigError, match="typo.yaml: scenario 0.orders: unknown manoeuvre 'fly'"):
         load_suite("typo", folder=tmp_path)
@@ -137,3 +142,20 @@ def test_bad_protocol_inputs_name_the_field():
         PolicySpec("human")
     with pytest.raises(ConfigError, match="evaluate.bagging"):
         PolicySpec("agent", "x", bagging="vote")
+
+
+@pytest.mark.slow  # Ray's start and its workers' imports
+def test_the_protocol_on_ray_gives_the_same_records():
+    ray = pytest.importorskip("ray")
+    try:
+        on_ray, _ = evaluate(PolicySpec("random", actions=ActionSet.preset("steer9")), replace(_protocol(workers=2), backend="ray"))
+    finally:
+        ray.shutdown()
+    inline, _ = evaluate(PolicySpec("random", actions=ActionSet.preset("steer9")), _protocol(workers=1))
+    timing = ["wall_s", "steps_per_s"]
+    pd.testing.assert_frame_equal(inline.drop(columns=timing), on_ray.drop(columns=timing))
+
+
+def test_the_first_episode_is_filmed_on_request():
+    _, video = evaluate(PolicySpec("autopilot"), replace(_protocol(workers=1), runs=1, video_s=1.0), "filmed")
+    assert video is not None and video.name == "filmed.mp4" and video.stat().st_size > 1000

@@ -173,8 +173,8 @@ def test_a_snapshot_of_another_action_set_is_refused(encoder_path, tmp_path):
     config = _config(encoder_path, steps=200)
     _run(config, tmp_path)
     assert load_config(tmp_path) == config  # the learning check reads the run's config back
-    greedy = distances(config, tmp_path / "snapshot-000000000200.pt", episodes=2, max_steps=30)
-    assert len(greedy) == 2 and all(d >= 0 for d in greedy) and greedy == distances(config, tmp_path / "snapshot-000000000200.pt", 2, 30)
+    greedy = distances(tmp_path, 200, episodes=2, max_steps=30)
+    assert len(greedy) == 2 and all(d >= 0 for d in greedy) and greedy == distances(tmp_path, 200, 2, 30)
     other = dataclasses.replace(config, actions=ActionSet.preset("steer27"))
     with pytest.raises(ConfigError, match="snapshot of another network"):
         load_snapshot(tmp_path / "snapshot-000000000200.pt", other)
@@ -214,7 +214,7 @@ def test_a_pixel_baseline_trains_its_torso_by_rl_from_an_image_replay(tmp_path):
     trained, _ = load_snapshot(tmp_path / "snapshot-000000000200.pt", config)
     changed = [k for k, v in initial.items() if not torch.equal(trained[f"torso.{k}"], v)]
     assert changed and all(k.startswith("convs.") for k in changed)
-    assert distances(config, tmp_path / "snapshot-000000000200.pt", episodes=1, max_steps=20)[0] >= 0
+    assert distances(tmp_path, 200, episodes=1, max_steps=20)[0] >= 0
 
 
 def test_an_actor_config_pairs_the_frozen_torso_with_an_encoder(encoder_path):

@@ -1,8 +1,9 @@
 """The test protocol (the paper, Section 5): every scenario of a suite, ``runs`` times each,
 with the weather drawn from the test weathers and the traffic reset, all from the seed; in
 evaluation mode only going off-road (or the time limit) ends an episode, infractions are
-counted. Episodes run in worker processes, each of which builds its own env and policy once.
-Same seed, same records, with any number of workers.
+counted. Episodes run in worker processes (``backend="processes"``) or Ray actors
+(``backend="ray"``, on this machine or a cluster), each of which builds its own env and policy
+once. Same seed, same records, with any number of workers and either backend.
 """
 
 from __future__ import annotations
@@ -34,7 +35,9 @@ class Protocol:
     scenarios: tuple[int, ...] | None = None  # indices into the suite; None: all
     seed: int = 0
     workers: int = 2
-    video_s: float = 0.0  # film the first episode this long (an mp4 of the human view)
+    video_s: float = 0.0  # film the first episode this long (an mp4 of the human view, written by its worker)
+    backend: str = "processes"  # processes | ray
+    ray_address: str | None = None
 
     def episodes(self) -> list[tuple[int, int, int]]:
         """(scenario index, run, env seed) of every episode."""
@@ -44,6 +47,8 @@ class Protocol:
             raise ConfigError(f"evaluate.scenarios: {bad} not in suite {self.suite.name!r} of {len(self.suite.scenarios)}")
         if self.runs < 1:
             raise ConfigError(f"evaluate.runs: must be >= 1, got {self.runs}")
+        if self.backend not in ("processes", "ray"):
+            raise ConfigError(f"evaluate: backend {self.backend!r}; processes or ray")
         return [(i, run, int(np.random.SeedSequence([self.seed, i, run]).generate_state(1)[0]))
                 for i in indices for run in range(self.runs)]
 
@@ -76,7 +81,9 @@ def evaluate(policy: PolicySpec, protocol: Protocol, name: str = "evaluate") -> 
     jobs = [(i, run, seed, str(video) if filming and k == 0 else None) for k, (i, run, seed) in enumerate(episodes)]
     bar = tqdm(total=len(jobs), desc=name, unit="episode")
     records = []
-    if protocol.workers <= 1:
+    if protocol.backend == "ray":
+        records = _on_ray(policy, protocol, jobs, filming, bar)
+    elif protocol.workers <= 1:
         _start_worker(policy, protocol.env, filming)
         for job in jobs:
             records.append(_episode(protocol, *job))
@@ -90,3 +97,34 @@ def evaluate(policy: PolicySpec, protocol: Protocol, name: str = "evaluate") -> 
                 bar.update()
     bar.close()
     return pd.DataFrame(records), video if video is not None and video.is_file() else None
+
+
+class _RayEpisodeWorker:
+    """A worker process's env and policy, as a Ray actor."""
+
+    def __init__(self, policy: PolicySpec, env: dict, filming: bool):
+        _start_worker(policy, env, filming)
+
+    def run(self, protocol: Protocol, *job) -> dict:
+        return _episode(protocol, *job)
+
+
+def _on_ray(policy: PolicySpec, protocol: Protocol, jobs: list, filming: bool, bar: tqdm) -> list[dict]:
+    try:
+        import ray
+        from ray.util import ActorPool
+    except ImportError:
+        raise ConfigError("evaluate on the Ray backend needs Ray: pip install -e '.[ray]'") from None
+    if not ray.is_initialized():
+        ray.init(address=protocol.ray_address, include_dashboard=False, log_to_driver=False)
+    host = ray.remote(num_cpus=1)(_RayEpisodeWorker)
+    workers = [host.remote(policy, protocol.env, filming) for _ in range(max(1, min(protocol.workers, len(jobs))))]
+    try:
+        records = []
+        for record in ActorPool(workers).map(lambda worker, job: worker.run.remote(protocol, *job), jobs):  # in job order
+            records.append(record)
+            bar.update()
+        return records
+    finally:
+        for worker in workers:
+            ray.kill(worker)

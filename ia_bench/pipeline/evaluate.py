@@ -51,11 +51,12 @@ def plan_evaluation(cfg: DictConfig, agent_folder: Path, trained_here: bool) -> 
         camera = load_config(agent).env["camera"]  # the agent's eyes
     scenarios = None if e.scenarios == "all" else tuple(int(i) for i in e.scenarios)
     world = {**OmegaConf.to_container(cfg.world, resolve=True), "mode": "eval"}
+    backend = "ray" if cfg.apex.backend == "ray" else "processes"  # apex=ray: the episodes as Ray actors' tasks too
 
     def protocol(suite: Suite, indices) -> Protocol:
         env = {"town": suite.town, "traffic": OmegaConf.to_container(cfg.traffic, resolve=True), "world": world,
                "camera": {**camera, "weathers": "test"}}
-        return Protocol(suite, env, int(e.runs), indices, int(cfg.seed), int(e.workers), float(e.video_s))
+        return Protocol(suite, env, int(e.runs), indices, int(cfg.seed), int(e.workers), float(e.video_s), backend, cfg.apex.ray_address)
 
     urban = _suite(str(e.suite) if e.suite else str(cfg.town.name))
     protocols = {"": protocol(urban, scenarios)}
@@ -69,7 +70,8 @@ def plan_evaluation(cfg: DictConfig, agent_folder: Path, trained_here: bool) -> 
     if e.curves:
         if "agent" not in kinds:
             raise ConfigError("evaluate.curves: needs the agent among evaluate.policies")
-        curves = Protocol(urban, protocols[""].env, int(e.curve_runs), scenarios, int(cfg.seed), int(e.workers))
+        curves = Protocol(urban, protocols[""].env, int(e.curve_runs), scenarios, int(cfg.seed), int(e.workers), 0.0, backend,
+                          cfg.apex.ray_address)
     return EvaluationPlan(policies, protocols, curves)
 
 
