@@ -7,6 +7,8 @@ random ResNet-18 (speed does not depend on its weights), on ``--town`` with its 
 Baselines measured in the same run:
 * the learner's update with every command branch computed and the active one masked (the
   authors' release) against ours, which routes each sample through its own branch only;
+* at the first scale, the learner's update of the Figure 7 baselines, which train their
+  torso (DQN at 84x84, DQN and ResNet-18 at full size) from pixels, against the frozen one's;
 * the replay's bytes per transition against the pixel replays of the Figure 7 baselines
   (4 x 84 x 84 grayscale, 4 x 288 x 288 x 3 RGB), which RL trains from images.
 Medians of ``--repeats``.
@@ -67,11 +69,14 @@ def released_forward(net: ConditionalIQN, state, speed, steer, command, taus) ->
     return (every * mask).sum(dim=1)
 
 
-def _filled_replay(agent: AgentSpec, rng: np.random.Generator) -> PrioritizedReplay:
+def _filled_replay(config: ActorConfig, rng: np.random.Generator) -> PrioritizedReplay:
+    """A replay of random transitions of the config's state (features or pixels)."""
+    agent = config.agent
     n = min(agent.memory, 4 * agent.batch_size * 20)
-    replay = PrioritizedReplay(n + 8, 1, STATE, n_step=agent.n_step, gamma=agent.gamma, seed=0)
+    replay = PrioritizedReplay(n + 8, 1, config.state_shape, config.state_dtype, n_step=agent.n_step, gamma=agent.gamma, seed=0)
     action = rng.integers(0, 108, n)
-    replay.add(0, 0, {"state": rng.normal(size=(n, STATE)), "speed": rng.random((n, 4)), "steer": rng.random((n, 4)),
+    states = rng.integers(0, 256, (n, *config.state_shape)) if config.torso != "frozen" else rng.normal(size=(n, *config.state_shape))
+    replay.add(0, 0, {"state": states, "speed": rng.random((n, 4)), "steer": rng.random((n, 4)),
                       "command": rng.integers(0, 6, n), "action": action, "reward": rng.random(n), "terminal": np.zeros(n, bool)})
     replay.set_priorities(0, np.arange(n - agent.n_step), np.ones(n - agent.n_step))
     return replay
@@ -80,7 +85,7 @@ def _filled_replay(agent: AgentSpec, rng: np.random.Generator) -> PrioritizedRep
 def learner_rate(config: ActorConfig, updates: int, released: bool) -> float:
     torch.manual_seed(0)
     agent = config.agent
-    learner = Learner(make_network(config), _filled_replay(agent, np.random.default_rng(0)), agent, seed=0)
+    learner = Learner(make_network(config), _filled_replay(config, np.random.default_rng(0)), agent, seed=0)
     if released:
         for net in (learner.online, learner.target):
             net.forward = released_forward.__get__(net)
@@ -133,6 +138,11 @@ def run(args: argparse.Namespace) -> None:
             ours = statistics.median(learner_rate(config, args.updates, False) for _ in range(args.repeats))
             release = statistics.median(learner_rate(config, args.updates, True) for _ in range(args.repeats))
             print(f"  learner updates/s: {ours:.2f} (every branch, masked: {release:.2f}; ratio {ours / release:.2f}x)")
+            if scale == args.scales[0]:  # the pixel torsos train a CNN per update: only at the first (smallest) scale
+                rates = {torso: statistics.median(learner_rate(replace(config, encoder=None, torso=torso), args.updates, False)
+                                                  for _ in range(args.repeats)) for torso in RL_TORSOS[1:]}
+                print("  learner updates/s trained from pixels (Figure 7): "
+                      + ", ".join(f"{torso} {rate:.2f} ({ours / rate:.1f}x slower)" for torso, rate in rates.items()))
             inline = statistics.median(inline_actor_rate(config) for _ in range(args.repeats))
             print(f"  actor steps/s, inline, 1 actor: {inline:.1f}")
             if args.ray:
