@@ -69,6 +69,15 @@ def test_bad_config_fails_before_work_naming_the_field(tmp_path, override, messa
     assert not (tmp_path / "mlflow.db").exists()
 
 
+def test_a_failing_job_of_a_multirun_is_recorded_and_the_others_go_on(tmp_path):
+    done = app(tmp_path, "-m", "traffic.vehicles=-3,5", "town=town02", "drive.scenarios=[1]")
+    assert done.returncode != 0 and "traffic.vehicles: must be >= 0" in done.stderr
+    mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    runs = mlflow.search_runs(experiment_names=["ia_bench"]).set_index("params.traffic.vehicles")
+    assert runs.loc["-3", "status"] == "FAILED" and "traffic.vehicles" in runs.loc["-3", "tags.error"]
+    assert runs.loc["5", "status"] == "FINISHED" and runs.loc["5", "metrics.inters_pct"] > 0
+
+
 def test_unknown_town_lists_the_options(tmp_path):
     done = app(tmp_path, "town=atlantis")
     assert done.returncode != 0 and "town05" in done.stderr

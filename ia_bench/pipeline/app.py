@@ -1,4 +1,10 @@
-"""``python -m ia_bench``: compose ``conf/config.yaml`` and run the asked stages as one MLflow run."""
+"""``python -m ia_bench``: compose ``conf/config.yaml`` and run the asked stages as one MLflow run.
+
+A config error (found before any work, or once a stage runs) ends a single job with its
+message and exit status 2, never a traceback. In a multirun (``-m``) it fails that job only:
+its MLflow run is recorded FAILED with the message as its ``error`` tag, the other jobs go
+on, and Hydra reports the failure once they are done.
+"""
 
 from __future__ import annotations
 
@@ -7,30 +13,55 @@ import sys
 import hydra
 import mlflow
 from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
 from omegaconf import DictConfig
 
 from ia_bench.pipeline import stages, tracking
 from ia_bench.sim.spec import ConfigError, conf_dir
 
 
+class JobFailed(Exception):
+    """One job of a multirun failed on its config (the message says which field)."""
+
+
 @hydra.main(version_base="1.3", config_path=str(conf_dir()), config_name="config")
 def main(cfg: DictConfig) -> dict[str, float]:
+    hydra_cfg = HydraConfig.get()
+    choices = dict(hydra_cfg.runtime.choices)
+    name = "-".join(f"{k}={choices[k]}" for k in ("town", "traffic") if k in choices) + f"-seed={cfg.seed}"
+    multirun = hydra_cfg.mode == RunMode.MULTIRUN
     try:
         plan = stages.plan(cfg)  # every check before any work
     except ConfigError as err:
-        print(f"ia_bench: config error: {err}", file=sys.stderr)
-        sys.exit(2)
-    choices = dict(HydraConfig.get().runtime.choices)
-    uri = tracking.tracking_uri(cfg.mlflow.tracking_uri)
-    experiment = tracking.experiment_id(cfg.mlflow.experiment, uri)
-    name = "-".join(f"{k}={choices[k]}" for k in ("town", "traffic") if k in choices) + f"-seed={cfg.seed}"
+        if not multirun:
+            _exit(f"config error: {err}")  # before anything is written
+        with mlflow.start_run(experiment_id=_experiment(cfg), run_name=name):
+            tracking.log_config(cfg, choices)
+            _fail(f"config error: {err}")
     metrics: dict[str, float] = {}
-    with mlflow.start_run(experiment_id=experiment, run_name=name):
+    with mlflow.start_run(experiment_id=_experiment(cfg), run_name=name):
         tracking.log_config(cfg, choices)
         for stage in plan:
             try:
                 metrics.update(stage.run())
             except ConfigError as err:  # found only once the stage runs (e.g. more actors than Ray has CPUs)
-                print(f"ia_bench: {stage.name}: {err}", file=sys.stderr)
-                sys.exit(2)
+                if multirun:
+                    _fail(f"{stage.name}: {err}")
+                _exit(f"{stage.name}: {err}")
     return metrics
+
+
+def _experiment(cfg: DictConfig) -> str:
+    return tracking.experiment_id(cfg.mlflow.experiment, tracking.tracking_uri(cfg.mlflow.tracking_uri))
+
+
+def _fail(message: str) -> None:
+    """Inside the job's MLflow run: record it FAILED and fail this job of the multirun only."""
+    print(f"ia_bench: {message}", file=sys.stderr)
+    mlflow.set_tag("error", message)
+    raise JobFailed(message) from None  # the run ends FAILED; Hydra's sweeper goes on with the other jobs
+
+
+def _exit(message: str) -> None:
+    print(f"ia_bench: {message}", file=sys.stderr)
+    sys.exit(2)
