@@ -1,5 +1,6 @@
 # ia_bench: one job of the pipeline. Compose with overrides, e.g.
-#   python -m ia_bench town=town02 traffic.vehicles=30 drive.scenarios=all
+#   python -m ia_bench encoder=notl reward=no_angle seed=2
+#   python -m ia_bench stages=[drive] town=town02 traffic.vehicles=30 drive.scenarios=all
 defaults:
   - town: town05
   - traffic: default
@@ -12,7 +13,7 @@ defaults:
   - scale: smoke  # after _self_: a scale sets the sizes (camera resolution, dataset, epochs)
 
 seed: 1
-stages: [drive]  # drive | collect | pretrain | train | evaluate
+stages: [collect, pretrain, train, evaluate]  # the whole pipeline; also: drive (the autopilot through the town's suite)
 cache_dir: null  # stage outputs, keyed by the config that makes them; null: <launch dir>/.ia_bench_cache
 
 # World settings (ia_bench.sim.spec.WorldSpec); the reward ablations live in world.reward.

@@ -20,7 +20,7 @@ def app(cwd: Path, *overrides: str, env: dict | None = None) -> subprocess.Compl
 
 
 def test_drive_job_logs_a_summary_to_the_default_store(tmp_path):
-    done = app(tmp_path, "town=town02", "traffic.vehicles=20", "seed=3")
+    done = app(tmp_path, "stages=[drive]", "town=town02", "traffic.vehicles=20", "seed=3")
     assert done.returncode == 0, done.stderr
     assert (tmp_path / "mlflow.db").is_file() and (tmp_path / "mlruns").is_dir()
     mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
@@ -37,7 +37,7 @@ def test_drive_job_logs_a_summary_to_the_default_store(tmp_path):
 
 
 def test_drive_video_is_logged(tmp_path):
-    done = app(tmp_path, "town=town02", "traffic.vehicles=10", "drive.scenarios=[2]", "drive.video=true", "drive.video_s=5")
+    done = app(tmp_path, "stages=[drive]", "town=town02", "traffic.vehicles=10", "drive.scenarios=[2]", "drive.video=true", "drive.video_s=5")
     assert done.returncode == 0, done.stderr
     videos = list((tmp_path / "mlruns").rglob("drive.mp4"))
     assert len(videos) == 1 and videos[0].stat().st_size > 10_000
@@ -45,14 +45,14 @@ def test_drive_video_is_logged(tmp_path):
 
 def test_tracking_uri_from_the_environment(tmp_path):
     store = tmp_path / "elsewhere.db"
-    done = app(tmp_path, "town=town02", "traffic.vehicles=10", "drive.scenarios=[1]", env={"MLFLOW_TRACKING_URI": f"sqlite:///{store}"})
+    done = app(tmp_path, "stages=[drive]", "town=town02", "traffic.vehicles=10", "drive.scenarios=[1]", env={"MLFLOW_TRACKING_URI": f"sqlite:///{store}"})
     assert done.returncode == 0, done.stderr
     assert store.is_file() and not (tmp_path / "mlflow.db").exists()
 
 
 @pytest.mark.parametrize("override, message", [
     ("traffic.vehicles=-3", "traffic.vehicles: must be >= 0"),
-    ("drive.scenarios=[12]", "drive.scenarios"),
+    ("stages=[drive] drive.scenarios=[12]", "drive.scenarios"),
     ("+town.colour=red", "unknown field"),
     ("world.mode=race", "world.mode"),
     ("stages=[fly]", "unknown stage"),
@@ -70,7 +70,7 @@ def test_bad_config_fails_before_work_naming_the_field(tmp_path, override, messa
 
 
 def test_a_failing_job_of_a_multirun_is_recorded_and_the_others_go_on(tmp_path):
-    done = app(tmp_path, "-m", "traffic.vehicles=-3,5", "town=town02", "drive.scenarios=[1]")
+    done = app(tmp_path, "-m", "stages=[drive]", "traffic.vehicles=-3,5", "town=town02", "drive.scenarios=[1]")
     assert done.returncode != 0 and "traffic.vehicles: must be >= 0" in done.stderr
     mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
     runs = mlflow.search_runs(experiment_names=["ia_bench"]).set_index("params.traffic.vehicles")
