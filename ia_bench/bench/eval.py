@@ -27,6 +27,7 @@ from ia_bench.affordance.model import AffordanceModel, EncoderVariant
 from ia_bench.affordance.train import save_model
 from ia_bench.bench.rl import actor_config, scale_config
 from ia_bench.env import UrbanDrivingEnv
+from ia_bench.evaluation.episode import run_episode
 from ia_bench.evaluation.policies import BAG_SIZE, AgentPolicy
 from ia_bench.rl.learner import make_network
 from ia_bench.rl.snapshots import save_config, save_snapshot
@@ -86,12 +87,5 @@ def run(args: argparse.Namespace) -> None:
             print(f"  decision, 1 snapshot: {1000 * one:.1f} ms; {BAG_SIZE} snapshots bagged: {1000 * three:.1f} ms")
             print(f"  bagging overhead: {100 * (three - one) / one:.1f}%")
             env = UrbanDrivingEnv(**{**single.config.env, "world": {**single.config.env["world"], "mode": "eval"}})
-            observation, _ = env.reset(seed=1)
-            bagged.reset(env, 1)
-            start, steps = time.perf_counter(), 0
-            while steps < args.decisions:
-                observation, _, terminated, truncated, _ = env.step(bagged.act(observation))
-                steps += 1
-                if terminated or truncated:
-                    observation, _ = env.reset(seed=steps)
-            print(f"  protocol env steps/s with the bagged agent (one process, one thread): {steps / (time.perf_counter() - start):.1f}")
+            record = run_episode(env, bagged, None, seed=1, max_steps=args.decisions)
+            print(f"  protocol env steps/s with the bagged agent (one process, one thread): {record.steps_per_s:.1f}")

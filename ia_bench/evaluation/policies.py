@@ -24,18 +24,18 @@ from ia_bench.env import UrbanDrivingEnv
 from ia_bench.rl.actions import ActionSet
 from ia_bench.rl.apex import observer
 from ia_bench.rl.learner import make_network
-from ia_bench.rl.snapshots import load_config, load_snapshot
+from ia_bench.rl.snapshots import (
+    load_config,
+    load_snapshot,
+    snapshot_path,
+    snapshot_steps,
+)
 from ia_bench.sim.autopilot import Autopilot
 from ia_bench.sim.spec import ConfigError
 
 BAGGING = ("q_mean", "release", "none")
 BAG_SIZE = 3
 POLICIES = ("agent", "autopilot", "random")
-
-
-def snapshot_steps(folder: Path) -> list[int]:
-    """The actor steps of an agent folder's snapshots, in order."""
-    return sorted(int(p.stem.split("-")[1]) for p in Path(folder).glob("snapshot-*.pt"))
 
 
 def bag(steps: list[int], every: int, step: int, size: int = BAG_SIZE) -> list[int]:
@@ -79,7 +79,7 @@ class AgentPolicy:
         self.networks = []
         for s in members:
             network = make_network(config).eval()
-            network.load_state_dict(load_snapshot(Path(folder) / f"snapshot-{s:012d}.pt", config)[0])
+            network.load_state_dict(load_snapshot(snapshot_path(folder, s), config)[0])
             self.networks.append(network)
         self.members, self.bagging, self.actions = members, bagging, config.actions
         self.observe = observer(config)

@@ -33,11 +33,11 @@ def main(cfg: DictConfig) -> dict[str, float]:
     try:
         plan = stages.plan(cfg)  # every check before any work
     except ConfigError as err:
-        if not multirun:
-            _exit(f"config error: {err}")  # before anything is written
-        with mlflow.start_run(experiment_id=_experiment(cfg), run_name=name):
-            tracking.log_config(cfg, choices)
-            _fail(f"config error: {err}")
+        if multirun:  # the failed job gets its own MLflow run
+            with mlflow.start_run(experiment_id=_experiment(cfg), run_name=name):
+                tracking.log_config(cfg, choices)
+                _fail(f"config error: {err}", multirun)
+        _fail(f"config error: {err}", multirun)  # a single job: before anything is written
     metrics: dict[str, float] = {}
     with mlflow.start_run(experiment_id=_experiment(cfg), run_name=name):
         tracking.log_config(cfg, choices)
@@ -45,9 +45,7 @@ def main(cfg: DictConfig) -> dict[str, float]:
             try:
                 metrics.update(stage.run())
             except ConfigError as err:  # found only once the stage runs (e.g. more actors than Ray has CPUs)
-                if multirun:
-                    _fail(f"{stage.name}: {err}")
-                _exit(f"{stage.name}: {err}")
+                _fail(f"{stage.name}: {err}", multirun)
     return metrics
 
 
@@ -55,13 +53,11 @@ def _experiment(cfg: DictConfig) -> str:
     return tracking.experiment_id(cfg.mlflow.experiment, tracking.tracking_uri(cfg.mlflow.tracking_uri))
 
 
-def _fail(message: str) -> None:
-    """Inside the job's MLflow run: record it FAILED and fail this job of the multirun only."""
+def _fail(message: str, multirun: bool) -> None:
+    """End the job on a config error: a single job exits with status 2; a multirun's job, inside
+    its MLflow run, is recorded FAILED and fails alone (Hydra's sweeper goes on with the others)."""
     print(f"ia_bench: {message}", file=sys.stderr)
+    if not multirun:
+        sys.exit(2)
     mlflow.set_tag("error", message)
-    raise JobFailed(message) from None  # the run ends FAILED; Hydra's sweeper goes on with the other jobs
-
-
-def _exit(message: str) -> None:
-    print(f"ia_bench: {message}", file=sys.stderr)
-    sys.exit(2)
+    raise JobFailed(message) from None

@@ -2,20 +2,12 @@
 
 from __future__ import annotations
 
-import tempfile
-from pathlib import Path
-
 import mlflow
-import numpy as np
-import pandas as pd
 from omegaconf import DictConfig
-from tqdm import tqdm
 
-from ia_bench.camera.overlay import write_mp4
-from ia_bench.env import UrbanDrivingEnv
-from ia_bench.evaluation.episode import run_episode
 from ia_bench.evaluation.metrics import aggregate
-from ia_bench.evaluation.policies import AutopilotPolicy
+from ia_bench.evaluation.policies import PolicySpec
+from ia_bench.evaluation.protocol import Protocol, evaluate
 from ia_bench.evaluation.suites import Suite
 from ia_bench.sim.spec import ConfigError
 
@@ -31,19 +23,15 @@ def scenario_indices(cfg: DictConfig, suite: Suite) -> list[int]:
     return indices
 
 
-def drive(cfg: DictConfig, env: UrbanDrivingEnv, suite: Suite, indices: list[int]) -> dict[str, float]:
-    """The autopilot through scenarios of the town's suite; logs a drive summary (and,
-    with ``drive.video``, the first scenario as an mp4 of the human view)."""
-    records, frames, policy = [], [], AutopilotPolicy()
-    film_steps = int(float(cfg.drive.video_s) / env.world.spec.dt) if cfg.drive.video else 0
-    for k, i in enumerate(tqdm(indices, desc=f"drive {suite.town}", unit="scenario")):
-        seed = int(np.random.SeedSequence([int(cfg.seed), i]).generate_state(1)[0])
-        records.append(run_episode(env, policy, suite.scenarios[i], seed, i, frames=frames if k == 0 else None,
-                                   film_steps=film_steps).as_dict())
-    if frames:
-        with tempfile.TemporaryDirectory() as tmp:
-            mlflow.log_artifact(str(write_mp4(frames, Path(tmp) / "drive.mp4")))
-    table = pd.DataFrame(records)
+def drive(cfg: DictConfig, env: dict, suite: Suite, indices: list[int]) -> dict[str, float]:
+    """The autopilot once through each scenario, in this process (the protocol's episodes with
+    the job's world and weathers); logs a drive summary and, with ``drive.video``, the first
+    scenario as ``drive.mp4`` (the human view)."""
+    video_s = float(cfg.drive.video_s) if cfg.drive.video else 0.0
+    protocol = Protocol(suite, env, runs=1, scenarios=tuple(indices), seed=int(cfg.seed), workers=1, video_s=video_s)
+    table, video = evaluate(PolicySpec("autopilot"), protocol, "drive")
+    if video is not None:
+        mlflow.log_artifact(str(video))
     metrics = {**aggregate(table), "sim_steps_per_s": float(table["steps"].sum() / max(table["wall_s"].sum(), 1e-9))}
     mlflow.log_metrics(metrics)
     mlflow.log_table(table, "drive_records.json")

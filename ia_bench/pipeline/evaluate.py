@@ -17,11 +17,11 @@ import mlflow
 from omegaconf import DictConfig, OmegaConf
 
 from ia_bench.evaluation.metrics import aggregate
-from ia_bench.evaluation.policies import POLICIES, PolicySpec, snapshot_steps
+from ia_bench.evaluation.policies import POLICIES, PolicySpec
 from ia_bench.evaluation.protocol import Protocol, evaluate
 from ia_bench.evaluation.suites import Suite, load_suite
 from ia_bench.rl.actions import ActionSet
-from ia_bench.rl.snapshots import load_config
+from ia_bench.rl.snapshots import load_config, snapshot_steps
 from ia_bench.sim.spec import ConfigError, town_spec
 from ia_bench.sim.town import build_town
 

@@ -5,11 +5,14 @@ from __future__ import annotations
 from pathlib import Path
 
 import mlflow
+import numpy as np
 
+from ia_bench.rl import inputs
 from ia_bench.rl.apex import train
+from ia_bench.rl.snapshots import snapshot_path, snapshot_steps
 from ia_bench.rl.spec import ActorConfig
 
-PIXEL_STACK_BYTES = 4 * 288 * 288 * 3  # what one transition's image stack takes in a pixel replay at the paper's size
+PIXEL_STACK_BYTES = int(np.prod(inputs.state_shape("dqn", 288)))  # one transition's RGB stack in a pixel replay at the paper's size
 
 
 def train_stage(config: ActorConfig, folder: Path) -> dict[str, float]:
@@ -17,9 +20,9 @@ def train_stage(config: ActorConfig, folder: Path) -> dict[str, float]:
     against a pixel replay's, and the snapshots as artifacts."""
     mlflow.set_tag("agent_key", folder.name)
     progress = train(config, folder, lambda metrics, step: mlflow.log_metrics(metrics, step=step))
-    snapshots = sorted(folder.glob("snapshot-*.pt"))
-    for path in snapshots:
-        mlflow.log_artifact(str(path), "snapshots")
+    snapshots = snapshot_steps(folder)
+    for step in snapshots:
+        mlflow.log_artifact(str(snapshot_path(folder, step)), "snapshots")
     metrics = {"train_actor_steps": float(progress.actor_steps), "train_snapshots": float(len(snapshots)),
                "replay_pixel_stack_bytes": float(PIXEL_STACK_BYTES)}
     mlflow.log_metrics(metrics)

@@ -17,7 +17,6 @@ from omegaconf import DictConfig, OmegaConf
 from ia_bench.affordance.model import EncoderVariant
 from ia_bench.affordance.train import CHECKPOINT, TrainSpec
 from ia_bench.camera.spec import CameraSpec
-from ia_bench.env import UrbanDrivingEnv
 from ia_bench.evaluation.suites import load_suite
 from ia_bench.pipeline import cache
 from ia_bench.pipeline.drive import drive, scenario_indices
@@ -56,7 +55,7 @@ def plan(cfg: DictConfig) -> list[Stage]:
         indices = scenario_indices(cfg, suite)
         env = {"town": asdict(town), "traffic": asdict(traffic), "world": {**asdict(world), "reward": asdict(world.reward)},
                "camera": _container(cfg.camera)}
-        stages.append(Stage("drive", lambda: drive(cfg, UrbanDrivingEnv(**env, render_mode="rgb_array"), suite, indices)))
+        stages.append(Stage("drive", lambda: drive(cfg, env, suite, indices)))
     if any(s in cfg.stages for s in ("collect", "pretrain", "train", "evaluate")):
         stages += _supervised_and_rl(cfg, camera)
     return stages

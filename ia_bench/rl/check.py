@@ -15,8 +15,8 @@ import numpy as np
 
 from ia_bench.env import UrbanDrivingEnv
 from ia_bench.evaluation.episode import run_episode
-from ia_bench.evaluation.policies import AgentPolicy, RandomPolicy, snapshot_steps
-from ia_bench.rl.snapshots import load_config
+from ia_bench.evaluation.policies import AgentPolicy, RandomPolicy
+from ia_bench.rl.snapshots import load_config, snapshot_steps
 
 
 def distances(folder: Path, step: int | None, episodes: int, max_steps: int, seed: int = 0) -> list[float]:

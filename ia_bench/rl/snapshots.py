@@ -53,6 +53,11 @@ def snapshot_path(folder: Path, step: int) -> Path:
     return Path(folder) / f"snapshot-{step:012d}.pt"
 
 
+def snapshot_steps(folder: Path) -> list[int]:
+    """The actor steps of an agent folder's snapshots, in order."""
+    return sorted(int(p.stem.split("-")[1]) for p in Path(folder).glob("snapshot-*.pt"))
+
+
 def _atomic_save(obj, path: Path) -> None:
     tmp = path.with_suffix(".tmp")
     torch.save(obj, tmp)
