@@ -1,0 +1,136 @@
+"""The report's figures: Figure 7 (Inters. over training), the training curves, the supervised sample grid.
+
+Figures are ``matplotlib.figure.Figure`` objects, never pyplot's global ones, so they render
+headless (PNG through Agg) and a report's figures cannot leak into each other. Seeds of one
+curve are drawn as their mean with a min-max band; with 2-3 seeds a std band would only
+suggest a precision the data does not have.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+import matplotlib.image
+import numpy as np
+import pandas as pd
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
+
+from ia_bench.report.runs import Runs
+from ia_bench.report.tables import DEFAULTS, scales, select
+
+FROZEN = ("random", "notl", "noseg", "all", "one_in_one_out", "four_in_one_out", "unet_skip")
+RL_ONLY = ("dqn84", "dqn", "resnet_scratch")  # Figure 7's encoders trained by RL alone (dashed)
+TRAINING = ("episode_return", "loss")
+VARIANT_AXES = ("encoder", "reward", "actions", "train_towns", "traffic")
+BINS = 50  # training curves are logged at irregular steps: averaged in this many bins of the run's length
+
+
+def _series(runs: Runs, run_id: str, key: str) -> pd.DataFrame:
+    """A run's series with one point per step (a resumed run may log a step twice: the last one counts)."""
+    return runs.history(run_id, key).sort_values(["step", "timestamp"]).groupby("step").tail(1)[["step", "value"]]
+
+
+def _latest_per_seed(jobs: pd.DataFrame) -> pd.DataFrame:
+    return jobs.sort_values("start_time").groupby("seed").tail(1)
+
+
+def _band(ax: Axes, series: list[pd.DataFrame], label: str, **style) -> None:
+    """The mean over seeds with the seeds' min-max as a band; each seed is interpolated onto
+    the union of the seeds' steps within its own range, so a mean never mixes seeds logged at
+    different steps with seeds that were not logged there."""
+    steps = np.unique(np.concatenate([s["step"].to_numpy() for s in series]))
+    grid = np.full((len(series), len(steps)), np.nan)
+    for i, s in enumerate(series):
+        inside = (steps >= s["step"].min()) & (steps <= s["step"].max())
+        grid[i, inside] = np.interp(steps[inside], s["step"], s["value"])
+    (line,) = ax.plot(steps, np.nanmean(grid, axis=0), label=f"{label} (n={len(series)})", **style)
+    ax.fill_between(steps, np.nanmin(grid, axis=0), np.nanmax(grid, axis=0), color=line.get_color(), alpha=0.2)
+
+
+def _finish(ax: Axes, title: str, ylabel: str) -> None:
+    ax.set(title=title, xlabel="actor steps", ylabel=ylabel)
+    if ax.lines:
+        ax.legend(fontsize=7)
+    else:
+        ax.text(0.5, 0.5, "no runs", ha="center", va="center", transform=ax.transAxes)
+
+
+def _having(jobs: pd.DataFrame, metric: str) -> pd.DataFrame:
+    return jobs[jobs[metric].notna()] if metric in jobs else jobs.iloc[:0]
+
+
+def figure7(runs: Runs) -> Figure:
+    """Inters. of every snapshot against actor steps, per encoder (the paper's Figure 7), one panel per scale."""
+    shown = scales(runs)
+    fig = Figure(figsize=(max(5.5 * len(shown), 9.0), 4.2), layout="constrained")
+    jobs = _having(select(runs.jobs, {**DEFAULTS, "encoder": lambda j: j["encoder"].isin(FROZEN + RL_ONLY)}), "curve_inters_pct")
+    for ax, scale in zip(fig.subplots(1, len(shown), squeeze=False)[0], shown, strict=True):
+        for encoder in FROZEN + RL_ONLY:
+            chosen = _latest_per_seed(jobs[(jobs["scale"] == scale) & (jobs["encoder"] == encoder)])
+            if len(chosen):
+                _band(ax, [_series(runs, r, "curve_inters_pct") for r in chosen["run_id"]], encoder,
+                      linestyle="--" if encoder in RL_ONLY else "-", marker=".")
+        _finish(ax, f"scale={scale}", "Inters. (%)")
+    fig.suptitle("Figure 7: Inters. over training (mean, min-max band over seeds; dashed: RL from pixels)")
+    return fig
+
+
+def _binned(series: pd.DataFrame, length: float) -> pd.DataFrame:
+    width = max(length, 1.0) / BINS
+    centre = (np.minimum(series["step"] // width, BINS - 1) + 0.5) * width
+    return series.groupby(centre)["value"].mean().rename_axis("step").reset_index()
+
+
+def training_curves(runs: Runs) -> Figure:
+    """Episode return and loss per variant (the axes that vary among the runs), one column per scale."""
+    shown = scales(runs)
+    fig = Figure(figsize=(max(5.5 * len(shown), 9.0), 7), layout="constrained")
+    axes = fig.subplots(len(TRAINING), len(shown), squeeze=False)
+    for j, scale in enumerate(shown):
+        for i, metric in enumerate(TRAINING):
+            jobs = _having(runs.jobs[runs.jobs["scale"] == scale], metric)
+            varying = [a for a in VARIANT_AXES if jobs[a].nunique(dropna=False) > 1] or ["encoder"]
+            series = {run_id: _series(runs, run_id, metric) for run_id in jobs["run_id"]}
+            length = max((s["step"].max() for s in series.values() if len(s)), default=1.0)
+            for values, variant in jobs.groupby(varying, dropna=False):
+                label = " ".join(f"{a}={v}" for a, v in zip(varying, values, strict=True))
+                _band(axes[i, j], [_binned(series[r], length) for r in _latest_per_seed(variant)["run_id"]], label)
+            _finish(axes[i, j], f"{metric}, scale={scale}", metric)
+    fig.suptitle(f"Training curves (mean over {BINS} bins of the run; min-max band over seeds)")
+    return fig
+
+
+def samples(runs: Runs) -> Figure | None:
+    """The supervised phase's sample grid (RGB | true | predicted labels) of the latest run that
+    logged one, preferring the ``all`` encoder; None when no run has one."""
+    jobs = _having(runs.jobs, "val_miou")
+    order = jobs.iloc[np.lexsort((-jobs["start_time"].astype("int64").to_numpy(), (jobs["encoder"] != "all").to_numpy()))]
+    with tempfile.TemporaryDirectory(prefix="ia_bench_report_") as tmp:
+        for _, run in order.iterrows():
+            path = runs.artifact(run["run_id"], "samples.png", Path(tmp))
+            if path is not None:
+                image = matplotlib.image.imread(path)
+                height, width = image.shape[:2]
+                fig = Figure(figsize=(8.27, min(11.69, 8.27 * height / width + 0.8)), layout="constrained")
+                ax = fig.subplots()
+                ax.imshow(image)
+                ax.set_axis_off()
+                ax.set_title(f"Supervised phase samples: RGB | true labels | predicted labels\n"
+                             f"encoder={run['encoder']}, scale={run['scale']}, seed={run['seed']}, run {run['run_id'][:8]}")
+                return fig
+    return None
+
+
+def figures(runs: Runs) -> list[tuple[str, Figure]]:
+    """Every figure the runs allow, by file name (the sample grid only when a run logged one)."""
+    shown = [("figure7", figure7(runs)), ("training_curves", training_curves(runs)), ("samples_grid", samples(runs))]
+    return [(name, fig) for name, fig in shown if fig is not None]
+
+
+def save(fig: Figure, folder: Path, name: str) -> list[Path]:
+    paths = [folder / f"{name}.png", folder / f"{name}.pdf"]
+    for path in paths:
+        fig.savefig(path, dpi=150)
+    return paths

@@ -1,0 +1,130 @@
+"""MLflow runs as one tidy DataFrame: one row per finished job, its ablation axes and final metrics.
+
+The report never reads MLflow elsewhere: tables and figures take :class:`Runs`. Sweep parent
+runs (tag ``ia_bench.run=sweep``) are not data; they give the report its sweep commands and
+the run its folder is logged back to. Failed jobs are skipped and counted, so a partial sweep
+reports what finished and says what did not. Older runs lack ``train_towns`` and
+``eval_suite``: a job then trained and was evaluated on its ``town``.
+"""
+
+from __future__ import annotations
+
+import datetime
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import mlflow
+import pandas as pd
+from mlflow import MlflowClient
+
+AXES = ("encoder", "reward", "actions", "town", "traffic", "camera", "apex", "scale", "train_towns", "eval_suite", "git_commit")
+
+
+class ReportError(Exception):
+    """A request the store cannot answer (unknown experiment, no store): one line for the user."""
+
+
+@dataclass
+class Runs:
+    """The selected experiments' runs: ``jobs`` (finished job runs: ``run_id``, ``experiment``,
+    ``start_time``, ``seed``, ``rl_steps``, the :data:`AXES`, then the final metrics by bare
+    name), ``parents`` (sweep runs) and the counts of jobs that did not finish."""
+
+    uri: str
+    client: MlflowClient
+    experiments: list[str]
+    jobs: pd.DataFrame
+    parents: pd.DataFrame
+    failed: int
+    unfinished: int
+    _histories: dict[tuple[str, str], pd.DataFrame] = field(default_factory=dict, repr=False)
+
+    def history(self, run_id: str, key: str) -> pd.DataFrame:
+        """A run's metric series (``step``, ``value``, ``timestamp``), fetched once."""
+        if (run_id, key) not in self._histories:
+            points = self.client.get_metric_history(run_id, key)
+            self._histories[run_id, key] = pd.DataFrame(
+                [(m.step, m.value, m.timestamp) for m in points], columns=["step", "value", "timestamp"])
+        return self._histories[run_id, key]
+
+    def artifact(self, run_id: str, path: str, folder: Path) -> Path | None:
+        """Download one root artifact of a run into ``folder``; None when the run has none of that name."""
+        if path not in {a.path for a in self.client.list_artifacts(run_id)}:
+            return None
+        return Path(mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=path, dst_path=str(folder),
+                                                        tracking_uri=self.uri))
+
+
+def load(uri: str, experiments: list[str] | None) -> Runs:
+    """Every run of the named experiments (all experiments of the store when None)."""
+    if uri.startswith("sqlite:///") and not Path(uri.removeprefix("sqlite:///")).is_file():
+        raise ReportError(f"no MLflow store at {uri} (set --tracking-uri or MLFLOW_TRACKING_URI)")
+    client = MlflowClient(uri)
+    known = {e.name: e.experiment_id for e in client.search_experiments()}
+    names = sorted(known) if experiments is None else experiments
+    unknown = [n for n in names if n not in known]
+    if unknown:
+        raise ReportError(f"no experiment named {', '.join(map(repr, unknown))} in {uri} (known: {', '.join(sorted(known))})")
+    mlflow.set_tracking_uri(uri)
+    raw = mlflow.search_runs(experiment_ids=[known[n] for n in names], output_format="pandas")
+    raw["experiment"] = raw["experiment_id"].map({i: n for n, i in known.items()})
+    sweep = _tag(raw, "ia_bench.run") == "sweep"
+    jobs, parents = raw[~sweep], raw[sweep]
+    finished = jobs[jobs["status"] == "FINISHED"]
+    return Runs(uri, client, names, _tidy(finished), _parents(parents),
+                failed=int((jobs["status"] == "FAILED").sum()), unfinished=int((~jobs["status"].isin(["FINISHED", "FAILED"])).sum()))
+
+
+def _tag(raw: pd.DataFrame, name: str) -> pd.Series:
+    return raw[f"tags.{name}"] if f"tags.{name}" in raw else pd.Series(pd.NA, index=raw.index, dtype="object")
+
+
+def _param(raw: pd.DataFrame, name: str) -> pd.Series:
+    column = f"params.{name}"
+    return pd.to_numeric(raw[column], errors="coerce") if column in raw else pd.Series(float("nan"), index=raw.index)
+
+
+def _tidy(raw: pd.DataFrame) -> pd.DataFrame:
+    axes = pd.DataFrame({axis: _tag(raw, axis) for axis in AXES}, index=raw.index)
+    axes["train_towns"] = axes["train_towns"].fillna(axes["town"])
+    axes["eval_suite"] = axes["eval_suite"].fillna(axes["town"])
+    axes["scale"] = axes["scale"].fillna("unknown")
+    head = pd.DataFrame({"run_id": raw["run_id"], "experiment": raw["experiment"], "start_time": raw["start_time"],
+                         "seed": pd.to_numeric(_tag(raw, "seed"), errors="coerce").fillna(_param(raw, "seed")),
+                         "rl_steps": _param(raw, "rl.steps")}, index=raw.index)
+    metrics = raw[[c for c in raw.columns if c.startswith("metrics.")]].rename(columns=lambda c: c.removeprefix("metrics."))
+    tidy = pd.concat([head, axes, metrics], axis=1).reset_index(drop=True)
+    return tidy.dropna(subset=["seed"]).astype({"seed": int}).copy()  # .copy(): one block, not MLflow's hundreds of columns
+
+
+def _parents(raw: pd.DataFrame) -> pd.DataFrame:
+    return pd.DataFrame({"run_id": raw["run_id"], "experiment": raw["experiment"], "start_time": raw["start_time"],
+                         "sweep_name": _tag(raw, "sweep_name"), "sweep_command": _tag(raw, "sweep_command")}).reset_index(drop=True)
+
+
+def metadata(runs: Runs) -> dict[str, str]:
+    """What the report's first page says about where its numbers come from."""
+    def unique(column: str) -> str:
+        return ", ".join(sorted(runs.jobs[column].dropna().astype(str).unique())) or "none"
+
+    commands = runs.parents.sort_values("start_time")["sweep_command"].dropna().tolist()
+    return {
+        "experiments": ", ".join(runs.experiments) or "none",
+        "tracking URI": runs.uri,
+        "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
+        "git commit(s)": unique("git_commit"),
+        "scale(s)": unique("scale"),
+        "town(s)": unique("town"),
+        "runs": f"{len(runs.jobs)} finished, {runs.failed} failed (skipped), {runs.unfinished} running or killed (skipped)",
+        "sweep command(s)": "\n".join(commands) or "none recorded (no sweep parent run)",
+    }
+
+
+def log_report(runs: Runs, folder: Path) -> list[str]:
+    """Log the report folder as artifacts (under ``report/``) of each experiment's latest sweep parent run."""
+    logged = []
+    for _, latest in runs.parents.sort_values("start_time").groupby("experiment").tail(1).iterrows():
+        runs.client.log_artifacts(latest["run_id"], str(folder), artifact_path="report")
+        logged.append(latest["run_id"])
+    return logged
+

@@ -1,0 +1,226 @@
+"""The paper's tables as data: which runs fill each cell, which metric it reads, and the aggregation.
+
+One structure drives every table. A :class:`Table` has rows and columns; each row and column
+may narrow the run selection (``select``), and a cell's runs are those matching
+:data:`DEFAULTS`, then the row's, then the column's criteria, at one scale. So an ablation row
+changes one axis and every other axis stays at the paper's default setting (the ``all``
+encoder, the full reward, 27 absolute steering values, one training town evaluated on its own
+suite, default traffic) - a Table 2 run with ``reward=no_angle`` never leaks into Table 1.
+A cell keeps one value per seed (the latest finished run with that metric: a rerun replaces
+the earlier one) and aggregates seeds with :mod:`ia_bench.report.stats`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from ia_bench.report.published import published
+from ia_bench.report.runs import Runs
+from ia_bench.report.stats import probability_of_improvement, summarize
+
+Criterion = str | Callable[[pd.DataFrame], pd.Series]  # an axis's value, or a mask over the jobs
+
+
+def single_town(jobs: pd.DataFrame) -> pd.Series:
+    return ~jobs["train_towns"].astype(str).str.contains(",")
+
+
+def multi_town(jobs: pd.DataFrame) -> pd.Series:
+    return jobs["train_towns"].astype(str).str.contains(",")
+
+
+def home_suite(jobs: pd.DataFrame) -> pd.Series:
+    """Evaluated on the suite of the town the job ran in (the paper's Tables 1, 2 and supplementary)."""
+    return jobs["eval_suite"] == jobs["town"]
+
+
+DEFAULTS: dict[str, Criterion] = {"encoder": "all", "reward": "full", "actions": "steer27", "traffic": "default",
+                                  "train_towns": single_town, "eval_suite": home_suite}
+
+
+def select(jobs: pd.DataFrame, criteria: Mapping[str, Criterion]) -> pd.DataFrame:
+    mask = pd.Series(True, index=jobs.index)
+    for axis, criterion in criteria.items():
+        mask &= criterion(jobs) if callable(criterion) else jobs[axis] == criterion
+    return jobs[mask]
+
+
+@dataclass(frozen=True)
+class Column:
+    """What a column reads: the first of ``metrics`` a run has (``{policy}`` is the row's
+    policy); with ``at``, that series' last point at or before ``at`` x the run's ``rl.steps``."""
+
+    key: str
+    label: str
+    metrics: tuple[str, ...]
+    select: Mapping[str, Criterion] = field(default_factory=dict)
+    at: float | None = None
+    digits: int = 1
+    higher_is_better: bool = True
+
+    def names(self, policy: str) -> list[str]:
+        return [m.format(policy=policy) for m in self.metrics]
+
+
+@dataclass(frozen=True)
+class Row:
+    key: str
+    label: str
+    select: Mapping[str, Criterion] = field(default_factory=dict)
+    policy: str = "agent"  # agent | autopilot | random: whose evaluation metrics the row reads
+
+
+@dataclass(frozen=True)
+class Table:
+    key: str
+    title: str
+    rows: tuple[Row, ...]
+    columns: tuple[Column, ...]
+    baseline: str | None = None  # the row compared to every other agent row (probability of improvement)
+
+
+@dataclass
+class Result:
+    """A built table: ``cells`` (tidy, one row per scale x row x column; ``n`` counts the seeds
+    with a value, ``runs`` the finished runs the cell matched) and ``improvements``
+    (P(baseline better than row), per scale and column)."""
+
+    table: Table
+    cells: pd.DataFrame
+    improvements: pd.DataFrame
+
+
+INTERS = Column("inters", "Inters.", ("{policy}_inters_pct",))
+TL = Column("tl", "TL", ("{policy}_tl_pct",))
+PED = Column("ped", "Ped.", ("{policy}_ped_pct",))
+OSC = Column("osc", "Osc. (deg)", ("highway_{policy}_osc_deg", "{policy}_osc_deg"), digits=2, higher_is_better=False)
+
+
+def encoder_rows(labels: Mapping[str, str]) -> tuple[Row, ...]:
+    return tuple(Row(key, label, {"encoder": key}) for key, label in labels.items())
+
+
+# The autopilot and the random policy, read from the evaluation of the runs at the default setting
+# (the table's baseline row): the paper's bounds, measured on the same scenarios.
+REFERENCES = (Row("autopilot", "Autopilot (reference)", policy="autopilot"),
+              Row("random_policy", "Random policy (reference)", policy="random"))
+SCALES = ("smoke", "mini", "paper")  # the order scales are shown in; others follow by name
+
+
+TABLES: tuple[Table, ...] = (
+    Table("table1", "Table 1: encoder ablation (what the encoder is trained on)",
+          encoder_rows({"random": "Random", "notl": "No TL state", "noseg": "No segmentation", "all": "All affordances"})
+          + REFERENCES,
+          (INTERS, TL, PED), baseline="all"),
+    Table("table2", "Table 2: reward shaping and action sets",
+          (Row("constant_speed", "Constant desired speed", {"reward": "constant_speed"}),
+           Row("no_angle", "No angle reward", {"reward": "no_angle"}),
+           Row("derivative27", "27 steering (derivative)", {"actions": "derivative27"}),
+           Row("steer9", "9 steering (absolute)", {"actions": "steer9"}),
+           Row("steer27", "27 steering (absolute)"))
+          + REFERENCES,
+          (INTERS, TL, PED, OSC), baseline="steer27"),
+    Table("table3", "Table 3: generalisation to unseen towns (Inters.)",
+          (Row("town05", "Only Town05", {"train_towns": "town05"}), Row("multi", "Multi town", {"train_towns": multi_town})),
+          tuple(Column(suite, f"Inters. {suite}", INTERS.metrics, {"eval_suite": suite}) for suite in ("unseen_eu", "unseen_us")),
+          baseline="multi"),
+    Table("stability", "Stability over seeds: Inters. at half and all of the run's rl.steps (paper: 10M and 20M)",
+          encoder_rows({"notl": "No TL state", "noseg": "No segmentation", "all": "All affordances"}),
+          (Column("half", "Inters. @ 1/2 steps", ("curve_inters_pct",), at=0.5),
+           Column("all", "Inters. @ all steps", ("curve_inters_pct",), at=1.0)),
+          baseline="all"),
+    Table("supplementary", "Supplementary: temporal variants of the encoder",
+          encoder_rows({"one_in_one_out": "One input one output", "four_in_one_out": "4 input one output",
+                        "unet_skip": "U-net skip connection", "all": "All affordances"})
+          + REFERENCES,
+          (INTERS, TL, PED), baseline="all"),
+    Table("probes", "Supervised phase: linear probes of the frozen features, segmentation and light state",
+          encoder_rows({e: e for e in ("random", "notl", "noseg", "all", "one_in_one_out", "four_in_one_out", "unet_skip")}),
+          tuple(Column(m, m.replace("_", " "), (m,), digits=3) for m in (
+              "probe_light_state", "probe_obstacle_ahead", "test_probe_light_state", "test_probe_obstacle_ahead",
+              "val_miou", "test_miou", "val_light_state_acc", "test_light_state_acc"))),
+    Table("resources", "Resources: replay memory per transition against a pixel stack, throughput",
+          encoder_rows({e: e for e in ("all", "notl", "noseg", "random", "dqn84", "dqn", "resnet_scratch")}),
+          (Column("replay_bytes", "replay B/transition", ("replay_bytes_per_transition",), digits=0),
+           Column("pixel_bytes", "pixel stack B", ("replay_pixel_stack_bytes",), digits=0),
+           Column("actor_rate", "actor steps/s", ("actor_steps_per_s",)),
+           Column("learner_rate", "learner updates/s", ("learner_updates_per_s",), digits=2))),
+)
+
+
+def run_value(runs: Runs, run: pd.Series, column: Column, policy: str) -> float:
+    """One run's value for a column (NaN when the run has none of its metrics)."""
+    for name in column.names(policy):
+        if pd.isna(run.get(name)):
+            continue
+        if column.at is None:
+            return float(run[name])
+        if pd.isna(run["rl_steps"]):
+            continue
+        series = runs.history(run["run_id"], name)
+        series = series[series["step"] <= column.at * run["rl_steps"]]
+        if len(series):
+            return float(series.sort_values(["step", "timestamp"])["value"].iloc[-1])
+    return float("nan")
+
+
+def cell(runs: Runs, row: Row, column: Column, scale: str) -> tuple[dict[int, float], int]:
+    """``{seed: value}`` of a cell (the latest finished run per seed that has the column's
+    metric), and how many finished runs the cell's criteria matched, with the metric or not."""
+    jobs = select(runs.jobs[runs.jobs["scale"] == scale], {**DEFAULTS, **row.select, **column.select})
+    values = [run_value(runs, run, column, row.policy) for _, run in jobs.iterrows()]
+    found = pd.DataFrame({"seed": jobs["seed"], "start_time": jobs["start_time"], "value": values}).dropna()
+    kept = found.sort_values("start_time").groupby("seed").tail(1)
+    return dict(zip(kept["seed"].astype(int), kept["value"], strict=True)), len(jobs)
+
+
+def scales(runs: Runs) -> list[str]:
+    """The scales the report covers: every scale a finished job ran at (a table with no runs still renders)."""
+    present = set(runs.jobs["scale"])
+    return [s for s in SCALES if s in present] + sorted(present - set(SCALES)) or ["n/a"]
+
+
+def build(table: Table, runs: Runs) -> Result:
+    cells, per_seed = [], {}
+    for scale in scales(runs):
+        for row in table.rows:
+            for column in table.columns:
+                values, matched = cell(runs, row, column, scale)
+                per_seed[scale, row.key, column.key] = values
+                ref = published(table.key, row.key, column.key)
+                cells.append({"table": table.key, "scale": scale, "row": row.key, "label": row.label,
+                              "column": column.key, "column_label": column.label,
+                              "metric": "|".join(column.names(row.policy)) + (f"@{column.at}xrl.steps" if column.at else ""),
+                              **summarize(values), "runs": matched,
+                              "published": ref.mean, "published_std": ref.std, "published_n": ref.n})
+    return Result(table, pd.DataFrame(cells), _improvements(table, per_seed, scales(runs)))
+
+
+def _improvements(table: Table, per_seed: dict[tuple[str, str, str], dict[int, float]], shown: list[str]) -> pd.DataFrame:
+    """P(baseline better than row) for every other agent row, column and scale ("better": lower Osc.)."""
+    if table.baseline is None:
+        return pd.DataFrame()
+    lines = []
+    for scale in shown:
+        for row in (r for r in table.rows if r.policy == "agent" and r.key != table.baseline):
+            for column in table.columns:
+                sign = 1.0 if column.higher_is_better else -1.0
+                x = sign * np.array(list(per_seed[scale, table.baseline, column.key].values()))
+                y = sign * np.array(list(per_seed[scale, row.key, column.key].values()))
+                lines.append({"table": table.key, "scale": scale, "column": column.key, "row": table.baseline,
+                              "versus": row.key, "p_improvement": probability_of_improvement(x, y),
+                              "n_row": len(x), "n_versus": len(y)})
+    return pd.DataFrame(lines)
+
+
+def table_named(name: str) -> Table:
+    """A table by key; a bare number is Table <number> (``1`` is ``table1``)."""
+    key = f"table{name}" if name.isdigit() else name
+    for table in TABLES:
+        if table.key == key:
+            return table
+    raise KeyError(name)

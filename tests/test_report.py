@@ -1,0 +1,265 @@
+"""The report against a real MLflow store of known synthetic runs (SQLite in a temp folder).
+
+Every expected number below is computed here from the values the store was given, never read
+from the report's own code.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import statistics
+import subprocess
+import sys
+import time
+
+import matplotlib.image
+import mlflow
+import numpy as np
+import pandas as pd
+import pytest
+
+from ia_bench.pipeline.tracking import experiment_id
+from ia_bench.report.__main__ import main
+from ia_bench.report.runs import load, metadata
+from ia_bench.report.stats import bootstrap_ci
+
+SWEEP_COMMAND = "python -m ia_bench -m --config-dir sweeps --config-name table1_encoders"
+ALL_INTERS = {1: 61.9, 2: 58.0, 3: 70.0}  # encoder=all, Table 1's baseline
+NOSEG_INTERS = {1: 58.0, 2: 40.0, 3: 75.0}
+NOTL_INTERS = {1: 10.0, 2: 20.0, 3: 30.0, 4: 100.0}  # an outlier seed: IQM 25 != mean 40
+STEPS = 1000
+CURVES = {1: {0: 5.0, 300: 10.0, 500: 20.0, 700: 30.0, 1000: 40.0},  # half: the point at 500; all: at 1000
+          2: {0: 1.0, 400: 15.0, 600: 25.0, 900: 35.0}}  # half: the last point before 500 (400); all: 900
+
+
+def _tags(encoder="all", seed=1, scale="smoke", reward="full", actions="steer27", **extra):
+    tags = {"encoder": encoder, "reward": reward, "actions": actions, "town": "town05", "traffic": "default",
+            "camera": "default", "apex": "inline", "scale": scale, "seed": str(seed), "git_commit": "abc123",
+            "train_towns": "town05", "eval_suite": "town05", "ia_bench.run": "job", **extra}
+    return {k: v for k, v in tags.items() if v is not None}
+
+
+def _job(experiment, parent, tags, metrics, series=None, status="FINISHED", samples=None):
+    run = mlflow.start_run(experiment_id=experiment, tags={**tags, "mlflow.parentRunId": parent})
+    mlflow.log_params({"rl.steps": STEPS, "seed": tags["seed"]})
+    mlflow.log_metrics(metrics)
+    for key, points in (series or {}).items():
+        for step, value in points.items():
+            mlflow.log_metric(key, value, step=step)
+    if samples is not None:
+        mlflow.log_artifact(str(samples))
+    if status == "FAILED":
+        mlflow.set_tag("error", "config error: traffic.vehicles: must be >= 0")
+    mlflow.end_run(status=status)
+    return run.info.run_id
+
+
+def _urban(policy, inters, tl=97.0, ped=80.0):
+    return {f"{policy}_inters_pct": inters, f"{policy}_tl_pct": tl, f"{policy}_ped_pct": ped}
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    """A sweep parent with its jobs (Tables 1, 2, stability, figures), a failed job, a rerun,
+    an older run without train_towns/eval_suite, a mini-scale run and Table 3's runs."""
+    root = tmp_path_factory.mktemp("store")
+    uri = f"sqlite:///{root / 'mlflow.db'}"
+    mlflow.set_tracking_uri(uri)
+    table1 = experiment_id("table1_encoders", uri)
+    with mlflow.start_run(experiment_id=table1, tags={"ia_bench.run": "sweep", "sweep_name": "table1_encoders",
+                                                       "sweep_command": SWEEP_COMMAND}) as parent:
+        pass
+    pid = parent.info.run_id
+    grid = root / "samples.png"
+    matplotlib.image.imsave(grid, np.linspace(0, 1, 48).reshape(6, 8))
+    _job(table1, pid, _tags("all", 1), _urban("agent", 0.0))  # an earlier run of the same job: the rerun replaces it
+    time.sleep(0.01)
+    osc = {1: {"highway_agent_osc_deg": 0.9, "agent_osc_deg": 5.0}, 2: {"agent_osc_deg": 1.2}, 3: {"highway_agent_osc_deg": 0.6}}
+    for seed, inters in ALL_INTERS.items():
+        series = {"curve_inters_pct": CURVES[seed], "episode_return": {100: 1.0, 600: 2.0}, "loss": {100: 0.5, 600: 0.2}} if seed in CURVES else None
+        _job(table1, pid, _tags("all", seed), {**_urban("agent", inters), **_urban("autopilot", 100.0 - seed),
+                                               **_urban("random", float(seed)), **osc[seed], "val_miou": 0.5 + seed / 100},
+             series, samples=grid if seed == 1 else None)
+    for seed, inters in NOSEG_INTERS.items():  # older runs: no train_towns / eval_suite tags (their town's)
+        _job(table1, pid, _tags("noseg", seed, train_towns=None, eval_suite=None), _urban("agent", inters))
+    for seed, inters in NOTL_INTERS.items():
+        _job(table1, pid, _tags("notl", seed), _urban("agent", inters))
+    _job(table1, pid, _tags("random", 1), {}, status="FAILED")
+    _job(table1, pid, _tags("all", 4, reward="no_angle"), _urban("agent", 99.0))  # Table 2's, never Table 1's
+    _job(table1, pid, _tags("all", 1, scale="mini"), _urban("agent", 80.0))
+    table3 = experiment_id("table3_generalisation", uri)
+    _job(table3, None, _tags("all", 1, train_towns="town02,town04,town05", eval_suite="unseen_eu"), _urban("agent", 44.0))
+    _job(table3, None, _tags("all", 1, eval_suite="unseen_us", train_towns=None), _urban("agent", 33.0))  # trained on its town
+    return uri
+
+
+@pytest.fixture(scope="module")
+def report(store, tmp_path_factory):
+    """The report of every experiment, and a second one of the two named experiments (logged back)."""
+    first, second = tmp_path_factory.mktemp("first"), tmp_path_factory.mktemp("second")
+    assert main(["--tracking-uri", store, "--out", str(first)]) == 0
+    assert main(["--tracking-uri", store, "--out", str(second), "--experiment", "table1_encoders",
+                 "--experiment", "table3_generalisation", "--log-to-mlflow"]) == 0
+    return first, second
+
+
+def _cell(folder, table, row, column, scale="smoke"):
+    cells = pd.read_csv(folder / f"{table}.csv", keep_default_na=False, na_values=[""])
+    match = cells[(cells["row"] == row) & (cells["column"] == column) & (cells["scale"] == scale)]
+    assert len(match) == 1
+    return match.iloc[0]
+
+
+def _seeds(values):
+    return ";".join(f"{seed}:{value}" for seed, value in sorted(values.items()))
+
+
+def test_cells_are_the_mean_and_sample_std_of_the_latest_run_per_seed(report):
+    cell = _cell(report[0], "table1", "all", "inters")
+    values = list(ALL_INTERS.values())
+    assert cell["mean"] == pytest.approx(statistics.mean(values))
+    assert cell["std"] == pytest.approx(statistics.stdev(values))  # ddof=1
+    assert cell["std_ddof"] == 1
+    assert cell["n"] == 3
+    assert cell["seeds"] == "1:61.9;2:58.0;3:70.0"  # the rerun of seed 1 replaced its 0.0; no_angle's 99 is Table 2's
+    assert cell["published"] == 61.9
+    table2 = _cell(report[0], "table2", "no_angle", "inters")
+    assert (table2["n"], table2["mean"]) == (1, 99.0)
+    assert math.isnan(table2["std"])  # one seed: no sample std
+
+
+def test_reference_rows_and_osc_read_the_baseline_runs(report):
+    autopilot = _cell(report[0], "table1", "autopilot", "inters")
+    assert autopilot["mean"] == pytest.approx(statistics.mean(100.0 - s for s in ALL_INTERS))
+    random_policy = _cell(report[0], "table2", "random_policy", "inters")
+    assert random_policy["seeds"] == _seeds({s: float(s) for s in ALL_INTERS})
+    osc = _cell(report[0], "table2", "steer27", "osc")  # the highway loop's Osc. where a run has it
+    assert osc["seeds"] == "1:0.9;2:1.2;3:0.6"
+
+
+def test_old_runs_without_towns_tags_count_as_evaluated_on_their_town(report):
+    cell = _cell(report[0], "table1", "noseg", "inters")
+    assert cell["seeds"] == _seeds(NOSEG_INTERS)
+
+
+def test_scales_are_kept_apart(report):
+    mini = _cell(report[0], "table1", "all", "inters", scale="mini")
+    assert (mini["n"], mini["mean"], mini["seeds"]) == (1, 80.0, "1:80.0")
+    assert math.isnan(mini["ci_low"]) and math.isnan(mini["std"])
+
+
+def test_empty_cells_say_no_runs(report):
+    cell = _cell(report[0], "table1", "random", "inters")  # its only run failed
+    assert cell["n"] == 0 and math.isnan(cell["mean"])
+    table1 = (report[0] / "table1.md").read_text()
+    random_line = next(line for line in table1.splitlines() if line.startswith("| smoke | Random |"))
+    assert random_line.count("no runs") == 3
+    assert "no runs" in (report[0] / "table1.tex").read_text()
+    probes = (report[0] / "probes.md").read_text()  # noseg's runs finished without a supervised phase
+    noseg_line = next(line for line in probes.splitlines() if line.startswith("| smoke | noseg |"))
+    assert f"no value ({len(NOSEG_INTERS)} runs)" in noseg_line
+
+
+def test_bootstrap_interval_repeats_and_contains_the_mean(report):
+    cells = [pd.read_csv(folder / "table1.csv") for folder in report]
+    pd.testing.assert_frame_equal(cells[0], cells[1])
+    cell = _cell(report[0], "table1", "all", "inters")
+    assert cell["ci_low"] < cell["mean"] < cell["ci_high"]
+    assert min(ALL_INTERS.values()) <= cell["ci_low"] and cell["ci_high"] <= max(ALL_INTERS.values())
+
+
+def test_bootstrap_draws_from_its_own_seed():
+    x = np.random.default_rng(7).normal(50.0, 10.0, size=12)  # continuous values: resamples rarely tie
+    assert bootstrap_ci(x, seed=0) == bootstrap_ci(x, seed=0)
+    assert bootstrap_ci(x, seed=0) != bootstrap_ci(x, seed=1)
+    low, high = bootstrap_ci(x)
+    assert low < x.mean() < high
+
+
+def test_iqm_is_the_mean_of_the_middle_half(report):
+    cell = _cell(report[0], "table1", "notl", "inters")
+    assert cell["mean"] == pytest.approx(40.0)
+    assert cell["iqm"] == pytest.approx((20.0 + 30.0) / 2)
+
+
+def test_probability_of_improvement_over_seed_pairs(report):
+    improvements = pd.read_csv(report[0] / "table1_improvement.csv")
+    row = improvements[(improvements["scale"] == "smoke") & (improvements["versus"] == "noseg") & (improvements["column"] == "inters")]
+    # all = 61.9, 58.0, 70.0 against noseg = 58.0, 40.0, 75.0: wins 2, 1 + a tie, 2 of 9 pairs
+    assert row["p_improvement"].item() == pytest.approx(5.5 / 9)
+    against_no_runs = improvements[(improvements["scale"] == "smoke") & (improvements["versus"] == "random")]
+    assert against_no_runs["p_improvement"].isna().all()
+
+
+def test_stability_reads_the_curve_at_or_before_each_checkpoint(report):
+    half = _cell(report[0], "stability", "all", "half")
+    full = _cell(report[0], "stability", "all", "all")
+    assert half["seeds"] == "1:20.0;2:15.0"
+    assert full["seeds"] == "1:40.0;2:35.0"
+    assert (half["published"], half["published_std"], half["published_n"]) == (24.9, 8.2, 6)
+
+
+def test_generalisation_rows_by_training_towns_and_eval_suite(report):
+    assert _cell(report[0], "table3", "multi", "unseen_eu")["seeds"] == "1:44.0"
+    assert _cell(report[0], "table3", "town05", "unseen_us")["seeds"] == "1:33.0"
+    assert _cell(report[0], "table3", "town05", "unseen_eu")["n"] == 0
+
+
+def _pdf_pages(path):
+    return len(re.findall(rb"/Type\s*/Page(?![a-zA-Z])", path.read_bytes()))
+
+
+def test_outputs_and_report_pages(report):
+    folder = report[0]
+    figures = ["figure7", "training_curves", "samples_grid"]  # the sample grid: one run logged samples.png
+    for name in figures:
+        assert (folder / f"{name}.png").stat().st_size > 0 and (folder / f"{name}.pdf").stat().st_size > 0
+    tables = sorted(p.stem for p in folder.glob("*.md"))
+    assert len(tables) == 7
+    for table in tables:
+        assert {r"\toprule", r"\midrule", r"\bottomrule"} <= set((folder / f"{table}.tex").read_text().split())
+        assert "scale" in pd.read_csv(folder / f"{table}.csv").columns
+    assert _pdf_pages(folder / "report.pdf") == 1 + len(tables) + len(figures)
+
+
+def test_table_subset_default_folder_and_metadata(store, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert main(["--tracking-uri", store, "--experiment", "table1_encoders", "--tables", "1,stability"]) == 0
+    folder = tmp_path / "reports" / "table1_encoders"
+    assert sorted(p.name for p in folder.glob("*.csv")) == ["stability.csv", "stability_improvement.csv", "table1.csv", "table1_improvement.csv"]
+    assert _pdf_pages(folder / "report.pdf") == 1 + 2 + 3
+    out = capsys.readouterr().out
+    assert str(folder) in out and "table1" in out and "stability" in out
+
+
+def test_metadata_counts_runs_and_quotes_the_sweep(store):
+    described = metadata(load(store, ["table1_encoders"]))
+    finished = 1 + len(ALL_INTERS) + len(NOSEG_INTERS) + len(NOTL_INTERS) + 2  # the rerun, no_angle and mini
+    assert described["runs"].startswith(f"{finished} finished, 1 failed")
+    assert described["sweep command(s)"] == SWEEP_COMMAND
+    assert described["git commit(s)"] == "abc123" and described["scale(s)"] == "mini, smoke"
+
+
+def test_report_logged_to_the_sweep_parent_run(store, report):
+    client = mlflow.MlflowClient(store)
+    parent = client.search_runs([mlflow.get_experiment_by_name("table1_encoders").experiment_id],
+                                filter_string="tags.`ia_bench.run` = 'sweep'")[0]
+    assert "report/report.pdf" in {a.path for a in client.list_artifacts(parent.info.run_id, "report")}
+    assert parent.data.tags["sweep_command"] == SWEEP_COMMAND
+
+
+def test_unknown_experiment_or_table_is_one_line_and_status_2(store, capsys):
+    assert main(["--tracking-uri", store, "--experiment", "nope"]) == 2
+    err = capsys.readouterr().err
+    assert "no experiment named 'nope'" in err and "table1_encoders" in err and err.count("\n") == 1
+    assert main(["--tracking-uri", store, "--tables", "1,table9"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown table 'table9'" in err and err.count("\n") == 1
+
+
+def test_help_from_the_command_line():
+    done = subprocess.run([sys.executable, "-m", "ia_bench.report", "--help"], check=False, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0
+    for option in ("--experiment", "--tables", "--out", "--tracking-uri", "--log-to-mlflow"):
+        assert option in done.stdout
