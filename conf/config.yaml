@@ -45,6 +45,7 @@ dataset:
 pretrain:
   lr: 5.0e-5  # the paper's; the mini scale raises it for its ~100x fewer updates
   adam_eps: 3.0e-4
+  seed: 1  # the encoder's own seed: a sweep over `seed` (the RL phase's) trains each encoder once
   precision: fp32  # fp32 | bf16 (autocast; ~3x faster on CPUs with AVX512-BF16)
   device: cpu  # cpu | cuda
 
@@ -55,6 +56,14 @@ mlflow:
 hydra:
   job:
     chdir: false
+  callbacks:
+    mlflow_sweep:  # a multirun: the experiment and a parent run created before any job starts
+      _target_: ia_bench.pipeline.callbacks.MlflowSweep
+
+# The RL phase's towns: null trains in the job's town; a list (the paper's Table 3: [town02, town04,
+# town05]) deals the towns over the actors' envs, with apex.actors actors per town and the replay
+# of rl.memory_multi_town. Evaluation stays on the job's town's suite (evaluate.suite).
+train_towns: null
 
 # The RL phase (ia_bench.rl.spec.AgentSpec): Rainbow-IQN on the frozen encoder's features. The
 # defaults are the paper's; conf/scale/ shrinks the sizes. Ape-X actors: the apex group.
@@ -74,7 +83,8 @@ rl:
   adam_eps: 3.0e-4
   batch_size: 32
   grad_clip: 10.0
-  memory: 90000  # 450000 for multi-town training
+  memory: 90000  # the replay's transitions, training in one town
+  memory_multi_town: 450000  # ...in several (train_towns), the paper's Table 3
   priority_exponent: 0.2
   beta_start: 0.4
   learn_start: 80000
@@ -93,6 +103,7 @@ evaluate:
   suite: null  # conf/scenarios/<suite>.yaml; null: the job's town's
   scenarios: all  # indices into the suite, or "all"
   runs: 10  # each scenario this many times (weather and traffic redrawn from the seed)
+  timeout_s: null  # an episode's time limit in simulated seconds; null: world.eval_timeout_s (900 s, the paper's)
   highway: true  # also town04's loop (town04_highway): the Osc. measure, as highway_<policy>_osc_deg
   bagging: q_mean  # q_mean | release (the authors' code) | none: how the 3 last snapshots are averaged
   curves: false  # also every snapshot's bag on the suite: curve_<metric> over actor steps (Figure 7)

@@ -26,6 +26,7 @@ rl:
   k_taus: 8
   lr: 2.0e-4
   memory: 40000
+  memory_multi_town: 100000
   learn_start: 2000
   target_update: 2000
   steps: 30000

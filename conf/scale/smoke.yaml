@@ -16,6 +16,7 @@ rl:
   n_target_taus: 8
   k_taus: 8
   memory: 2000
+  memory_multi_town: 4000
   learn_start: 200
   target_update: 400
   steps: 600
@@ -30,3 +31,4 @@ evaluate:
   runs: 1
   highway: false
   workers: 1
+  timeout_s: 60.0  # a simulated minute per episode (the paper's protocol: 900 s)

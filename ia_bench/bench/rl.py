@@ -57,7 +57,9 @@ def scale_config(scale: str) -> tuple[AgentSpec, ApexSpec, int]:
     base = yaml.safe_load((conf_dir() / "config.yaml").read_text())
     apex = preset("apex", "inline")
     override = preset("scale", scale)
-    agent = AgentSpec.from_dict({**base["rl"], **override.get("rl", {})})
+    rl = {**base["rl"], **override.get("rl", {})}
+    rl.pop("memory_multi_town")  # the app's replay size for multi-town training; the benchmark trains in one town
+    agent = AgentSpec.from_dict(rl)
     return agent, ApexSpec.from_dict({**apex, **override.get("apex", {})}), int(override.get("camera", {}).get("resolution", 96))
 
 

@@ -25,7 +25,7 @@ from ia_bench.pipeline.reinforce import train_stage
 from ia_bench.pipeline.supervised import collect_spec, collect_stage, pretrain_stage
 from ia_bench.rl.actions import ActionSet
 from ia_bench.rl.spec import ActorConfig, AgentSpec, ApexSpec
-from ia_bench.sim.spec import ConfigError, TownSpec, TrafficSpec, WorldSpec
+from ia_bench.sim.spec import ConfigError, TownSpec, TrafficSpec, WorldSpec, town_spec
 from ia_bench.sim.town import build_town
 
 KNOWN_STAGES = ("drive", "collect", "pretrain", "train", "evaluate")
@@ -71,7 +71,7 @@ def _supervised_and_rl(cfg: DictConfig, camera: CameraSpec) -> list[Stage]:
         stages.append(Stage("collect", lambda: collect_stage(datasets, int(cfg.dataset.workers))))
     variant = EncoderVariant.from_dict(_container(cfg.encoder))
     spec = TrainSpec(epochs=int(cfg.pretrain.epochs), batch_size=int(cfg.pretrain.batch_size), lr=float(cfg.pretrain.lr),
-                     adam_eps=float(cfg.pretrain.adam_eps), seed=int(cfg.seed), precision=str(cfg.pretrain.precision),
+                     adam_eps=float(cfg.pretrain.adam_eps), seed=int(cfg.pretrain.seed), precision=str(cfg.pretrain.precision),
                      device=str(cfg.pretrain.device))
     spec.validate()
     trained_by = {k: v for k, v in asdict(variant).items() if k != "rl_torso"}  # how RL reads an encoder does not make it
@@ -99,15 +99,37 @@ def _supervised_and_rl(cfg: DictConfig, camera: CameraSpec) -> list[Stage]:
 def rl_config(cfg: DictConfig, encoder: Path | None, torso: str = "frozen") -> ActorConfig:
     """The RL stage's config: the world in training mode with the chosen reward, the camera,
     the action set, the agent and its actors; the frozen ``encoder``'s features or, without
-    one, pixels read by an RL-trained ``torso``."""
+    one, pixels read by an RL-trained ``torso``. Several ``train_towns`` (the paper's Table 3)
+    deal the towns over the actors' envs, with ``apex.actors`` per town and the replay of
+    ``rl.memory_multi_town``."""
     world = WorldSpec.from_dict({**_container(cfg.world), "mode": "train"})
-    env = {"town": asdict(TownSpec.from_dict(_container(cfg.town))), "traffic": asdict(TrafficSpec.from_dict(_container(cfg.traffic))),
+    town = TownSpec.from_dict(_container(cfg.town))
+    towns = train_towns(cfg, town)
+    rl, apex = _container(cfg.rl), _container(cfg.apex)
+    memory_multi_town = rl.pop("memory_multi_town")
+    if len(towns) > 1:
+        rl["memory"], apex["actors"] = memory_multi_town, apex["actors"] * len(towns)
+    env = {"town": asdict(towns[0]), "traffic": asdict(TrafficSpec.from_dict(_container(cfg.traffic))),
            "world": {**asdict(world), "reward": asdict(world.reward)}, "camera": _container(cfg.camera)}
     config = ActorConfig(env=env, encoder=None if encoder is None else str(encoder), actions=ActionSet.from_dict(_container(cfg.actions)),
-                         agent=AgentSpec.from_dict(_container(cfg.rl)), apex=ApexSpec.from_dict(_container(cfg.apex)),
-                         seed=int(cfg.seed), torso=torso)
+                         agent=AgentSpec.from_dict(rl), apex=ApexSpec.from_dict(apex), seed=int(cfg.seed), torso=torso,
+                         towns=tuple(asdict(t) for t in towns) if len(towns) > 1 else ())
     config.validate()
     return config
+
+
+def train_towns(cfg: DictConfig, town: TownSpec) -> list[TownSpec]:
+    """The RL phase's towns: ``train_towns`` by preset name (the job's ``town``, overrides and
+    all, where it is one of them), or the job's town alone."""
+    names = cfg.get("train_towns")
+    if names is None:
+        return [town]
+    if isinstance(names, str) or not names or len(set(names)) != len(names):
+        raise ConfigError(f"train_towns: a list of distinct town presets, or null for the job's town; got {names!r}")
+    try:
+        return [town if name == town.name else town_spec(str(name)) for name in names]
+    except ConfigError as err:
+        raise ConfigError(f"train_towns: {err}") from None
 
 
 def agent_key(config: ActorConfig, encoder_key: str) -> dict:
@@ -115,5 +137,6 @@ def agent_key(config: ActorConfig, encoder_key: str) -> dict:
     evaluation's time limit (training episodes have their own) do not."""
     apex = {k: v for k, v in asdict(config.apex).items() if k not in ("backend", "ray_address")}
     env = {**config.env, "world": {k: v for k, v in config.env["world"].items() if k != "eval_timeout_s"}}
-    return {"encoder": encoder_key, "env": env, "actions": asdict(config.actions), "agent": asdict(config.agent),
-            "apex": apex, "seed": config.seed}
+    key = {"encoder": encoder_key, "env": env, "actions": asdict(config.actions), "agent": asdict(config.agent),
+           "apex": apex, "seed": config.seed}
+    return {**key, "towns": list(config.towns)} if config.towns else key  # single-town keys as before multi-town training

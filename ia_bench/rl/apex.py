@@ -40,7 +40,8 @@ from ia_bench.sim.spec import ConfigError
 def build_actor(config: ActorConfig, index: int, round_seed: int = 0, stream_starts: list[int] | None = None) -> Actor:
     """Actor ``index``; ``round_seed`` varies its env seeds across resumes of a run, whose
     streams continue at ``stream_starts`` (the replay's entries written so far)."""
-    envs = [UrbanDrivingEnv(**config.env) for _ in range(config.apex.envs_per_actor)]
+    first = index * config.apex.envs_per_actor
+    envs = [UrbanDrivingEnv(**config.env_of(first + e)) for e in range(config.apex.envs_per_actor)]
     seed = int(np.random.SeedSequence([config.seed, index, round_seed]).generate_state(1)[0])
     return Actor(index, envs, observer(config), make_network(config), config.actions, config.agent, config.apex.local_buffer, seed,
                  stream_starts)
@@ -157,6 +158,8 @@ def train(config: ActorConfig, folder: str | Path, log: Callable[[dict[str, floa
     torch.manual_seed(config.seed)
     learner = Learner(make_network(config), replay, agent, config.seed)
     progress = checkpoint.restore(learner, replay) or Progress()
+    if progress.actor_steps >= agent.steps:  # finished: no actors to start
+        return progress
     backend = BACKENDS[apex.backend](config, progress.resumes, replay.written.tolist())
     bar = tqdm(total=agent.steps, initial=progress.actor_steps, desc="train", unit="step", disable=not progress_bar)
 

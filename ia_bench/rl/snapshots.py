@@ -46,7 +46,8 @@ def load_config(folder: Path) -> ActorConfig:
         raise FileNotFoundError(f"{path}: not an agent folder (no {CONFIG})")
     d = json.loads(path.read_text())
     return ActorConfig(env=d["env"], encoder=d["encoder"], actions=ActionSet.from_dict(d["actions"]), agent=AgentSpec.from_dict(d["agent"]),
-                       apex=ApexSpec.from_dict(d["apex"]), seed=d["seed"], torso=d["torso"])
+                       apex=ApexSpec.from_dict(d["apex"]), seed=d["seed"], torso=d.get("torso", "frozen"),
+                       towns=tuple(d.get("towns", ())))  # folders from before these fields: their defaults
 
 
 def snapshot_path(folder: Path, step: int) -> Path:
@@ -79,6 +80,12 @@ def load_snapshot(path: Path, config=None) -> tuple[dict, dict]:
     if config is not None and state["signature"] != signature(config):
         raise ConfigError(f"{path}: a snapshot of another network ({state['signature']}); this run's is {signature(config)}")
     return state["network"], state["signature"]
+
+
+def trained_steps(folder: Path) -> int:
+    """The actor steps an agent folder's checkpoint has done (0 without one)."""
+    path = Path(folder) / CHECKPOINT
+    return torch.load(path, map_location="cpu", weights_only=False)["progress"].actor_steps if path.is_file() else 0
 
 
 class Checkpoint:

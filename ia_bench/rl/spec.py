@@ -105,6 +105,14 @@ class ActorConfig:
     apex: ApexSpec
     seed: int
     torso: str = "frozen"  # ia_bench.rl.inputs: the frozen encoder's features, or pixels and an RL-trained torso
+    towns: tuple[dict, ...] = ()  # multi-town training (the paper's Table 3): TownSpec dicts dealt over the envs; () is env["town"] alone
+
+    def env_of(self, stream: int) -> dict:
+        """The env keyword arguments of replay stream ``stream`` (one env of one actor): in
+        multi-town training the towns are dealt round-robin, so each town gets the same share."""
+        if not self.towns:
+            return self.env
+        return {**self.env, "town": self.towns[stream % len(self.towns)]}
 
     @property
     def resolution(self) -> int:

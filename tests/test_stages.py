@@ -1,0 +1,36 @@
+"""The stage graph's configs, composed by Hydra's compose API: multi-town training (Table 3)."""
+
+from __future__ import annotations
+
+import pytest
+from hydra import compose, initialize_config_dir
+
+from ia_bench.pipeline.stages import agent_key, rl_config
+from ia_bench.rl.apex import build_actor
+from ia_bench.sim.spec import ConfigError, conf_dir
+
+
+def composed(*overrides: str):
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        return compose("config", overrides=list(overrides))
+
+
+def test_multi_town_training_deals_the_towns_over_the_actors_envs():
+    single = rl_config(composed("encoder=dqn84"), None, "dqn84")
+    multi = rl_config(composed("encoder=dqn84", "train_towns=[town02,town04,town05]"), None, "dqn84")
+    assert single.towns == () and single.env["town"]["name"] == "town05"
+    # apex.actors per town and the multi-town replay (the smoke scale's sizes)
+    assert (single.apex.actors, single.agent.memory) == (2, 2000) and (multi.apex.actors, multi.agent.memory) == (6, 4000)
+    dealt = [multi.env_of(stream)["town"]["name"] for stream in range(multi.apex.streams)]
+    assert dealt == ["town02", "town04", "town05"] * 2
+    actor = build_actor(multi, 4)
+    assert [env.unwrapped.world.town.spec.name for env in actor.envs] == ["town04"]
+    # one training town is the single-town setting, and keyed as before multi-town training existed
+    just_town05 = rl_config(composed("encoder=dqn84", "train_towns=[town05]"), None, "dqn84")
+    assert agent_key(just_town05, "k") == agent_key(single, "k") != agent_key(multi, "k")
+
+
+@pytest.mark.parametrize("towns", ["[atlantis]", "[town02,town02]", "[]"])
+def test_bad_training_towns_name_the_field(towns):
+    with pytest.raises(ConfigError, match="train_towns"):
+        rl_config(composed("encoder=dqn84", f"train_towns={towns}"), None, "dqn84")
