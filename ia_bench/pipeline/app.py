@@ -4,10 +4,15 @@ A config error (found before any work, or once a stage runs) ends a single job w
 message and exit status 2, never a traceback. In a multirun (``-m``) it fails that job only:
 its MLflow run is recorded FAILED with the message as its ``error`` tag, the other jobs go
 on, and Hydra reports the failure once they are done.
+
+A job stopped by SIGTERM (``kill``, SLURM's time limit) or Ctrl-C ends its MLflow run KILLED
+and exits 143 / 130; each stage's checkpoints stay in the cache, so the same command resumes.
 """
 
 from __future__ import annotations
 
+import os
+import signal
 import sys
 
 import hydra
@@ -17,11 +22,21 @@ from hydra.types import RunMode
 from omegaconf import DictConfig
 
 from ia_bench.pipeline import stages, tracking
+from ia_bench.pipeline.callbacks import SWEEP_RUN
 from ia_bench.sim.spec import ConfigError, conf_dir
 
 
 class JobFailed(Exception):
     """One job of a multirun failed on its config (the message says which field)."""
+
+
+class Terminated(BaseException):
+    """SIGTERM, raised where the job is (a BaseException, like KeyboardInterrupt, so that no
+    ``except Exception`` on the way swallows it)."""
+
+
+def _terminate(signum, frame) -> None:
+    raise Terminated()
 
 
 @hydra.main(version_base="1.3", config_path=str(conf_dir()), config_name="config")
@@ -34,23 +49,36 @@ def main(cfg: DictConfig) -> dict[str, float]:
         plan = stages.plan(cfg)  # every check before any work
     except ConfigError as err:
         if multirun:  # the failed job gets its own MLflow run
-            with mlflow.start_run(experiment_id=_experiment(cfg), run_name=name):
+            with _job_run(cfg, name):
                 tracking.log_config(cfg, choices)
                 _fail(f"config error: {err}", multirun)
         _fail(f"config error: {err}", multirun)  # a single job: before anything is written
     metrics: dict[str, float] = {}
-    with mlflow.start_run(experiment_id=_experiment(cfg), run_name=name):
+    signal.signal(signal.SIGTERM, _terminate)
+    with _job_run(cfg, name):
         tracking.log_config(cfg, choices)
         for stage in plan:
             try:
                 metrics.update(stage.run())
             except ConfigError as err:  # found only once the stage runs (e.g. more actors than Ray has CPUs)
                 _fail(f"{stage.name}: {err}", multirun)
+            except (Terminated, KeyboardInterrupt) as stop:
+                _killed(stage.name, stop)
     return metrics
 
 
-def _experiment(cfg: DictConfig) -> str:
-    return tracking.experiment_id(cfg.mlflow.experiment, tracking.tracking_uri(cfg.mlflow.tracking_uri))
+def _job_run(cfg: DictConfig, name: str) -> mlflow.ActiveRun:
+    """The job's MLflow run: a child of the multirun's sweep run when there is one."""
+    experiment = tracking.experiment_id(cfg.mlflow.experiment, tracking.tracking_uri(cfg.mlflow.tracking_uri))
+    return mlflow.start_run(experiment_id=experiment, run_name=name, parent_run_id=os.environ.get(SWEEP_RUN))
+
+
+def _killed(stage: str, stop: BaseException) -> None:
+    how = "SIGTERM" if isinstance(stop, Terminated) else "interrupted"
+    print(f"ia_bench: {stage}: {how}; its last checkpoint is in the cache, the same command resumes", file=sys.stderr, flush=True)
+    mlflow.set_tag("error", f"{stage}: {how}")
+    mlflow.end_run("KILLED")
+    sys.exit(143 if isinstance(stop, Terminated) else 130)
 
 
 def _fail(message: str, multirun: bool) -> None:

@@ -3,7 +3,9 @@
 A sweep over encoder variants collects the dataset once and trains each encoder once. A
 folder is written under an exclusive file lock, so parallel jobs that want the same entry
 wait for the one that builds it; each stage's own completeness check (the dataset's
-manifest, the encoder's checkpoint history) tells a finished entry from a partial one.
+manifest, the encoder's checkpoint history, the agent's checkpoint, the evaluation's records
+file) tells a finished entry from a partial one. Whether a job found its entry finished is
+said in its log and as its MLflow tag ``cache_<stage>``: ``hit``, ``resumed`` or ``built``.
 """
 
 from __future__ import annotations
@@ -11,9 +13,12 @@ from __future__ import annotations
 import fcntl
 import hashlib
 import json
+import sys
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator
+
+import mlflow
 
 
 def cache_root(configured: str | None) -> Path:
@@ -34,3 +39,12 @@ def locked(folder: Path) -> Iterator[Path]:
             yield folder
         finally:
             fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def announce(stage: str, folder: Path, done: bool, started: bool = False) -> None:
+    """Say whether ``stage`` found its entry ``done`` in the cache, or ``started`` (a killed
+    job's: it resumes), or builds it."""
+    status = "hit" if done else "resumed" if started else "built"
+    said = {"hit": "from the cache", "resumed": "resumed from its last checkpoint", "built": "built"}[status]
+    print(f"ia_bench: {stage}: {folder.parent.name} {folder.name} {said}", file=sys.stderr, flush=True)
+    mlflow.set_tag(f"cache_{stage}", status)

@@ -5,21 +5,28 @@ and with ``evaluate.highway`` town04's loop for Osc.): the per-episode records a
 artifact (``eval/<policy>-<suite>.csv``) and the aggregate as metrics ``<policy>_<metric>``
 (``highway_<policy>_<metric>`` on the loop). With ``evaluate.curves``, every snapshot's bag is
 evaluated too: the metric series ``curve_<metric>`` over actor steps, the data of Figure 7.
+
+Each (policy, protocol) pair's records are a cache entry (``evaluation/<key>``): a rerun, or
+another job evaluating the same agent on the same protocol, reads them instead of driving.
 """
 
 from __future__ import annotations
 
+import os
+import shutil
 import tempfile
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import mlflow
+import pandas as pd
 from omegaconf import DictConfig, OmegaConf
 
 from ia_bench.evaluation.metrics import aggregate
 from ia_bench.evaluation.policies import POLICIES, PolicySpec
 from ia_bench.evaluation.protocol import Protocol, evaluate
 from ia_bench.evaluation.suites import Suite, load_suite
+from ia_bench.pipeline import cache
 from ia_bench.rl.actions import ActionSet
 from ia_bench.rl.snapshots import load_config, snapshot_steps
 from ia_bench.sim.spec import ConfigError, town_spec
@@ -34,6 +41,7 @@ class EvaluationPlan:
     policies: tuple[PolicySpec, ...]
     protocols: dict[str, Protocol]  # metric prefix ("" or "highway_") -> protocol
     curves: Protocol | None  # every snapshot's bag on this protocol, or None
+    cache: Path  # the cache root: evaluation/<key> holds each (policy, protocol)'s records
 
 
 def plan_evaluation(cfg: DictConfig, agent_folder: Path, trained_here: bool) -> EvaluationPlan:
@@ -51,6 +59,10 @@ def plan_evaluation(cfg: DictConfig, agent_folder: Path, trained_here: bool) -> 
         camera = load_config(agent).env["camera"]  # the agent's eyes
     scenarios = None if e.scenarios == "all" else tuple(int(i) for i in e.scenarios)
     world = {**OmegaConf.to_container(cfg.world, resolve=True), "mode": "eval"}
+    if e.timeout_s is not None:
+        if float(e.timeout_s) <= 0:
+            raise ConfigError(f"evaluate.timeout_s: must be > 0 simulated seconds, got {e.timeout_s}")
+        world["eval_timeout_s"] = float(e.timeout_s)
     backend = "ray" if cfg.apex.backend == "ray" else "processes"  # apex=ray: the episodes as Ray actors' tasks too
 
     def protocol(suite: Suite, indices) -> Protocol:
@@ -72,7 +84,7 @@ def plan_evaluation(cfg: DictConfig, agent_folder: Path, trained_here: bool) -> 
             raise ConfigError("evaluate.curves: needs the agent among evaluate.policies")
         curves = Protocol(urban, protocols[""].env, int(e.curve_runs), scenarios, int(cfg.seed), int(e.workers), 0.0, backend,
                           cfg.apex.ray_address)
-    return EvaluationPlan(policies, protocols, curves)
+    return EvaluationPlan(policies, protocols, curves, cache.cache_root(cfg.cache_dir))
 
 
 def _suite(name: str) -> Suite:
@@ -87,7 +99,7 @@ def evaluate_stage(plan: EvaluationPlan) -> dict[str, float]:
         for policy in plan.policies:
             for prefix, protocol in plan.protocols.items():
                 name = f"{policy.kind}-{protocol.suite.name}"
-                records, video = evaluate(policy, protocol, name)
+                records, video = cached_evaluation(policy, protocol, name, plan.cache)
                 path = Path(tmp) / f"{name}.csv"
                 records.to_csv(path, index=False)
                 mlflow.log_artifact(str(path), "eval")
@@ -98,14 +110,42 @@ def evaluate_stage(plan: EvaluationPlan) -> dict[str, float]:
                 _print_row(name, metrics, f"{prefix}{policy.kind}_")
     mlflow.log_metrics(metrics)
     if plan.curves is not None:
-        _curves(plan.policies[[p.kind for p in plan.policies].index("agent")], plan.curves)
+        _curves(plan.policies[[p.kind for p in plan.policies].index("agent")], plan.curves, plan.cache)
     return metrics
 
 
-def _curves(agent: PolicySpec, protocol: Protocol) -> None:
+def evaluation_key(policy: PolicySpec, protocol: Protocol) -> dict:
+    """What fixes a policy's records on a protocol: the policy (an agent by its cache key and
+    the snapshot its bag ends at), the suite's content, the env, the runs, the seed and the
+    film; not the workers nor where they run (each episode is seeded on its own)."""
+    if policy.kind == "agent":
+        agent = Path(policy.agent)
+        policy = replace(policy, agent=agent.name, step=policy.step or snapshot_steps(agent)[-1])
+    protocol = replace(protocol, workers=0, backend="", ray_address=None)
+    return {"policy": asdict(policy), "protocol": asdict(protocol)}
+
+
+def cached_evaluation(policy: PolicySpec, protocol: Protocol, name: str, root: Path) -> tuple[pd.DataFrame, Path | None]:
+    """The records (and film) of ``policy`` on ``protocol``, from the cache or evaluated into it.
+    The records file appears last, by an atomic rename: a killed evaluation leaves no entry."""
+    folder = root / "evaluation" / cache.key(evaluation_key(policy, protocol))
+    records, video = folder / "records.csv", folder / f"{name}.mp4"
+    with cache.locked(folder):
+        cache.announce("evaluate", folder, records.is_file())
+        if records.is_file():
+            return pd.read_csv(records), video if video.is_file() else None
+        table, film = evaluate(policy, protocol, name)
+        if film is not None:
+            shutil.move(film, video)
+        table.to_csv(folder / "records.csv.partial", index=False)
+        os.replace(folder / "records.csv.partial", records)
+    return table, video if film is not None else None
+
+
+def _curves(agent: PolicySpec, protocol: Protocol, root: Path) -> None:
     """Every snapshot's bag on the protocol: ``curve_<metric>`` at its actor step."""
     for step in snapshot_steps(Path(agent.agent)):
-        records, _ = evaluate(PolicySpec("agent", agent.agent, step, agent.bagging), protocol, f"curve@{step}")
+        records, _ = cached_evaluation(PolicySpec("agent", agent.agent, step, agent.bagging), protocol, f"curve@{step}", root)
         result = aggregate(records)
         mlflow.log_metrics({f"curve_{k}": result[k] for k in REPORTED}, step=step)
 

@@ -7,9 +7,10 @@ from pathlib import Path
 import mlflow
 import numpy as np
 
+from ia_bench.pipeline import cache
 from ia_bench.rl import inputs
 from ia_bench.rl.apex import train
-from ia_bench.rl.snapshots import snapshot_path, snapshot_steps
+from ia_bench.rl.snapshots import snapshot_path, snapshot_steps, trained_steps
 from ia_bench.rl.spec import ActorConfig
 
 PIXEL_STACK_BYTES = int(np.prod(inputs.state_shape("dqn", 288)))  # one transition's RGB stack in a pixel replay at the paper's size
@@ -19,7 +20,10 @@ def train_stage(config: ActorConfig, folder: Path) -> dict[str, float]:
     """Train (or resume) the agent in its cache folder; log each round, the replay's memory
     against a pixel replay's, and the snapshots as artifacts."""
     mlflow.set_tag("agent_key", folder.name)
-    progress = train(config, folder, lambda metrics, step: mlflow.log_metrics(metrics, step=step))
+    with cache.locked(folder):  # parallel jobs wanting this agent (e.g. one per evaluation suite) wait for it
+        done = trained_steps(folder)
+        cache.announce("train", folder, done >= config.agent.steps, done > 0)
+        progress = train(config, folder, lambda metrics, step: mlflow.log_metrics(metrics, step=step))
     snapshots = snapshot_steps(folder)
     for step in snapshots:
         mlflow.log_artifact(str(snapshot_path(folder, step)), "snapshots")

@@ -13,7 +13,7 @@ import pandas as pd
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from ia_bench.affordance.dataset import CollectSpec, collect, load
+from ia_bench.affordance.dataset import MANIFEST, CollectSpec, collect, complete, load
 from ia_bench.affordance.features import FrozenEncoder, probes
 from ia_bench.affordance.model import EncoderVariant
 from ia_bench.affordance.train import (
@@ -24,6 +24,7 @@ from ia_bench.affordance.train import (
     evaluate,
     load_model,
     train,
+    trained_epochs,
 )
 from ia_bench.camera.samples import colour_labels
 from ia_bench.pipeline import cache
@@ -55,6 +56,7 @@ def collect_stage(datasets: dict[str, tuple[CollectSpec, Path]], workers: int) -
     metrics = {}
     for name, (spec, folder) in datasets.items():
         with cache.locked(folder):
+            cache.announce("collect", folder, complete(folder, spec), (folder / MANIFEST).is_file())
             manifest = collect(folder, spec, workers)
         mlflow.set_tag(f"{name}_key", folder.name)
         metrics[f"{name}_samples"] = float(sum(e["samples"] for e in manifest["shards"].values()))
@@ -69,6 +71,8 @@ def pretrain_stage(data_folder: Path, test_folder: Path | None, folder: Path, re
     metrics (``test_*``), the probes and the artifacts."""
     train_arrays, val_arrays = load(data_folder), load(data_folder, "validation")
     with cache.locked(folder):
+        done = trained_epochs(folder / CHECKPOINT)
+        cache.announce("pretrain", folder, done is not None and done >= (spec.epochs if variant.train else 0), bool(done))
         history = train(train_arrays, val_arrays, folder, resolution, variant, spec)
     mlflow.set_tags({"dataset_key": data_folder.name, "encoder_key": folder.name})
     for entry in history:

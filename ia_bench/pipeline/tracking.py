@@ -4,6 +4,9 @@ The default store is an embedded SQLite file, ``mlflow.db`` in the directory the
 launched from (never inside Hydra's per-job output folder), with artifacts in ``mlruns/``
 beside it; ``mlflow ui --backend-store-uri sqlite:///mlflow.db`` run from the same place
 browses it. ``MLFLOW_TRACKING_URI`` (or ``mlflow.tracking_uri`` in the config) overrides it.
+
+Runs are tagged ``ia_bench.run``: ``job`` for a job (a multirun's jobs are children of its
+``sweep`` run, see ``callbacks``), so that the report tells data from bookkeeping.
 """
 
 from __future__ import annotations
@@ -14,7 +17,10 @@ from pathlib import Path
 from typing import Any
 
 import mlflow
+from mlflow.exceptions import MlflowException
 from omegaconf import DictConfig, OmegaConf
+
+RUN_KIND = "ia_bench.run"
 
 
 def tracking_uri(configured: str | None) -> str:
@@ -30,7 +36,13 @@ def experiment_id(name: str, uri: str) -> str:
     artifacts = None
     if uri.startswith("sqlite:///"):
         artifacts = (Path(uri.removeprefix("sqlite:///")).parent / "mlruns").resolve().as_uri()
-    return mlflow.create_experiment(name, artifact_location=artifacts)
+    try:
+        return mlflow.create_experiment(name, artifact_location=artifacts)
+    except MlflowException:  # a parallel job created it first
+        existing = mlflow.get_experiment_by_name(name)
+        if existing is None:
+            raise
+        return existing.experiment_id
 
 
 def flatten(tree: Any, prefix: str = "") -> dict[str, Any]:
@@ -51,11 +63,14 @@ def git_commit() -> str:
 
 
 def log_config(cfg: DictConfig, choices: dict[str, str]) -> None:
-    """Params: the resolved config flattened. Tags: the group choices, seed, git commit."""
+    """Params: the resolved config flattened. Tags: the group choices, seed, git commit, the RL
+    phase's towns (sorted, comma-joined) and the urban evaluation suite: the report's axes."""
     resolved = OmegaConf.to_container(cfg, resolve=True)
     params = {k: str(v)[:6000] for k, v in flatten(resolved).items() if not k.startswith("mlflow.")}
     mlflow.log_params(params)
     tags = {k: str(v) for k, v in choices.items() if not k.startswith("hydra")}
-    tags.update(seed=str(cfg.seed), git_commit=git_commit())
+    tags.update({"seed": str(cfg.seed), "git_commit": git_commit(), RUN_KIND: "job",
+                 "train_towns": ",".join(sorted(cfg.get("train_towns") or [cfg.town.name])),
+                 "eval_suite": str(cfg.evaluate.suite or cfg.town.name)})
     mlflow.set_tags(tags)
     mlflow.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config.yaml")

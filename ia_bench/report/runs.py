@@ -17,6 +17,8 @@ import mlflow
 import pandas as pd
 from mlflow import MlflowClient
 
+from ia_bench.pipeline.tracking import RUN_KIND
+
 AXES = ("encoder", "reward", "actions", "town", "traffic", "camera", "apex", "scale", "train_towns", "eval_suite", "git_commit")
 
 
@@ -68,7 +70,7 @@ def load(uri: str, experiments: list[str] | None) -> Runs:
     mlflow.set_tracking_uri(uri)
     raw = mlflow.search_runs(experiment_ids=[known[n] for n in names], output_format="pandas")
     raw["experiment"] = raw["experiment_id"].map({i: n for n, i in known.items()})
-    sweep = _tag(raw, "ia_bench.run") == "sweep"
+    sweep = _tag(raw, RUN_KIND) == "sweep"
     jobs, parents = raw[~sweep], raw[sweep]
     finished = jobs[jobs["status"] == "FINISHED"]
     return Runs(uri, client, names, _tidy(finished), _parents(parents),

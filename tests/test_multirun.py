@@ -1,0 +1,86 @@
+"""The mission's command, ``python -m ia_bench -m encoder=notl,noseg,all seed=1,2``, for real at
+a still smaller scale than smoke: first on the joblib launcher with 2 parallel jobs sharing one
+cache and one SQLite store, then repeated on the basic launcher, all from the cache."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import mlflow
+import pandas as pd
+from test_app import app
+
+from ia_bench.rl.snapshots import trained_steps
+
+TINY = ("town=town02", "dataset.towns=[town02]", "dataset.test_towns=[]", "dataset.shards=1", "dataset.episodes_per_shard=2",
+        "dataset.episode_steps=10", "dataset.warmup_steps=5", "dataset.validation_every=2", "dataset.workers=1", "pretrain.epochs=1",
+        "rl.steps=300", "rl.snapshot_every=100", "evaluate.timeout_s=10", "evaluate.policies=[agent]")
+SWEEP = ("-m", "encoder=notl,noseg,all", "seed=1,2", *TINY)
+METRICS = [f"metrics.agent_{m}" for m in ("inters_pct", "tl_pct", "ped_pct", "osc_deg", "distance_m")]
+
+
+def runs_of(store, experiment: str) -> tuple[pd.DataFrame, pd.Series]:
+    mlflow.set_tracking_uri(f"sqlite:///{store}")
+    runs = mlflow.search_runs(experiment_names=[experiment])
+    kind = runs["tags.ia_bench.run"]
+    (_, parent), = runs[kind == "sweep"].iterrows()
+    return runs[kind == "job"].sort_values(["tags.encoder", "tags.seed"]).reset_index(drop=True), parent
+
+
+def test_the_sweep_in_parallel_then_again_from_the_cache(tmp_path):
+    built = app(tmp_path, *SWEEP, "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", "mlflow.experiment=parallel", timeout=600)
+    assert built.returncode == 0, built.stderr
+    assert "database is locked" not in built.stderr + built.stdout
+    jobs, parent = runs_of(tmp_path / "mlflow.db", "parallel")
+    # six finished jobs, children of the sweep's run, each with the protocol's metrics
+    assert len(jobs) == 6 and (jobs["status"] == "FINISHED").all()
+    assert set(zip(jobs["tags.encoder"], jobs["tags.seed"])) == {(e, s) for e in ("notl", "noseg", "all") for s in ("1", "2")}
+    assert (jobs["tags.mlflow.parentRunId"] == parent["run_id"]).all() and parent["status"] == "FINISHED"
+    assert "encoder=notl,noseg,all" in parent["tags.sweep_command"] and "hydra/launcher=joblib" in parent["tags.sweep_command"]
+    assert set(METRICS) <= set(jobs.columns)  # TL and Ped. are NaN ("NA" in the paper) for an episode that met no light or pedestrian
+    assert jobs[["metrics.agent_inters_pct", "metrics.agent_osc_deg", "metrics.agent_distance_m"]].notna().all().all()
+    # the dataset was collected once, each encoder trained once (whatever the RL seed), each agent once
+    cache = tmp_path / ".ia_bench_cache"
+    assert [len(list((cache / stage).iterdir())) for stage in ("dataset", "encoder", "agent", "evaluation")] == [1, 3, 6, 6]
+    assert jobs["tags.dataset_key"].nunique() == 1 and jobs["tags.encoder_key"].nunique() == 3
+    assert (jobs["tags.cache_collect"] == "hit").sum() == 5 and (jobs["tags.cache_pretrain"] == "hit").sum() == 3
+    assert (jobs["tags.cache_train"] == "built").all()
+
+    again = app(tmp_path, *SWEEP, "mlflow.experiment=repeat")
+    assert again.returncode == 0, again.stderr
+    repeat, _ = runs_of(tmp_path / "mlflow.db", "repeat")
+    for stage in ("collect", "pretrain", "train", "evaluate"):
+        assert (repeat[f"tags.cache_{stage}"] == "hit").all(), stage
+    assert not any(unit in again.stderr for unit in ("batch/s", "s/batch", "step/s", "s/step", "episode/s", "s/episode"))  # no bar: nothing ran
+    pd.testing.assert_frame_equal(repeat[METRICS], jobs[METRICS])  # the same numbers, read from the cache
+
+
+def test_a_job_killed_in_the_train_stage_resumes_from_its_checkpoint(tmp_path):
+    """SIGTERM once the agent's first checkpoint is written: the run ends KILLED; the same
+    command then finds the dataset and encoder done, resumes the agent and finishes it."""
+    job = [sys.executable, "-m", "ia_bench", "stages=[collect,pretrain,train]", *TINY, "rl.steps=1200", "rl.checkpoint_every=100"]
+    environment = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
+    process = subprocess.Popen(job, cwd=tmp_path, env=environment, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 240
+    while not list((tmp_path / ".ia_bench_cache").glob("agent/*/checkpoint.pt")) and time.monotonic() < deadline:
+        assert process.poll() is None, process.stderr.read()
+        time.sleep(0.2)
+    process.send_signal(signal.SIGTERM)
+    _, stderr = process.communicate(timeout=60)
+    assert process.returncode == 143 and "train: SIGTERM" in stderr and "Traceback" not in stderr
+    killed_at = trained_steps(next((tmp_path / ".ia_bench_cache").glob("agent/*")))
+    assert 0 < killed_at < 1200
+
+    resumed = app(tmp_path, "stages=[collect,pretrain,train]", *TINY, "rl.steps=1200", "rl.checkpoint_every=100")
+    assert resumed.returncode == 0, resumed.stderr
+    mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    first, second = mlflow.search_runs(experiment_names=["ia_bench"], order_by=["start_time ASC"]).to_dict("records")
+    assert first["status"] == "KILLED" and first["tags.error"] == "train: SIGTERM"
+    assert second["status"] == "FINISHED" and second["metrics.train_actor_steps"] == 1200
+    assert (second["tags.cache_collect"], second["tags.cache_pretrain"], second["tags.cache_train"]) == ("hit", "hit", "resumed")
+    logged = [m.step for m in mlflow.MlflowClient().get_metric_history(second["run_id"], "replay_size")]
+    assert logged[0] > killed_at and logged[-1] == 1200  # the second run's rounds start where the checkpoint left off
