@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-import tempfile
+import json
+import os
+import shutil
 from dataclasses import asdict
 from pathlib import Path
 
@@ -65,38 +67,52 @@ def collect_stage(datasets: dict[str, tuple[CollectSpec, Path]], workers: int) -
     return metrics
 
 
+OUTPUTS = "outputs"  # an encoder entry's results beside its checkpoint: summary.json, confusion.csv, samples.png, encoder.pt
+
+
 def pretrain_stage(data_folder: Path, test_folder: Path | None, folder: Path, resolution: int, variant: EncoderVariant,
                    spec: TrainSpec) -> dict[str, float]:
-    """Train (or resume) the encoder variant on the dataset; log its epochs, the test towns'
-    metrics (``test_*``), the probes and the artifacts."""
-    train_arrays, val_arrays = load(data_folder), load(data_folder, "validation")
+    """Train (or resume) the encoder variant on the dataset, then measure it once (the test
+    towns' ``test_*`` metrics, the probes, the confusion matrix, the sample grid) into the
+    entry's ``outputs/``; log its epochs, metrics and artifacts (from the cache on a hit)."""
+    outputs = folder / OUTPUTS
     with cache.locked(folder):
-        done = trained_epochs(folder / CHECKPOINT)
-        cache.announce("pretrain", folder, done is not None and done >= (spec.epochs if variant.train else 0), bool(done))
-        history = train(train_arrays, val_arrays, folder, resolution, variant, spec)
+        cache.announce("pretrain", folder, outputs.is_dir(), trained_epochs(folder / CHECKPOINT) is not None)
+        if not outputs.is_dir():
+            _train_and_measure(data_folder, test_folder, folder, resolution, variant, spec)
+    summary = json.loads((outputs / "summary.json").read_text())
     mlflow.set_tags({"dataset_key": data_folder.name, "encoder_key": folder.name})
-    for entry in history:
+    if test_folder is not None:
+        mlflow.set_tag("test_dataset_key", test_folder.name)
+    for entry in summary["history"]:
         mlflow.log_metrics({k: float(v) for k, v in entry.items() if k != "epoch"}, step=int(entry["epoch"]))
+    mlflow.log_metrics(summary["metrics"])
+    mlflow.log_artifacts(str(outputs))
+    return summary["metrics"]
+
+
+def _train_and_measure(data_folder: Path, test_folder: Path | None, folder: Path, resolution: int, variant: EncoderVariant,
+                       spec: TrainSpec) -> None:
+    """Write ``outputs/`` whole or not at all (built aside, then renamed)."""
+    train_arrays, val_arrays = load(data_folder), load(data_folder, "validation")
+    history = train(train_arrays, val_arrays, folder, resolution, variant, spec)
     model, _ = load_model(folder / CHECKPOINT, resolution, variant)
     metrics = {k: float(v) for k, v in history[-1].items() if k != "epoch"}
     splits = {"": val_arrays}
     if test_folder is not None:
-        mlflow.set_tag("test_dataset_key", test_folder.name)
         splits["test_"] = load(test_folder, "all")
-        test = evaluate(model, splits["test_"], "test", spec)
-        mlflow.log_metrics(test)
-        metrics.update(test)
-    probed = probes(FrozenEncoder(model, PRECISIONS[spec.precision]), train_arrays, splits)
-    mlflow.log_metrics(probed)
-    metrics.update(probed)
+        metrics.update(evaluate(model, splits["test_"], "test", spec))
+    metrics.update(probes(FrozenEncoder(model, PRECISIONS[spec.precision]), train_arrays, splits))
     matrix, shown = confusion_and_samples(model, val_arrays)
     names = [c.name.lower() for c in SemanticClass]
-    mlflow.log_text(pd.DataFrame(matrix, index=[f"true_{n}" for n in names], columns=[f"predicted_{n}" for n in names]).to_csv(), "confusion.csv")
-    with tempfile.TemporaryDirectory() as tmp:
-        torch.save({k: v.half() for k, v in model.encoder.state_dict().items()}, Path(tmp) / "encoder.pt")
-        cv2.imwrite(str(Path(tmp) / "samples.png"), cv2.cvtColor(sample_grid(shown), cv2.COLOR_RGB2BGR))
-        mlflow.log_artifacts(tmp)
-    return metrics
+    partial = folder / f"{OUTPUTS}.partial"
+    shutil.rmtree(partial, ignore_errors=True)  # a killed job's
+    partial.mkdir()
+    pd.DataFrame(matrix, index=[f"true_{n}" for n in names], columns=[f"predicted_{n}" for n in names]).to_csv(partial / "confusion.csv")
+    torch.save({k: v.half() for k, v in model.encoder.state_dict().items()}, partial / "encoder.pt")
+    cv2.imwrite(str(partial / "samples.png"), cv2.cvtColor(sample_grid(shown), cv2.COLOR_RGB2BGR))
+    (partial / "summary.json").write_text(json.dumps({"history": history, "metrics": metrics}, indent=1))
+    os.replace(partial, folder / OUTPUTS)
 
 
 def sample_grid(shown: dict) -> np.ndarray:
