@@ -16,7 +16,7 @@ in and out: one training path, no copies.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import torch
 import torch.nn.functional as F
@@ -50,6 +50,11 @@ class EncoderVariant:
     def supervised(self) -> bool:
         """Whether the variant has a supervised phase (an encoder to pretrain), or RL trains from pixels."""
         return self.rl_torso == "frozen"
+
+    def trained_by(self) -> dict:
+        """What makes the trained encoder: every field but how RL reads it (``rl_torso``), so
+        the cache key and the checkpoint's architecture check ignore it."""
+        return {k: v for k, v in asdict(self).items() if k != "rl_torso"}
 
     @classmethod
     def from_dict(cls, data: dict, where: str = "encoder") -> EncoderVariant:

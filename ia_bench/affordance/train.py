@@ -13,7 +13,7 @@ stay float32): on a CPU with AVX512-BF16 it is about 3x faster than float32 at 9
 from __future__ import annotations
 
 import os
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -68,7 +68,7 @@ def batch_tensors(arrays: dict[str, np.ndarray], idx: np.ndarray, variant: Encod
 
 
 def _signature(resolution: int, variant: EncoderVariant) -> dict:
-    return {"resolution": resolution, **asdict(variant)}
+    return {"resolution": resolution, **variant.trained_by()}
 
 
 def load_model(path: Path, resolution: int | None = None, variant: EncoderVariant | None = None) -> tuple[AffordanceModel, dict]:
@@ -76,7 +76,7 @@ def load_model(path: Path, resolution: int | None = None, variant: EncoderVarian
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such encoder checkpoint")
     state = torch.load(path, map_location="cpu", weights_only=False)
-    sig = state["signature"]
+    sig = {k: v for k, v in state["signature"].items() if k != "rl_torso"}  # older checkpoints' signatures held it
     if resolution is not None and variant is not None and sig != _signature(resolution, variant):
         raise ConfigError(f"{path}: a checkpoint of another architecture ({sig}); expected {_signature(resolution, variant)}")
     model = AffordanceModel(sig["resolution"], EncoderVariant(**{k: v for k, v in sig.items() if k != "resolution"}))

@@ -74,8 +74,7 @@ def _supervised_and_rl(cfg: DictConfig, camera: CameraSpec) -> list[Stage]:
                      adam_eps=float(cfg.pretrain.adam_eps), seed=int(cfg.pretrain.seed), precision=str(cfg.pretrain.precision),
                      device=str(cfg.pretrain.device))
     spec.validate()
-    trained_by = {k: v for k, v in asdict(variant).items() if k != "rl_torso"}  # how RL reads an encoder does not make it
-    encoder_folder = root / "encoder" / cache.key([data_folder.name, trained_by, {**asdict(spec), "device": None}, camera.resolution])
+    encoder_folder = root / "encoder" / cache.key([data_folder.name, variant.trained_by(), {**asdict(spec), "device": None}, camera.resolution])
     if "pretrain" in cfg.stages and not variant.supervised:
         print(f"ia_bench: pretrain: skipped, encoder={variant.name} has no supervised phase (RL trains it from pixels)", file=sys.stderr)
     elif "pretrain" in cfg.stages:
