@@ -135,7 +135,7 @@ def collect(folder: str | Path, spec: CollectSpec, workers: int = 1) -> dict:
         if previous.get("config") != manifest["config"]:
             raise ConfigError(f"{manifest_path}: holds a dataset of another config; use another folder (never overwritten)")
         manifest = previous
-    todo = _missing(folder, manifest["shards"], spec.shards)
+    todo = [k for k in range(spec.shards) if not _shard_ok(folder, manifest["shards"].get(str(k)))]
 
     def record(k: int, entry: dict) -> None:
         manifest["shards"][str(k)] = entry
@@ -156,19 +156,6 @@ def collect(folder: str | Path, spec: CollectSpec, workers: int = 1) -> dict:
                 bar.update()
     bar.close()
     return manifest
-
-
-def complete(folder: str | Path, spec: CollectSpec) -> bool:
-    """Whether ``folder`` holds every shard of ``spec``, each whole (its checksum verified)."""
-    path = Path(folder) / MANIFEST
-    if not path.is_file():
-        return False
-    manifest = json.loads(path.read_text())
-    return manifest.get("config") == spec.as_dict() and not _missing(Path(folder), manifest["shards"], spec.shards)
-
-
-def _missing(folder: Path, shards: dict, count: int) -> list[int]:
-    return [k for k in range(count) if not _shard_ok(folder, shards.get(str(k)))]
 
 
 def _shard_ok(folder: Path, entry: dict | None) -> bool:

@@ -200,14 +200,6 @@ def train(train_arrays: dict[str, np.ndarray], val_arrays: dict[str, np.ndarray]
     return history
 
 
-def trained_epochs(path: Path) -> int | None:
-    """The epochs a checkpoint has done (0 for the random encoder), or None without one."""
-    if not Path(path).is_file():
-        return None
-    history = torch.load(path, map_location="cpu", weights_only=False)["history"]
-    return int(history[-1]["epoch"]) if history else 0
-
-
 def save_model(path: Path, model: AffordanceModel, optimiser: torch.optim.Optimizer | None = None, history: list | None = None) -> None:
     """A checkpoint ``load_model`` reads (and ``train`` resumes from, given the optimiser)."""
     path = Path(path)

@@ -3,7 +3,7 @@
 A sweep over encoder variants collects the dataset once and trains each encoder once. A
 folder is written under an exclusive file lock, so parallel jobs that want the same entry
 wait for the one that builds it; each stage's own completeness check (the dataset's
-manifest, the encoder's checkpoint history, the agent's checkpoint, the evaluation's records
+verified manifest, the encoder's ``outputs/``, the agent's checkpoint, the evaluation's records
 file) tells a finished entry from a partial one. Whether a job found its entry finished is
 said in its log and as its MLflow tag ``cache_<stage>``: ``hit``, ``resumed`` or ``built``.
 """

@@ -15,7 +15,7 @@ import pandas as pd
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from ia_bench.affordance.dataset import MANIFEST, CollectSpec, collect, complete, load
+from ia_bench.affordance.dataset import MANIFEST, CollectSpec, collect, load
 from ia_bench.affordance.features import FrozenEncoder, probes
 from ia_bench.affordance.model import EncoderVariant
 from ia_bench.affordance.train import (
@@ -26,7 +26,6 @@ from ia_bench.affordance.train import (
     evaluate,
     load_model,
     train,
-    trained_epochs,
 )
 from ia_bench.camera.samples import colour_labels
 from ia_bench.pipeline import cache
@@ -58,8 +57,10 @@ def collect_stage(datasets: dict[str, tuple[CollectSpec, Path]], workers: int) -
     metrics = {}
     for name, (spec, folder) in datasets.items():
         with cache.locked(folder):
-            cache.announce("collect", folder, complete(folder, spec), (folder / MANIFEST).is_file())
-            manifest = collect(folder, spec, workers)
+            listed = folder / MANIFEST
+            before = json.loads(listed.read_text())["shards"] if listed.is_file() else None
+            manifest = collect(folder, spec, workers)  # verifies every listed shard: the hit is that it wrote none
+            cache.announce("collect", folder, manifest["shards"] == before, before is not None)
         mlflow.set_tag(f"{name}_key", folder.name)
         metrics[f"{name}_samples"] = float(sum(e["samples"] for e in manifest["shards"].values()))
         metrics[f"{name}_shards"] = float(len(manifest["shards"]))
@@ -77,7 +78,7 @@ def pretrain_stage(data_folder: Path, test_folder: Path | None, folder: Path, re
     entry's ``outputs/``; log its epochs, metrics and artifacts (from the cache on a hit)."""
     outputs = folder / OUTPUTS
     with cache.locked(folder):
-        cache.announce("pretrain", folder, outputs.is_dir(), trained_epochs(folder / CHECKPOINT) is not None)
+        cache.announce("pretrain", folder, outputs.is_dir(), (folder / CHECKPOINT).is_file())
         if not outputs.is_dir():
             _train_and_measure(data_folder, test_folder, folder, resolution, variant, spec)
     summary = json.loads((outputs / "summary.json").read_text())

@@ -85,7 +85,9 @@ def load_snapshot(path: Path, config=None) -> tuple[dict, dict]:
 def trained_steps(folder: Path) -> int:
     """The actor steps an agent folder's checkpoint has done (0 without one)."""
     path = Path(folder) / CHECKPOINT
-    return torch.load(path, map_location="cpu", weights_only=False)["progress"].actor_steps if path.is_file() else 0
+    if not path.is_file():
+        return 0
+    return torch.load(path, map_location="cpu", weights_only=False, mmap=True)["progress"].actor_steps  # mmap: the weights stay on disk
 
 
 class Checkpoint:
