@@ -48,6 +48,8 @@ pretrain:
   seed: 1  # the encoder's own seed: a sweep over `seed` (the RL phase's) trains each encoder once
   precision: fp32  # fp32 | bf16 (autocast; ~3x faster on CPUs with AVX512-BF16)
   device: cpu  # cpu | cuda
+  class_weighting: none  # the segmentation loss's: none (the paper's) | inverse_sqrt (rare classes up-weighted; the mini scale's)
+  lr_schedule: constant  # constant (the paper's) | cosine (to 0 over the run; the mini scale's)
 
 mlflow:
   tracking_uri: null  # null: $MLFLOW_TRACKING_URI if set, else sqlite:///<launch dir>/mlflow.db

@@ -3,6 +3,8 @@ frozen feature API and the probes."""
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 import torch
@@ -16,9 +18,11 @@ from ia_bench.affordance.train import (
     TrainSpec,
     batch_tensors,
     load_model,
+    segmentation_class_weights,
     train,
 )
 from ia_bench.sim.spec import ConfigError
+from ia_bench.vocab import SemanticClass
 
 VARIANTS = ["all", "notl", "noseg", "random", "one_in_one_out", "four_in_one_out", "unet_skip"]
 FAST = TrainSpec(epochs=2, batch_size=16, lr=1e-3)
@@ -43,6 +47,51 @@ def test_variants_switch_inputs_outputs_and_loss_terms(data, name):
     if not variant.light_state:
         assert "light_state" not in terms
     assert terms["light_presence"] > 0 and torch.isfinite(terms["total"])
+
+
+def test_inverse_sqrt_class_weights_follow_pixel_frequencies():
+    labels = np.full((2, 1, 4, 4), int(SemanticClass.BACKGROUND), dtype=np.uint8)
+    labels[0, 0, 0, :2] = SemanticClass.MOVING_OBSTACLE  # 2 of 32 pixels: 16x rarer than background's 30
+    weights = segmentation_class_weights(labels, "inverse_sqrt", chunk=1)
+    assert weights[SemanticClass.BACKGROUND] == 1.0
+    assert weights[SemanticClass.MOVING_OBSTACLE] == pytest.approx(np.sqrt(30 / 2))
+    assert segmentation_class_weights(labels, "none") is None
+
+
+def test_class_weights_make_a_missed_rare_class_cost_more():
+    variant = EncoderVariant.preset("all")
+    labels = torch.full((1, 1, 4, 4), int(SemanticClass.BACKGROUND))
+    labels[0, 0, 0, 0] = SemanticClass.MOVING_OBSTACLE
+    logits = torch.zeros(1, 1, len(SemanticClass), 4, 4)
+    logits[:, :, SemanticClass.BACKGROUND] = 3.0  # background everywhere: the obstacle pixel is missed
+    out = {"masks": logits, "light_presence": torch.zeros(1, 2), "light_state": torch.zeros(1, 2), "intersection": torch.zeros(1, 2),
+           "regression": torch.zeros(1, 3)}
+    batch = {"labels": labels, "light_present": torch.zeros(1, dtype=torch.long), "light_green": torch.zeros(1, dtype=torch.long),
+             "in_intersection": torch.zeros(1, dtype=torch.long), "light_distance": torch.zeros(1), "lateral_distance": torch.zeros(1),
+             "rotation": torch.zeros(1)}
+    weights = segmentation_class_weights(labels.numpy().astype(np.uint8), "inverse_sqrt")
+    plain = affordance_loss(out, batch, variant)["segmentation"]
+    weighted = affordance_loss(out, batch, variant, weights)["segmentation"]
+    assert weighted > 1.5 * plain  # (sqrt(15) * 3.2 + 15 * 0.2) / (sqrt(15) + 15) against (3.2 + 15 * 0.2) / 16
+
+
+def test_cosine_schedule_falls_from_lr_to_zero_and_constant_stays():
+    cosine = TrainSpec(lr=1e-3, lr_schedule="cosine")
+    rates = [cosine.learning_rate(step, 100) for step in range(101)]
+    assert rates[0] == pytest.approx(1e-3) and rates[50] == pytest.approx(5e-4) and rates[100] == pytest.approx(0.0, abs=1e-12)
+    assert all(a >= b for a, b in itertools.pairwise(rates))
+    assert TrainSpec(lr=1e-3).learning_rate(70, 100) == 1e-3
+
+
+def test_the_cache_identity_holds_later_fields_only_where_they_are_set():
+    assert "class_weighting" not in TrainSpec().trained_by() and "lr_schedule" not in TrainSpec().trained_by()
+    assert TrainSpec(class_weighting="inverse_sqrt").trained_by()["class_weighting"] == "inverse_sqrt"
+    assert TrainSpec(device="cuda").trained_by() == TrainSpec().trained_by()
+
+
+def test_an_unknown_class_weighting_is_refused():
+    with pytest.raises(ConfigError, match="class_weighting"):
+        TrainSpec(class_weighting="median").validate()
 
 
 def test_training_learns_and_reports_validation_metrics(data, tmp_path):

@@ -150,17 +150,20 @@ class AffordanceModel(nn.Module):
                 "light_state": self.light_state(flat), "intersection": self.intersection(flat), "regression": self.regression(flat)}
 
 
-def affordance_loss(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], variant: EncoderVariant) -> dict[str, torch.Tensor]:
+def affordance_loss(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], variant: EncoderVariant,
+                    class_weights: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
     """Each term of the supervised loss, and their weighted sum under ``"total"``.
 
     batch: labels (B, masks, H, W) long, light_present / light_green / in_intersection (B,)
-    long, light_distance / lateral_distance / rotation (B,) float (SI units).
+    long, light_distance / lateral_distance / rotation (B,) float (SI units). class_weights
+    (6,): the segmentation cross-entropy's per-class weights (a weighted mean over pixels);
+    None: plain cross-entropy, the paper's.
     """
     present = batch["light_present"].bool()
     terms: dict[str, torch.Tensor] = {}
     if variant.segmentation:
         logits = out["masks"].flatten(0, 1)  # (B * masks, 6, H, W)
-        terms["segmentation"] = F.cross_entropy(logits, batch["labels"].flatten(0, 1))
+        terms["segmentation"] = F.cross_entropy(logits, batch["labels"].flatten(0, 1), weight=class_weights)
     terms["light_presence"] = variant.light_weight * F.cross_entropy(out["light_presence"], batch["light_present"])
     if variant.light_state and present.any():
         terms["light_state"] = variant.light_weight * F.cross_entropy(out["light_state"][present], batch["light_green"][present])

@@ -12,8 +12,9 @@ stay float32): on a CPU with AVX512-BF16 it is about 3x faster than float32 at 9
 
 from __future__ import annotations
 
+import math
 import os
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +35,9 @@ from ia_bench.vocab import SemanticClass
 CHECKPOINT = "checkpoint.pt"
 STATIC_CLASSES = (SemanticClass.ROAD, SemanticClass.SIDEWALK, SemanticClass.BACKGROUND)
 PRECISIONS = {"fp32": None, "bf16": torch.bfloat16}
+CLASS_WEIGHTINGS = ("none", "inverse_sqrt")
+LR_SCHEDULES = ("constant", "cosine")
+LATER_FIELDS = ("class_weighting", "lr_schedule")  # TrainSpec's fields added after the first encoders were trained
 
 
 @dataclass(frozen=True)
@@ -45,17 +49,56 @@ class TrainSpec:
     seed: int = 1
     precision: str = "fp32"  # fp32 | bf16 (autocast)
     device: str = "cpu"  # cpu | cuda
+    class_weighting: str = "none"  # the segmentation loss's: none (the paper's) | inverse_sqrt (see segmentation_class_weights)
+    lr_schedule: str = "constant"  # constant (the paper's) | cosine: from lr to 0 over the run's batches (see learning_rate)
 
     def validate(self, where: str = "pretrain") -> None:
         for name in ("epochs", "batch_size"):
             check_field(getattr(self, name) > 0, where, name, "must be > 0")
         check_field(self.lr > 0 and self.adam_eps > 0, where, "lr", "lr and adam_eps must be > 0")
         check_field(self.precision in PRECISIONS, where, "precision", f"must be one of {sorted(PRECISIONS)}")
+        check_field(self.class_weighting in CLASS_WEIGHTINGS, where, "class_weighting", f"must be one of {list(CLASS_WEIGHTINGS)}")
+        check_field(self.lr_schedule in LR_SCHEDULES, where, "lr_schedule", f"must be one of {list(LR_SCHEDULES)}")
         check_field(self.device == "cpu" or (self.device == "cuda" and torch.cuda.is_available()), where, "device",
                     "must be 'cpu', or 'cuda' on a machine with a CUDA GPU")
 
+    def trained_by(self) -> dict:
+        """What the trained weights depend on (the encoder's cache key): not the device; the
+        fields added after the first encoders were trained only where they differ from their
+        defaults, so that those encoders keep their keys."""
+        default = {f.name: f.default for f in fields(self)}
+        kept = {k: v for k, v in asdict(self).items() if k not in LATER_FIELDS or v != default[k]}
+        return {**kept, "device": None}
+
+    def learning_rate(self, step: int, steps: int) -> float:
+        """The rate of batch ``step`` of ``steps``: constant, or cosine (Loshchilov & Hutter
+        2017, no restart), lr * (1 + cos(pi * step / steps)) / 2. A function of the step alone,
+        so that a resumed run continues the schedule where the killed one stopped."""
+        if self.lr_schedule == "constant":
+            return self.lr
+        return self.lr * 0.5 * (1.0 + math.cos(math.pi * step / steps))
+
     def autocast(self):
         return torch.autocast(self.device, dtype=PRECISIONS[self.precision], enabled=self.precision != "fp32")
+
+
+def segmentation_class_weights(labels: np.ndarray, weighting: str, chunk: int = 256) -> torch.Tensor | None:
+    """The segmentation loss's class weights from the training labels (N, masks, H, W):
+    ``inverse_sqrt`` weighs each class by 1 / sqrt(its pixel frequency), relative to the most
+    frequent class; ``none``: None (plain cross-entropy).
+
+    Why: vehicles, pedestrians and lights cover ~1% of the pixels of a 96x96 view. With the
+    few thousand updates of the mini scale, plain cross-entropy never predicts them (IoU 0),
+    and the features then hold little about obstacles. The square root (milder than the
+    inverse frequency) keeps the large classes' boundaries where they are.
+    """
+    if weighting == "none":
+        return None
+    counts = np.zeros(len(SemanticClass))
+    for start in range(0, len(labels), chunk):  # bincount per chunk: no int64 copy of the whole split
+        counts += np.bincount(labels[start:start + chunk].ravel(), minlength=len(SemanticClass))
+    weights = 1.0 / np.sqrt(np.maximum(counts / counts.sum(), 1e-6))  # an absent class: weight capped at 1000
+    return torch.tensor(weights / weights.min(), dtype=torch.float32)
 
 
 def batch_tensors(arrays: dict[str, np.ndarray], idx: np.ndarray, variant: EncoderVariant, device: str = "cpu") -> dict[str, torch.Tensor]:
@@ -88,7 +131,8 @@ def load_model(path: Path, resolution: int | None = None, variant: EncoderVarian
 def evaluate(model: AffordanceModel, arrays: dict[str, np.ndarray], prefix: str = "val", spec: TrainSpec = TrainSpec(),
              batch_size: int = 64) -> dict[str, float]:
     """The metrics of a split, each named ``<prefix>_<metric>``; ``<prefix>_miou_static`` is the
-    mIoU over road, sidewalk and background (the classes a town's layout consists of)."""
+    mIoU over road, sidewalk and background (the classes a town's layout consists of). The
+    segmentation loss here is the plain cross-entropy, comparable across class weightings."""
     model.eval()
     variant = model.variant
     n = len(arrays["speed"])
@@ -178,16 +222,21 @@ def train(train_arrays: dict[str, np.ndarray], val_arrays: dict[str, np.ndarray]
         optimiser.load_state_dict(state["optimizer"])
     epochs = spec.epochs if variant.train else 0
     n = len(train_arrays["speed"])
+    class_weights = segmentation_class_weights(train_arrays["labels"], spec.class_weighting) if variant.segmentation and epochs else None
+    if class_weights is not None:
+        class_weights = class_weights.to(spec.device)
     for epoch in range(len(history), epochs):
         model.train()
         order = torch.randperm(n, generator=torch.Generator().manual_seed(spec.seed * 1000 + epoch)).numpy()
         running = 0.0
         batches = range(0, n, spec.batch_size)
-        for start in tqdm(batches, desc=f"pretrain {variant.name} epoch {epoch + 1}/{epochs}", unit="batch", leave=False):
+        for i, start in enumerate(tqdm(batches, desc=f"pretrain {variant.name} epoch {epoch + 1}/{epochs}", unit="batch", leave=False)):
+            for group in optimiser.param_groups:
+                group["lr"] = spec.learning_rate(epoch * len(batches) + i, epochs * len(batches))
             batch = batch_tensors(train_arrays, order[start:start + spec.batch_size], variant, spec.device)
             with spec.autocast():
                 out = model(batch["frames"])
-            loss = affordance_loss({k: v.float() for k, v in out.items()}, batch, variant)["total"]
+            loss = affordance_loss({k: v.float() for k, v in out.items()}, batch, variant, class_weights)["total"]
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
             optimiser.step()
