@@ -12,7 +12,7 @@
 ARG BASE=nvidia/cuda:12.4.1-cudnn-runtime-ubuntu22.04
 FROM ${BASE}
 ARG TORCH_INDEX=https://download.pytorch.org/whl/cu124
-ARG TORCH_SPEC="torch>=2.3"
+ARG TORCH_SPEC="torch>=2.4"
 ARG RUN_TESTS=0
 
 ENV DEBIAN_FRONTEND=noninteractive PIP_NO_CACHE_DIR=1 PYTHONUNBUFFERED=1

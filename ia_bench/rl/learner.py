@@ -28,6 +28,15 @@ def make_network(config: ActorConfig) -> ConditionalIQN:
                           noisy_std=agent.noisy_std, torso=make_torso(config.torso, config.resolution))
 
 
+def make_optimiser(parameters, spec: AgentSpec) -> torch.optim.Optimizer:
+    """RAdam (the paper's) or Adam, each updating all tensors at once (foreach; Adam fused, one
+    pass over the weights). Measured on 2 CPU cores at the mini scale: per-tensor RAdam took a
+    third of a learner update; updates/s rose from 10 to 13 (RAdam) and 14 (Adam)."""
+    if spec.optimizer == "radam":
+        return torch.optim.RAdam(parameters, lr=spec.lr, eps=spec.adam_eps, foreach=True)
+    return torch.optim.Adam(parameters, lr=spec.lr, eps=spec.adam_eps, fused=True)
+
+
 def as_tensors(batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
     def tensor(key: str, value: np.ndarray) -> torch.Tensor:
         if key in STATE_KEYS:
@@ -42,8 +51,7 @@ class Learner:
         self.online = network.train()
         self.target = copy.deepcopy(network).train()  # noisy in the target too, as in the authors' code
         self.target.requires_grad_(False)
-        optimiser = torch.optim.RAdam if spec.optimizer == "radam" else torch.optim.Adam
-        self.optimiser = optimiser(self.online.parameters(), lr=spec.lr, eps=spec.adam_eps)
+        self.optimiser = make_optimiser(self.online.parameters(), spec)
         self.generator = torch.Generator().manual_seed(seed)
         self.updates = 0
 
