@@ -15,6 +15,7 @@ from ia_bench.affordance.train import save_model
 from ia_bench.rl.actions import ActionSet
 from ia_bench.rl.apex import train
 from ia_bench.rl.check import distances
+from ia_bench.rl.check import main as check_main
 from ia_bench.rl.learner import Learner, as_tensors, make_network
 from ia_bench.rl.loss import quantile_huber_loss
 from ia_bench.rl.networks import ConditionalIQN, NoisyLinear
@@ -169,7 +170,7 @@ def test_a_killed_run_resumes_from_its_checkpoint(encoder_path, tmp_path):
     assert torch.load(tmp_path / "checkpoint.pt", weights_only=False)["learner"]["updates"] > state["learner"]["updates"]
 
 
-def test_a_snapshot_of_another_action_set_is_refused(encoder_path, tmp_path):
+def test_a_snapshot_of_another_action_set_is_refused(encoder_path, tmp_path, capsys):
     config = _config(encoder_path, steps=200)
     _run(config, tmp_path)
     assert load_config(tmp_path) == config  # the learning check reads the run's config back
@@ -178,6 +179,9 @@ def test_a_snapshot_of_another_action_set_is_refused(encoder_path, tmp_path):
     other = dataclasses.replace(config, actions=ActionSet.preset("steer27"))
     with pytest.raises(ConfigError, match="snapshot of another network"):
         load_snapshot(tmp_path / "snapshot-000000000200.pt", other)
+    with pytest.raises(SystemExit):  # the learning check names the snapshots there are
+        check_main([str(tmp_path), "--snapshots", "300"])
+    assert "no snapshot at step(s) [300] (it has [200])" in capsys.readouterr().err
     with pytest.raises(ConfigError, match="checkpoint of another network"):
         _run(other, tmp_path)
 

@@ -33,9 +33,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--episodes", type=int, default=5)
     parser.add_argument("--max-steps", type=int, default=900, help="per episode (10 per simulated second)")
     parser.add_argument("--seed", type=int, default=100, help="episode seeds, apart from training's")
+    parser.add_argument("--snapshots", type=int, nargs="+", help="only the snapshots of these actor steps (default: every one)")
     args = parser.parse_args(argv)
+    steps = snapshot_steps(args.agent)
+    missing = sorted(set(args.snapshots or []) - set(steps))
+    if missing:
+        parser.error(f"--snapshots: {args.agent} has no snapshot at step(s) {missing} (it has {steps})")
     print(f"{'policy (actor step)':>20}  mean distance (m) over {args.episodes} episodes, each up to {args.max_steps} steps")
-    for step in [None, *snapshot_steps(args.agent)]:
+    for step in [None, *(args.snapshots or steps)]:
         d = distances(args.agent, step, args.episodes, args.max_steps, args.seed)
         name = "random" if step is None else str(step)
         print(f"{name:>20}  {np.mean(d):8.1f}   ({', '.join(f'{x:.0f}' for x in d)})", flush=True)
