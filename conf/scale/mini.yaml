@@ -1,19 +1,23 @@
 # @package _global_
-# An hour-class CPU run that must show learning: ~12k frames at 96x96, three encoder variants
-# in about an hour on 2 cores with bf16 autocast. 4 epochs of 32 are ~1.5k updates against the
+# An hour-class CPU run that must show learning: ~19k frames at 96x96, each encoder variant in
+# 24-32 minutes on 2 cores with bf16 autocast (measured). 3 epochs of 32 are ~1.6k updates against the
 # paper's ~600k, so the learning rate is 10x the paper's 5e-5 (measured: at 5e-5, 3 epochs of
-# 6k frames reached a validation mIoU of 0.35).
+# 6k frames reached a validation mIoU of 0.35), falling to 0 (cosine) so that the last epoch's
+# weights are settled. Vehicles, pedestrians and lights cover ~1% of the pixels: without class
+# weights the segmentation never predicts them in so few updates (IoU 0, measured).
 camera:
   resolution: 96
 dataset:
-  shards: 20
+  shards: 32
   episodes_per_shard: 5
   episode_steps: 120
   test_shards: 4
 pretrain:
-  epochs: 4
+  epochs: 3
   batch_size: 32
   lr: 5.0e-4
+  lr_schedule: cosine
+  class_weighting: inverse_sqrt
   precision: bf16
 # RL on CPU: a smaller head (256 / 128, N = N' = K = 8) and schedule, the learning rate 4x the
 # paper's for ~100x fewer updates (the learning check: lane following on town04's highway loop,
