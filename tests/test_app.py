@@ -61,6 +61,7 @@ def test_tracking_uri_from_the_environment(tmp_path):
     ("stages=[train] apex.actors=0", "apex.actors: must be > 0"),
     ("stages=[train] actions.steer_values=8", "actions.steer_values"),
     ("stages=[train] world.spawn=sky", "world.spawn"),
+    ("stages=[collect,pretrain] pretrain.epochs=three", "pretrain.epochs: expected an int"),
 ])
 def test_bad_config_fails_before_work_naming_the_field(tmp_path, override, message):
     done = app(tmp_path, *override.split())

@@ -29,7 +29,7 @@ from ia_bench.affordance.model import (
     affordance_loss,
     frames_tensor,
 )
-from ia_bench.sim.spec import ConfigError, check_field
+from ia_bench.sim.spec import ConfigError, check_field, spec_from_dict
 from ia_bench.vocab import SemanticClass
 
 CHECKPOINT = "checkpoint.pt"
@@ -51,6 +51,10 @@ class TrainSpec:
     device: str = "cpu"  # cpu | cuda
     class_weighting: str = "none"  # the segmentation loss's: none (the paper's) | inverse_sqrt (see segmentation_class_weights)
     lr_schedule: str = "constant"  # constant (the paper's) | cosine: from lr to 0 over the run's batches (see learning_rate)
+
+    @classmethod
+    def from_dict(cls, data: dict, where: str = "pretrain") -> TrainSpec:
+        return spec_from_dict(cls, dict(data), where)
 
     def validate(self, where: str = "pretrain") -> None:
         for name in ("epochs", "batch_size"):

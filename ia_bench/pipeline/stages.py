@@ -70,11 +70,7 @@ def _supervised_and_rl(cfg: DictConfig, camera: CameraSpec) -> list[Stage]:
     if "collect" in cfg.stages:
         stages.append(Stage("collect", lambda: collect_stage(datasets, int(cfg.dataset.workers))))
     variant = EncoderVariant.from_dict(_container(cfg.encoder))
-    spec = TrainSpec(epochs=int(cfg.pretrain.epochs), batch_size=int(cfg.pretrain.batch_size), lr=float(cfg.pretrain.lr),
-                     adam_eps=float(cfg.pretrain.adam_eps), seed=int(cfg.pretrain.seed), precision=str(cfg.pretrain.precision),
-                     device=str(cfg.pretrain.device), class_weighting=str(cfg.pretrain.class_weighting),
-                     lr_schedule=str(cfg.pretrain.lr_schedule))
-    spec.validate()
+    spec = TrainSpec.from_dict(_container(cfg.pretrain))
     encoder_folder = root / "encoder" / cache.key([data_folder.name, variant.trained_by(), spec.trained_by(), camera.resolution])
     if "pretrain" in cfg.stages and not variant.supervised:
         print(f"ia_bench: pretrain: skipped, encoder={variant.name} has no supervised phase (RL trains it from pixels)", file=sys.stderr)

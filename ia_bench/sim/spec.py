@@ -21,16 +21,30 @@ class ConfigError(ValueError):
 
 
 def spec_from_dict(cls, data: dict[str, Any], where: str):
-    """Build dataclass ``cls`` from ``data``, rejecting unknown keys by name."""
+    """Build dataclass ``cls`` from ``data``, rejecting unknown keys by name and values of the
+    wrong type for a scalar field (``rl.lr=abc``) by field, before ``validate`` compares them."""
     if not isinstance(data, dict):
         raise ConfigError(f"{where}: expected a mapping, got {type(data).__name__}")
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - names)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
     if unknown:
-        raise ConfigError(f"{where}: unknown field(s) {unknown}; known fields: {sorted(names)}")
-    obj = cls(**data)
+        raise ConfigError(f"{where}: unknown field(s) {unknown}; known fields: {sorted(fields)}")
+    obj = cls(**{name: _typed(value, fields[name].type, f"{where}.{name}") for name, value in data.items()})
     obj.validate(where)
     return obj
+
+
+def _typed(value: Any, annotation: str, where: str) -> Any:
+    """``value`` as the scalar type ``annotation`` names (an int for a float field, an integral
+    float for an int one, as YAML and the command line write them); other annotations as is."""
+    exact = annotation == "bool" or annotation == "str"
+    if annotation not in ("int", "float", "bool", "str") or (exact and type(value).__name__ == annotation):
+        return value
+    if annotation == "float" and isinstance(value, int | float) and not isinstance(value, bool):
+        return float(value)
+    if annotation == "int" and isinstance(value, int | float) and not isinstance(value, bool) and float(value).is_integer():
+        return int(value)
+    raise ConfigError(f"{where}: expected {'an' if annotation == 'int' else 'a'} {annotation}, got {value!r}")
 
 
 def check_field(condition: bool, where: str, name: str, message: str) -> None:
