@@ -14,7 +14,7 @@ from ia_bench.affordance.model import AffordanceModel, EncoderVariant
 from ia_bench.affordance.train import save_model
 from ia_bench.rl.actions import ActionSet
 from ia_bench.rl.apex import train
-from ia_bench.rl.check import distances
+from ia_bench.rl.check import drive
 from ia_bench.rl.check import main as check_main
 from ia_bench.rl.learner import Learner, as_tensors, make_network
 from ia_bench.rl.loss import quantile_huber_loss
@@ -123,6 +123,12 @@ def test_bad_rl_configs_name_the_field():
         ApexSpec.from_dict({"backend": "mpi"})
     with pytest.raises(ConfigError, match="unknown field"):
         AgentSpec.from_dict({"learning_rate": 1e-3})
+    with pytest.raises(ConfigError, match="rl.lr: expected a float, got 'fast'"):  # not a TypeError inside validate
+        AgentSpec.from_dict({"lr": "fast"})
+    with pytest.raises(ConfigError, match="rl.steps: expected an int, got 1.5"):
+        AgentSpec.from_dict({"steps": 1.5})
+    spec = AgentSpec.from_dict({"lr": 1, "steps": 4e4})  # as YAML and the command line may write them
+    assert type(spec.lr) is float and type(spec.steps) is int and spec.steps == 40_000
 
 
 @pytest.fixture(scope="module")
@@ -174,14 +180,20 @@ def test_a_snapshot_of_another_action_set_is_refused(encoder_path, tmp_path, cap
     config = _config(encoder_path, steps=200)
     _run(config, tmp_path)
     assert load_config(tmp_path) == config  # the learning check reads the run's config back
-    greedy = distances(tmp_path, 200, episodes=2, max_steps=30)
-    assert len(greedy) == 2 and all(d >= 0 for d in greedy) and greedy == distances(tmp_path, 200, 2, 30)
+    greedy = drive(tmp_path, 200, episodes=2, max_steps=30)
+    metres = [r.distance_m for r in greedy]
+    assert len(metres) == 2 and all(d >= 0 for d in metres) and metres == [r.distance_m for r in drive(tmp_path, 200, 2, 30)]
+    assert all(r.steps <= 30 and r.reason for r in greedy)  # each ends by a termination or at max_steps ("duration")
     other = dataclasses.replace(config, actions=ActionSet.preset("steer27"))
     with pytest.raises(ConfigError, match="snapshot of another network"):
         load_snapshot(tmp_path / "snapshot-000000000200.pt", other)
     with pytest.raises(SystemExit):  # the learning check names the snapshots there are
         check_main([str(tmp_path), "--snapshots", "300"])
     assert "no snapshot at step(s) [300] (it has [200])" in capsys.readouterr().err
+    check_main([str(tmp_path), "--episodes", "2", "--max-steps", "30", "--seed", "0"])  # the episodes above
+    rows = [line.split() for line in capsys.readouterr().out.splitlines()[1:]]
+    assert [row[0] for row in rows] == ["random", "200"] and float(rows[1][1]) == pytest.approx(np.mean(metres), abs=0.05)
+    assert all("ended:" in row for row in rows)  # each row says how its episodes ended
     with pytest.raises(ConfigError, match="checkpoint of another network"):
         _run(other, tmp_path)
 
@@ -218,7 +230,7 @@ def test_a_pixel_baseline_trains_its_torso_by_rl_from_an_image_replay(tmp_path):
     trained, _ = load_snapshot(tmp_path / "snapshot-000000000200.pt", config)
     changed = [k for k, v in initial.items() if not torch.equal(trained[f"torso.{k}"], v)]
     assert changed and all(k.startswith("convs.") for k in changed)
-    assert distances(tmp_path, 200, episodes=1, max_steps=20)[0] >= 0
+    assert drive(tmp_path, 200, episodes=1, max_steps=20)[0].distance_m >= 0
 
 
 def test_an_actor_config_pairs_the_frozen_torso_with_an_encoder(encoder_path):

@@ -3,28 +3,30 @@
 The RL phase's learning check: each snapshot of a trained agent (greedy: the noisy layers'
 mean weights, no bagging) and a uniformly random policy drive ``--episodes`` episodes of the
 agent's own training world (its terminations: collision, red light, beyond D_max, stuck), each
-up to ``--max-steps``, and the mean distance driven is printed per snapshot: the learning curve.
+up to ``--max-steps``, and the mean distance driven is printed per snapshot (the learning
+curve), with how the episodes ended (``duration``: they reached ``--max-steps``).
 """
 
 from __future__ import annotations
 
 import argparse
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
 
 from ia_bench.env import UrbanDrivingEnv
-from ia_bench.evaluation.episode import run_episode
+from ia_bench.evaluation.episode import EpisodeRecord, run_episode
 from ia_bench.evaluation.policies import AgentPolicy, RandomPolicy
 from ia_bench.rl.snapshots import load_config, snapshot_steps
 
 
-def distances(folder: Path, step: int | None, episodes: int, max_steps: int, seed: int = 0) -> list[float]:
-    """Metres driven per episode by the snapshot at ``step`` (greedy), or with None a random policy."""
+def drive(folder: Path, step: int | None, episodes: int, max_steps: int, seed: int = 0) -> list[EpisodeRecord]:
+    """The episodes of the snapshot at ``step`` (greedy), or with None of a random policy."""
     config = load_config(folder)
     env = UrbanDrivingEnv(**config.env)
     policy = RandomPolicy(config.actions) if step is None else AgentPolicy(Path(folder), step, bagging="none")
-    return [run_episode(env, policy, None, seed * 1000 + episode, max_steps=max_steps).distance_m for episode in range(episodes)]
+    return [run_episode(env, policy, None, seed * 1000 + episode, max_steps=max_steps) for episode in range(episodes)]
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -41,9 +43,11 @@ def main(argv: list[str] | None = None) -> None:
         parser.error(f"--snapshots: {args.agent} has no snapshot at step(s) {missing} (it has {steps})")
     print(f"{'policy (actor step)':>20}  mean distance (m) over {args.episodes} episodes, each up to {args.max_steps} steps")
     for step in [None, *(args.snapshots or steps)]:
-        d = distances(args.agent, step, args.episodes, args.max_steps, args.seed)
+        records = drive(args.agent, step, args.episodes, args.max_steps, args.seed)
+        metres = [r.distance_m for r in records]
+        ends = ", ".join(f"{reason} {n}" for reason, n in sorted(Counter(r.reason for r in records).items()))
         name = "random" if step is None else str(step)
-        print(f"{name:>20}  {np.mean(d):8.1f}   ({', '.join(f'{x:.0f}' for x in d)})", flush=True)
+        print(f"{name:>20}  {np.mean(metres):8.1f}   ({', '.join(f'{x:.0f}' for x in metres)}; ended: {ends})", flush=True)
 
 
 if __name__ == "__main__":
