@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from ia_bench.affordance.model import AffordanceModel, frames_tensor
 from ia_bench.affordance.train import load_model
@@ -26,10 +27,11 @@ class FrozenEncoder:
         self.dtype = dtype  # e.g. torch.bfloat16 for reduced-precision inference on CPU
 
     @torch.no_grad()
-    def features(self, stacks: np.ndarray, batch_size: int = 64) -> np.ndarray:
-        """stacks (B, K, H, W, 3) uint8, oldest frame first -> features (B, 8192) float32."""
+    def features(self, stacks: np.ndarray, batch_size: int = 64, progress: str | None = None) -> np.ndarray:
+        """stacks (B, K, H, W, 3) uint8, oldest frame first -> features (B, 8192) float32;
+        with ``progress``, a progress bar of that name (a whole dataset split takes minutes)."""
         out = []
-        for start in range(0, len(stacks), batch_size):
+        for start in tqdm(range(0, len(stacks), batch_size), desc=progress, unit="batch", leave=False, disable=progress is None):
             x = frames_tensor(stacks[start:start + batch_size], self.frames_in)
             with torch.autocast("cpu", dtype=self.dtype, enabled=self.dtype is not None):
                 out.append(self.encoder(x).flatten(1).float())
@@ -59,11 +61,11 @@ def probes(encoder: FrozenEncoder, train: dict[str, np.ndarray], evaluations: di
     """Light-state probe (on frames with a light ahead) and obstacle-ahead probe, fit on
     ``train`` and scored on each split of ``evaluations`` (``{prefix: arrays}``): metrics
     ``<prefix>probe_light_state`` and ``<prefix>probe_obstacle_ahead``."""
-    ft = encoder.features(train["images"])
+    ft = encoder.features(train["images"], progress="probes: features of the training split")
     lt = train["light_present"] > 0.5
     results = {}
     for prefix, split in evaluations.items():
-        fv, lv = encoder.features(split["images"]), split["light_present"] > 0.5
+        fv, lv = encoder.features(split["images"], progress=f"probes: features of the {prefix.rstrip('_') or 'validation'} split"), split["light_present"] > 0.5
         if lt.any() and lv.any():
             results[f"{prefix}probe_light_state"] = linear_probe(ft[lt], train["light_green"][lt] > 0.5, fv[lv], split["light_green"][lv] > 0.5)
         results[f"{prefix}probe_obstacle_ahead"] = linear_probe(ft, train["obstacle_distance"] < OBSTACLE_AHEAD_M, fv,
