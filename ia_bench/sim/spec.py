@@ -34,16 +34,21 @@ def spec_from_dict(cls, data: dict[str, Any], where: str):
     return obj
 
 
+SCALARS = {"int": int, "float": float, "bool": bool, "str": str}  # the field annotations _typed checks
+
+
 def _typed(value: Any, annotation: str, where: str) -> Any:
     """``value`` as the scalar type ``annotation`` names (an int for a float field, an integral
     float for an int one, as YAML and the command line write them); other annotations as is."""
-    exact = annotation == "bool" or annotation == "str"
-    if annotation not in ("int", "float", "bool", "str") or (exact and type(value).__name__ == annotation):
+    if annotation not in SCALARS:
         return value
-    if annotation == "float" and isinstance(value, int | float) and not isinstance(value, bool):
+    number = isinstance(value, int | float) and not isinstance(value, bool)
+    if annotation == "float" and number:
         return float(value)
-    if annotation == "int" and isinstance(value, int | float) and not isinstance(value, bool) and float(value).is_integer():
+    if annotation == "int" and number and float(value).is_integer():
         return int(value)
+    if type(value) is SCALARS[annotation]:  # bool, str
+        return value
     raise ConfigError(f"{where}: expected {'an' if annotation == 'int' else 'a'} {annotation}, got {value!r}")
 
 
