@@ -3,7 +3,9 @@
 Action: ``[steer, throttle, brake]`` in ``[-1, 1] x [0, 1] x [0, 1]`` (steer > 0 turns left).
 Observation, the paper's network input: ``image`` the frame stack (K, H, W, 3) uint8,
 ``speed`` and ``steer`` the last 4 speeds (m/s) and steering commands, ``command`` the
-navigation command. ``info`` carries the affordance ground truth (for the camera's
+navigation command; with ``affordance_state`` also ``affordances``, the ground-truth
+affordances as a vector (``AFFORDANCE_STATE``), which only the oracle ``explicit`` RL torso
+reads. ``info`` carries the affordance ground truth (for the camera's
 viewpoint), the command, the reward terms, the events of the step, why an episode ended,
 and with ``camera.labels`` the label stack (K, H, W).
 """
@@ -21,18 +23,22 @@ from ia_bench.camera.renderer import Camera
 from ia_bench.camera.spec import camera_spec, viewpoint_affordances
 from ia_bench.camera.stack import FrameStack
 from ia_bench.sim.scenario import Scenario
-from ia_bench.sim.world import StepResult, World
-from ia_bench.vocab import Command
+from ia_bench.sim.world import PATH_HORIZON_M, StepResult, World
+from ia_bench.vocab import Command, LightState
 
 HISTORY = 4  # the last 4 speeds and steering values, as the paper's network takes them
 MAX_SPEED = 30.0  # m/s, observation bound
+# The ``affordances`` vector: the paper's affordances (CAL's, Sauer et al. 2018) as a
+# perfect perception would give them, each scaled to about [-1, 1]; the speed is in ``speed``.
+AFFORDANCE_STATE = ("lateral_distance", "rotation", "light_present", "light_red", "light_yellow", "light_green",
+                    "light_distance", "in_intersection", "obstacle_distance")
 
 
 class UrbanDrivingEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, town="town05", traffic="default", world: dict | None = None, camera: dict | None = None,
-                 scenario: Scenario | dict | None = None, render_mode: str | None = None):
+                 scenario: Scenario | dict | None = None, render_mode: str | None = None, affordance_state: bool = False):
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode={render_mode!r}: only 'rgb_array' (or None) is supported")
         self.render_mode = render_mode
@@ -49,7 +55,9 @@ class UrbanDrivingEnv(gym.Env):
             "speed": gym.spaces.Box(0.0, MAX_SPEED, (HISTORY,), np.float32),
             "steer": gym.spaces.Box(-1.0, 1.0, (HISTORY,), np.float32),
             "command": gym.spaces.Discrete(len(Command)),
+            **({"affordances": gym.spaces.Box(-1.0, 1.0, (len(AFFORDANCE_STATE),), np.float32)} if affordance_state else {}),
         })
+        self.affordance_state = affordance_state
         self.action_space = gym.spaces.Box(np.array([-1, 0, 0], np.float32), np.array([1, 1, 1], np.float32))
         self.viewpoint = (0.0, 0.0)
 
@@ -71,7 +79,8 @@ class UrbanDrivingEnv(gym.Env):
         self.frames.reset(rgb)
         self.label_frames.reset(labels)
         self.speeds, self.steers = deque([0.0] * HISTORY, maxlen=HISTORY), deque([0.0] * HISTORY, maxlen=HISTORY)
-        return self._observation(result), self._info(result)
+        info = self._info(result)
+        return self._observation(result, info), info
 
     def step(self, action):
         action = np.asarray(action, dtype=np.float64)
@@ -83,20 +92,36 @@ class UrbanDrivingEnv(gym.Env):
         self.label_frames.push(labels)
         self.speeds.append(self.world.ego.speed)
         self.steers.append(float(self.world.ego.control_input[0]))
-        return self._observation(result), result.reward, result.terminated, result.truncated, self._info(result)
+        info = self._info(result)
+        return self._observation(result, info), result.reward, result.terminated, result.truncated, info
 
     def render(self):
         if self.human_view is None:
             return None
         return self.human_view.render()
 
-    def _observation(self, result: StepResult) -> dict:
-        return {
+    def _observation(self, result: StepResult, info: dict) -> dict:
+        observation = {
             "image": self.frames.stack(),
             "speed": np.clip(np.array(self.speeds, np.float32), 0.0, MAX_SPEED),
             "steer": np.array(self.steers, np.float32),
             "command": int(result.affordances.command),
         }
+        if self.affordance_state:
+            observation["affordances"] = self._affordance_vector(info["affordances"])
+        return observation
+
+    def _affordance_vector(self, affordances: dict) -> np.ndarray:
+        """The ``AFFORDANCE_STATE`` vector of ``info``'s affordances (the camera's viewpoint):
+        errors over the reward's D_max and angle_max, distances over the light's range and the
+        obstacle horizon, the light's state one-hot (all 0 without a light)."""
+        world, reward = self.world.spec, self.world.spec.reward
+        state = affordances["light_state"]
+        vector = (affordances["lateral_distance"] / reward.d_max_m, affordances["rotation"] / np.deg2rad(reward.angle_max_deg),
+                  affordances["light_present"], state == LightState.RED, state == LightState.YELLOW, state == LightState.GREEN,
+                  affordances["light_distance"] / world.light_range_m, affordances["in_intersection"],
+                  min(affordances["obstacle_distance"], PATH_HORIZON_M) / PATH_HORIZON_M)
+        return np.clip(np.array(vector, np.float32), -1.0, 1.0)
 
     def _info(self, result: StepResult) -> dict:
         affordances = asdict(result.affordances)

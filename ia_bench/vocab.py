@@ -64,5 +64,7 @@ class LightState(IntEnum):
 
 
 # What the RL network reads its state with (ia_bench.rl.inputs): "frozen", the frozen encoder's
-# features (implicit affordances); the others, pixels and a torso trained by RL alone (Figure 7).
-RL_TORSOS = ("frozen", "dqn84", "dqn", "resnet18")
+# features (implicit affordances); "explicit", the ground-truth affordances (an oracle control);
+# the pixel torsos, pixels and a torso trained by RL alone (Figure 7).
+PIXEL_TORSOS = ("dqn84", "dqn", "resnet18")
+RL_TORSOS = ("frozen", "explicit", *PIXEL_TORSOS)

@@ -1,5 +1,6 @@
-"""What the actors store and the network's torso reads: the frozen encoder's features, or the
-pixels of the Figure 7 baselines (DQN at 84x84 grayscale, DQN and ResNet-18 at full size)."""
+"""What the actors store and the network's torso reads: the frozen encoder's features, the
+ground-truth affordances (the oracle control), or the pixels of the Figure 7 baselines (DQN at
+84x84 grayscale, DQN and ResNet-18 at full size)."""
 
 from __future__ import annotations
 
@@ -8,19 +9,37 @@ import pytest
 import torch
 
 from ia_bench.affordance.model import frames_tensor
+from ia_bench.env import AFFORDANCE_STATE, UrbanDrivingEnv
 from ia_bench.rl import inputs
 from ia_bench.vocab import RL_TORSOS
 
 
 @pytest.mark.parametrize("torso", RL_TORSOS)
 def test_each_torso_reads_its_stored_state_into_the_iqn_state(torso):
-    resolution = 64
-    stacks = np.random.default_rng(0).integers(0, 256, (2, 4, resolution, resolution, 3), dtype=np.uint8)
-    stored = np.random.default_rng(1).normal(size=(2, 8192)).astype(np.float16) if torso == "frozen" else \
-        inputs.make_observer(torso)(stacks)
+    resolution, rng = 64, np.random.default_rng(0)
+    observations = [{"image": rng.integers(0, 256, (4, resolution, resolution, 3), dtype=np.uint8),
+                     "affordances": rng.uniform(-1, 1, len(AFFORDANCE_STATE)).astype(np.float32)} for _ in range(2)]
+    stored = rng.normal(size=(2, 8192)).astype(np.float16) if torso == "frozen" else inputs.make_observer(torso)(observations)
     assert stored.shape == (2, *inputs.state_shape(torso, resolution)) and stored.dtype == inputs.state_dtype(torso)
     state = inputs.make_torso(torso, resolution).eval()(torch.from_numpy(stored))
     assert state.shape == (2, inputs.state_size(torso)) and state.dtype == torch.float32
+
+
+def test_the_explicit_torso_reads_the_envs_ground_truth_affordances():
+    env = UrbanDrivingEnv("town05", traffic="empty", camera={"resolution": 64}, affordance_state=True)
+    observation, info = env.reset(seed=4)
+    for _ in range(5):
+        observation, *_, info = env.step(np.array([0.3, 1.0, 0.0]))  # steering off the lane centre
+    state = inputs.make_observer("explicit")([observation])[0]
+    assert env.observation_space["affordances"].contains(state)
+    named = dict(zip(AFFORDANCE_STATE, state.tolist()))
+    truth = info["affordances"]
+    assert named["lateral_distance"] == pytest.approx(truth["lateral_distance"] / env.world.spec.reward.d_max_m, abs=1e-6)
+    assert named["lateral_distance"] > 0.01 and named["rotation"] > 0.01  # steered left: left of the route, turned left
+    assert named["light_present"] == float(truth["light_present"])
+    assert named["light_red"] + named["light_yellow"] + named["light_green"] == float(truth["light_present"])
+    with pytest.raises(ValueError, match="affordance_state=True"):
+        inputs.make_observer("explicit")([UrbanDrivingEnv("town05", traffic="empty", camera={"resolution": 64}).reset(seed=4)[0]])
 
 
 def test_dqn84_frames_are_luminance_at_84x84():

@@ -233,6 +233,16 @@ def test_a_pixel_baseline_trains_its_torso_by_rl_from_an_image_replay(tmp_path):
     assert drive(tmp_path, 200, episodes=1, max_steps=20)[0].distance_m >= 0
 
 
+def test_the_explicit_oracle_learns_from_the_envs_ground_truth_affordances(tmp_path):
+    """encoder=explicit: no encoder, the replay holds the 9 affordances (fp32) the env puts in
+    its observations, and the greedy agent drives from them."""
+    config = _config(None, steps=200, torso="explicit")
+    config = dataclasses.replace(config, env={**config.env, "affordance_state": True})
+    logs = _run(config, tmp_path)
+    assert "loss" in logs[-1][1] and logs[-1][1]["replay_bytes_per_transition"] < 200
+    assert drive(tmp_path, 200, episodes=1, max_steps=20)[0].distance_m >= 0
+
+
 def test_an_actor_config_pairs_the_frozen_torso_with_an_encoder(encoder_path):
     with pytest.raises(ConfigError, match="encoder.rl_torso"):
         _config(None, steps=100).validate()

@@ -34,3 +34,10 @@ def test_multi_town_training_deals_the_towns_over_the_actors_envs():
 def test_bad_training_towns_name_the_field(towns):
     with pytest.raises(ConfigError, match="train_towns"):
         rl_config(composed("encoder=dqn84", f"train_towns={towns}"), None, "dqn84")
+
+
+def test_the_explicit_oracles_envs_observe_the_ground_truth_and_only_theirs():
+    oracle = rl_config(composed("encoder=explicit"), None, "explicit")
+    assert oracle.env["affordance_state"] and "affordance_state" not in rl_config(composed("encoder=dqn84"), None, "dqn84").env
+    observation = build_actor(oracle, 0).obs[0]
+    assert observation["affordances"].shape == oracle.state_shape

@@ -37,7 +37,7 @@ from ia_bench.rl.networks import ConditionalIQN
 from ia_bench.rl.replay import PrioritizedReplay
 from ia_bench.rl.spec import ActorConfig, AgentSpec, ApexSpec
 from ia_bench.sim.spec import conf_dir, preset
-from ia_bench.vocab import RL_TORSOS
+from ia_bench.vocab import PIXEL_TORSOS, RL_TORSOS
 
 STATE = 8192
 PAPER_RESOLUTION = 288
@@ -77,7 +77,7 @@ def _filled_replay(config: ActorConfig, rng: np.random.Generator) -> Prioritized
     n = min(agent.memory, 4 * agent.batch_size * 20)
     replay = PrioritizedReplay(n + 8, 1, config.state_shape, config.state_dtype, n_step=agent.n_step, gamma=agent.gamma, seed=0)
     action = rng.integers(0, 108, n)
-    states = rng.integers(0, 256, (n, *config.state_shape)) if config.torso != "frozen" else rng.normal(size=(n, *config.state_shape))
+    states = rng.integers(0, 256, (n, *config.state_shape)) if config.torso in PIXEL_TORSOS else rng.normal(size=(n, *config.state_shape))
     replay.add(0, 0, {"state": states, "speed": rng.random((n, 4)), "steer": rng.random((n, 4)),
                       "command": rng.integers(0, 6, n), "action": action, "reward": rng.random(n), "terminal": np.zeros(n, bool)})
     replay.set_priorities(0, np.arange(n - agent.n_step), np.ones(n - agent.n_step))
@@ -142,7 +142,7 @@ def run(args: argparse.Namespace) -> None:
             print(f"  learner updates/s: {ours:.2f} (every branch, masked: {release:.2f}; ratio {ours / release:.2f}x)")
             if scale == args.scales[0]:  # the pixel torsos train a CNN per update: only at the first (smallest) scale
                 rates = {torso: statistics.median(learner_rate(replace(config, encoder=None, torso=torso), args.updates, False)
-                                                  for _ in range(args.repeats)) for torso in RL_TORSOS[1:]}
+                                                  for _ in range(args.repeats)) for torso in PIXEL_TORSOS}
                 print("  learner updates/s trained from pixels (Figure 7): "
                       + ", ".join(f"{torso} {rate:.2f} ({ours / rate:.1f}x slower)" for torso, rate in rates.items()))
             inline = statistics.median(inline_actor_rate(config) for _ in range(args.repeats))
@@ -154,7 +154,7 @@ def run(args: argparse.Namespace) -> None:
     frozen = replay_bytes("frozen")
     for torso in RL_TORSOS:
         size = replay_bytes(torso)
-        print(f"  {torso:>9}: {size:>9,}" + ("  (the frozen encoder's features, fp16)" if torso == "frozen" else f"  ({size / frozen:.1f}x frozen)"))
+        print(f"  {torso:>9}: {size:>9,}" + ("  (the frozen encoder's features, fp16)" if torso == "frozen" else f"  ({size / frozen:.2f}x frozen)"))
 
 
 def replay_bytes(torso: str) -> int:

@@ -91,7 +91,7 @@ class AgentPolicy:
     @torch.no_grad()
     def q_values(self, observation: dict) -> np.ndarray:
         """(M, A): every snapshot's Q-values on one observation, the frozen encoder run once."""
-        state = torch.from_numpy(self.observe(observation["image"][None]))
+        state = torch.from_numpy(self.observe([observation]))
         rest = (torch.from_numpy(observation["speed"][None]), torch.from_numpy(observation["steer"][None]),
                 torch.tensor([observation["command"]]), self.taus)
         return torch.cat([network.q_values(state, *rest) for network in self.networks]).numpy()

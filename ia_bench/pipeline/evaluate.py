@@ -53,10 +53,12 @@ def plan_evaluation(cfg: DictConfig, agent_folder: Path, trained_here: bool) -> 
         raise ConfigError(f"evaluate.policies: {kinds}; choose among {list(POLICIES)}")
     agent = Path(e.agent) if e.agent else agent_folder
     camera = OmegaConf.to_container(cfg.camera, resolve=True)
+    ground_truth = "agent" in kinds and cfg.encoder.get("rl_torso") == "explicit"  # the oracle agent reads the env's affordances
     if "agent" in kinds and not (trained_here and not e.agent):
         if not (agent / "config.json").is_file():
             raise ConfigError(f"evaluate: no trained agent in {agent}; add 'train' to stages or set evaluate.agent to an agent folder")
-        camera = load_config(agent).env["camera"]  # the agent's eyes
+        agent_env = load_config(agent).env
+        camera, ground_truth = agent_env["camera"], agent_env.get("affordance_state", False)  # the agent's eyes
     scenarios = None if e.scenarios == "all" else tuple(int(i) for i in e.scenarios)
     world = {**OmegaConf.to_container(cfg.world, resolve=True), "mode": "eval"}
     if e.timeout_s is not None:
@@ -67,7 +69,7 @@ def plan_evaluation(cfg: DictConfig, agent_folder: Path, trained_here: bool) -> 
 
     def protocol(suite: Suite, indices) -> Protocol:
         env = {"town": suite.town, "traffic": OmegaConf.to_container(cfg.traffic, resolve=True), "world": world,
-               "camera": {**camera, "weathers": "test"}}
+               "camera": {**camera, "weathers": "test"}, **({"affordance_state": True} if ground_truth else {})}
         return Protocol(suite, env, int(e.runs), indices, int(cfg.seed), int(e.workers), float(e.video_s), backend, cfg.apex.ray_address)
 
     urban = _suite(str(e.suite) if e.suite else str(cfg.town.name))

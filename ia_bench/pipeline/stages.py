@@ -73,14 +73,14 @@ def _supervised_and_rl(cfg: DictConfig, camera: CameraSpec) -> list[Stage]:
     spec = TrainSpec.from_dict(_container(cfg.pretrain))
     encoder_folder = root / "encoder" / cache.key([data_folder.name, variant.trained_by(), spec.trained_by(), camera.resolution])
     if "pretrain" in cfg.stages and not variant.supervised:
-        print(f"ia_bench: pretrain: skipped, encoder={variant.name} has no supervised phase (RL trains it from pixels)", file=sys.stderr)
+        print(f"ia_bench: pretrain: skipped, encoder={variant.name} has no supervised phase (RL reads {variant.rl_torso})", file=sys.stderr)
     elif "pretrain" in cfg.stages:
         missing = [folder.name for _, folder in datasets.values() if not (folder / "manifest.json").is_file()]
         if "collect" not in cfg.stages and missing:
             raise ConfigError(f"pretrain: the dataset(s) {missing} are not collected yet; add 'collect' to stages")
         stages.append(Stage("pretrain", lambda: pretrain_stage(data_folder, test_folder, encoder_folder, camera.resolution, variant, spec)))
     actor_config = rl_config(cfg, encoder_folder / CHECKPOINT if variant.supervised else None, variant.rl_torso)
-    encoder_key = encoder_folder.name if variant.supervised else f"rl_torso={variant.rl_torso}"  # no dataset behind a pixel torso
+    encoder_key = encoder_folder.name if variant.supervised else f"rl_torso={variant.rl_torso}"  # no dataset behind the other torsos
     agent_folder = root / "agent" / cache.key(agent_key(actor_config, encoder_key))
     if "train" in cfg.stages:
         if variant.supervised and "pretrain" not in cfg.stages and not (encoder_folder / CHECKPOINT).is_file():
@@ -106,7 +106,8 @@ def rl_config(cfg: DictConfig, encoder: Path | None, torso: str = "frozen") -> A
     if len(towns) > 1:
         rl["memory"], apex["actors"] = memory_multi_town, apex["actors"] * len(towns)
     env = {"town": asdict(towns[0]), "traffic": asdict(TrafficSpec.from_dict(_container(cfg.traffic))),
-           "world": {**asdict(world), "reward": asdict(world.reward)}, "camera": _container(cfg.camera)}
+           "world": {**asdict(world), "reward": asdict(world.reward)}, "camera": _container(cfg.camera),
+           **({"affordance_state": True} if torso == "explicit" else {})}  # the oracle reads the ground truth
     config = ActorConfig(env=env, encoder=None if encoder is None else str(encoder), actions=ActionSet.from_dict(_container(cfg.actions)),
                          agent=AgentSpec.from_dict(rl), apex=ApexSpec.from_dict(apex), seed=int(cfg.seed), torso=torso,
                          towns=tuple(asdict(t) for t in towns) if len(towns) > 1 else ())

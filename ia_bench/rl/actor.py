@@ -68,7 +68,7 @@ class _Stream:
 
 
 class Actor:
-    def __init__(self, index: int, envs: list, observe: Callable[[np.ndarray], np.ndarray], network: ConditionalIQN,
+    def __init__(self, index: int, envs: list, observe: Callable[[list[dict]], np.ndarray], network: ConditionalIQN,
                  actions: ActionSet, spec: AgentSpec, local_buffer: int, seed: int, stream_starts: list[int] | None = None):
         self.envs, self.observe, self.network, self.actions, self.spec = envs, observe, network.train(), actions, spec
         self.network.torso.eval()  # a BatchNorm torso normalises with the learner's statistics, not those of a few envs
@@ -92,7 +92,7 @@ class Actor:
         self.network.load_state_dict(weights)
 
     def _states(self, observations: list[dict]) -> np.ndarray:
-        return self.observe(np.stack([o["image"] for o in observations]))  # (E, *state_shape)
+        return self.observe(observations)  # (E, *state_shape)
 
     @torch.no_grad()
     def act(self) -> list[dict]:

@@ -2,6 +2,10 @@
 
 * ``frozen`` (implicit affordances, the paper's method): actors run the frozen encoder and
   store its (8192,) features in float16; the torso only casts them to float32.
+* ``explicit`` (an oracle control, not in the paper): the env's ground-truth affordances
+  (``ia_bench.env.AFFORDANCE_STATE``: lateral distance, rotation, light, obstacle), what a
+  perfect perception of the encoder's affordance heads would give; it tells the RL phase's
+  limits apart from the features'.
 * The paper's Figure 7 baselines have no supervised phase: actors store pixels (uint8) and RL
   trains the torso with the rest of the network, which is why their replay holds images:
   - ``dqn84``: DQN's network (Mnih et al. 2015: conv 32 8x8/4, 64 4x4/2, 64 3x3/1) on the 4
@@ -25,6 +29,7 @@ import torch
 from torch import nn
 
 from ia_bench.affordance.encoder import STATE_CHANNELS, STATE_GRID, ResNet18Encoder
+from ia_bench.env import AFFORDANCE_STATE
 from ia_bench.vocab import RL_TORSOS
 
 FRAMES = 4  # the stack's frames, oldest first
@@ -39,10 +44,12 @@ def _check(torso: str) -> None:
 
 
 def state_shape(torso: str, resolution: int) -> tuple[int, ...]:
-    """One replay entry's state: features (8192,), or the pixels (C, H, W)."""
+    """One replay entry's state: features (8192,) or affordances (9,), or the pixels (C, H, W)."""
     _check(torso)
     if torso == "frozen":
         return (STATE_CHANNELS * STATE_GRID**2,)
+    if torso == "explicit":
+        return (len(AFFORDANCE_STATE),)
     if torso == "dqn84":
         return (FRAMES, DQN_SIZE, DQN_SIZE)
     return (3 * FRAMES, resolution, resolution)
@@ -50,17 +57,20 @@ def state_shape(torso: str, resolution: int) -> tuple[int, ...]:
 
 def state_dtype(torso: str) -> np.dtype:
     _check(torso)
-    return np.dtype(np.float16 if torso == "frozen" else np.uint8)
+    return np.dtype({"frozen": np.float16, "explicit": np.float32}.get(torso, np.uint8))
 
 
 def state_size(torso: str) -> int:
     """S, the torso's output size, which the IQN's quantile embedding matches."""
     _check(torso)
+    if torso == "explicit":
+        return len(AFFORDANCE_STATE)
     return DQN_GRID**2 * 64 if torso in ("dqn84", "dqn") else STATE_CHANNELS * STATE_GRID**2
 
 
 class FeatureTorso(nn.Module):
-    """The frozen encoder ran on the actor: float16 features (B, S) -> float32 (B, S)."""
+    """The frozen encoder ran on the actor, or the affordances came from the env: stored
+    features (B, S) -> float32 (B, S)."""
 
     def forward(self, state: torch.Tensor) -> torch.Tensor:
         return state.float()
@@ -92,7 +102,7 @@ class ResNetTorso(nn.Module):
 
 def make_torso(torso: str, resolution: int) -> nn.Module:
     _check(torso)
-    if torso == "frozen":
+    if torso in ("frozen", "explicit"):
         return FeatureTorso()
     if torso == "resnet18":
         return ResNetTorso(resolution)
@@ -113,12 +123,26 @@ def channels_first(stacks: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(stacks.transpose(0, 1, 4, 2, 3)).reshape(b, 3 * k, h, w)
 
 
-def make_observer(torso: str, encoder=None) -> Callable[[np.ndarray], np.ndarray]:
-    """What an actor stores for a batch of stacks (B, K, H, W, 3): a (B, *state_shape) array
-    of ``state_dtype``. ``encoder`` (a FrozenEncoder) is needed for ``frozen`` only."""
+def make_observer(torso: str, encoder=None) -> Callable[[list[dict]], np.ndarray]:
+    """What an actor stores for a batch of B env observations: a (B, *state_shape) array of
+    ``state_dtype``, from their frame stacks (B, K, H, W, 3) or, for ``explicit``, their
+    affordances. ``encoder`` (a FrozenEncoder) is needed for ``frozen`` only."""
     _check(torso)
+    if torso == "explicit":
+        return _affordances
     if torso == "frozen":
         if encoder is None:
             raise ValueError("the frozen torso needs the frozen encoder")
-        return lambda stacks: encoder.features(stacks).astype(np.float16)
-    return grayscale_84 if torso == "dqn84" else channels_first
+        return lambda observations: encoder.features(_stacks(observations)).astype(np.float16)
+    pixels = grayscale_84 if torso == "dqn84" else channels_first
+    return lambda observations: pixels(_stacks(observations))
+
+
+def _stacks(observations: list[dict]) -> np.ndarray:
+    return np.stack([o["image"] for o in observations])  # (B, K, H, W, 3)
+
+
+def _affordances(observations: list[dict]) -> np.ndarray:
+    if any("affordances" not in o for o in observations):
+        raise ValueError("the explicit torso reads the ground-truth affordances: build the env with affordance_state=True")
+    return np.stack([o["affordances"] for o in observations])
