@@ -21,8 +21,20 @@ world:
   mode: eval  # the drive stage runs the evaluation protocol's rules (count infractions)
   dt: 0.1
   max_speed_kmh: 40.0
+  max_steer_deg: 70.0  # steer = 1 turns the front wheels this far
+  episode_s: 300.0  # a training episode's time limit (truncated, not failed)
   eval_timeout_s: 900.0  # an evaluation episode's time limit (simulated seconds)
+  stuck_s: 10.0  # standing this long with nothing to stop for ends a training episode
+  command_distance_m: 30.0  # turn commands are issued this far before the intersection
+  light_range_m: 45.0  # the traffic-light affordance sees lights this far ahead
+  lost_route_m: 8.0  # evaluation: this far from the route (a wrong turn) ends the episode
   spawn: roads  # without a scenario, start on any road; "highway": on the loop (town04), the RL learning check
+  reward:  # the terms' shapes; which terms (the ablations) is the reward group's choice
+    slow_down_distance_m: 40.0  # the desired speed starts falling this far from a stop...
+    stop_buffer_m: 3.0  # ...and reaches 0 this far before it
+    d_max_m: 2.0  # the position term reaches -1, and a training episode ends, at this lateral error
+    angle_max_deg: 30.0  # the rotation term reaches -1 at this heading error
+    termination_penalty: -1.0
 
 # The drive stage: the autopilot through scenarios of the town's fixed suite (conf/scenarios/<town>.yaml).
 drive:
