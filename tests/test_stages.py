@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 from hydra import compose, initialize_config_dir
 
+from ia_bench.pipeline.evaluate import plan_evaluation
 from ia_bench.pipeline.stages import agent_key, rl_config
 from ia_bench.rl.apex import build_actor
 from ia_bench.sim.spec import ConfigError, conf_dir
@@ -41,3 +42,10 @@ def test_the_explicit_oracles_envs_observe_the_ground_truth_and_only_theirs():
     assert oracle.env["affordance_state"] and "affordance_state" not in rl_config(composed("encoder=dqn84"), None, "dqn84").env
     observation = build_actor(oracle, 0).obs[0]
     assert observation["affordances"].shape == oracle.state_shape
+
+
+def test_the_evaluation_of_an_oracle_gives_its_envs_the_ground_truth(tmp_path):
+    cfg = composed("encoder=explicit", "stages=[train,evaluate]", f"cache_dir={tmp_path}")
+    oracle = plan_evaluation(cfg, tmp_path / "agent", trained_here=True)
+    assert oracle.protocols[""].env["affordance_state"]
+    assert "affordance_state" not in plan_evaluation(composed("stages=[train,evaluate]"), tmp_path / "agent", trained_here=True).protocols[""].env
