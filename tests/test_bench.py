@@ -20,6 +20,7 @@ def test_bench_rl_prints_rates_ratios_and_replay_memory():
     assert "learner updates/s" in done.stdout and "actor steps/s, inline" in done.stdout
     per_entry = 2 * 4 * 4 + 1 + 2 + 4 + 1  # speed and steer histories (float32), command, action, reward, terminal
     assert f"frozen: {8192 * 2 + per_entry:>9,}" in done.stdout  # fp16 features
+    assert f"explicit: {9 * 4 + per_entry:>9,}" in done.stdout  # the 9 affordances, fp32
     assert f"dqn84: {4 * 84 * 84 + per_entry:>9,}" in done.stdout and f"dqn: {4 * 288 * 288 * 3 + per_entry:>9,}  (60.6x frozen)" in done.stdout
 
 

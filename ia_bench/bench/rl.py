@@ -40,6 +40,7 @@ from ia_bench.sim.spec import conf_dir, preset
 from ia_bench.vocab import PIXEL_TORSOS, RL_TORSOS
 
 STATE = 8192
+STATE_NOTES = {"frozen": "the frozen encoder's features, fp16", "explicit": "the ground-truth affordances, fp32: the oracle"}
 PAPER_RESOLUTION = 288
 WARM_UP = 20  # actor steps before timing (first calls, lazy allocations)
 
@@ -154,7 +155,7 @@ def run(args: argparse.Namespace) -> None:
     frozen = replay_bytes("frozen")
     for torso in RL_TORSOS:
         size = replay_bytes(torso)
-        print(f"  {torso:>9}: {size:>9,}" + ("  (the frozen encoder's features, fp16)" if torso == "frozen" else f"  ({size / frozen:.2f}x frozen)"))
+        print(f"  {torso:>9}: {size:>9,}  ({STATE_NOTES.get(torso, f'{size / frozen:.1f}x frozen')})")
 
 
 def replay_bytes(torso: str) -> int:
