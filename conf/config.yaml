@@ -79,6 +79,11 @@ hydra:
 # of rl.memory_multi_town. Evaluation stays on the job's town's suite (evaluate.suite).
 train_towns: null
 
+# The oracle control (encoder=explicit): Gaussian noise, drawn each frame, on the lateral distance
+# (m) and the rotation (deg) it reads; [0, 0]: exact. [0.53, 3.1]: as imprecise as the mini
+# scale's `all` heads (MAE 0.42 m and 2.5 degrees).
+oracle_noise: [0.0, 0.0]
+
 # The RL phase (ia_bench.rl.spec.AgentSpec): Rainbow-IQN on the frozen encoder's features. The
 # defaults are the paper's; conf/scale/ shrinks the sizes. Ape-X actors: the apex group.
 rl:

@@ -38,7 +38,8 @@ class UrbanDrivingEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, town="town05", traffic="default", world: dict | None = None, camera: dict | None = None,
-                 scenario: Scenario | dict | None = None, render_mode: str | None = None, affordance_state: bool = False):
+                 scenario: Scenario | dict | None = None, render_mode: str | None = None, affordance_state: bool = False,
+                 affordance_noise: tuple[float, float] = (0.0, 0.0)):
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode={render_mode!r}: only 'rgb_array' (or None) is supported")
         self.render_mode = render_mode
@@ -58,6 +59,7 @@ class UrbanDrivingEnv(gym.Env):
             **({"affordances": gym.spaces.Box(-1.0, 1.0, (len(AFFORDANCE_STATE),), np.float32)} if affordance_state else {}),
         })
         self.affordance_state = affordance_state
+        self.affordance_noise = check_affordance_noise(affordance_noise)
         self.action_space = gym.spaces.Box(np.array([-1, 0, 0], np.float32), np.array([1, 1, 1], np.float32))
         self.viewpoint = (0.0, 0.0)
 
@@ -79,6 +81,8 @@ class UrbanDrivingEnv(gym.Env):
         self.frames.reset(rgb)
         self.label_frames.reset(labels)
         self.speeds, self.steers = deque([0.0] * HISTORY, maxlen=HISTORY), deque([0.0] * HISTORY, maxlen=HISTORY)
+        if any(self.affordance_noise):
+            self.noise_rng = self.np_random.spawn(1)[0]
         info = self._info(result)
         return self._observation(result, info), info
 
@@ -114,10 +118,17 @@ class UrbanDrivingEnv(gym.Env):
     def _affordance_vector(self, affordances: dict) -> np.ndarray:
         """The ``AFFORDANCE_STATE`` vector of ``info``'s affordances (the camera's viewpoint):
         errors over the reward's D_max and angle_max, distances over the light's range and the
-        obstacle horizon, the light's state one-hot (all 0 without a light)."""
+        obstacle horizon, the light's state one-hot (all 0 without a light). With
+        ``affordance_noise`` (lateral m, rotation deg), Gaussian noise of those standard
+        deviations on the two errors, drawn anew each frame: a perception as imprecise as an
+        encoder's heads."""
         world, reward = self.world.spec, self.world.spec.reward
         state = affordances["light_state"]
-        vector = (affordances["lateral_distance"] / reward.d_max_m, affordances["rotation"] / np.deg2rad(reward.angle_max_deg),
+        lateral, rotation = affordances["lateral_distance"], affordances["rotation"]
+        if any(self.affordance_noise):
+            lateral_m, rotation_deg = self.affordance_noise
+            lateral, rotation = lateral + lateral_m * self.noise_rng.normal(), rotation + np.deg2rad(rotation_deg) * self.noise_rng.normal()
+        vector = (lateral / reward.d_max_m, rotation / np.deg2rad(reward.angle_max_deg),
                   affordances["light_present"], state == LightState.RED, state == LightState.YELLOW, state == LightState.GREEN,
                   affordances["light_distance"] / world.light_range_m, affordances["in_intersection"],
                   min(affordances["obstacle_distance"], PATH_HORIZON_M) / PATH_HORIZON_M)
@@ -134,6 +145,13 @@ class UrbanDrivingEnv(gym.Env):
         if self.camera_spec.labels:
             info["labels"] = self.label_frames.stack()
         return info
+
+
+def check_affordance_noise(noise) -> tuple[float, float]:
+    """(lateral m, rotation deg) standard deviations, or a ValueError saying what is wrong."""
+    if not isinstance(noise, (list, tuple)) or len(noise) != 2 or not all(isinstance(x, (int, float)) and x >= 0 for x in noise):
+        raise ValueError(f"the affordance noise is [lateral m, rotation deg], two numbers >= 0; got {noise!r}")
+    return float(noise[0]), float(noise[1])
 
 
 def _scenario(scenario: Scenario | dict | None) -> Scenario | None:

@@ -60,3 +60,11 @@ def test_the_frozen_torso_needs_an_encoder_and_unknown_torsos_are_named():
         inputs.make_observer("frozen")
     with pytest.raises(ValueError, match="unknown RL torso 'vit'"):
         inputs.state_shape("vit", 64)
+
+
+def test_the_oracles_noise_perturbs_its_two_errors_alone_and_repeats_with_the_seed():
+    def env(noise):
+        return UrbanDrivingEnv("town05", traffic="empty", camera={"resolution": 64}, affordance_state=True, affordance_noise=noise)
+    first, again, exact = (e.reset(seed=4)[0]["affordances"] for e in (env((0.5, 3.0)), env((0.5, 3.0)), env((0.0, 0.0))))
+    assert np.array_equal(first, again)
+    assert first[0] != exact[0] and first[1] != exact[1] and np.array_equal(first[2:], exact[2:])

@@ -44,8 +44,17 @@ def test_the_explicit_oracles_envs_observe_the_ground_truth_and_only_theirs():
     assert observation["affordances"].shape == oracle.state_shape
 
 
-def test_the_evaluation_of_an_oracle_gives_its_envs_the_ground_truth(tmp_path):
-    cfg = composed("encoder=explicit", "stages=[train,evaluate]", f"cache_dir={tmp_path}")
-    oracle = plan_evaluation(cfg, tmp_path / "agent", trained_here=True)
-    assert oracle.protocols[""].env["affordance_state"]
-    assert "affordance_state" not in plan_evaluation(composed("stages=[train,evaluate]"), tmp_path / "agent", trained_here=True).protocols[""].env
+def test_the_evaluation_of_an_oracle_gives_its_envs_the_ground_truth_with_its_noise(tmp_path):
+    cfg = composed("encoder=explicit", "stages=[train,evaluate]", "oracle_noise=[0.5,3]")
+    trained = rl_config(cfg, None, "explicit")
+    assert trained.env["affordance_noise"] == [0.5, 3.0]
+    oracle = plan_evaluation(cfg, tmp_path / "agent", trained.env)
+    assert oracle.protocols[""].env["affordance_state"] and oracle.protocols[""].env["affordance_noise"] == [0.5, 3.0]
+    frozen = plan_evaluation(composed("stages=[train,evaluate]"), tmp_path / "agent", {"camera": {"resolution": 64}})
+    assert not set(frozen.protocols[""].env) & {"affordance_state", "affordance_noise"}
+
+
+@pytest.mark.parametrize("noise", ["[0.5]", "[-1,2]", "3"])
+def test_bad_oracle_noise_names_the_field(noise):
+    with pytest.raises(ConfigError, match="oracle_noise"):
+        rl_config(composed("encoder=explicit", f"oracle_noise={noise}"), None, "explicit")

@@ -27,6 +27,7 @@ from ia_bench.evaluation.policies import POLICIES, PolicySpec
 from ia_bench.evaluation.protocol import Protocol, evaluate
 from ia_bench.evaluation.suites import Suite, load_suite
 from ia_bench.pipeline import cache
+from ia_bench.rl import inputs
 from ia_bench.rl.actions import ActionSet
 from ia_bench.rl.snapshots import load_config, snapshot_steps
 from ia_bench.sim.spec import ConfigError, town_spec
@@ -44,21 +45,24 @@ class EvaluationPlan:
     cache: Path  # the cache root: evaluation/<key> holds each (policy, protocol)'s records
 
 
-def plan_evaluation(cfg: DictConfig, agent_folder: Path, trained_here: bool) -> EvaluationPlan:
+def plan_evaluation(cfg: DictConfig, agent_folder: Path, trained_env: dict | None) -> EvaluationPlan:
     """Validate ``evaluate`` (policies, suites, agent) before any work. The agent is the job's
-    own (``agent_folder``, trained by this job if ``trained_here``) or ``evaluate.agent``."""
+    own (``agent_folder``; ``trained_env`` its training env where this job trains it) or
+    ``evaluate.agent``."""
     e = cfg.evaluate
     kinds = list(e.policies)
     if not kinds or any(k not in POLICIES for k in kinds):
         raise ConfigError(f"evaluate.policies: {kinds}; choose among {list(POLICIES)}")
     agent = Path(e.agent) if e.agent else agent_folder
-    camera = OmegaConf.to_container(cfg.camera, resolve=True)
-    ground_truth = "agent" in kinds and cfg.encoder.get("rl_torso") == "explicit"  # the oracle agent reads the env's affordances
-    if "agent" in kinds and not (trained_here and not e.agent):
+    agent_env = {"camera": OmegaConf.to_container(cfg.camera, resolve=True)}
+    if "agent" in kinds and (trained_env is None or e.agent):
         if not (agent / "config.json").is_file():
             raise ConfigError(f"evaluate: no trained agent in {agent}; add 'train' to stages or set evaluate.agent to an agent folder")
         agent_env = load_config(agent).env
-        camera, ground_truth = agent_env["camera"], agent_env.get("affordance_state", False)  # the agent's eyes
+    elif "agent" in kinds:
+        agent_env = trained_env
+    camera = agent_env["camera"]  # the agent's eyes, and an oracle's ground truth:
+    oracle = {k: agent_env[k] for k in inputs.ENV_ARGUMENTS if k in agent_env}
     scenarios = None if e.scenarios == "all" else tuple(int(i) for i in e.scenarios)
     world = {**OmegaConf.to_container(cfg.world, resolve=True), "mode": "eval"}
     if e.timeout_s is not None:
@@ -69,7 +73,7 @@ def plan_evaluation(cfg: DictConfig, agent_folder: Path, trained_here: bool) -> 
 
     def protocol(suite: Suite, indices) -> Protocol:
         env = {"town": suite.town, "traffic": OmegaConf.to_container(cfg.traffic, resolve=True), "world": world,
-               "camera": {**camera, "weathers": "test"}, **({"affordance_state": True} if ground_truth else {})}
+               "camera": {**camera, "weathers": "test"}, **oracle}
         return Protocol(suite, env, int(e.runs), indices, int(cfg.seed), int(e.workers), float(e.video_s), backend, cfg.apex.ray_address)
 
     urban = _suite(str(e.suite) if e.suite else str(cfg.town.name))

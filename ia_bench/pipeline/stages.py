@@ -23,6 +23,7 @@ from ia_bench.pipeline.drive import drive, scenario_indices
 from ia_bench.pipeline.evaluate import evaluate_stage, plan_evaluation
 from ia_bench.pipeline.reinforce import train_stage
 from ia_bench.pipeline.supervised import collect_spec, collect_stage, pretrain_stage
+from ia_bench.rl import inputs
 from ia_bench.rl.actions import ActionSet
 from ia_bench.rl.spec import ActorConfig, AgentSpec, ApexSpec
 from ia_bench.sim.spec import ConfigError, TownSpec, TrafficSpec, WorldSpec, town_spec
@@ -87,7 +88,7 @@ def _supervised_and_rl(cfg: DictConfig, camera: CameraSpec) -> list[Stage]:
             raise ConfigError(f"train: the encoder {encoder_folder.name} ({variant.name}) is not trained yet; add 'pretrain' to stages")
         stages.append(Stage("train", lambda: train_stage(actor_config, agent_folder)))
     if "evaluate" in cfg.stages:
-        evaluation = plan_evaluation(cfg, agent_folder, trained_here="train" in cfg.stages)
+        evaluation = plan_evaluation(cfg, agent_folder, actor_config.env if "train" in cfg.stages else None)
         stages.append(Stage("evaluate", lambda: evaluate_stage(evaluation)))
     return stages
 
@@ -106,13 +107,20 @@ def rl_config(cfg: DictConfig, encoder: Path | None, torso: str = "frozen") -> A
     if len(towns) > 1:
         rl["memory"], apex["actors"] = memory_multi_town, apex["actors"] * len(towns)
     env = {"town": asdict(towns[0]), "traffic": asdict(TrafficSpec.from_dict(_container(cfg.traffic))),
-           "world": {**asdict(world), "reward": asdict(world.reward)}, "camera": _container(cfg.camera),
-           **({"affordance_state": True} if torso == "explicit" else {})}  # the oracle reads the ground truth
+           "world": {**asdict(world), "reward": asdict(world.reward)}, "camera": _container(cfg.camera), **_torso_env(cfg, torso)}
     config = ActorConfig(env=env, encoder=None if encoder is None else str(encoder), actions=ActionSet.from_dict(_container(cfg.actions)),
                          agent=AgentSpec.from_dict(rl), apex=ApexSpec.from_dict(apex), seed=int(cfg.seed), torso=torso,
                          towns=tuple(asdict(t) for t in towns) if len(towns) > 1 else ())
     config.validate()
     return config
+
+
+def _torso_env(cfg: DictConfig, torso: str) -> dict:
+    noise = cfg.get("oracle_noise")
+    try:
+        return inputs.env_arguments(torso, _container(noise) if OmegaConf.is_list(noise) else noise)
+    except ValueError as err:
+        raise ConfigError(f"oracle_noise: {err}") from None
 
 
 def train_towns(cfg: DictConfig, town: TownSpec) -> list[TownSpec]:

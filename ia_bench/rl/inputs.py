@@ -29,7 +29,7 @@ import torch
 from torch import nn
 
 from ia_bench.affordance.encoder import STATE_CHANNELS, STATE_GRID, ResNet18Encoder
-from ia_bench.env import AFFORDANCE_STATE
+from ia_bench.env import AFFORDANCE_STATE, check_affordance_noise
 from ia_bench.vocab import RL_TORSOS
 
 FRAMES = 4  # the stack's frames, oldest first
@@ -121,6 +121,20 @@ def channels_first(stacks: np.ndarray) -> np.ndarray:
     """uint8 stacks (B, K, H, W, 3) -> (B, 3K, H, W) uint8, the frames' channels in the encoder's order."""
     b, k, h, w, _ = stacks.shape
     return np.ascontiguousarray(stacks.transpose(0, 1, 4, 2, 3)).reshape(b, 3 * k, h, w)
+
+
+ENV_ARGUMENTS = ("affordance_state", "affordance_noise")  # the UrbanDrivingEnv arguments env_arguments sets
+
+
+def env_arguments(torso: str, noise=(0.0, 0.0)) -> dict:
+    """The env arguments a torso needs: ``explicit`` the ground-truth affordances in the
+    observations, with ``noise`` where it is not 0 (``UrbanDrivingEnv``'s ``affordance_noise``);
+    the others none, so that their agents' keys do not change."""
+    _check(torso)
+    if torso != "explicit":
+        return {}
+    noise = list(check_affordance_noise(noise))
+    return {"affordance_state": True, **({"affordance_noise": noise} if any(noise) else {})}
 
 
 def make_observer(torso: str, encoder=None) -> Callable[[list[dict]], np.ndarray]:
