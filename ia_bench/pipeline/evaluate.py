@@ -61,8 +61,8 @@ def plan_evaluation(cfg: DictConfig, agent_folder: Path, trained_env: dict | Non
         agent_env = load_config(agent).env
     elif "agent" in kinds:
         agent_env = trained_env
-    camera = agent_env["camera"]  # the agent's eyes, and an oracle's ground truth:
-    oracle = {k: agent_env[k] for k in inputs.ENV_ARGUMENTS if k in agent_env}
+    camera = agent_env["camera"]  # the agent's eyes
+    oracle = {k: agent_env[k] for k in inputs.ENV_ARGUMENTS if k in agent_env}  # an oracle's ground truth, noise and all
     scenarios = None if e.scenarios == "all" else tuple(int(i) for i in e.scenarios)
     world = {**OmegaConf.to_container(cfg.world, resolve=True), "mode": "eval"}
     if e.timeout_s is not None:
