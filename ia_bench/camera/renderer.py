@@ -5,6 +5,10 @@ around it: viewpoint augmentation). A frame is the static map warped into view (
 neighbour, so labels and pixels come from the same geometry), then vehicles, pedestrians
 and traffic lights filled polygon by polygon into both images, then the weather on RGB
 only. Lamps are emissive: they are stamped again after the weather.
+
+With ``supersample`` s > 1, the map and the objects are drawn on a grid of s x s samples
+per pixel; a pixel's RGB is their mean (anti-aliasing) and its label its centre sample's.
+The weather and the sensor noise come after, at the output resolution.
 """
 
 from __future__ import annotations
@@ -41,7 +45,8 @@ class Camera:
         self.px_per_m = spec.resolution / spec.view_m
         self.centre = np.array([spec.resolution / 2.0, spec.resolution * (1.0 - spec.ego_row)])
         self.radius_m = spec.view_m * 0.8  # any object this far may touch the view
-        self.map = static_map(world.town, self.px_per_m, spec.view_m)
+        self.supersample = spec.supersample
+        self.map = static_map(world.town, self.px_per_m * spec.supersample, spec.view_m)
         self.weather = Weather(spec, self.px_per_m, self.centre)
         self.light_xy = np.array([a.light_xy for a in world.town.approaches]).reshape(-1, 2)
         self.light_heading = np.array([a.light_heading for a in world.town.approaches])
@@ -78,25 +83,36 @@ class Camera:
     # -- a frame --------------------------------------------------------------------------
     def render(self, lateral: float = 0.0, yaw: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         position, heading = self.pose(lateral, yaw)
+        n = self.supersample
         affine = self._map_to_image(position, heading)
-        size = (self.size, self.size)
+        affine[:, 2] = self._to_samples(affine[:, 2])  # the rotation part is the same at both scales
+        size = (self.size * n, self.size * n)
         rgb = cv2.warpAffine(self.map.rgb, affine, size, flags=cv2.INTER_NEAREST, borderValue=(78, 104, 64))
         labels = cv2.warpAffine(self.map.labels, affine, size, flags=cv2.INTER_NEAREST, borderValue=int(C.BACKGROUND))
         lamps = self._draw_objects(rgb, labels, position, heading)
+        if n > 1:
+            rgb = cv2.resize(rgb, (self.size, self.size), interpolation=cv2.INTER_AREA)  # the mean of each pixel's n x n samples
+            labels = np.ascontiguousarray(labels[n // 2::n, n // 2::n])  # the label at each pixel's centre
         self.weather.apply(rgb, labels)
-        for poly, colour in lamps:  # emissive: as bright in fog or at night
-            cv2.fillConvexPoly(rgb, poly, colour, cv2.LINE_8, 4)
+        for corners, colour in lamps:  # emissive: as bright in fog or at night
+            cv2.fillConvexPoly(rgb, _fixed_point(corners), colour, cv2.LINE_8, 4)
         return rgb, labels
+
+    def _to_samples(self, pixels: np.ndarray) -> np.ndarray:
+        """Image coordinates (pixel centres at integers) -> the sample grid's: pixel i's n
+        samples are n * i, ..., n * i + n - 1, centred on n * i + (n - 1) / 2."""
+        n = self.supersample
+        return n * pixels + (n - 1) / 2.0
 
     def _in_view(self, xy: np.ndarray, position: np.ndarray) -> np.ndarray:
         d = xy - position
         return np.flatnonzero(d[:, 0] ** 2 + d[:, 1] ** 2 < self.radius_m**2)
 
-    def _fill(self, rgb, labels, corners: np.ndarray, colour, label: int) -> np.ndarray:
-        poly = np.round(corners * 16).astype(np.int32)
+    def _fill(self, rgb, labels, corners: np.ndarray, colour, label: int) -> None:
+        """One polygon, given in image pixels, into the sample grid's RGB and labels."""
+        poly = _fixed_point(self._to_samples(corners))
         cv2.fillConvexPoly(rgb, poly, colour, cv2.LINE_8, 4)
         cv2.fillConvexPoly(labels, poly, int(label), cv2.LINE_8, 4)
-        return poly
 
     def _boxes(self, centres, headings, lengths, widths, position, heading) -> np.ndarray:
         """Image corners (K, 4, 2) of oriented rectangles, built in pixel space: a heading
@@ -111,7 +127,8 @@ class Camera:
     def _draw_objects(self, rgb, labels, position, heading) -> list:
         """Vehicles, pedestrians, and each approach's light where the world puts it (EU near
         side, US far side: a dark housing with a lamp in the state's colour), one polygon
-        per fill. All boxes are built in one vectorised pass. Returns the lamps."""
+        per fill. All boxes are built in one vectorised pass. Returns the lamps (corners in
+        image pixels, colour)."""
         traffic, peds, lights = self.world.traffic, self.world.pedestrians, self.world.lights
         cars = self._in_view(traffic.position, position)
         walkers = np.flatnonzero(peds.active)
@@ -133,8 +150,14 @@ class Camera:
         lamps = []
         for state, housing, lamp in zip(lights.state[poles].tolist(), housings, centres + (housings - centres) * (LAMP_SIZE_M / LIGHT_SIZE_M)):
             self._fill(rgb, labels, housing, HOUSING_RGB, C.TRAFFIC_LIGHT)
-            lamps.append((self._fill(rgb, labels, lamp, LAMP_RGB[state], C.TRAFFIC_LIGHT), LAMP_RGB[state]))
+            self._fill(rgb, labels, lamp, LAMP_RGB[state], C.TRAFFIC_LIGHT)
+            lamps.append((lamp, LAMP_RGB[state]))
         return lamps
+
+
+def _fixed_point(corners: np.ndarray) -> np.ndarray:
+    """Polygon corners for OpenCV's fills with 4 fractional bits (``shift=4``)."""
+    return np.round(corners * 16).astype(np.int32)
 
 
 _MAPS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # town -> {(px/m, margin): map}

@@ -36,6 +36,11 @@ class CameraSpec:
     yaw_augment_deg: float = 0.0  # ...and turned up to +-this
     labels: bool = False  # put the label stack in info (costs a little; RL does not need it)
     noise: float = 6.0  # sensor noise, standard deviation in grey levels
+    # Samples per pixel side for the ground and the objects, the RGB averaged over them (an
+    # anti-aliased image, as a real sensor integrates over its pixel). At 1 a straight road's
+    # markings move in whole pixels (0.67 m at 96 px for 64 m), so a lateral offset under half
+    # a pixel leaves the image unchanged; at s, the edge pixels' shades resolve 1/s of a pixel.
+    supersample: int = 1
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], where: str = "camera") -> CameraSpec:
@@ -75,6 +80,8 @@ class CameraSpec:
         check_field(0.0 <= self.lateral_augment_m <= 3.0, where, "lateral_augment_m", "must be in [0, 3] m")
         check_field(0.0 <= self.yaw_augment_deg <= 30.0, where, "yaw_augment_deg", "must be in [0, 30] degrees")
         check_field(0.0 <= self.noise <= 50.0, where, "noise", "must be in [0, 50]")
+        check_field(isinstance(self.supersample, int) and 1 <= self.supersample <= 8, where, "supersample",
+                    f"must be an integer in [1, 8] (samples per pixel side), got {self.supersample!r}")
 
 
 def camera_spec(camera: str | dict | CameraSpec | None) -> CameraSpec:
