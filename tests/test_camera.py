@@ -1,5 +1,5 @@
 """The camera: labels and pixels from the same geometry, the pose, viewpoint augmentation,
-weather on RGB only, frame stacks."""
+weather on RGB only, supersampling, frame stacks."""
 
 from __future__ import annotations
 
@@ -94,6 +94,39 @@ def test_weather_changes_rgb_never_labels(scene):
         rgb, labels = camera.render()
         assert np.array_equal(labels, clear_labels), weather
         assert np.abs(rgb.astype(int) - clear_rgb).mean() > 3.0, weather
+
+
+def mini_camera(world, supersample: int) -> Camera:
+    """The mini scale's geometry (96 px for 64 m: 0.67 m per pixel), no noise."""
+    camera = Camera(world, CameraSpec(resolution=96, view_m=64.0, noise=0.0, weathers=("clear",), supersample=supersample))
+    camera.begin_episode(np.random.default_rng(0))
+    return camera
+
+
+def test_supersampling_resolves_lateral_offsets_under_a_pixel(scene):
+    world, _ = scene
+    assert world.ego.heading == 0.0  # the road runs up the image, along the pixel grid
+    offsets = np.linspace(0.0, 0.6, 7)  # 0.1 m = 0.15 px steps, 0.9 px in all
+    distinct = {}
+    for supersample in (1, 3):
+        camera = mini_camera(world, supersample)
+        ground = [camera.render(lateral=offset)[0][-8:] for offset in offsets]  # the rows behind the ego: ground only
+        distinct[supersample] = len({rows.tobytes() for rows in ground})
+    assert distinct[1] <= 2  # nearest neighbour: the whole ground jumps by one pixel, once
+    assert distinct[3] >= 4  # a third of a pixel resolved
+
+
+def test_supersampled_frames_keep_the_geometry_labels_and_texture(scene):
+    world, _ = scene
+    (rgb_1, labels_1), (rgb_3, labels_3) = mini_camera(world, 1).render(), mini_camera(world, 3).render()
+    car = lambda labels: np.argwhere(labels == C.MOVING_OBSTACLE).mean(axis=0)  # noqa: E731  (row, col)
+    assert np.allclose(car(labels_3), car(labels_1), atol=0.35)  # the same pose, in image pixels
+    assert 0.9 < (labels_3 == labels_1).mean()  # the rest differ by under a pixel, at class edges
+    markings = [np.count_nonzero(labels == C.ROAD_MARKING) for labels in (labels_1, labels_3)]
+    assert 0.8 < markings[1] / markings[0] < 1.25  # still one output pixel wide, so still labelled
+    road = (labels_1 == C.ROAD) & (labels_3 == C.ROAD)
+    spread = [rgb[road].astype(float).std(axis=0).mean() for rgb in (rgb_1, rgb_3)]
+    assert 0.7 < spread[1] / spread[0] < 1.3  # the asphalt's grain survives the averaging
 
 
 def test_static_ground_has_no_holes_where_polygons_overlap(scene):

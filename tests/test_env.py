@@ -78,7 +78,8 @@ def test_rgb_array_render_and_bad_camera_configs():
     frame = env.render()
     assert frame.shape == (384, 384, 3) and frame.dtype == np.uint8
     for camera, field in (({"resolution": 100}, "camera.resolution"), ({"weathers": ["snow"]}, "camera.weathers"),
-                          ({"frame_offsets": [-2, -1]}, "camera.frame_offsets"), ({"lateral_augment_m": 9}, "camera.lateral_augment_m")):
+                          ({"frame_offsets": [-2, -1]}, "camera.frame_offsets"), ({"lateral_augment_m": 9}, "camera.lateral_augment_m"),
+                          ({"supersample": 0}, "camera.supersample"), ({"supersample": 2.5}, "camera.supersample")):
         with pytest.raises(ConfigError, match=field):
             gym.make(ia_bench.ENV_ID, town=CROSS, camera=camera)
 

@@ -46,7 +46,7 @@ class Camera:
         self.centre = np.array([spec.resolution / 2.0, spec.resolution * (1.0 - spec.ego_row)])
         self.radius_m = spec.view_m * 0.8  # any object this far may touch the view
         self.supersample = spec.supersample
-        self.map = static_map(world.town, self.px_per_m * spec.supersample, spec.view_m)
+        self.map = static_map(world.town, self.px_per_m, spec.view_m, spec.supersample)
         self.weather = Weather(spec, self.px_per_m, self.centre)
         self.light_xy = np.array([a.light_xy for a in world.town.approaches]).reshape(-1, 2)
         self.light_heading = np.array([a.light_heading for a in world.town.approaches])
@@ -160,13 +160,13 @@ def _fixed_point(corners: np.ndarray) -> np.ndarray:
     return np.round(corners * 16).astype(np.int32)
 
 
-_MAPS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # town -> {(px/m, margin): map}
+_MAPS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # town -> {(px/m, margin, samples): map}
 
 
-def static_map(town, px_per_m: float, margin_m: float) -> StaticMap:
+def static_map(town, px_per_m: float, margin_m: float, samples: int = 1) -> StaticMap:
     """The town's static map at this scale, built once per process and shared by cameras."""
     maps = _MAPS.setdefault(town, {})
-    key = (round(px_per_m, 6), margin_m)
+    key = (round(px_per_m, 6), margin_m, samples)
     if key not in maps:
-        maps[key] = StaticMap(town, px_per_m, margin_m)
+        maps[key] = StaticMap(town, px_per_m, margin_m, samples)
     return maps[key]

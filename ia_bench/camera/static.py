@@ -1,7 +1,8 @@
 """A town's static ground, rasterised once: RGB and labels from the same polygons.
 
-The map is drawn at the camera's scale (pixels per metre); each frame is then an affine
-warp of the part in view (``cv2.warpAffine`` only computes the output pixels: culling for
+The map is drawn at the camera's scale (pixels per metre; times the camera's supersampling,
+so that an anti-aliased frame averages ``samples`` x ``samples`` map pixels per pixel); each
+frame is then an affine warp of the part in view (``cv2.warpAffine`` only computes the output pixels: culling for
 free) plus the dynamic objects. Textures (asphalt grain, sidewalk tiles, roofs of every
 colour, some close to the road's grey) are baked in here so that segmentation has to be
 learned rather than read off a colour.
@@ -23,9 +24,17 @@ CENTRE_LINE_RGB = {"us": (225, 190, 40), "eu": (232, 232, 228)}  # yellow in the
 ROOF_RGB = np.array([(120, 70, 60), (150, 140, 120), (96, 96, 104), (110, 110, 112), (70, 76, 90), (160, 110, 80), (84, 84, 86)])
 
 
+GRAIN_STD = 7.0  # asphalt and ground grain, grey levels per output pixel
+
+
 class StaticMap:
-    def __init__(self, town: Town, px_per_m: float, margin_m: float):
-        self.px_per_m = px_per_m
+    def __init__(self, town: Town, px_per_m: float, margin_m: float, samples: int = 1):
+        """``px_per_m``: the camera's output scale; the map is drawn ``samples`` times finer.
+        Markings stay at least one output pixel wide (0.15 m lines would otherwise fade to a
+        shade no label samples), and the grain is ``samples`` times stronger, so that its mean
+        over a pixel's samples has the same spread at any sampling."""
+        self.px_per_m, self.samples = px_per_m * samples, samples
+        px_per_m = self.px_per_m
         points = np.vstack(town.road_polygons + town.sidewalk_polygons)
         self.x0, self.y0 = points.min(axis=0) - margin_m
         x1, self.y1 = points.max(axis=0) + margin_m
@@ -54,7 +63,7 @@ class StaticMap:
 
     def _line(self, a_b: np.ndarray, rgb, width_m: float) -> None:
         p = np.round(self.pixels(a_b)).astype(np.int32)
-        thickness = max(1, int(round(width_m * self.px_per_m)))
+        thickness = max(self.samples, int(round(width_m * self.px_per_m)))
         cv2.line(self.rgb, tuple(p[0]), tuple(p[1]), rgb, thickness, cv2.LINE_8)
         cv2.line(self.labels, tuple(p[0]), tuple(p[1]), int(C.ROAD_MARKING), thickness, cv2.LINE_8)
 
@@ -67,7 +76,7 @@ class StaticMap:
             cv2.rectangle(self.rgb, (int(cx), int(cy)), (int(cx + w), int(cy + h)), tuple(int(c) for c in colour), -1)
 
     def _texture(self, rng: np.random.Generator) -> None:
-        grain = rng.normal(0.0, 7.0, self.labels.shape).astype(np.int16)
+        grain = rng.normal(0.0, GRAIN_STD * self.samples, self.labels.shape).astype(np.int16)
         self.rgb[:] = np.clip(self.rgb.astype(np.int16) + grain[..., None], 0, 255).astype(np.uint8)
         step = max(2, int(round(1.0 * self.px_per_m)))  # 1 m sidewalk tiles
         tiles = np.zeros(self.labels.shape, bool)
