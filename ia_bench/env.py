@@ -60,6 +60,8 @@ class UrbanDrivingEnv(gym.Env):
         })
         self.affordance_state = affordance_state
         self.affordance_noise = check_affordance_noise(affordance_noise)
+        if any(self.affordance_noise) and not affordance_state:
+            raise ValueError("affordance_noise perturbs the affordances observation: build the env with affordance_state=True")
         self.action_space = gym.spaces.Box(np.array([-1, 0, 0], np.float32), np.array([1, 1, 1], np.float32))
         self.viewpoint = (0.0, 0.0)
 

@@ -68,3 +68,5 @@ def test_the_oracles_noise_perturbs_its_two_errors_alone_and_repeats_with_the_se
     first, again, exact = (e.reset(seed=4)[0]["affordances"] for e in (env((0.5, 3.0)), env((0.5, 3.0)), env((0.0, 0.0))))
     assert np.array_equal(first, again)
     assert first[0] != exact[0] and first[1] != exact[1] and np.array_equal(first[2:], exact[2:])
+    with pytest.raises(ValueError, match="affordance_state=True"):  # noise on no affordances is a mistake, not a no-op
+        UrbanDrivingEnv("town05", traffic="empty", camera={"resolution": 64}, affordance_noise=(0.5, 3.0))

@@ -58,3 +58,8 @@ def test_the_evaluation_of_an_oracle_gives_its_envs_the_ground_truth_with_its_no
 def test_bad_oracle_noise_names_the_field(noise):
     with pytest.raises(ConfigError, match="oracle_noise"):
         rl_config(composed("encoder=explicit", f"oracle_noise={noise}"), None, "explicit")
+
+
+def test_oracle_noise_on_an_agent_without_the_oracle_is_refused():
+    with pytest.raises(ConfigError, match="oracle_noise: .*use encoder=explicit"):
+        rl_config(composed("encoder=dqn84", "oracle_noise=[0.5,3]"), None, "dqn84")

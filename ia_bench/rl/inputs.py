@@ -129,11 +129,15 @@ ENV_ARGUMENTS = ("affordance_state", "affordance_noise")  # the UrbanDrivingEnv 
 def env_arguments(torso: str, noise=(0.0, 0.0)) -> dict:
     """The env arguments a torso needs: ``explicit`` the ground-truth affordances in the
     observations, with ``noise`` where it is not 0 (``UrbanDrivingEnv``'s ``affordance_noise``);
-    the others none, so that their agents' keys do not change."""
+    the others none, so that their agents' keys do not change (and noise for them is an error,
+    not silently dropped)."""
     _check(torso)
-    if torso != "explicit":
-        return {}
     noise = list(check_affordance_noise(noise))
+    if torso != "explicit":
+        if any(noise):
+            raise ValueError(f"the noise perturbs the explicit oracle's ground-truth affordances; the {torso!r} torso reads "
+                             "none (use encoder=explicit, or leave the noise at [0, 0])")
+        return {}
     return {"affordance_state": True, **({"affordance_noise": noise} if any(noise) else {})}
 
 
