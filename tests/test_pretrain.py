@@ -32,7 +32,7 @@ FAST = TrainSpec(epochs=2, batch_size=16, lr=1e-3)
 def data(tmp_path_factory):
     folder = tmp_path_factory.mktemp("data")
     collect(folder, CollectSpec(towns=(CROSS,), shards=2, episodes_per_shard=2, episode_steps=20, warmup_steps=10,
-                                validation_every=2, camera={"resolution": 64}))
+                                validation_every=2, camera={"resolution": 64, "lateral_augment_m": 1.0, "yaw_augment_deg": 10.0}))
     return load(folder), load(folder, "validation")
 
 
@@ -100,6 +100,10 @@ def test_training_learns_and_reports_validation_metrics(data, tmp_path):
     assert history[-1]["train_loss"] < history[0]["train_loss"]
     for key in ("val_loss_segmentation", "val_miou", "val_iou_road", "val_light_presence_acc", "val_lateral_mae_m", "val_rotation_mae_deg"):
         assert key in history[-1]
+    lateral, rotation = data[1]["lateral_distance"], data[1]["rotation"]  # the best constant guess's errors, beside the heads'
+    assert history[-1]["val_lateral_mae_constant_m"] == pytest.approx(np.abs(lateral - np.median(lateral)).mean(), rel=1e-6)
+    assert history[-1]["val_lateral_mae_constant_m"] > 0.05  # the augmentation spreads the labels
+    assert history[-1]["val_rotation_mae_constant_deg"] == pytest.approx(np.degrees(np.abs(rotation - np.median(rotation)).mean()), rel=1e-6)
     assert (tmp_path / CHECKPOINT).is_file()
 
 

@@ -173,6 +173,10 @@ def evaluate(model: AffordanceModel, arrays: dict[str, np.ndarray], prefix: str 
     metrics["light_presence_acc"] = counts["presence_ok"] / n
     metrics["lateral_mae_m"] = counts["lateral"] / n
     metrics["rotation_mae_deg"] = float(np.degrees(counts["rotation"] / n))
+    # The best constant guess's errors (the split's median): the heads have learned only what
+    # they beat. Viewpoint augmentation spreads the labels (about 0.5 m and 5 deg at the mini scale).
+    metrics["lateral_mae_constant_m"] = _median_guess_error(arrays["lateral_distance"])
+    metrics["rotation_mae_constant_deg"] = float(np.degrees(_median_guess_error(arrays["rotation"])))
     if counts["present"]:
         metrics["light_state_acc"] = counts["state_ok"] / counts["present"]
         # the mean of the red and the green recall: a light is red most of the time an
@@ -181,6 +185,11 @@ def evaluate(model: AffordanceModel, arrays: dict[str, np.ndarray], prefix: str 
         metrics["light_state_balanced_acc"] = float(recalls[state_confusion.sum(1) > 0].mean())
         metrics["light_distance_mae_m"] = counts["distance"] / counts["present"]
     return {f"{prefix}_{k}": v for k, v in metrics.items()}
+
+
+def _median_guess_error(values: np.ndarray) -> float:
+    """The mean absolute error of always guessing the median, the best constant under it."""
+    return float(np.abs(values - np.median(values)).mean())
 
 
 @torch.no_grad()
