@@ -5,7 +5,7 @@ Observation, the paper's network input: ``image`` the frame stack (K, H, W, 3) u
 ``speed`` and ``steer`` the last 4 speeds (m/s) and steering commands, ``command`` the
 navigation command; with ``affordance_state`` also ``affordances``, the ground-truth
 affordances as a vector (``AFFORDANCE_STATE``), which only the oracle ``explicit`` RL torso
-reads. ``info`` carries the affordance ground truth (for the camera's
+reads (the ``predicted`` torso builds the same vector from an encoder's heads). ``info`` carries the affordance ground truth (for the camera's
 viewpoint), the command, the reward terms, the events of the step, why an episode ended,
 and with ``camera.labels`` the label stack (K, H, W).
 """
@@ -23,6 +23,7 @@ from ia_bench.camera.renderer import Camera
 from ia_bench.camera.spec import camera_spec, viewpoint_affordances
 from ia_bench.camera.stack import FrameStack
 from ia_bench.sim.scenario import Scenario
+from ia_bench.sim.spec import WorldSpec
 from ia_bench.sim.world import PATH_HORIZON_M, StepResult, World
 from ia_bench.vocab import Command, LightState
 
@@ -118,23 +119,15 @@ class UrbanDrivingEnv(gym.Env):
         return observation
 
     def _affordance_vector(self, affordances: dict) -> np.ndarray:
-        """The ``AFFORDANCE_STATE`` vector of ``info``'s affordances (the camera's viewpoint):
-        errors over the reward's D_max and angle_max, distances over the light's range and the
-        obstacle horizon, the light's state one-hot (all 0 without a light). With
-        ``affordance_noise`` (lateral m, rotation deg), Gaussian noise of those standard
+        """``info``'s affordances (the camera's viewpoint) as the ``AFFORDANCE_STATE`` vector.
+        With ``affordance_noise`` (lateral m, rotation deg), Gaussian noise of those standard
         deviations on the two errors, drawn anew each frame: a perception as imprecise as an
         encoder's heads."""
-        world, reward = self.world.spec, self.world.spec.reward
-        state = affordances["light_state"]
-        lateral, rotation = affordances["lateral_distance"], affordances["rotation"]
         if any(self.affordance_noise):
             lateral_m, rotation_deg = self.affordance_noise
-            lateral, rotation = lateral + lateral_m * self.noise_rng.normal(), rotation + np.deg2rad(rotation_deg) * self.noise_rng.normal()
-        vector = (lateral / reward.d_max_m, rotation / np.deg2rad(reward.angle_max_deg),
-                  affordances["light_present"], state == LightState.RED, state == LightState.YELLOW, state == LightState.GREEN,
-                  affordances["light_distance"] / world.light_range_m, affordances["in_intersection"],
-                  min(affordances["obstacle_distance"], PATH_HORIZON_M) / PATH_HORIZON_M)
-        return np.clip(np.array(vector, np.float32), -1.0, 1.0)
+            affordances = {**affordances, "lateral_distance": affordances["lateral_distance"] + lateral_m * self.noise_rng.normal(),
+                           "rotation": affordances["rotation"] + np.deg2rad(rotation_deg) * self.noise_rng.normal()}
+        return affordance_vector(affordances, self.world.spec)
 
     def _info(self, result: StepResult) -> dict:
         affordances = asdict(result.affordances)
@@ -147,6 +140,19 @@ class UrbanDrivingEnv(gym.Env):
         if self.camera_spec.labels:
             info["labels"] = self.label_frames.stack()
         return info
+
+
+def affordance_vector(affordances: dict, world: WorldSpec) -> np.ndarray:
+    """Affordances in SI units (lateral m, rotation rad, distances m, the light's state a
+    ``LightState``) -> the ``AFFORDANCE_STATE`` vector (float32, in [-1, 1]): the errors over
+    the reward's D_max and angle_max, distances over the light's range and the obstacle
+    horizon, the light's state one-hot (all 0 without a light)."""
+    state, reward = affordances["light_state"], world.reward
+    vector = (affordances["lateral_distance"] / reward.d_max_m, affordances["rotation"] / np.deg2rad(reward.angle_max_deg),
+              affordances["light_present"], state == LightState.RED, state == LightState.YELLOW, state == LightState.GREEN,
+              affordances["light_distance"] / world.light_range_m, affordances["in_intersection"],
+              min(affordances["obstacle_distance"], PATH_HORIZON_M) / PATH_HORIZON_M)
+    return np.clip(np.array(vector, np.float32), -1.0, 1.0)
 
 
 def check_affordance_noise(noise) -> tuple[float, float]:

@@ -64,7 +64,9 @@ class LightState(IntEnum):
 
 
 # What the RL network reads its state with (ia_bench.rl.inputs): "frozen", the frozen encoder's
-# features (implicit affordances); "explicit", the ground-truth affordances (an oracle control);
+# features (implicit affordances); "predicted", its FC heads' affordances (explicit affordances
+# as CAL reads them, a control); "explicit", the ground-truth affordances (an oracle control);
 # the pixel torsos, pixels and a torso trained by RL alone (Figure 7).
+ENCODER_TORSOS = ("frozen", "predicted")  # the torsos that read a pretrained encoder
 PIXEL_TORSOS = ("dqn84", "dqn", "resnet18")
-RL_TORSOS = ("frozen", "explicit", *PIXEL_TORSOS)
+RL_TORSOS = (*ENCODER_TORSOS, "explicit", *PIXEL_TORSOS)

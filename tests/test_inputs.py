@@ -1,5 +1,6 @@
-"""What the actors store and the network's torso reads: the frozen encoder's features, the
-ground-truth affordances (the oracle control), or the pixels of the Figure 7 baselines (DQN at
+"""What the actors store and the network's torso reads: the frozen encoder's features, its
+heads' affordances (the CAL-like control), the ground-truth affordances (the oracle control),
+or the pixels of the Figure 7 baselines (DQN at
 84x84 grayscale, DQN and ResNet-18 at full size)."""
 
 from __future__ import annotations
@@ -8,9 +9,17 @@ import numpy as np
 import pytest
 import torch
 
-from ia_bench.affordance.model import frames_tensor
+from ia_bench.affordance.features import FrozenEncoder
+from ia_bench.affordance.model import (
+    LIGHT_RANGE_M,
+    ROTATION_SCALE,
+    AffordanceModel,
+    EncoderVariant,
+    frames_tensor,
+)
 from ia_bench.env import AFFORDANCE_STATE, UrbanDrivingEnv
 from ia_bench.rl import inputs
+from ia_bench.sim.spec import WorldSpec
 from ia_bench.vocab import RL_TORSOS
 
 
@@ -19,7 +28,8 @@ def test_each_torso_reads_its_stored_state_into_the_iqn_state(torso):
     resolution, rng = 64, np.random.default_rng(0)
     observations = [{"image": rng.integers(0, 256, (4, resolution, resolution, 3), dtype=np.uint8),
                      "affordances": rng.uniform(-1, 1, len(AFFORDANCE_STATE)).astype(np.float32)} for _ in range(2)]
-    stored = rng.normal(size=(2, 8192)).astype(np.float16) if torso == "frozen" else inputs.make_observer(torso)(observations)
+    encoder = FrozenEncoder(AffordanceModel(resolution, EncoderVariant.preset("all")))
+    stored = inputs.make_observer(torso, encoder, WorldSpec())(observations)
     assert stored.shape == (2, *inputs.state_shape(torso, resolution)) and stored.dtype == inputs.state_dtype(torso)
     state = inputs.make_torso(torso, resolution).eval()(torch.from_numpy(stored))
     assert state.shape == (2, inputs.state_size(torso)) and state.dtype == torch.float32
@@ -55,9 +65,30 @@ def test_full_size_pixels_keep_the_encoders_channel_order():
     torch.testing.assert_close(torch.from_numpy(inputs.channels_first(stacks)).float() / 255, frames_tensor(stacks, 4))
 
 
-def test_the_frozen_torso_needs_an_encoder_and_unknown_torsos_are_named():
+def test_the_predicted_torso_reads_the_encoders_heads_as_the_oracles_vector():
+    model = AffordanceModel(64, EncoderVariant.preset("all"))
+    heads = {"light_presence": [-5.0, 5.0], "light_state": [-5.0, 5.0], "intersection": [5.0, -5.0], "regression": [0.5, 0.7, 0.1]}
+    with torch.no_grad():  # heads that ignore the image: a green light 22.5 m ahead, 0.7 m left, turned 0.05 rad, outside a box
+        for name, bias in heads.items():
+            last = getattr(model, name)[-1]
+            last.weight.zero_()
+            last.bias.copy_(torch.tensor(bias))
+    world = WorldSpec()
+    stacks = [{"image": np.zeros((4, 64, 64, 3), np.uint8)}] * 2
+    state = dict(zip(AFFORDANCE_STATE, inputs.make_observer("predicted", FrozenEncoder(model), world)(stacks)[1].tolist()))
+    assert state["lateral_distance"] == pytest.approx(0.7 / world.reward.d_max_m)
+    assert state["rotation"] == pytest.approx(0.1 * ROTATION_SCALE / np.deg2rad(world.reward.angle_max_deg))
+    assert (state["light_present"], state["light_red"], state["light_yellow"], state["light_green"]) == (1.0, 0.0, 0.0, 1.0)
+    assert state["light_distance"] == pytest.approx(0.5 * LIGHT_RANGE_M / world.light_range_m)
+    assert state["in_intersection"] == 0.0 and state["obstacle_distance"] == 1.0  # no obstacle head: none ahead
+    with pytest.raises(ValueError, match="world's spec"):
+        inputs.make_observer("predicted", FrozenEncoder(model))
+
+
+@pytest.mark.parametrize("torso", ["frozen", "predicted"])
+def test_the_encoder_torsos_need_an_encoder_and_unknown_torsos_are_named(torso):
     with pytest.raises(ValueError, match="needs the frozen encoder"):
-        inputs.make_observer("frozen")
+        inputs.make_observer(torso)
     with pytest.raises(ValueError, match="unknown RL torso 'vit'"):
         inputs.state_shape("vit", 64)
 

@@ -243,6 +243,14 @@ def test_the_explicit_oracle_learns_from_the_envs_ground_truth_affordances(tmp_p
     assert drive(tmp_path, 200, episodes=1, max_steps=20)[0].distance_m >= 0
 
 
+def test_the_predicted_torso_learns_from_the_encoders_heads(encoder_path, tmp_path):
+    """encoder=predicted: the actors run the encoder and its FC heads, the replay holds their 9
+    affordances (fp32), and the greedy agent drives from them."""
+    logs = _run(_config(encoder_path, steps=200, torso="predicted"), tmp_path)
+    assert "loss" in logs[-1][1] and logs[-1][1]["replay_bytes_per_transition"] < 200
+    assert drive(tmp_path, 200, episodes=1, max_steps=20)[0].distance_m >= 0
+
+
 def test_an_actor_config_pairs_the_frozen_torso_with_an_encoder(encoder_path):
     with pytest.raises(ConfigError, match="encoder.rl_torso"):
         _config(None, steps=100).validate()

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import pytest
 from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
 
+from ia_bench.affordance.model import EncoderVariant
 from ia_bench.pipeline.evaluate import plan_evaluation
 from ia_bench.pipeline.stages import agent_key, rl_config
 from ia_bench.rl.apex import build_actor
@@ -42,6 +44,12 @@ def test_the_explicit_oracles_envs_observe_the_ground_truth_and_only_theirs():
     assert oracle.env["affordance_state"] and "affordance_state" not in rl_config(composed("encoder=dqn84"), None, "dqn84").env
     observation = build_actor(oracle, 0).obs[0]
     assert observation["affordances"].shape == oracle.state_shape
+
+
+def test_the_predicted_torso_reads_the_all_encoder_trained_once_for_both():
+    predicted, all_losses = (EncoderVariant.from_dict(OmegaConf.to_container(composed(f"encoder={name}").encoder)) for name in ("predicted", "all"))
+    assert predicted.supervised and predicted.rl_torso == "predicted"
+    assert predicted.trained_by() == all_losses.trained_by()  # the same cache entry: one pretraining
 
 
 def test_the_evaluation_of_an_oracle_gives_its_envs_the_ground_truth_with_its_noise(tmp_path):

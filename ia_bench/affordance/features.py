@@ -13,8 +13,9 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from ia_bench.affordance.model import AffordanceModel, frames_tensor
+from ia_bench.affordance.model import LIGHT_RANGE_M, ROTATION_SCALE, AffordanceModel, frames_tensor
 from ia_bench.affordance.train import load_model
+from ia_bench.vocab import LightState
 
 OBSTACLE_AHEAD_M = 15.0
 
@@ -36,6 +37,23 @@ class FrozenEncoder:
             with torch.autocast("cpu", dtype=self.dtype, enabled=self.dtype is not None):
                 out.append(self.encoder(x).flatten(1).float())
         return torch.cat(out).numpy()
+
+
+    @torch.no_grad()
+    def affordances(self, stacks: np.ndarray) -> list[dict]:
+        """stacks (B, K, H, W, 3) uint8 -> the FC heads' affordances of each, in SI units (the
+        keys of ``info["affordances"]`` that ``ia_bench.env.affordance_vector`` reads; without a
+        light, as the world gives it: the light's range). The heads predict no obstacle: its
+        distance is infinite (nothing within the horizon)."""
+        x = frames_tensor(stacks, self.frames_in)
+        with torch.autocast("cpu", dtype=self.dtype, enabled=self.dtype is not None):
+            out = {k: v.float() for k, v in self.model.fc_heads(self.encoder(x)).items()}
+        present, green, inside = (out[k].argmax(1).numpy() for k in ("light_presence", "light_state", "intersection"))
+        regression = out["regression"].numpy()
+        return [{"light_present": float(present[i]), "light_state": (LightState.GREEN if green[i] else LightState.RED) if present[i] else -1,
+                 "light_distance": float(regression[i, 0] if present[i] else 1.0) * LIGHT_RANGE_M, "in_intersection": float(inside[i]),
+                 "lateral_distance": float(regression[i, 1]), "rotation": float(regression[i, 2]) * ROTATION_SCALE,
+                 "obstacle_distance": np.inf} for i in range(len(stacks))]
 
 
 def linear_probe(train_x: np.ndarray, train_y: np.ndarray, val_x: np.ndarray, val_y: np.ndarray, seed: int = 0, epochs: int = 300) -> float:

@@ -1,6 +1,7 @@
 """The encoder with its training heads, and the supervised loss with the paper's variants.
 
-Heads on the 512 x 4 x 4 state (only the encoder is kept for RL):
+Heads on the 512 x 4 x 4 state (only the encoder is kept for RL, but for the ``predicted``
+torso, which reads the FC heads' outputs):
 
 * a semantic decoder - nearest-neighbour upsampling back through the trunk's grid sizes,
   two 3x3 conv + BatchNorm per step, no skip connections (``unet_skip`` adds them) - that
@@ -24,7 +25,7 @@ from torch import nn
 
 from ia_bench.affordance.encoder import STATE_CHANNELS, STATE_GRID, ResNet18Encoder
 from ia_bench.sim.spec import check_field, preset, spec_from_dict
-from ia_bench.vocab import RL_TORSOS, SemanticClass
+from ia_bench.vocab import ENCODER_TORSOS, RL_TORSOS, SemanticClass
 
 CLASSES = len(SemanticClass)
 LIGHT_RANGE_M = 45.0  # distances are regressed as a fraction of the light range
@@ -44,12 +45,14 @@ class EncoderVariant:
     skip: bool = False  # True: "unet_skip"
     shortcut_kernel: int = 2  # 2: the paper's downsampling shortcuts; 1: the authors' release
     light_weight: float = 10.0
-    rl_torso: str = "frozen"  # "frozen": RL reads this encoder's features; else no supervised phase, RL from pixels (Figure 7)
+    # "frozen": RL reads this encoder's features; "predicted": its heads' affordances; else no
+    # supervised phase: the ground truth ("explicit") or RL from pixels (Figure 7)
+    rl_torso: str = "frozen"
 
     @property
     def supervised(self) -> bool:
-        """Whether the variant has a supervised phase (an encoder to pretrain), or RL trains from pixels."""
-        return self.rl_torso == "frozen"
+        """Whether the variant has a supervised phase (an encoder to pretrain)."""
+        return self.rl_torso in ENCODER_TORSOS
 
     def trained_by(self) -> dict:
         """What makes the trained encoder: every field but how RL reads it (``rl_torso``), so
@@ -145,9 +148,15 @@ class AffordanceModel(nn.Module):
             skips = outs[::-1]  # layer4, layer3, layer2, layer1
         else:
             state = self.encoder(frames)
+        return {"masks": self.decoder(state, skips), **self.fc_heads(state)}
+
+    def fc_heads(self, state: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The fully connected heads on the state (B, 512, 4, 4): logits (B, 2) for light
+        presence, light state (red, green) and in-intersection; ``regression`` (B, 3): light
+        distance / LIGHT_RANGE_M, lateral distance (m), rotation / ROTATION_SCALE."""
         flat = state.flatten(1)  # (B, 8192)
-        return {"masks": self.decoder(state, skips), "light_presence": self.light_presence(flat),
-                "light_state": self.light_state(flat), "intersection": self.intersection(flat), "regression": self.regression(flat)}
+        return {"light_presence": self.light_presence(flat), "light_state": self.light_state(flat),
+                "intersection": self.intersection(flat), "regression": self.regression(flat)}
 
 
 def affordance_loss(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], variant: EncoderVariant,

@@ -40,7 +40,8 @@ from ia_bench.sim.spec import conf_dir, preset
 from ia_bench.vocab import PIXEL_TORSOS, RL_TORSOS
 
 STATE = 8192
-STATE_NOTES = {"frozen": "the frozen encoder's features, fp16", "explicit": "the ground-truth affordances, fp32: the oracle"}
+STATE_NOTES = {"frozen": "the frozen encoder's features, fp16", "predicted": "its heads' affordances, fp32: CAL-like",
+               "explicit": "the ground-truth affordances, fp32: the oracle"}
 PAPER_RESOLUTION = 288
 WARM_UP = 20  # actor steps before timing (first calls, lazy allocations)
 

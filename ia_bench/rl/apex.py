@@ -34,7 +34,8 @@ from ia_bench.rl.learner import Learner, make_network
 from ia_bench.rl.replay import PrioritizedReplay
 from ia_bench.rl.snapshots import Checkpoint, save_config, save_snapshot
 from ia_bench.rl.spec import ActorConfig, AgentSpec, ApexSpec
-from ia_bench.sim.spec import ConfigError
+from ia_bench.sim.spec import ConfigError, WorldSpec
+from ia_bench.vocab import ENCODER_TORSOS
 
 
 def build_actor(config: ActorConfig, index: int, round_seed: int = 0, stream_starts: list[int] | None = None) -> Actor:
@@ -48,10 +49,11 @@ def build_actor(config: ActorConfig, index: int, round_seed: int = 0, stream_sta
 
 
 def observer(config: ActorConfig):
-    """What the actors store of a batch of frame stacks: the frozen encoder's features (run
-    where the actor runs), or the pixels for a torso trained by RL."""
-    encoder = FrozenEncoder(config.encoder, PRECISIONS[config.agent.encoder_precision]) if config.torso == "frozen" else None
-    return make_observer(config.torso, encoder)
+    """What the actors store of a batch of observations: the frozen encoder's features or its
+    heads' affordances (run where the actor runs), the ground-truth affordances, or the pixels
+    for a torso trained by RL."""
+    encoder = FrozenEncoder(config.encoder, PRECISIONS[config.agent.encoder_precision]) if config.torso in ENCODER_TORSOS else None
+    return make_observer(config.torso, encoder, WorldSpec.from_dict(config.env.get("world") or {}))  # as the env builds it
 
 
 def _starts(written: list[int], apex: ApexSpec, index: int) -> list[int]:

@@ -2,6 +2,10 @@
 
 * ``frozen`` (implicit affordances, the paper's method): actors run the frozen encoder and
   store its (8192,) features in float16; the torso only casts them to float32.
+* ``predicted`` (a control, not in the paper): actors run the frozen encoder and its FC heads,
+  and store their affordances as the (9,) ``AFFORDANCE_STATE`` vector, as CAL (Sauer et al.
+  2018) drives from explicit affordances; beside ``frozen``, it tells reading the features
+  apart from what they hold (the heads predict no obstacle: its entry says none ahead).
 * ``explicit`` (an oracle control, not in the paper): the env's ground-truth affordances
   (``ia_bench.env.AFFORDANCE_STATE``: lateral distance, rotation, light, obstacle), what a
   perfect perception of the encoder's affordance heads would give; it tells the RL phase's
@@ -29,9 +33,11 @@ import torch
 from torch import nn
 
 from ia_bench.affordance.encoder import STATE_CHANNELS, STATE_GRID, ResNet18Encoder
-from ia_bench.env import AFFORDANCE_STATE, check_affordance_noise
+from ia_bench.env import AFFORDANCE_STATE, affordance_vector, check_affordance_noise
+from ia_bench.sim.spec import WorldSpec
 from ia_bench.vocab import RL_TORSOS
 
+AFFORDANCE_TORSOS = ("predicted", "explicit")  # the state is the (9,) AFFORDANCE_STATE vector
 FRAMES = 4  # the stack's frames, oldest first
 DQN_SIZE = 84
 DQN_GRID = 7  # DQN's last grid at 84x84: 64 x 7 x 7 = 3136 features
@@ -48,7 +54,7 @@ def state_shape(torso: str, resolution: int) -> tuple[int, ...]:
     _check(torso)
     if torso == "frozen":
         return (STATE_CHANNELS * STATE_GRID**2,)
-    if torso == "explicit":
+    if torso in AFFORDANCE_TORSOS:
         return (len(AFFORDANCE_STATE),)
     if torso == "dqn84":
         return (FRAMES, DQN_SIZE, DQN_SIZE)
@@ -57,20 +63,20 @@ def state_shape(torso: str, resolution: int) -> tuple[int, ...]:
 
 def state_dtype(torso: str) -> np.dtype:
     _check(torso)
-    return np.dtype({"frozen": np.float16, "explicit": np.float32}.get(torso, np.uint8))
+    return np.dtype(np.float16 if torso == "frozen" else np.float32 if torso in AFFORDANCE_TORSOS else np.uint8)
 
 
 def state_size(torso: str) -> int:
     """S, the torso's output size, which the IQN's quantile embedding matches."""
     _check(torso)
-    if torso == "explicit":
+    if torso in AFFORDANCE_TORSOS:
         return len(AFFORDANCE_STATE)
     return DQN_GRID**2 * 64 if torso in ("dqn84", "dqn") else STATE_CHANNELS * STATE_GRID**2
 
 
 class FeatureTorso(nn.Module):
-    """The frozen encoder ran on the actor, or the affordances came from the env: stored
-    features (B, S) -> float32 (B, S)."""
+    """The frozen encoder (or its heads) ran on the actor, or the affordances came from the
+    env: stored features (B, S) -> float32 (B, S)."""
 
     def forward(self, state: torch.Tensor) -> torch.Tensor:
         return state.float()
@@ -102,7 +108,7 @@ class ResNetTorso(nn.Module):
 
 def make_torso(torso: str, resolution: int) -> nn.Module:
     _check(torso)
-    if torso in ("frozen", "explicit"):
+    if torso == "frozen" or torso in AFFORDANCE_TORSOS:
         return FeatureTorso()
     if torso == "resnet18":
         return ResNetTorso(resolution)
@@ -141,17 +147,22 @@ def env_arguments(torso: str, noise=(0.0, 0.0)) -> dict:
     return {"affordance_state": True, **({"affordance_noise": noise} if any(noise) else {})}
 
 
-def make_observer(torso: str, encoder=None) -> Callable[[list[dict]], np.ndarray]:
+def make_observer(torso: str, encoder=None, world: WorldSpec | None = None) -> Callable[[list[dict]], np.ndarray]:
     """What an actor stores for a batch of B env observations: a (B, *state_shape) array of
     ``state_dtype``, from their frame stacks (B, K, H, W, 3) or, for ``explicit``, their
-    affordances. ``encoder`` (a FrozenEncoder) is needed for ``frozen`` only."""
+    affordances. ``encoder`` (a FrozenEncoder) is needed for ``frozen`` and ``predicted``, and
+    ``world`` (the env's WorldSpec, which scales the affordances) for ``predicted``."""
     _check(torso)
     if torso == "explicit":
         return _affordances
+    if torso in ("frozen", "predicted") and encoder is None:
+        raise ValueError(f"the {torso} torso needs the frozen encoder")
     if torso == "frozen":
-        if encoder is None:
-            raise ValueError("the frozen torso needs the frozen encoder")
         return lambda observations: encoder.features(_stacks(observations)).astype(np.float16)
+    if torso == "predicted":
+        if world is None:
+            raise ValueError("the predicted torso needs the world's spec, which scales the affordances")
+        return lambda observations: np.stack([affordance_vector(a, world) for a in encoder.affordances(_stacks(observations))])
     pixels = grayscale_84 if torso == "dqn84" else channels_first
     return lambda observations: pixels(_stacks(observations))
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from ia_bench.rl import inputs
 from ia_bench.rl.actions import ActionSet
 from ia_bench.sim.spec import check_field, spec_from_dict
-from ia_bench.vocab import RL_TORSOS
+from ia_bench.vocab import ENCODER_TORSOS, RL_TORSOS
 
 OPTIMISERS = ("radam", "adam")
 BACKENDS = ("inline", "ray")
@@ -99,12 +99,12 @@ class ActorConfig:
     """Everything an actor process needs to build itself (picklable, for Ray)."""
 
     env: dict  # UrbanDrivingEnv keyword arguments: town, traffic, world, camera
-    encoder: str | None  # the frozen encoder's checkpoint (torso "frozen"); None for the pixel torsos
+    encoder: str | None  # the frozen encoder's checkpoint (torsos "frozen", "predicted"); None for the others
     actions: ActionSet
     agent: AgentSpec
     apex: ApexSpec
     seed: int
-    torso: str = "frozen"  # ia_bench.rl.inputs: the frozen encoder's features, or pixels and an RL-trained torso
+    torso: str = "frozen"  # ia_bench.rl.inputs: the frozen encoder's features or heads, the ground truth, or pixels
     towns: tuple[dict, ...] = ()  # multi-town training (the paper's Table 3): TownSpec dicts dealt over the envs; () is env["town"] alone
 
     def env_of(self, stream: int) -> dict:
@@ -134,5 +134,5 @@ class ActorConfig:
 
     def validate(self, where: str = "encoder") -> None:
         check_field(self.torso in RL_TORSOS, where, "rl_torso", f"must be one of {list(RL_TORSOS)}")
-        check_field((self.encoder is not None) == (self.torso == "frozen"), where, "rl_torso",
-                    "the frozen torso reads a trained encoder's features; the pixel torsos have none")
+        check_field((self.encoder is not None) == (self.torso in ENCODER_TORSOS), where, "rl_torso",
+                    f"the {list(ENCODER_TORSOS)} torsos read a trained encoder; the others have none")
