@@ -35,7 +35,7 @@ from torch import nn
 from ia_bench.affordance.encoder import STATE_CHANNELS, STATE_GRID, ResNet18Encoder
 from ia_bench.env import AFFORDANCE_STATE, affordance_vector, check_affordance_noise
 from ia_bench.sim.spec import WorldSpec
-from ia_bench.vocab import RL_TORSOS
+from ia_bench.vocab import ENCODER_TORSOS, RL_TORSOS
 
 AFFORDANCE_TORSOS = ("predicted", "explicit")  # the state is the (9,) AFFORDANCE_STATE vector
 FRAMES = 4  # the stack's frames, oldest first
@@ -155,7 +155,7 @@ def make_observer(torso: str, encoder=None, world: WorldSpec | None = None) -> C
     _check(torso)
     if torso == "explicit":
         return _affordances
-    if torso in ("frozen", "predicted") and encoder is None:
+    if torso in ENCODER_TORSOS and encoder is None:
         raise ValueError(f"the {torso} torso needs the frozen encoder")
     if torso == "frozen":
         return lambda observations: encoder.features(_stacks(observations)).astype(np.float16)
