@@ -38,7 +38,6 @@ class FrozenEncoder:
                 out.append(self.encoder(x).flatten(1).float())
         return torch.cat(out).numpy()
 
-
     @torch.no_grad()
     def affordances(self, stacks: np.ndarray) -> list[dict]:
         """stacks (B, K, H, W, 3) uint8 -> the FC heads' affordances of each, in SI units (the
