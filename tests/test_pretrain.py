@@ -89,6 +89,24 @@ def test_the_cache_identity_holds_later_fields_only_where_they_are_set():
     assert TrainSpec(device="cuda").trained_by() == TrainSpec().trained_by()
 
 
+def test_the_lateral_weight_scales_the_lateral_term_alone_and_keys_old_encoders_as_before():
+    out = {"masks": torch.zeros(2, 4, len(SemanticClass), 4, 4), "light_presence": torch.zeros(2, 2), "light_state": torch.zeros(2, 2),
+           "intersection": torch.zeros(2, 2), "regression": torch.tensor([[0.0, 0.3, 0.1], [0.0, -2.0, 0.0]])}
+    batch = {"labels": torch.zeros(2, 4, 4, 4, dtype=torch.long), "light_present": torch.zeros(2, dtype=torch.long),
+             "light_green": torch.zeros(2, dtype=torch.long), "in_intersection": torch.zeros(2, dtype=torch.long),
+             "light_distance": torch.zeros(2), "lateral_distance": torch.tensor([0.0, 0.5]), "rotation": torch.zeros(2)}
+    paper = affordance_loss(out, batch, EncoderVariant.preset("all"))
+    heavy = affordance_loss(out, batch, EncoderVariant(lateral_weight=20.0))
+    assert paper["lateral"] == pytest.approx((0.5 * 0.3**2 + (2.5 - 0.5)) / 2)  # smooth L1: quadratic under 1 m, linear above
+    assert heavy["lateral"] == pytest.approx(20 * paper["lateral"])
+    assert {k: v for k, v in heavy.items() if k not in ("lateral", "total")} == {k: v for k, v in paper.items() if k not in ("lateral", "total")}
+    assert heavy["total"] == pytest.approx(paper["total"] + 19 * paper["lateral"])
+    assert "lateral_weight" not in EncoderVariant().trained_by()  # the encoders trained before the field keep their keys
+    assert EncoderVariant(lateral_weight=20.0).trained_by()["lateral_weight"] == 20.0
+    with pytest.raises(ConfigError, match="lateral_weight"):
+        EncoderVariant(lateral_weight=0.0).validate()
+
+
 def test_an_unknown_class_weighting_is_refused():
     with pytest.raises(ConfigError, match="class_weighting"):
         TrainSpec(class_weighting="median").validate()

@@ -7,6 +7,12 @@
 # weights the segmentation never predicts them in so few updates (IoU 0, measured).
 camera:
   resolution: 96
+# The lateral-distance loss 20x the paper's: at 1, after 5 epochs the lateral head's validation
+# error was 0.42 m against 0.43 m for always guessing the median (the features held little of
+# the offset: a ridge probe's correlation 0.62), and RL could not keep the lane; 300 batches at
+# 20 brought the head to 0.27 m (measured, see the README's supervised section).
+encoder:
+  lateral_weight: 20.0
 dataset:
   shards: 32
   episodes_per_shard: 5

@@ -11,13 +11,14 @@ torso, which reads the FC heads' outputs):
   distance and rotation of the current frame.
 
 Loss: cross-entropy for the masks and the classes, smooth L1 for the regressions; weight 10
-on the traffic-light terms, 1 on the others. Variants switch terms off or change what goes
+on the traffic-light terms, 1 on the others (the lateral term's is a field: the mini scale
+raises it). Variants switch terms off or change what goes
 in and out: one training path, no copies.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 
 import torch
 import torch.nn.functional as F
@@ -30,6 +31,7 @@ from ia_bench.vocab import ENCODER_TORSOS, RL_TORSOS, SemanticClass
 CLASSES = len(SemanticClass)
 LIGHT_RANGE_M = 45.0  # distances are regressed as a fraction of the light range
 ROTATION_SCALE = 0.5  # rad: rotations are regressed in these units
+LATER_FIELDS = ("lateral_weight",)  # EncoderVariant's fields added after the first encoders were trained
 
 
 @dataclass(frozen=True)
@@ -45,6 +47,10 @@ class EncoderVariant:
     skip: bool = False  # True: "unet_skip"
     shortcut_kernel: int = 2  # 2: the paper's downsampling shortcuts; 1: the authors' release
     light_weight: float = 10.0
+    # The lateral-distance term's weight (the paper's: 1). At the mini scale's few thousand
+    # updates, 1 leaves the lateral head and the features near the median guess (a lateral
+    # offset moves a 96 px view by ~1.5 px per metre); see the mini scale.
+    lateral_weight: float = 1.0
     # "frozen": RL reads this encoder's features; "predicted": its heads' affordances; else no
     # supervised phase: the ground truth ("explicit") or RL from pixels (Figure 7)
     rl_torso: str = "frozen"
@@ -56,8 +62,11 @@ class EncoderVariant:
 
     def trained_by(self) -> dict:
         """What makes the trained encoder: every field but how RL reads it (``rl_torso``), so
-        the cache key and the checkpoint's architecture check ignore it."""
-        return {k: v for k, v in asdict(self).items() if k != "rl_torso"}
+        the cache key and the checkpoint's architecture check ignore it; the fields added after
+        the first encoders were trained only where they differ from their defaults, so that
+        those encoders keep their keys and their checkpoints load."""
+        default = {f.name: f.default for f in fields(self)}
+        return {k: v for k, v in asdict(self).items() if k != "rl_torso" and (k not in LATER_FIELDS or v != default[k])}
 
     @classmethod
     def from_dict(cls, data: dict, where: str = "encoder") -> EncoderVariant:
@@ -73,6 +82,7 @@ class EncoderVariant:
         check_field(self.masks_out in (1, self.frames_in), where, "masks_out", f"must be 1 or frames_in ({self.frames_in})")
         check_field(self.shortcut_kernel in (1, 2), where, "shortcut_kernel", "must be 1 (release) or 2 (paper)")
         check_field(self.light_weight > 0, where, "light_weight", "must be > 0")
+        check_field(self.lateral_weight > 0, where, "lateral_weight", "must be > 0")
         check_field(self.rl_torso in RL_TORSOS, where, "rl_torso", f"must be one of {list(RL_TORSOS)}")
 
 
@@ -180,7 +190,7 @@ def affordance_loss(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor]
         distance = out["regression"][present, 0]
         terms["light_distance"] = variant.light_weight * F.smooth_l1_loss(distance, batch["light_distance"][present] / LIGHT_RANGE_M)
     terms["intersection"] = F.cross_entropy(out["intersection"], batch["in_intersection"])
-    terms["lateral"] = F.smooth_l1_loss(out["regression"][:, 1], batch["lateral_distance"])
+    terms["lateral"] = variant.lateral_weight * F.smooth_l1_loss(out["regression"][:, 1], batch["lateral_distance"])
     terms["rotation"] = F.smooth_l1_loss(out["regression"][:, 2], batch["rotation"] / ROTATION_SCALE)
     terms["total"] = sum(terms.values())
     return terms
