@@ -1,16 +1,17 @@
 # @package _global_
 # An hour-class CPU run that must show learning: ~19k frames at 96x96, each encoder variant in
-# 24-32 minutes on 2 cores with bf16 autocast (measured). 3 epochs of 32 are ~1.6k updates against the
-# paper's ~600k, so the learning rate is 10x the paper's 5e-5 (measured: at 5e-5, 3 epochs of
+# 50-70 minutes on 2 cores with bf16 autocast (measured). 5 epochs of 32 are ~2.7k updates against
+# the paper's ~600k, so the learning rate is 10x the paper's 5e-5 (measured: at 5e-5, 3 epochs of
 # 6k frames reached a validation mIoU of 0.35), falling to 0 (cosine) so that the last epoch's
-# weights are settled. Vehicles, pedestrians and lights cover ~1% of the pixels: without class
-# weights the segmentation never predicts them in so few updates (IoU 0, measured).
+# weights are settled; after 3 of the 5 epochs the validation lights were at 92.6% (the bar:
+# 95%). Vehicles, pedestrians and lights cover ~1% of the pixels: without class weights the
+# segmentation never predicts them in so few updates (IoU 0, measured).
 camera:
   resolution: 96
 # The lateral-distance loss 20x the paper's: at 1, after 5 epochs the lateral head's validation
 # error was 0.42 m against 0.43 m for always guessing the median (the features held little of
-# the offset: a ridge probe's correlation 0.62), and RL could not keep the lane; 300 batches at
-# 20 brought the head to 0.27 m (measured, see the README's supervised section).
+# the offset: a ridge probe's correlation 0.62), and RL could not keep the lane; at 20 it is
+# 0.14 m, and segmentation and lights gained too (measured, see the README's supervised section).
 encoder:
   lateral_weight: 20.0
 dataset:
@@ -19,7 +20,7 @@ dataset:
   episode_steps: 120
   test_shards: 4
 pretrain:
-  epochs: 3
+  epochs: 5
   batch_size: 32
   lr: 5.0e-4
   lr_schedule: cosine
