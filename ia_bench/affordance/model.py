@@ -12,8 +12,8 @@ torso, which reads the FC heads' outputs):
 
 Loss: cross-entropy for the masks and the classes, smooth L1 for the regressions; weight 10
 on the traffic-light terms, 1 on the others (the lateral term's is a field: the mini scale
-raises it). Variants switch terms off or change what goes
-in and out: one training path, no copies.
+raises it). Variants switch terms off or change what goes in and out: one training path, no
+copies.
 """
 
 from __future__ import annotations
