@@ -6,8 +6,9 @@ Observation, the paper's network input: ``image`` the frame stack (K, H, W, 3) u
 navigation command; with ``affordance_state`` also ``affordances``, the ground-truth
 affordances as a vector (``AFFORDANCE_STATE``), which only the oracle ``explicit`` RL torso
 reads (the ``predicted`` torso builds the same vector from an encoder's heads). ``info``
-carries the affordance ground truth (for the camera's viewpoint), the command, the reward terms, the events of the step, why an episode ended,
-and with ``camera.labels`` the label stack (K, H, W).
+carries the affordance ground truth (for the camera's viewpoint), the command, the reward
+terms, the events of the step, why an episode ended, and with ``camera.labels`` the label
+stack (K, H, W).
 """
 
 from __future__ import annotations

@@ -18,14 +18,14 @@ copies.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from ia_bench.affordance.encoder import STATE_CHANNELS, STATE_GRID, ResNet18Encoder
-from ia_bench.sim.spec import check_field, preset, spec_from_dict
+from ia_bench.sim.spec import check_field, identity_fields, preset, spec_from_dict
 from ia_bench.vocab import ENCODER_TORSOS, RL_TORSOS, SemanticClass
 
 CLASSES = len(SemanticClass)
@@ -65,8 +65,7 @@ class EncoderVariant:
         the cache key and the checkpoint's architecture check ignore it; the fields added after
         the first encoders were trained only where they differ from their defaults, so that
         those encoders keep their keys and their checkpoints load."""
-        default = {f.name: f.default for f in fields(self)}
-        return {k: v for k, v in asdict(self).items() if k != "rl_torso" and (k not in LATER_FIELDS or v != default[k])}
+        return {k: v for k, v in identity_fields(self, LATER_FIELDS).items() if k != "rl_torso"}
 
     @classmethod
     def from_dict(cls, data: dict, where: str = "encoder") -> EncoderVariant:

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -29,7 +29,7 @@ from ia_bench.affordance.model import (
     affordance_loss,
     frames_tensor,
 )
-from ia_bench.sim.spec import ConfigError, check_field, spec_from_dict
+from ia_bench.sim.spec import ConfigError, check_field, identity_fields, spec_from_dict
 from ia_bench.vocab import SemanticClass
 
 CHECKPOINT = "checkpoint.pt"
@@ -70,9 +70,7 @@ class TrainSpec:
         """What the trained weights depend on (the encoder's cache key): not the device; the
         fields added after the first encoders were trained only where they differ from their
         defaults, so that those encoders keep their keys."""
-        default = {f.name: f.default for f in fields(self)}
-        kept = {k: v for k, v in asdict(self).items() if k not in LATER_FIELDS or v != default[k]}
-        return {**kept, "device": None}
+        return {**identity_fields(self, LATER_FIELDS), "device": None}
 
     def learning_rate(self, step: int, steps: int) -> float:
         """The rate of batch ``step`` of ``steps``: constant, or cosine (Loshchilov & Hutter

@@ -3,9 +3,9 @@
 The map is drawn at the camera's scale (pixels per metre; times the camera's supersampling,
 so that an anti-aliased frame averages ``samples`` x ``samples`` map pixels per pixel); each
 frame is then an affine warp of the part in view (``cv2.warpAffine`` only computes the output
-pixels: culling for free) plus the dynamic objects. Textures (asphalt grain, sidewalk tiles, roofs of every
-colour, some close to the road's grey) are baked in here so that segmentation has to be
-learned rather than read off a colour.
+pixels: culling for free) plus the dynamic objects. Textures (asphalt grain, sidewalk tiles,
+roofs of every colour, some close to the road's grey) are baked in here so that segmentation
+has to be learned rather than read off a colour.
 """
 
 from __future__ import annotations

@@ -34,6 +34,14 @@ def spec_from_dict(cls, data: dict[str, Any], where: str):
     return obj
 
 
+def identity_fields(spec, later: tuple[str, ...]) -> dict[str, Any]:
+    """Dataclass ``spec`` as the dict that keys what it makes (a cache key, a checkpoint's
+    signature), the ``later`` fields (added after results were keyed) only where they differ
+    from their defaults: a new field leaves the keys of everything made before it unchanged."""
+    default = {f.name: f.default for f in dataclasses.fields(spec)}
+    return {k: v for k, v in dataclasses.asdict(spec).items() if k not in later or v != default[k]}
+
+
 SCALARS = {"int": int, "float": float, "bool": bool, "str": str}  # the field annotations _typed checks
 
 
