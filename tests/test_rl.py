@@ -194,6 +194,9 @@ def test_a_snapshot_of_another_action_set_is_refused(encoder_path, tmp_path, cap
     rows = [line.split() for line in capsys.readouterr().out.splitlines()[1:]]
     assert [row[0] for row in rows] == ["random", "200"] and float(rows[1][1]) == pytest.approx(np.mean(metres), abs=0.05)
     assert all("ended:" in row for row in rows)  # each row says how its episodes ended
+    check_main([str(tmp_path), "--episodes", "2", "--max-steps", "30", "--seed", "0", "--snapshots", "200", "--bagging", "q_mean"])
+    header, _, bagged = capsys.readouterr().out.splitlines()
+    assert header.endswith("bagging q_mean") and bagged.split()[1] == rows[1][1]  # the first bag holds one snapshot: itself
     with pytest.raises(ConfigError, match="checkpoint of another network"):
         _run(other, tmp_path)
 
