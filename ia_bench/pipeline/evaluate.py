@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import tempfile
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -101,19 +100,16 @@ def _suite(name: str) -> Suite:
 
 def evaluate_stage(plan: EvaluationPlan) -> dict[str, float]:
     metrics: dict[str, float] = {}
-    with tempfile.TemporaryDirectory() as tmp:
-        for policy in plan.policies:
-            for prefix, protocol in plan.protocols.items():
-                name = f"{policy.kind}-{protocol.suite.name}"
-                records, video = cached_evaluation(policy, protocol, name, plan.cache)
-                path = Path(tmp) / f"{name}.csv"
-                records.to_csv(path, index=False)
-                mlflow.log_artifact(str(path), "eval")
-                if video is not None:
-                    mlflow.log_artifact(str(video), "eval")
-                metrics.update({f"{prefix}{policy.kind}_{k}": v for k, v in aggregate(records).items()})
-                mlflow.set_tag(f"eval_suite_{protocol.suite.name}", f"v{protocol.suite.version}")
-                _print_row(name, metrics, f"{prefix}{policy.kind}_")
+    for policy in plan.policies:
+        for prefix, protocol in plan.protocols.items():
+            name = f"{policy.kind}-{protocol.suite.name}"
+            records, video = cached_evaluation(policy, protocol, name, plan.cache)
+            mlflow.log_text(records.to_csv(index=False), f"eval/{name}.csv")
+            if video is not None:
+                mlflow.log_artifact(str(video), "eval")
+            metrics.update({f"{prefix}{policy.kind}_{k}": v for k, v in aggregate(records).items()})
+            mlflow.set_tag(f"eval_suite_{protocol.suite.name}", f"v{protocol.suite.version}")
+            _print_row(name, metrics, f"{prefix}{policy.kind}_")
     mlflow.log_metrics(metrics)
     if plan.curves is not None:
         _curves(plan.policies[[p.kind for p in plan.policies].index("agent")], plan.curves, plan.cache)
