@@ -165,7 +165,7 @@ def test_apex_inline_learns_from_what_its_actors_push_and_is_deterministic(encod
     assert sorted(p.name for p in (tmp_path / "a").glob("snapshot-*.pt")) == ["snapshot-000000000200.pt", "snapshot-000000000400.pt"]
 
 
-def test_a_killed_run_resumes_from_its_checkpoint(encoder_path, tmp_path):
+def test_a_killed_run_resumes_from_its_checkpoint(encoder_path, tmp_path, capsys):
     _run(_config(encoder_path, steps=200), tmp_path)  # "killed" after its checkpoint at 200
     state = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
     logs = _run(_config(encoder_path, steps=400), tmp_path)
@@ -174,6 +174,10 @@ def test_a_killed_run_resumes_from_its_checkpoint(encoder_path, tmp_path):
     assert resumed.resumes == 1 and resumed.actor_steps == 400 and resumed.snapshots == [200, 400]
     assert resumed.learning_began > 200  # the replay was not saved: it refilled before learning again
     assert torch.load(tmp_path / "checkpoint.pt", weights_only=False)["learner"]["updates"] > state["learner"]["updates"]
+    (tmp_path / "snapshot-000000000200.pt").unlink()  # a gap: the learning check's bag at 400 refuses before driving
+    with pytest.raises(SystemExit):
+        check_main([str(tmp_path), "--bagging", "q_mean"])
+    assert "needs the snapshots near steps [200]" in capsys.readouterr().err
 
 
 def test_a_snapshot_of_another_action_set_is_refused(encoder_path, tmp_path, capsys):

@@ -19,7 +19,7 @@ import numpy as np
 
 from ia_bench.env import UrbanDrivingEnv
 from ia_bench.evaluation.episode import EpisodeRecord, run_episode
-from ia_bench.evaluation.policies import BAGGING, AgentPolicy, RandomPolicy
+from ia_bench.evaluation.policies import BAGGING, AgentPolicy, RandomPolicy, bag
 from ia_bench.rl.snapshots import load_config, snapshot_steps
 from ia_bench.sim.spec import ConfigError
 
@@ -47,13 +47,16 @@ def main(argv: list[str] | None = None) -> None:
     missing = sorted(set(args.snapshots or []) - set(steps))
     if missing:
         parser.error(f"--snapshots: {args.agent} has no snapshot at step(s) {missing} (it has {steps})")
+    if args.bagging != "none":
+        try:  # every bag's snapshots are there, before any episode is driven
+            for step in args.snapshots or steps:
+                bag(steps, load_config(args.agent).agent.snapshot_every, step)
+        except ConfigError as error:
+            parser.error(str(error))
     print(f"{'policy (actor step)':>20}  mean distance (m) over {args.episodes} episodes, each up to {args.max_steps} steps, "
           f"bagging {args.bagging}")
     for step in [None, *(args.snapshots or steps)]:
-        try:
-            records = drive(args.agent, step, args.episodes, args.max_steps, args.seed, args.bagging)
-        except ConfigError as error:  # a bag whose snapshots are not all there
-            parser.error(str(error))
+        records = drive(args.agent, step, args.episodes, args.max_steps, args.seed, args.bagging)
         metres = [r.distance_m for r in records]
         ends = ", ".join(f"{reason} {n}" for reason, n in sorted(Counter(r.reason for r in records).items()))
         name = "random" if step is None else str(step)
