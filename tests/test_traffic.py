@@ -4,12 +4,14 @@ lane changes where routes need them; no overlaps in a busy town."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from conftest import far_ego, force_light
 
+from ia_bench.sim.idm import FAR
 from ia_bench.sim.lights import TrafficLights
 from ia_bench.sim.spec import TrafficSpec, town_spec
 from ia_bench.sim.town import LaneKind, build_town
-from ia_bench.sim.traffic import BackgroundTraffic
+from ia_bench.sim.traffic import BackgroundTraffic, Occupant
 from ia_bench.vocab import Manoeuvre
 
 NO_CROSSERS = (np.zeros((0, 2)), np.zeros((0, 2)))
@@ -64,6 +66,30 @@ def test_idm_stops_for_a_pedestrian_in_the_lane(cross_town):
         traffic.step(0.1, lights, crossers, far_ego(cross_town))
         assert traffic.s[0] + traffic.length[0] / 2 < 35.0
     assert traffic.speed[0] < 0.05
+
+
+def test_an_ego_off_its_lane_centre_keeps_a_wider_band_clear_of_pedestrians(cross_town):
+    """Measured: the autopilot, cutting a corner 0.8 m off centre, hit a pedestrian who
+    waited 1.66 m from the lane centre, just outside a centred car's band."""
+    lane = approach_lane(cross_town)
+    traffic, lights, _ = setup(cross_town, 0, lane, [], 0.0)
+    table = cross_town.table
+
+    def seen(ego_s, pedestrian_s, pedestrian_r, lateral):
+        """The ego's pedestrian gap, and whether the pedestrian holds for it (driving at 6 m/s)."""
+        centre, _ = table.pose(np.array([lane]), np.array([ego_s]), 0.0)
+        pedestrian, heading = table.pose(np.array([lane]), np.array([pedestrian_s]), pedestrian_r)
+        walking_in = -np.sign(pedestrian_r) * np.column_stack([-np.sin(heading), np.cos(heading)])  # towards the centre
+        ego = Occupant(np.array([lane]), np.array([ego_s]), 4.6, 6.0, np.full(4, lane), np.array([-ego_s, 1e6, 1e6, 1e6]),
+                       centre[0], 60.0, lateral)
+        perception = traffic.step(0.1, lights, (pedestrian, walking_in), ego)
+        return perception.pedestrian_gap, bool(perception.hold[0])
+
+    assert seen(10.0, 20.0, 1.7, lateral=0.0) == (FAR, True)  # a centred car passes; the pedestrian waits
+    gap, hold = seen(10.0, 20.0, 1.7, lateral=0.8)
+    assert gap == pytest.approx(20.0 - 10.0 - 2.3) and not hold  # 0.8 m off centre: an obstacle at the bumper gap
+    assert seen(10.0, 9.0, 0.5, lateral=0.0)[0] == 0.0  # at the car's flank: it does not move off
+    assert seen(10.0, 7.0, 0.5, lateral=0.0)[0] == FAR  # behind its rear bumper: no obstacle
 
 
 def test_vehicles_change_lanes_where_their_route_needs_it(small_town):

@@ -61,16 +61,19 @@ def pedestrian_gaps(table: LaneTable, path_lanes, path_base, own_length, own_spe
                     points, motion, blocking_half_width):
     """Drivers and crossing pedestrians, in each driver's path frame.
 
-    A pedestrian within ``blocking_half_width`` of a path lane's centre, ahead of the front
-    bumper, is an obstacle at that gap. A pedestrian just outside that band, beside a
+    A pedestrian within ``blocking_half_width`` of a path lane's centre, ahead of the rear
+    bumper, is an obstacle at that gap (0 beside the body: a driver does not move off with
+    someone at its flank). The band is per driver: a driver off its lane's centre (a lane
+    change, a corner cut) sweeps wider. A pedestrian just outside that band, beside a
     moving driver or within its stopping zone and walking in, must hold: pedestrians do
     not step in front of moving cars. One that blocks any of a driver's lanes never holds
     for that driver, and nobody holds for a stopped one (they walk around it, see
     ``Pedestrians.step``), so drivers and pedestrians never wait for each other in a cycle.
     Only pairs closer than the driver's ``reach`` (m) are examined.
 
-    path_lanes, path_base: (N, M); own_length, own_speed, reach: (N,); own_position: (N, 2);
-    points, motion: (P, 2) positions and walking directions. Returns gaps (N,), hold (P,).
+    path_lanes, path_base: (N, M); own_length, own_speed, reach, blocking_half_width: (N,);
+    own_position: (N, 2); points, motion: (P, 2) positions and walking directions.
+    Returns gaps (N,), hold (P,).
     """
     n, p = len(path_lanes), len(points)
     gaps, hold = np.full(n, FAR), np.zeros(p, dtype=bool)
@@ -84,13 +87,14 @@ def pedestrian_gaps(table: LaneTable, path_lanes, path_base, own_length, own_spe
     s, r, heading = table.local(lanes, np.broadcast_to(points[ped][:, None, :], lanes.shape + (2,)), with_heading=True)
     on_lane = (s >= 0.0) & (s <= table.length[lanes])
     length = own_length[driver][:, None]
+    band = blocking_half_width[driver][:, None]
     gap = path_base[driver] + s - 0.5 * length  # (K, M) front bumper to pedestrian
-    blocking = on_lane & (np.abs(r) < blocking_half_width) & (gap > -0.3)
+    blocking = on_lane & (np.abs(r) < band) & (gap > -length)
     np.minimum.at(gaps, driver, np.where(blocking, np.maximum(gap, 0.0), FAR).min(axis=1))
     walk = motion[ped][:, None, :]
     inward = (walk[..., 0] * np.sin(heading) - walk[..., 1] * np.cos(heading)) * np.sign(r) > 0
     speed = own_speed[driver][:, None]
-    beside = (np.abs(r) >= blocking_half_width) & (np.abs(r) < blocking_half_width + 1.8)
+    beside = (np.abs(r) >= band) & (np.abs(r) < band + 1.8)
     near = on_lane & beside & inward & (speed > MOVING_SPEED) & (gap > -length) & (gap < 2.0 + 1.5 * speed)
     # A pedestrian already blocking one of a driver's lanes walks on (that driver waits).
     hold[ped[near.any(axis=1) & ~blocking.any(axis=1)]] = True

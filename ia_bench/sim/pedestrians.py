@@ -16,7 +16,7 @@ from ia_bench.sim.spec import TrafficSpec
 from ia_bench.sim.town import Town, WalkKind
 
 RADIUS = 0.35  # m, for collisions
-BLOCKING_HALF_WIDTH = 1.6  # a crosser this close to a lane centre blocks the lane
+BLOCKING_HALF_WIDTH = 1.6  # m: a crosser this close to a centred driver's lane centre blocks it (half a car, RADIUS, 0.3 m)
 SPAWN_SLOTS = 4  # room for pedestrians spawned by the evaluation protocol
 
 

@@ -39,6 +39,7 @@ class Occupant:
     path_base: np.ndarray  # (PATH_WIDTH,) distance from its centre to each lane's s = 0
     position: np.ndarray  # (2,)
     reach: float  # how far it looks for pedestrians (m)
+    lateral: float = 0.0  # its offset from its lane's centre (m): it keeps a wider band clear of pedestrians
 
 
 @dataclass
@@ -136,7 +137,8 @@ class BackgroundTraffic:
         lead_gap, lead_speed = all_gaps[:n], all_speeds[:n]
         positions = np.vstack([self.position, ego.position])
         reach = np.append(np.full(n, VEHICLE_REACH_M), ego.reach)
-        ped_gaps, hold = pedestrian_gaps(table, paths, bases, lengths, speeds, positions, reach, *crossers, BLOCKING_HALF_WIDTH)
+        band = BLOCKING_HALF_WIDTH + np.abs(np.append(self.lateral, ego.lateral))
+        ped_gaps, hold = pedestrian_gaps(table, paths, bases, lengths, speeds, positions, reach, *crossers, band)
         perception = Perception(float(all_gaps[n]), float(ped_gaps[n]), hold)
         ped_gap = ped_gaps[:n]
         if n == 0:

@@ -203,7 +203,7 @@ class World:
         elif self.r < -margin and topo.right[lane] >= 0:
             lanes.append(topo.right[lane])
         return Occupant(np.array(lanes), np.full(len(lanes), self.s), self.ego.LENGTH, self.ego.speed, *self.path,
-                        self.ego.position, PATH_HORIZON_M)
+                        self.ego.position, PATH_HORIZON_M, self.r)
 
     def _spawn_pedestrian_ahead(self) -> None:
         """Evaluation protocol: a pedestrian starts crossing 25-40 m ahead on the route."""
