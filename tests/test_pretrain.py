@@ -11,8 +11,10 @@ import torch
 from conftest import CROSS
 
 from ia_bench.affordance.dataset import CollectSpec, collect, load
-from ia_bench.affordance.features import FrozenEncoder, probes
+from ia_bench.affordance.features import FrozenEncoder
 from ia_bench.affordance.model import AffordanceModel, EncoderVariant, affordance_loss
+from ia_bench.affordance.probes import Scored, episode_resamples, interval, probes
+from ia_bench.affordance.probes import main as probes_main
 from ia_bench.affordance.train import (
     CHECKPOINT,
     TrainSpec,
@@ -29,11 +31,16 @@ FAST = TrainSpec(epochs=2, batch_size=16, lr=1e-3)
 
 
 @pytest.fixture(scope="module")
-def data(tmp_path_factory):
+def data_folder(tmp_path_factory):
     folder = tmp_path_factory.mktemp("data")
     collect(folder, CollectSpec(towns=(CROSS,), shards=2, episodes_per_shard=2, episode_steps=20, warmup_steps=10,
                                 validation_every=2, camera={"resolution": 64, "lateral_augment_m": 1.0, "yaw_augment_deg": 10.0}))
-    return load(folder), load(folder, "validation")
+    return folder
+
+
+@pytest.fixture(scope="module")
+def data(data_folder):
+    return load(data_folder), load(data_folder, "validation")
 
 
 @pytest.mark.parametrize("name", VARIANTS)
@@ -149,16 +156,47 @@ def test_the_random_encoder_is_never_trained(data, tmp_path):
         assert torch.equal(a, b)
 
 
-def test_frozen_features_and_probes(data, tmp_path):
-    train(*data, tmp_path, 64, EncoderVariant.preset("all"), TrainSpec(epochs=1, batch_size=16, lr=1e-3))
-    encoder = FrozenEncoder(tmp_path / CHECKPOINT)
+@pytest.fixture(scope="module")
+def trained(data, tmp_path_factory):
+    """An `all` encoder's folder, one epoch on the tiny data."""
+    folder = tmp_path_factory.mktemp("encoder")
+    train(*data, folder, 64, EncoderVariant.preset("all"), TrainSpec(epochs=1, batch_size=16, lr=1e-3))
+    return folder
+
+
+def test_frozen_features_and_probes(data, trained):
+    encoder = FrozenEncoder(trained / CHECKPOINT)
     stacks = data[0]["images"][:6]
     features = encoder.features(stacks, batch_size=4)
     assert features.shape == (6, 8192) and features.dtype == np.float32
     assert np.array_equal(features, encoder.features(stacks))  # eval mode: deterministic
     assert not any(p.requires_grad for p in encoder.encoder.parameters())
-    low = FrozenEncoder(tmp_path / CHECKPOINT, dtype=torch.bfloat16).features(stacks)
+    low = FrozenEncoder(trained / CHECKPOINT, dtype=torch.bfloat16).features(stacks)
     assert np.allclose(low, features, rtol=0.1, atol=0.1 * np.abs(features).max())
     results = probes(encoder, data[0], {"": data[1], "test_": data[0]})
     assert 0.0 <= results["probe_obstacle_ahead"] <= 1.0
     assert results["test_probe_obstacle_ahead"] > 0.5  # scored on its own training data, a fit probe beats chance
+
+
+def test_the_probes_command_pairs_encoders_on_the_same_resampled_episodes(data_folder, trained, capsys):
+    probes_main([str(data_folder), str(trained), str(trained), "--test", str(data_folder), "--samples", "50"])
+    lines = capsys.readouterr().out.splitlines()[1:]
+    assert {line.split()[1] for line in lines} == {"validation", "test"}
+    first, second = lines[: len(lines) // 2], lines[len(lines) // 2:]
+    assert all("diff" not in line for line in first)
+    assert all("diff +0.000 [+0.000, +0.000]" in line for line in second)  # an encoder against itself, paired: exactly 0
+    with pytest.raises(SystemExit):
+        probes_main([str(data_folder), str(data_folder)])  # a dataset is not an encoder folder
+    assert "no checkpoint.pt; not an encoder folder" in capsys.readouterr().err
+
+
+def test_the_probe_interval_resamples_whole_episodes():
+    episodes = np.repeat(np.arange(10), 50)
+    correct = episodes < 5  # right on every frame of 5 episodes, wrong on every frame of the other 5
+    label = np.tile([False, True], 250)
+    scored = Scored(np.where(correct, label, ~label), label, episodes)
+    assert scored.balanced_accuracy() == pytest.approx(0.5)
+    draws = episode_resamples(episodes, 200)
+    assert all(len(d) == 500 and np.all(np.bincount(episodes[d], minlength=10) % 50 == 0) for d in draws)  # whole episodes
+    low, high = interval([scored.balanced_accuracy(d) for d in draws])
+    assert low < 0.35 and high > 0.65  # 10 episodes say little; resampling frames would claim +-0.03

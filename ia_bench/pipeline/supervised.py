@@ -16,8 +16,9 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from ia_bench.affordance.dataset import MANIFEST, CollectSpec, collect, load
-from ia_bench.affordance.features import FrozenEncoder, probes
+from ia_bench.affordance.features import FrozenEncoder
 from ia_bench.affordance.model import EncoderVariant
+from ia_bench.affordance.probes import probes
 from ia_bench.affordance.train import (
     CHECKPOINT,
     PRECISIONS,
