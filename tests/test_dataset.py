@@ -53,6 +53,12 @@ def test_a_corrupt_shard_is_detected_and_rewritten_identically(dataset, tmp_path
     assert np.array_equal(load(copy)["images"], load(folder)["images"])
 
 
+def test_worker_processes_write_the_same_shards(dataset, tmp_path):
+    _, manifest = dataset
+    parallel = collect(tmp_path / "parallel", SPEC, workers=2)
+    assert parallel["shards"] == manifest["shards"]  # files, sizes and checksums: each shard is seeded on its own
+
+
 def test_an_interrupted_collection_resumes_where_it_stopped(dataset, tmp_path):
     folder, manifest = dataset
     partial = tmp_path / "partial"

@@ -84,3 +84,23 @@ def test_a_job_killed_in_the_train_stage_resumes_from_its_checkpoint(tmp_path):
     assert (second["tags.cache_collect"], second["tags.cache_pretrain"], second["tags.cache_train"]) == ("hit", "hit", "resumed")
     logged = [m.step for m in mlflow.MlflowClient().get_metric_history(second["run_id"], "replay_size")]
     assert logged[0] > killed_at and logged[-1] == 1200  # the second run's rounds start where the checkpoint left off
+
+
+def test_a_job_killed_in_the_evaluate_stage_stops_its_episode_workers(tmp_path):
+    """SIGTERM while 2 worker processes drive the protocol's episodes: the job ends at once
+    (KILLED, no records in the cache), not after the episodes still queued (~2 min here)."""
+    job = [sys.executable, "-m", "ia_bench", "stages=[evaluate]", "town=town02", "evaluate.policies=[autopilot]",
+           "evaluate.highway=false", "evaluate.runs=10", "evaluate.workers=2"]
+    environment = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
+    process = subprocess.Popen(job, cwd=tmp_path, env=environment, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not list((tmp_path / ".ia_bench_cache").glob("evaluation/*/.lock")) and time.monotonic() < deadline:
+        assert process.poll() is None, process.stderr.read()
+        time.sleep(0.2)
+    time.sleep(5.0)  # the workers have started and drive their first episodes
+    process.send_signal(signal.SIGTERM)
+    _, stderr = process.communicate(timeout=30)
+    assert process.returncode == 143 and "evaluate: SIGTERM" in stderr and "Traceback" not in stderr
+    assert not list((tmp_path / ".ia_bench_cache").glob("evaluation/*/records.csv"))
+    mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    assert mlflow.search_runs(experiment_names=["ia_bench"])["status"].tolist() == ["KILLED"]

@@ -20,8 +20,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+import multiprocessing
 import os
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -149,13 +149,16 @@ def collect(folder: str | Path, spec: CollectSpec, workers: int = 1) -> dict:
             record(k, _write_shard(str(folder), k, spec.as_dict()))
             bar.update()
     else:
-        with ProcessPoolExecutor(workers) as pool:
-            futures = {k: pool.submit(_write_shard, str(folder), k, spec.as_dict()) for k in todo}
-            for k, future in futures.items():
-                record(k, future.result())
+        with multiprocessing.Pool(workers) as pool:  # leaving the block on an exception (a kill) terminates the workers
+            for k, entry in zip(todo, pool.imap(_write_shard_job, [(str(folder), k, spec.as_dict()) for k in todo])):
+                record(k, entry)
                 bar.update()
     bar.close()
     return manifest
+
+
+def _write_shard_job(job: tuple) -> dict:
+    return _write_shard(*job)
 
 
 def _shard_ok(folder: Path, entry: dict | None) -> bool:

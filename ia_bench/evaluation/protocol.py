@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import multiprocessing
 import tempfile
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -73,6 +72,10 @@ def _episode(protocol: Protocol, index: int, run: int, seed: int, video: str | N
     return record.as_dict()
 
 
+def _episode_job(job: tuple) -> dict:
+    return _episode(*job)
+
+
 def evaluate(policy: PolicySpec, protocol: Protocol, name: str = "evaluate") -> tuple[pd.DataFrame, Path | None]:
     """The episode records (one row each, in episode order) and the first episode's video (or None)."""
     episodes = protocol.episodes()
@@ -91,9 +94,12 @@ def evaluate(policy: PolicySpec, protocol: Protocol, name: str = "evaluate") -> 
         _worker.clear()
     else:  # spawn: a clean interpreter per worker, safe whatever threads torch started here
         context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(min(protocol.workers, len(jobs)), context, _start_worker, (policy, protocol.env, filming)) as pool:
-            for future in [pool.submit(_episode, protocol, *job) for job in jobs]:
-                records.append(future.result())
+        # A Pool, not a ProcessPoolExecutor: leaving its block on an exception (Ctrl-C, the
+        # app's SIGTERM) terminates the workers, where an executor would first run every
+        # queued episode to its end.
+        with context.Pool(min(protocol.workers, len(jobs)), _start_worker, (policy, protocol.env, filming)) as pool:
+            for record in pool.imap(_episode_job, [(protocol, *job) for job in jobs]):
+                records.append(record)
                 bar.update()
     bar.close()
     return pd.DataFrame(records), video if video is not None and video.is_file() else None
