@@ -92,11 +92,12 @@ def linear_probe(train_x: np.ndarray, train_y: np.ndarray, seed: int = 0, epochs
 
 
 def fit(train_features: np.ndarray, train: dict) -> dict[str, Callable[[np.ndarray], np.ndarray]]:
-    """Every probe that has frames of both classes to fit on."""
+    """Every probe that has frames to fit on (a tiny dataset's may hold one class only: such a
+    probe predicts that class, and its balanced accuracy is that of chance)."""
     fitted = {}
     for name, select in PROBES.items():
         frames, label = select(train)
-        if len(np.unique(label[frames])) == 2:
+        if frames.any():
             fitted[name] = linear_probe(train_features[frames], label[frames])
     return fitted
 
@@ -113,7 +114,8 @@ def score(fitted: dict, features: np.ndarray, split: dict) -> dict[str, Scored]:
 
 def probes(encoder: FrozenEncoder, train: dict[str, np.ndarray], evaluations: dict[str, dict[str, np.ndarray]]) -> dict[str, float]:
     """The probes fit on ``train`` and scored on each split of ``evaluations`` (``{prefix:
-    arrays}``): metrics ``<prefix>probe_<name>``, balanced accuracies."""
+    arrays}``): metrics ``<prefix>probe_<name>``, balanced accuracies, for the probes with
+    frames to fit on and to score."""
     fitted = fit(encoder.features(train["images"], progress="probes: features of the training split"), train)
     results = {}
     for prefix, split in evaluations.items():
