@@ -59,18 +59,27 @@ def test_the_sweep_in_parallel_then_again_from_the_cache(tmp_path):
     pd.testing.assert_frame_equal(repeat[METRICS], jobs[METRICS])  # the same numbers, read from the cache
 
 
+def sigterm_once(tmp_path, appears: str, overrides: list[str], wait: float, settle: float, exit_within: float):
+    """Start the app, SIGTERM it ``settle`` s after the cache holds a path matching ``appears``,
+    and wait at most ``exit_within`` s for it to end: (the process, its stderr)."""
+    environment = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
+    process = subprocess.Popen([sys.executable, "-m", "ia_bench", *overrides], cwd=tmp_path, env=environment,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + wait
+    while not list((tmp_path / ".ia_bench_cache").glob(appears)) and time.monotonic() < deadline:
+        assert process.poll() is None, process.stderr.read()
+        time.sleep(0.2)
+    time.sleep(settle)
+    process.send_signal(signal.SIGTERM)
+    _, stderr = process.communicate(timeout=exit_within)
+    return process, stderr
+
+
 def test_a_job_killed_in_the_train_stage_resumes_from_its_checkpoint(tmp_path):
     """SIGTERM once the agent's first checkpoint is written: the run ends KILLED; the same
     command then finds the dataset and encoder done, resumes the agent and finishes it."""
-    job = [sys.executable, "-m", "ia_bench", "stages=[collect,pretrain,train]", *TINY, "rl.steps=1200", "rl.checkpoint_every=100"]
-    environment = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
-    process = subprocess.Popen(job, cwd=tmp_path, env=environment, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 240
-    while not list((tmp_path / ".ia_bench_cache").glob("agent/*/checkpoint.pt")) and time.monotonic() < deadline:
-        assert process.poll() is None, process.stderr.read()
-        time.sleep(0.2)
-    process.send_signal(signal.SIGTERM)
-    _, stderr = process.communicate(timeout=60)
+    process, stderr = sigterm_once(tmp_path, "agent/*/checkpoint.pt", ["stages=[collect,pretrain,train]", *TINY, "rl.steps=1200",
+                                                                       "rl.checkpoint_every=100"], wait=240, settle=0.0, exit_within=60)
     assert process.returncode == 143 and "train: SIGTERM" in stderr and "Traceback" not in stderr
     killed_at = trained_steps(next((tmp_path / ".ia_bench_cache").glob("agent/*")))
     assert 0 < killed_at < 1200
@@ -89,17 +98,10 @@ def test_a_job_killed_in_the_train_stage_resumes_from_its_checkpoint(tmp_path):
 def test_a_job_killed_in_the_evaluate_stage_stops_its_episode_workers(tmp_path):
     """SIGTERM while 2 worker processes drive the protocol's episodes: the job ends at once
     (KILLED, no records in the cache), not after the episodes still queued (~2 min here)."""
-    job = [sys.executable, "-m", "ia_bench", "stages=[evaluate]", "town=town02", "evaluate.policies=[autopilot]",
-           "evaluate.highway=false", "evaluate.runs=10", "evaluate.workers=2"]
-    environment = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
-    process = subprocess.Popen(job, cwd=tmp_path, env=environment, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 120
-    while not list((tmp_path / ".ia_bench_cache").glob("evaluation/*/.lock")) and time.monotonic() < deadline:
-        assert process.poll() is None, process.stderr.read()
-        time.sleep(0.2)
-    time.sleep(5.0)  # the workers have started and drive their first episodes
-    process.send_signal(signal.SIGTERM)
-    _, stderr = process.communicate(timeout=30)
+    # 5 s after the evaluation's cache entry appears, the workers drive their first episodes
+    process, stderr = sigterm_once(tmp_path, "evaluation/*/.lock", ["stages=[evaluate]", "town=town02", "evaluate.policies=[autopilot]",
+                                                                    "evaluate.highway=false", "evaluate.runs=10", "evaluate.workers=2"],
+                                   wait=120, settle=5.0, exit_within=30)
     assert process.returncode == 143 and "evaluate: SIGTERM" in stderr and "Traceback" not in stderr
     assert not list((tmp_path / ".ia_bench_cache").glob("evaluation/*/records.csv"))
     mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")

@@ -156,6 +156,8 @@ def main(argv: list[str] | None = None) -> None:
     except (FileNotFoundError, ValueError) as error:
         parser.error(str(error))
     resamples = {name: episode_resamples(split["episode"], args.samples) for name, split in splits.items()}
+    draws = {(split_name, name): _draws(split, select, resamples[split_name]) for split_name, split in splits.items()
+             for name, select in PROBES.items()}  # the same draws score every encoder: paired
     print(f"balanced accuracy [95% interval over resampled episodes]; differences to {args.encoders[0].name}, paired")
     reference: dict[tuple[str, str], Scored] = {}
     for folder in args.encoders:
@@ -164,12 +166,12 @@ def main(argv: list[str] | None = None) -> None:
         for split_name, split in splits.items():
             scored = score(fitted, encoder.features(split["images"], progress=f"{folder.name}: {split_name}"), split)
             for name, s in scored.items():
-                draws = _draws(split, PROBES[name], resamples[split_name])
-                low, high = interval([s.balanced_accuracy(d) for d in draws])
+                drawn = draws[split_name, name]
+                low, high = interval([s.balanced_accuracy(d) for d in drawn])
                 line = f"{folder.name} {split_name:>10} {name:>24}: {s.balanced_accuracy():.3f} [{low:.3f}, {high:.3f}]"
                 base = reference.setdefault((split_name, name), s)
                 if base is not s:
-                    low, high = interval([s.balanced_accuracy(d) - base.balanced_accuracy(d) for d in draws])
+                    low, high = interval([s.balanced_accuracy(d) - base.balanced_accuracy(d) for d in drawn])
                     line += f"  diff {s.balanced_accuracy() - base.balanced_accuracy():+.3f} [{low:+.3f}, {high:+.3f}]"
                 print(line, flush=True)
 
