@@ -97,11 +97,15 @@ def test_a_job_killed_in_the_train_stage_resumes_from_its_checkpoint(tmp_path):
 
 def test_a_job_killed_in_the_evaluate_stage_stops_its_episode_workers(tmp_path):
     """SIGTERM while 2 worker processes drive the protocol's episodes: the job ends at once
-    (KILLED, no records in the cache), not after the episodes still queued (~2 min here)."""
-    # 5 s after the evaluation's cache entry appears, the workers drive their first episodes
+    (KILLED, no records in the cache), not after the episodes still queued."""
+    # 30 routes of 300-500 simulated s at ~1000 steps/s: ~75 s of work on 2 workers, so that the
+    # SIGTERM, 5 s after the evaluation's cache entry appears, finds the first episodes running
+    # and a job that waited for the queued ones would overrun exit_within (the smoke scale's
+    # 60 s episodes would all be over before the SIGTERM comes)
     process, stderr = sigterm_once(tmp_path, "evaluation/*/.lock", ["stages=[evaluate]", "town=town02", "evaluate.policies=[autopilot]",
-                                                                    "evaluate.highway=false", "evaluate.runs=10", "evaluate.workers=2"],
-                                   wait=120, settle=5.0, exit_within=30)
+                                                                    "evaluate.highway=false", "evaluate.runs=30", "evaluate.workers=2",
+                                                                    "evaluate.timeout_s=900"],
+                                   wait=120, settle=5.0, exit_within=20)
     assert process.returncode == 143 and "evaluate: SIGTERM" in stderr and "Traceback" not in stderr
     assert not list((tmp_path / ".ia_bench_cache").glob("evaluation/*/records.csv"))
     mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")

@@ -68,26 +68,30 @@ def test_idm_stops_for_a_pedestrian_in_the_lane(cross_town):
     assert traffic.speed[0] < 0.05
 
 
-def test_an_ego_off_its_lane_centre_keeps_a_wider_band_clear_of_pedestrians(cross_town):
+def test_drivers_keep_a_band_clear_of_pedestrians_wider_off_centre_and_for_those_walking_in(cross_town):
     """Measured: the autopilot, cutting a corner 0.8 m off centre, hit a pedestrian who
-    waited 1.66 m from the lane centre, just outside a centred car's band."""
+    waited 1.66 m from the lane centre, just outside a centred car's band; and one, held
+    at 1.64 m while the car came on, was hit when the car began its turn 2 m before it."""
     lane = approach_lane(cross_town)
     traffic, lights, _ = setup(cross_town, 0, lane, [], 0.0)
     table = cross_town.table
 
-    def seen(ego_s, pedestrian_s, pedestrian_r, lateral):
+    def seen(ego_s, pedestrian_s, pedestrian_r, lateral, walking_in=True):
         """The ego's pedestrian gap, and whether the pedestrian holds for it (driving at 6 m/s)."""
         centre, _ = table.pose(np.array([lane]), np.array([ego_s]), 0.0)
         pedestrian, heading = table.pose(np.array([lane]), np.array([pedestrian_s]), pedestrian_r)
-        walking_in = -np.sign(pedestrian_r) * np.column_stack([-np.sin(heading), np.cos(heading)])  # towards the centre
+        inward = -np.sign(pedestrian_r) * np.column_stack([-np.sin(heading), np.cos(heading)])  # towards the centre
         ego = Occupant(np.array([lane]), np.array([ego_s]), 4.6, 6.0, np.full(4, lane), np.array([-ego_s, 1e6, 1e6, 1e6]),
                        centre[0], 60.0, lateral)
-        perception = traffic.step(0.1, lights, (pedestrian, walking_in), ego)
+        perception = traffic.step(0.1, lights, (pedestrian, inward if walking_in else -inward), ego)
         return perception.pedestrian_gap, bool(perception.hold[0])
 
-    assert seen(10.0, 20.0, 1.7, lateral=0.0) == (FAR, True)  # a centred car passes; the pedestrian waits
-    gap, hold = seen(10.0, 20.0, 1.7, lateral=0.8)
-    assert gap == pytest.approx(20.0 - 10.0 - 2.3) and not hold  # 0.8 m off centre: an obstacle at the bumper gap
+    bumper_gap = 20.0 - 10.0 - 2.3
+    assert seen(10.0, 20.0, 1.7, lateral=0.0, walking_in=False) == (FAR, False)  # walking away: passed
+    assert seen(10.0, 20.0, 1.7, lateral=0.0) == (pytest.approx(bumper_gap), False)  # walking in: an obstacle, it walks on
+    assert seen(10.0, 20.0, 2.5, lateral=0.0) == (FAR, True)  # further out: it waits, 0.9 m clear of the band
+    assert seen(10.0, 20.0, 2.5, lateral=0.8) == (pytest.approx(bumper_gap), False)  # 0.8 m off centre: the band is wider
+    assert seen(10.0, 20.0, 2.5, lateral=0.0)[1] and not seen(10.0, 40.0, 2.5, lateral=0.0)[1]  # it holds only within the stopping zone
     assert seen(10.0, 9.0, 0.5, lateral=0.0)[0] == 0.0  # at the car's flank: it does not move off
     assert seen(10.0, 7.0, 0.5, lateral=0.0)[0] == FAR  # behind its rear bumper: no obstacle
 

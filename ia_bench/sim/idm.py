@@ -58,21 +58,25 @@ def vehicle_gaps(path_lanes, path_base, own_length, lanes, s, lengths, speeds):
 
 
 def pedestrian_gaps(table: LaneTable, path_lanes, path_base, own_length, own_speed, own_position, reach,
-                    points, motion, blocking_half_width):
+                    points, motion, blocking_half_width, approach_margin):
     """Drivers and crossing pedestrians, in each driver's path frame.
 
     A pedestrian within ``blocking_half_width`` of a path lane's centre, ahead of the rear
     bumper, is an obstacle at that gap (0 beside the body: a driver does not move off with
     someone at its flank). The band is per driver: a driver off its lane's centre (a lane
-    change, a corner cut) sweeps wider. A pedestrian just outside that band, beside a
-    moving driver or within its stopping zone and walking in, must hold: pedestrians do
-    not step in front of moving cars. One that blocks any of a driver's lanes never holds
-    for that driver, and nobody holds for a stopped one (they walk around it, see
-    ``Pedestrians.step``), so drivers and pedestrians never wait for each other in a cycle.
-    Only pairs closer than the driver's ``reach`` (m) are examined.
+    change, a corner cut) sweeps wider. One walking in blocks from ``approach_margin``
+    further out: a driver may yet veer toward it (the turn-in of a corner), so nobody is
+    passed at arm's length. A pedestrian outside that, beside a moving driver or within its
+    stopping zone and walking in, must hold: pedestrians do not step in front of moving
+    cars, and the ones that hold stand ``approach_margin`` clear of the band. One that
+    blocks any of a driver's lanes never holds for that driver, and nobody holds for a
+    stopped one (they walk around it, see ``Pedestrians.step``), so drivers and
+    pedestrians never wait for each other in a cycle. Only pairs closer than the driver's
+    ``reach`` (m) are examined.
 
     path_lanes, path_base: (N, M); own_length, own_speed, reach, blocking_half_width: (N,);
-    own_position: (N, 2); points, motion: (P, 2) positions and walking directions.
+    own_position: (N, 2); points, motion: (P, 2) positions and walking directions;
+    approach_margin: m.
     Returns gaps (N,), hold (P,).
     """
     n, p = len(path_lanes), len(points)
@@ -89,12 +93,13 @@ def pedestrian_gaps(table: LaneTable, path_lanes, path_base, own_length, own_spe
     length = own_length[driver][:, None]
     band = blocking_half_width[driver][:, None]
     gap = path_base[driver] + s - 0.5 * length  # (K, M) front bumper to pedestrian
-    blocking = on_lane & (np.abs(r) < band) & (gap > -length)
-    np.minimum.at(gaps, driver, np.where(blocking, np.maximum(gap, 0.0), FAR).min(axis=1))
     walk = motion[ped][:, None, :]
     inward = (walk[..., 0] * np.sin(heading) - walk[..., 1] * np.cos(heading)) * np.sign(r) > 0
+    wide = band + np.where(inward, approach_margin, 0.0)  # (K, M)
+    blocking = on_lane & (np.abs(r) < wide) & (gap > -length)
+    np.minimum.at(gaps, driver, np.where(blocking, np.maximum(gap, 0.0), FAR).min(axis=1))
     speed = own_speed[driver][:, None]
-    beside = (np.abs(r) >= band) & (np.abs(r) < band + 1.8)
+    beside = (np.abs(r) >= wide) & (np.abs(r) < wide + 1.8)
     near = on_lane & beside & inward & (speed > MOVING_SPEED) & (gap > -length) & (gap < 2.0 + 1.5 * speed)
     # A pedestrian already blocking one of a driver's lanes walks on (that driver waits).
     hold[ped[near.any(axis=1) & ~blocking.any(axis=1)]] = True

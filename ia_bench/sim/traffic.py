@@ -16,7 +16,7 @@ import numpy as np
 
 from ia_bench.sim.idm import FAR, idm_acceleration, pedestrian_gaps, vehicle_gaps
 from ia_bench.sim.lights import TrafficLights, must_stop
-from ia_bench.sim.pedestrians import BLOCKING_HALF_WIDTH
+from ia_bench.sim.pedestrians import APPROACH_MARGIN, BLOCKING_HALF_WIDTH
 from ia_bench.sim.spec import TrafficSpec
 from ia_bench.sim.town import LaneKind, Town
 
@@ -138,7 +138,8 @@ class BackgroundTraffic:
         positions = np.vstack([self.position, ego.position])
         reach = np.append(np.full(n, VEHICLE_REACH_M), ego.reach)
         band = BLOCKING_HALF_WIDTH + np.abs(np.append(self.lateral, ego.lateral))
-        ped_gaps, hold = pedestrian_gaps(table, paths, bases, lengths, speeds, positions, reach, *crossers, band)
+        ped_gaps, hold = pedestrian_gaps(table, paths, bases, lengths, speeds, positions, reach, *crossers, band,
+                                          APPROACH_MARGIN)
         perception = Perception(float(all_gaps[n]), float(ped_gaps[n]), hold)
         ped_gap = ped_gaps[:n]
         if n == 0:
