@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+import mlflow
 import numpy as np
 import pandas as pd
 import pytest
@@ -16,6 +17,8 @@ from ia_bench.evaluation.metrics import aggregate
 from ia_bench.evaluation.policies import PolicySpec, bag, bagged_control
 from ia_bench.evaluation.protocol import Protocol, evaluate
 from ia_bench.evaluation.suites import load_suite
+from ia_bench.pipeline import cache
+from ia_bench.pipeline.evaluate import cached_evaluation
 from ia_bench.rl.actions import ActionSet
 from ia_bench.sim.scenario import Scenario
 from ia_bench.sim.spec import ConfigError, town_spec
@@ -159,3 +162,17 @@ def test_the_protocol_on_ray_gives_the_same_records():
 def test_the_first_episode_is_filmed_on_request():
     _, video = evaluate(PolicySpec("autopilot"), replace(_protocol(workers=1), runs=1, video_s=1.0), "filmed")
     assert video is not None and video.name == "filmed.mp4" and video.stat().st_size > 1000
+
+
+def test_cached_records_are_not_read_back_once_the_worlds_behaviour_changes(tmp_path, monkeypatch, capsys):
+    mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    policy, protocol = PolicySpec("random", actions=ActionSet.preset("steer9")), replace(_protocol(workers=1), runs=1)
+    with mlflow.start_run():
+        first, _ = cached_evaluation(policy, protocol, "random", tmp_path)
+        again, _ = cached_evaluation(policy, protocol, "random", tmp_path)
+        assert capsys.readouterr().err.count("from the cache") == 1
+        pd.testing.assert_frame_equal(first, again)
+        monkeypatch.setattr(cache, "BEHAVIOUR_VERSION", cache.BEHAVIOUR_VERSION + 1)
+        cached_evaluation(policy, protocol, "random", tmp_path)
+        assert "from the cache" not in capsys.readouterr().err
+    assert len(list(tmp_path.glob("evaluation/*/records.csv"))) == 2

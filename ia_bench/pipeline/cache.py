@@ -6,6 +6,7 @@ wait for the one that builds it; each stage's own completeness check (the datase
 verified manifest, the encoder's ``outputs/``, the agent's checkpoint, the evaluation's records
 file) tells a finished entry from a partial one. Whether a job found its entry finished is
 said in its log and as its MLflow tag ``cache_<stage>``: ``hit``, ``resumed`` or ``built``.
+The entries the world makes are keyed by its behaviour version too (:func:`world_key`).
 """
 
 from __future__ import annotations
@@ -20,6 +21,8 @@ from typing import Any, Iterator
 
 import mlflow
 
+from ia_bench.sim import BEHAVIOUR_VERSION
+
 
 def cache_root(configured: str | None) -> Path:
     return Path(configured) if configured else Path.cwd() / ".ia_bench_cache"
@@ -28,6 +31,13 @@ def cache_root(configured: str | None) -> Path:
 def key(config: Any) -> str:
     """16 hex digits of the sha256 of the config (JSON, sorted keys)."""
     return hashlib.sha256(json.dumps(config, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def world_key(config: Any) -> str:
+    """:func:`key` of ``config`` and the world's :data:`BEHAVIOUR_VERSION`: for what the world's
+    behaviour makes (a dataset, an agent, an evaluation's records), which a change of
+    behaviour must not read back."""
+    return key({"world_behaviour": BEHAVIOUR_VERSION, "config": config})
 
 
 @contextmanager
