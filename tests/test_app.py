@@ -19,8 +19,8 @@ def app(cwd: Path, *overrides: str, env: dict | None = None, timeout: int = 300)
                           capture_output=True, text=True, timeout=timeout)
 
 
-def test_drive_job_logs_a_summary_to_the_default_store(tmp_path):
-    done = app(tmp_path, "stages=[drive]", "town=town02", "traffic.vehicles=20", "seed=3")
+def test_drive_job_logs_a_summary_and_its_video_to_the_default_store(tmp_path):
+    done = app(tmp_path, "stages=[drive]", "town=town02", "traffic.vehicles=20", "seed=3", "drive.video=true", "drive.video_s=5")
     assert done.returncode == 0, done.stderr
     assert (tmp_path / "mlflow.db").is_file() and (tmp_path / "mlruns").is_dir()
     mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
@@ -33,12 +33,7 @@ def test_drive_job_logs_a_summary_to_the_default_store(tmp_path):
     assert run["metrics.inters_pct"] == 100.0 and run["metrics.tl_pct"] == 100.0 and run["metrics.red_lights"] == 0.0
     assert run["metrics.sim_steps_per_s"] > 0 and run["metrics.distance_m"] > 300
     artifacts = {a.path for a in mlflow.MlflowClient().list_artifacts(run["run_id"])}
-    assert {"config.yaml", "drive_records.csv"} <= artifacts
-
-
-def test_drive_video_is_logged(tmp_path):
-    done = app(tmp_path, "stages=[drive]", "town=town02", "traffic.vehicles=10", "drive.scenarios=[2]", "drive.video=true", "drive.video_s=5")
-    assert done.returncode == 0, done.stderr
+    assert {"config.yaml", "drive_records.csv", "drive.mp4"} <= artifacts
     videos = list((tmp_path / "mlruns").rglob("drive.mp4"))
     assert len(videos) == 1 and videos[0].stat().st_size > 10_000
 
