@@ -38,24 +38,8 @@ def test_drive_job_logs_a_summary_and_its_video_to_the_default_store(tmp_path):
     assert len(videos) == 1 and videos[0].stat().st_size > 10_000
 
 
-def test_tracking_uri_from_the_environment(tmp_path):
-    store = tmp_path / "elsewhere.db"
-    done = app(tmp_path, "stages=[drive]", "town=town02", "traffic.vehicles=10", "drive.scenarios=[1]", env={"MLFLOW_TRACKING_URI": f"sqlite:///{store}"})
-    assert done.returncode == 0, done.stderr
-    assert store.is_file() and not (tmp_path / "mlflow.db").exists()
-
-
-@pytest.mark.parametrize("override, message", [
+@pytest.mark.parametrize("override, message", [  # every field's check: tests/test_stages.py
     ("traffic.vehicles=-3", "traffic.vehicles: must be >= 0"),
-    ("stages=[drive] drive.scenarios=[12]", "drive.scenarios"),
-    ("+town.colour=red", "unknown field"),
-    ("world.mode=race", "world.mode"),
-    ("stages=[fly]", "unknown stage"),
-    ("camera.resolution=100", "camera.resolution"),
-    ("stages=[train] rl.learn_start=1", "rl.learn_start"),
-    ("stages=[train] apex.actors=0", "apex.actors: must be > 0"),
-    ("stages=[train] actions.steer_values=8", "actions.steer_values"),
-    ("stages=[train] world.spawn=sky", "world.spawn"),
     ("stages=[collect,pretrain] pretrain.epochs=three", "pretrain.epochs: expected an int"),
 ])
 def test_bad_config_fails_before_work_naming_the_field(tmp_path, override, message):
@@ -66,9 +50,13 @@ def test_bad_config_fails_before_work_naming_the_field(tmp_path, override, messa
 
 
 def test_a_failing_job_of_a_multirun_is_recorded_and_the_others_go_on(tmp_path):
-    done = app(tmp_path, "-m", "stages=[drive]", "traffic.vehicles=-3,5", "town=town02", "drive.scenarios=[1]")
+    """...in the store that MLFLOW_TRACKING_URI names, as on a cluster."""
+    store = tmp_path / "elsewhere.db"
+    done = app(tmp_path, "-m", "stages=[drive]", "traffic.vehicles=-3,5", "town=town02", "drive.scenarios=[1]",
+               env={"MLFLOW_TRACKING_URI": f"sqlite:///{store}"})
     assert done.returncode != 0 and "traffic.vehicles: must be >= 0" in done.stderr
-    mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    assert store.is_file() and not (tmp_path / "mlflow.db").exists()
+    mlflow.set_tracking_uri(f"sqlite:///{store}")
     runs = mlflow.search_runs(experiment_names=["ia_bench"]).set_index("params.traffic.vehicles")
     assert runs.loc["-3", "status"] == "FAILED" and "traffic.vehicles" in runs.loc["-3", "tags.error"]
     assert runs.loc["5", "status"] == "FINISHED" and runs.loc["5", "metrics.inters_pct"] > 0

@@ -1,6 +1,9 @@
-"""The stage graph's configs, composed by Hydra's compose API: multi-town training (Table 3)."""
+"""The stage graph's configs, composed by Hydra's compose API: each field's check, multi-town
+training (Table 3), the oracles' envs."""
 
 from __future__ import annotations
+
+import re
 
 import pytest
 from hydra import compose, initialize_config_dir
@@ -8,7 +11,7 @@ from omegaconf import OmegaConf
 
 from ia_bench.affordance.model import EncoderVariant
 from ia_bench.pipeline.evaluate import plan_evaluation
-from ia_bench.pipeline.stages import agent_key, rl_config
+from ia_bench.pipeline.stages import agent_key, plan, rl_config
 from ia_bench.rl.apex import build_actor
 from ia_bench.sim.spec import ConfigError, conf_dir
 
@@ -16,6 +19,26 @@ from ia_bench.sim.spec import ConfigError, conf_dir
 def composed(*overrides: str):
     with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
         return compose("config", overrides=list(overrides))
+
+
+@pytest.mark.parametrize("override, message", [
+    ("traffic.vehicles=-3", "traffic.vehicles: must be >= 0"),
+    ("stages=[drive] drive.scenarios=[12]", "drive.scenarios"),
+    ("+town.colour=red", "unknown field"),
+    ("world.mode=race", "world.mode"),
+    ("stages=[fly]", "unknown stage"),
+    ("camera.resolution=100", "camera.resolution"),
+    ("stages=[train] rl.learn_start=1", "rl.learn_start"),
+    ("stages=[train] apex.actors=0", "apex.actors: must be > 0"),
+    ("stages=[train] actions.steer_values=8", "actions.steer_values"),
+    ("stages=[train] world.spawn=sky", "world.spawn"),
+    ("stages=[collect,pretrain] pretrain.epochs=three", "pretrain.epochs: expected an int"),
+])
+def test_a_bad_field_is_named_when_the_stages_are_planned(override, message):
+    """The app plans its stages before any work (tests/test_app.py: the exit status and
+    message on the command line, and nothing written)."""
+    with pytest.raises(ConfigError, match=re.escape(message)):
+        plan(composed(*override.split()))
 
 
 def test_multi_town_training_deals_the_towns_over_the_actors_envs():
