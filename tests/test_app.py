@@ -69,17 +69,19 @@ def test_unknown_town_lists_the_options(tmp_path):
 
 def test_supervised_phase_collects_once_and_trains_each_encoder(tmp_path):
     """stages=[collect,pretrain] at the smoke scale: one MLflow run per variant; the second
-    variant finds the dataset and the unseen towns' test set in the cache (same keys)."""
+    variant (the random encoder: measured, never trained) finds the dataset and the unseen
+    towns' test set in the cache (same keys)."""
     small = ("dataset.towns=[town02]", "dataset.shards=2", "dataset.episodes_per_shard=1", "dataset.episode_steps=20",
              "dataset.warmup_steps=5", "dataset.validation_every=2", "dataset.workers=1", "pretrain.epochs=1")
-    for variant in ("all", "noseg"):
+    for variant in ("all", "random"):
         done = app(tmp_path, "stages=[collect,pretrain]", f"encoder={variant}", *small)
         assert done.returncode == 0, done.stderr
     assert len(list((tmp_path / ".ia_bench_cache" / "dataset").iterdir())) == 2  # training towns, unseen test towns
     assert len(list((tmp_path / ".ia_bench_cache" / "encoder").iterdir())) == 2
     mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
     runs = mlflow.search_runs(experiment_names=["ia_bench"])
-    assert sorted(runs["tags.encoder"]) == ["all", "noseg"] and runs["tags.dataset_key"].nunique() == 1
+    assert sorted(runs["tags.encoder"]) == ["all", "random"] and runs["tags.dataset_key"].nunique() == 1
+    assert runs.set_index("tags.encoder").loc[["all", "random"], "tags.cache_collect"].tolist() == ["built", "hit"]
     assert runs["tags.test_dataset_key"].nunique() == 1 and runs["metrics.test_miou_static"].notna().all()
     assert runs["tags.encoder_key"].nunique() == 2
     for run_id in runs["run_id"]:

@@ -78,21 +78,21 @@ def sigterm_once(tmp_path, appears: str, overrides: list[str], wait: float, sett
 def test_a_job_killed_in_the_train_stage_resumes_from_its_checkpoint(tmp_path):
     """SIGTERM once the agent's first checkpoint is written: the run ends KILLED; the same
     command then finds the dataset and encoder done, resumes the agent and finishes it."""
-    process, stderr = sigterm_once(tmp_path, "agent/*/checkpoint.pt", ["stages=[collect,pretrain,train]", *TINY, "rl.steps=1200",
+    process, stderr = sigterm_once(tmp_path, "agent/*/checkpoint.pt", ["stages=[collect,pretrain,train]", *TINY, "rl.steps=600",
                                                                        "rl.checkpoint_every=100"], wait=240, settle=0.0, exit_within=60)
     assert process.returncode == 143 and "train: SIGTERM" in stderr and "Traceback" not in stderr
     killed_at = trained_steps(next((tmp_path / ".ia_bench_cache").glob("agent/*")))
-    assert 0 < killed_at < 1200
+    assert 0 < killed_at < 600
 
-    resumed = app(tmp_path, "stages=[collect,pretrain,train]", *TINY, "rl.steps=1200", "rl.checkpoint_every=100")
+    resumed = app(tmp_path, "stages=[collect,pretrain,train]", *TINY, "rl.steps=600", "rl.checkpoint_every=100")
     assert resumed.returncode == 0, resumed.stderr
     mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
     first, second = mlflow.search_runs(experiment_names=["ia_bench"], order_by=["start_time ASC"]).to_dict("records")
     assert first["status"] == "KILLED" and first["tags.error"] == "train: SIGTERM"
-    assert second["status"] == "FINISHED" and second["metrics.train_actor_steps"] == 1200
+    assert second["status"] == "FINISHED" and second["metrics.train_actor_steps"] == 600
     assert (second["tags.cache_collect"], second["tags.cache_pretrain"], second["tags.cache_train"]) == ("hit", "hit", "resumed")
     logged = [m.step for m in mlflow.MlflowClient().get_metric_history(second["run_id"], "replay_size")]
-    assert logged[0] > killed_at and logged[-1] == 1200  # the second run's rounds start where the checkpoint left off
+    assert logged[0] > killed_at and logged[-1] == 600  # the second run's rounds start where the checkpoint left off
 
 
 def test_a_job_killed_in_the_evaluate_stage_stops_its_episode_workers(tmp_path):

@@ -10,7 +10,11 @@ to lose the light state and ``noseg`` the obstacles:
 * ``obstacle_ahead_no_light``: the same on the frames without a light in view. The autopilot
   queues at lights, so with a light in view an obstacle is ahead about 4x as often (22% of
   the frames against 5%, measured on the mini data): there, features of the light alone
-  predict obstacles, and only this probe measures what the features know of the obstacles.
+  predict obstacles;
+* ``obstacle_ahead_moving``: the same, on those of them where the ego drives faster than
+  2 m/s. The autopilot stops behind an obstacle, and a 4-frame stack shows the ego standing:
+  features that see motion alone predict an obstacle there. Only this probe measures what
+  the features know of the obstacles themselves.
 
 The pretrain stage logs these as ``<split>probe_<name>``. This command re-measures cached
 encoders on one dataset and gives each probe a 95% interval. A recorded episode's frames are
@@ -34,6 +38,7 @@ from ia_bench.affordance.features import FrozenEncoder
 from ia_bench.affordance.train import CHECKPOINT, PRECISIONS
 
 OBSTACLE_AHEAD_M = 15.0
+MOVING_MS = 2.0
 BOOTSTRAP_SAMPLES = 1000
 
 
@@ -49,8 +54,13 @@ def _obstacle_ahead_no_light(arrays):
     return arrays["light_present"] < 0.5, arrays["obstacle_distance"] < OBSTACLE_AHEAD_M
 
 
+def _obstacle_ahead_moving(arrays):
+    return (arrays["light_present"] < 0.5) & (arrays["speed"] > MOVING_MS), arrays["obstacle_distance"] < OBSTACLE_AHEAD_M
+
+
 # name -> arrays -> (the frames it is fit and scored on, the binary label of every frame)
-PROBES = {"light_state": _light_state, "obstacle_ahead": _obstacle_ahead, "obstacle_ahead_no_light": _obstacle_ahead_no_light}
+PROBES = {"light_state": _light_state, "obstacle_ahead": _obstacle_ahead, "obstacle_ahead_no_light": _obstacle_ahead_no_light,
+          "obstacle_ahead_moving": _obstacle_ahead_moving}
 
 
 @dataclass
