@@ -68,6 +68,35 @@ def test_idm_stops_for_a_pedestrian_in_the_lane(cross_town):
     assert traffic.speed[0] < 0.05
 
 
+def test_a_car_just_inside_one_connector_blocks_the_others_leaving_its_lane(cross_town):
+    """Measured: the ego, braking 1-2 m into a right turn, was hit from behind by a car going
+    straight from the same lane (town02's scenario 6): connectors leaving one lane overlap at
+    first, and that car's path held no one."""
+    topo, table = cross_town.topology, cross_town.table
+    turn = next(c for c in range(len(cross_town.lanes)) if topo.siblings[c, 0] >= 0)
+    other, lane = int(topo.siblings[turn, 0]), int(topo.departs_from[turn])
+    length = float(table.length[lane])
+
+    def follower_with_the_ego_standing_at(ego_s):
+        """The furthest the car coming up behind gets along the other connector in 20 s."""
+        traffic, lights, app = setup(cross_town, 1, lane, [length - 30.0], 8.0)
+        traffic.route[0] = [lane, other, topo.successor[other]]
+        position, _ = table.pose(np.array([turn]), np.array([ego_s]), 0.0)
+        base = np.array([-ego_s, table.length[turn] - ego_s, 1e6, 1e6])
+        ego = Occupant(np.array([turn]), np.array([ego_s]), 4.6, 0.0, np.array([turn, topo.successor[turn], -1, -1]), base,
+                       position[0], 60.0)
+        furthest = -np.inf
+        for _ in range(200):
+            force_light(lights, app, green=True)
+            traffic.step(0.1, lights, NO_CROSSERS, ego)
+            if traffic.route[0, 0] == other:
+                furthest = max(furthest, traffic.s[0] + 0.5 * traffic.length[0])
+        return furthest
+
+    assert follower_with_the_ego_standing_at(3.0) < 3.0 - 2.3  # it stops behind the ego's rear bumper
+    assert follower_with_the_ego_standing_at(12.0) > 12.0  # past the overlap, the ego is no one's leader there
+
+
 def test_drivers_keep_a_band_clear_of_pedestrians_wider_off_centre_and_for_those_walking_in(cross_town):
     """Measured: the autopilot, cutting a corner 0.8 m off centre, hit a pedestrian who
     waited 1.66 m from the lane centre, just outside a centred car's band; and one, held

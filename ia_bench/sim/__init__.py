@@ -5,4 +5,5 @@
 # It keys the cache entries that the world makes (datasets, agents, evaluations), so that
 # numbers are never read back from what older behaviour produced.
 # 2: crossing pedestrians walking in block from APPROACH_MARGIN outside a driver's band.
-BEHAVIOUR_VERSION = 2
+# 3: a driver just inside a connector is a leader on the connectors that leave the same lane.
+BEHAVIOUR_VERSION = 3

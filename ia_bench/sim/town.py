@@ -366,6 +366,7 @@ class TopologyArrays:
     departs_from: np.ndarray  # connectors: the road lane they leave from; else -1
     connector_approach: np.ndarray  # connectors: the approach they leave; else -1
     approach_intersection: np.ndarray  # (A,) the intersection of each approach
+    siblings: np.ndarray  # (lanes, S) connectors: the others that leave the same road lane (they overlap at first); -1 padded
 
     @classmethod
     def of(cls, town: Town) -> TopologyArrays:
@@ -374,6 +375,14 @@ class TopologyArrays:
             return np.array([f(l) for l in lanes], dtype=dtype)
         is_conn = arr(lambda l: l.kind == LaneKind.CONNECTOR, bool)
         inter = np.array([a.intersection for a in town.approaches])
+        departs_from = np.array([town.lane_predecessor.get(l.index, -1) for l in lanes])
+        leaving = {d: np.flatnonzero(is_conn & (departs_from == d)) for d in set(departs_from[is_conn].tolist())}
+        width = max(1, max((len(c) for c in leaving.values()), default=1) - 1)
+        siblings = np.full((len(lanes), width), -1)
+        for connectors in leaving.values():
+            for c in connectors:
+                others = connectors[connectors != c]
+                siblings[c, :len(others)] = others
         return cls(
             kind=arr(lambda l: int(l.kind)),
             number=arr(lambda l: l.number),
@@ -382,9 +391,10 @@ class TopologyArrays:
             successor=arr(lambda l: l.successors[0] if l.kind != LaneKind.ROAD else -1),
             stop_approach=arr(lambda l: l.approach if l.kind == LaneKind.ROAD else -1),
             stop_s=arr(lambda l: l.stop_s if l.kind == LaneKind.ROAD else np.inf, float),
-            departs_from=np.array([town.lane_predecessor.get(l.index, -1) for l in lanes]),
+            departs_from=departs_from,
             connector_approach=np.where(is_conn, arr(lambda l: l.approach), -1),
             approach_intersection=inter,
+            siblings=siblings,
         )
 
 

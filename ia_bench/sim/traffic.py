@@ -24,6 +24,7 @@ VEHICLE_LENGTH = 4.6
 VEHICLE_WIDTH = 1.9
 MAX_DECEL = 8.0  # physical braking limit (m/s^2)
 VEHICLE_REACH_M = 60.0  # background drivers look for pedestrians this far (farther ones cannot matter to IDM)
+CONNECTOR_OVERLAP_M = 4.0  # connectors leaving one lane overlap over their first metres (a right turn's arc is 1 m aside at 4 m)
 
 
 @dataclass
@@ -133,7 +134,8 @@ class BackgroundTraffic:
         cand_s = np.concatenate([self.s, self.s, ego.s])
         cand_len = np.concatenate([self.length, self.length, np.full(k, ego.length)])
         cand_speed = np.concatenate([self.speed, self.speed, np.full(k, ego.speed)])
-        all_gaps, all_speeds = vehicle_gaps(paths, bases, lengths, cand_lanes, cand_s, cand_len, cand_speed)
+        leaders = _with_siblings(topo.siblings, cand_lanes, cand_s, cand_len, cand_speed)
+        all_gaps, all_speeds = vehicle_gaps(paths, bases, lengths, *leaders)
         lead_gap, lead_speed = all_gaps[:n], all_speeds[:n]
         positions = np.vstack([self.position, ego.position])
         reach = np.append(np.full(n, VEHICLE_REACH_M), ego.reach)
@@ -210,3 +212,14 @@ class BackgroundTraffic:
             self.lateral[moving] -= np.clip(self.lateral[moving], -step, step)
             done = moving & (self.lateral == 0.0)
             self.prev_lane[done] = -1
+
+
+def _with_siblings(siblings: np.ndarray, lanes, s, lengths, speeds) -> tuple[np.ndarray, ...]:
+    """The candidate leaders, plus those whose rear is within CONNECTOR_OVERLAP_M of a
+    connector's start repeated on its siblings (at the same s): there the connectors leaving
+    one lane overlap, and a car turning right still blocks the one going straight behind it."""
+    start = np.flatnonzero((lanes >= 0) & (s - 0.5 * lengths < CONNECTOR_OVERLAP_M))
+    row, column = np.nonzero(siblings[lanes[start]] >= 0)
+    copies = start[row]
+    return (np.concatenate([lanes, siblings[lanes[copies], column]]), np.concatenate([s, s[copies]]),
+            np.concatenate([lengths, lengths[copies]]), np.concatenate([speeds, speeds[copies]]))
