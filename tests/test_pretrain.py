@@ -13,7 +13,14 @@ from conftest import CROSS
 from ia_bench.affordance.dataset import CollectSpec, collect, load
 from ia_bench.affordance.features import FrozenEncoder
 from ia_bench.affordance.model import AffordanceModel, EncoderVariant, affordance_loss
-from ia_bench.affordance.probes import Scored, episode_resamples, interval, probes
+from ia_bench.affordance.probes import (
+    PROBES,
+    Scored,
+    episode_resamples,
+    interval,
+    probes,
+    score,
+)
 from ia_bench.affordance.probes import main as probes_main
 from ia_bench.affordance.train import (
     CHECKPOINT,
@@ -174,7 +181,9 @@ def test_frozen_features_and_probes(data, trained):
     low = FrozenEncoder(trained / CHECKPOINT, dtype=torch.bfloat16).features(stacks)
     assert np.allclose(low, features, rtol=0.1, atol=0.1 * np.abs(features).max())
     results = probes(encoder, data[0], {"": data[1], "test_": data[0]})
-    assert 0.0 <= results["probe_obstacle_ahead"] <= 1.0
+    two_classes = {name for name, select in PROBES.items() if 0 < select(data[1])[1][select(data[1])[0]].mean() < 1}
+    assert {k.removeprefix("probe_") for k in results if k.startswith("probe_")} == two_classes  # on validation
+    assert all(0.0 <= v <= 1.0 for v in results.values())
     assert results["test_probe_obstacle_ahead"] > 0.5  # scored on its own training data, a fit probe beats chance
 
 
@@ -182,6 +191,9 @@ def test_the_probes_command_pairs_encoders_on_the_same_resampled_episodes(data_f
     probes_main([str(data_folder), str(trained), str(trained), "--test", str(data_folder), "--samples", "50"])
     lines = capsys.readouterr().out.splitlines()[1:]
     assert {line.split()[1] for line in lines} == {"validation", "test"}
+    unscored = [line for line in lines if "not scored" in line]
+    lines = [line for line in lines if line not in unscored]
+    assert len(unscored) % 2 == 0 and unscored[: len(unscored) // 2] == unscored[len(unscored) // 2:]  # the same probes for both
     first, second = lines[: len(lines) // 2], lines[len(lines) // 2:]
     assert all("diff" not in line for line in first)
     assert all("diff +0.000 [+0.000, +0.000]" in line for line in second)  # an encoder against itself, paired: exactly 0
@@ -200,3 +212,15 @@ def test_the_probe_interval_resamples_whole_episodes():
     assert all(len(d) == 500 and np.all(np.bincount(episodes[d], minlength=10) % 50 == 0) for d in draws)  # whole episodes
     low, high = interval([scored.balanced_accuracy(d) for d in draws])
     assert low < 0.35 and high > 0.65  # 10 episodes say little; resampling frames would claim +-0.03
+
+
+def test_a_split_with_one_class_of_a_probe_is_not_scored():
+    """Measured: the mini data's validation frames without a light in view hold no obstacle, and
+    a 'balanced accuracy' there was the negatives' recall alone."""
+    label = np.array([False, False, True, True])
+    assert Scored(np.array([False, True, True, True]), label, np.zeros(4, int)).balanced_accuracy() == pytest.approx(0.75)
+    assert np.isnan(Scored(np.array([False, True]), np.array([False, False]), np.zeros(2, int)).balanced_accuracy())
+    split = {"light_present": np.zeros(4), "light_green": np.zeros(4), "obstacle_distance": np.full(4, 50.0),
+             "episode": np.zeros(4, int), "speed": np.zeros(4)}
+    always = {name: (lambda x: np.zeros(len(x), dtype=bool)) for name in ("light_state", "obstacle_ahead")}
+    assert score(always, np.zeros((4, 3)), split) == {}  # no light in view; no obstacle: neither probe has two classes

@@ -8,13 +8,13 @@ to lose the light state and ``noseg`` the obstacles:
 * ``light_state``: red or green, on the frames with a light in view;
 * ``obstacle_ahead``: a vehicle or pedestrian within 15 m on the route, on every frame;
 * ``obstacle_ahead_no_light``: the same on the frames without a light in view. The autopilot
-  queues at lights, so with a light in view an obstacle is ahead about 4x as often (22% of
-  the frames against 5%, measured on the mini data): there, features of the light alone
-  predict obstacles;
-* ``obstacle_ahead_moving``: the same, on those of them where the ego drives faster than
-  2 m/s. The autopilot stops behind an obstacle, and a 4-frame stack shows the ego standing:
-  features that see motion alone predict an obstacle there. Only this probe measures what
-  the features know of the obstacles themselves.
+  queues at lights, and keeps more than 15 m behind a moving leader (IDM's gap at 40 km/h),
+  so with a light in view features of the light alone predict obstacles. Such frames are
+  rare: on the mini data, 64 of 5229 training frames and none of the validation or unseen
+  towns' frames.
+
+A split that holds one class of a probe's label gets no score for it: balanced accuracy is
+then the recall of that class alone, not comparable across encoders.
 
 The pretrain stage logs these as ``<split>probe_<name>``. This command re-measures cached
 encoders on one dataset and gives each probe a 95% interval. A recorded episode's frames are
@@ -38,7 +38,6 @@ from ia_bench.affordance.features import FrozenEncoder
 from ia_bench.affordance.train import CHECKPOINT, PRECISIONS
 
 OBSTACLE_AHEAD_M = 15.0
-MOVING_MS = 2.0
 BOOTSTRAP_SAMPLES = 1000
 
 
@@ -54,13 +53,8 @@ def _obstacle_ahead_no_light(arrays):
     return arrays["light_present"] < 0.5, arrays["obstacle_distance"] < OBSTACLE_AHEAD_M
 
 
-def _obstacle_ahead_moving(arrays):
-    return (arrays["light_present"] < 0.5) & (arrays["speed"] > MOVING_MS), arrays["obstacle_distance"] < OBSTACLE_AHEAD_M
-
-
 # name -> arrays -> (the frames it is fit and scored on, the binary label of every frame)
-PROBES = {"light_state": _light_state, "obstacle_ahead": _obstacle_ahead, "obstacle_ahead_no_light": _obstacle_ahead_no_light,
-          "obstacle_ahead_moving": _obstacle_ahead_moving}
+PROBES = {"light_state": _light_state, "obstacle_ahead": _obstacle_ahead, "obstacle_ahead_no_light": _obstacle_ahead_no_light}
 
 
 @dataclass
@@ -72,10 +66,12 @@ class Scored:
     episode: np.ndarray  # (F,) int
 
     def balanced_accuracy(self, frames: np.ndarray | None = None) -> float:
-        """The mean of the two classes' recalls (over ``frames``, indices with repeats, if given)."""
+        """The mean of the two classes' recalls (over ``frames``, indices with repeats, if
+        given); NaN where a class is missing."""
         predicted, label = (self.predicted, self.label) if frames is None else (self.predicted[frames], self.label[frames])
-        recalls = [np.mean(predicted[label == c] == c) for c in (False, True) if np.any(label == c)]
-        return float(np.mean(recalls))
+        if label.all() or not label.any():
+            return float("nan")
+        return float(np.mean([np.mean(predicted[label == c] == c) for c in (False, True)]))
 
 
 def linear_probe(train_x: np.ndarray, train_y: np.ndarray, seed: int = 0, epochs: int = 300) -> Callable[[np.ndarray], np.ndarray]:
@@ -113,11 +109,11 @@ def fit(train_features: np.ndarray, train: dict) -> dict[str, Callable[[np.ndarr
 
 
 def score(fitted: dict, features: np.ndarray, split: dict) -> dict[str, Scored]:
-    """The fitted probes on a split, where it has frames for them."""
+    """The fitted probes on a split, where it has frames of both classes for them."""
     scored = {}
     for name, predict in fitted.items():
         frames, label = PROBES[name](split)
-        if frames.any():
+        if label[frames].any() and not label[frames].all():
             scored[name] = Scored(predict(features[frames]), label[frames], split["episode"][frames])
     return scored
 
@@ -143,7 +139,8 @@ def episode_resamples(episodes: np.ndarray, samples: int = BOOTSTRAP_SAMPLES, se
 
 
 def interval(values: list[float]) -> tuple[float, float]:
-    return float(np.percentile(values, 2.5)), float(np.percentile(values, 97.5))
+    """The central 95% of the draws (those that hold both classes)."""
+    return float(np.nanpercentile(values, 2.5)), float(np.nanpercentile(values, 97.5))
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -175,6 +172,8 @@ def main(argv: list[str] | None = None) -> None:
         fitted = fit(encoder.features(train["images"], progress=f"{folder.name}: training split"), train)
         for split_name, split in splits.items():
             scored = score(fitted, encoder.features(split["images"], progress=f"{folder.name}: {split_name}"), split)
+            for name in PROBES.keys() - scored.keys():
+                print(f"{folder.name} {split_name:>10} {name:>24}: not scored (one class only, or no frames)", flush=True)
             for name, s in scored.items():
                 drawn = draws[split_name, name]
                 low, high = interval([s.balanced_accuracy(d) for d in drawn])
