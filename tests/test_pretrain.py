@@ -181,7 +181,8 @@ def test_frozen_features_and_probes(data, trained):
     low = FrozenEncoder(trained / CHECKPOINT, dtype=torch.bfloat16).features(stacks)
     assert np.allclose(low, features, rtol=0.1, atol=0.1 * np.abs(features).max())
     results = probes(encoder, data[0], {"": data[1], "test_": data[0]})
-    two_classes = {name for name, select in PROBES.items() if 0 < select(data[1])[1][select(data[1])[0]].mean() < 1}
+    labels = {name: label[frames] for name, (frames, label) in ((n, select(data[1])) for n, select in PROBES.items())}
+    two_classes = {name for name, label in labels.items() if label.any() and not label.all()}
     assert {k.removeprefix("probe_") for k in results if k.startswith("probe_")} == two_classes  # on validation
     assert all(0.0 <= v <= 1.0 for v in results.values())
     assert results["test_probe_obstacle_ahead"] > 0.5  # scored on its own training data, a fit probe beats chance

@@ -2,7 +2,8 @@
 
 Each vehicle knows its lane from its route - ``route[i] = (current, next, after)`` lane
 indices - so nothing ever scans the network for a vehicle's lane. Per tick, for all
-vehicles at once: leaders along the 3 route lanes (other vehicles, the ego), red stop lines
+vehicles at once: leaders along the 3 route lanes (other vehicles and the ego; on a
+connector, also those just inside its siblings, which leave the same lane), red stop lines
 and blocked intersection boxes, pedestrians crossing the path, curve speed limits; then IDM,
 integration, lane transitions (planned one lane further in Python, about one vehicle a tick)
 and lane changes where a route needs the other lane of a two-lane road.
