@@ -172,7 +172,7 @@ def main(argv: list[str] | None = None) -> None:
         fitted = fit(encoder.features(train["images"], progress=f"{folder.name}: training split"), train)
         for split_name, split in splits.items():
             scored = score(fitted, encoder.features(split["images"], progress=f"{folder.name}: {split_name}"), split)
-            for name in PROBES.keys() - scored.keys():
+            for name in [n for n in PROBES if n not in scored]:  # in PROBES' order, run after run
                 print(f"{folder.name} {split_name:>10} {name:>24}: not scored (one class only, or no frames)", flush=True)
             for name, s in scored.items():
                 drawn = draws[split_name, name]
