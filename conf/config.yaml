@@ -51,6 +51,7 @@ dataset:
   warmup_steps: 20
   validation_every: 10  # every 10th episode is validation
   seed: 0
+  world_mode: train  # train | eval: the evaluation protocol's world, its pedestrians crossing ahead (the obstacle probe's data)
   workers: 2  # collector processes
   test_towns: [unseen_eu, unseen_us]  # a held-out test set from towns never trained on ([] for none): test_* metrics
   test_shards: 1

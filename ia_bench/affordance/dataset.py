@@ -51,12 +51,16 @@ class CollectSpec:
     warmup_steps: int = 20  # driven before recording, so that the stack holds real history
     validation_every: int = 10  # every 10th episode goes to the validation split
     seed: int = 0
+    # "train": the training world; "eval": the evaluation protocol's, with its pedestrians
+    # spawned crossing ahead (the probe data's obstacles away from lights, see probes.py)
+    world_mode: str = "train"
 
     def validate(self, where: str = "dataset") -> None:
         check_field(len(self.towns) > 0, where, "towns", "needs at least one town")
         for name in ("shards", "episodes_per_shard", "episode_steps", "validation_every"):
             check_field(getattr(self, name) > 0, where, name, "must be > 0")
         check_field(self.warmup_steps >= 0, where, "warmup_steps", "must be >= 0")
+        check_field(self.world_mode in ("train", "eval"), where, "world_mode", f"must be 'train' or 'eval', got {self.world_mode!r}")
         camera_spec(self.camera)
 
     def as_dict(self) -> dict:
@@ -109,7 +113,7 @@ def _write_shard(folder: str, index: int, spec_dict: dict) -> dict:
     parts = []
     for e in range(spec.episodes_per_shard):
         town = spec.towns[(index * spec.episodes_per_shard + e) % len(spec.towns)]
-        world = World(town, spec.traffic, {"mode": "train"})
+        world = World(town, spec.traffic, {"mode": spec.world_mode})
         episode = _episode(world, Camera(world, cam), cam, rng, spec.episode_steps, spec.warmup_steps)
         episode_id = index * spec.episodes_per_shard + e
         episode["episode"] = np.full(len(episode["speed"]), episode_id)

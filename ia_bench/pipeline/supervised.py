@@ -48,7 +48,8 @@ def collect_spec(cfg: DictConfig, test: bool = False) -> CollectSpec | None:
     towns = tuple(asdict(town_spec(t)) for t in (d.test_towns if test else d.towns))
     spec = CollectSpec(towns=towns, traffic=asdict(traffic_spec(d.traffic)), camera=camera, shards=int(d.test_shards if test else d.shards),
                        episodes_per_shard=int(d.episodes_per_shard), episode_steps=int(d.episode_steps), warmup_steps=int(d.warmup_steps),
-                       validation_every=int(d.validation_every), seed=int(d.seed) + (TEST_SEED_OFFSET if test else 0))
+                       validation_every=int(d.validation_every), seed=int(d.seed) + (TEST_SEED_OFFSET if test else 0),
+                       world_mode=str(d.world_mode))
     spec.validate("dataset.test_towns" if test else "dataset")
     return spec
 
