@@ -9,6 +9,7 @@ import pytest
 from conftest import CROSS
 
 from ia_bench.affordance.dataset import MANIFEST, CollectSpec, collect, load
+from ia_bench.sim.idm import FAR
 from ia_bench.sim.spec import ConfigError
 from ia_bench.vocab import SemanticClass
 
@@ -81,3 +82,19 @@ def test_another_config_never_overwrites_a_dataset(dataset):
         collect(folder, CollectSpec(**{**SPEC.as_dict(), "towns": SPEC.towns, "seed": 9}))
     with pytest.raises(FileNotFoundError, match="collect the dataset first"):
         load(folder / "nowhere")
+
+
+def test_the_evaluation_world_adds_its_pedestrians_crossing_ahead(tmp_path):
+    """The obstacle probe's data: with no background agents, only the protocol's crossers can
+    be ahead, and only the evaluation world spawns them."""
+    crossers_only = {"vehicles": 0, "pedestrians": 0, "eval_pedestrian_interval_s": [1.0, 2.0], "eval_pedestrian_ahead_m": [22.0, 32.0]}
+    spec = {**SPEC.as_dict(), "towns": SPEC.towns, "traffic": crossers_only, "shards": 1, "episodes_per_shard": 1, "episode_steps": 100}
+    del spec["world_mode"]
+    obstacle = {}
+    for mode in ("train", "eval"):
+        collect(tmp_path / mode, CollectSpec(**spec, world_mode=mode))
+        obstacle[mode] = load(tmp_path / mode, "all")["obstacle_distance"]
+    assert (obstacle["train"] >= FAR).all()
+    assert (obstacle["eval"] < 15.0).any()
+    with pytest.raises(ConfigError, match="dataset.world_mode: must be 'train' or 'eval'"):
+        CollectSpec(**spec, world_mode="evaluation").validate()

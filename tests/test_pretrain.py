@@ -20,6 +20,8 @@ from ia_bench.affordance.probes import (
     interval,
     probes,
     score,
+    situation,
+    situation_table,
 )
 from ia_bench.affordance.probes import main as probes_main
 from ia_bench.affordance.train import (
@@ -192,15 +194,37 @@ def test_the_probes_command_pairs_encoders_on_the_same_resampled_episodes(data_f
     probes_main([str(data_folder), str(trained), str(trained), "--test", str(data_folder), "--samples", "50"])
     lines = capsys.readouterr().out.splitlines()[1:]
     assert {line.split()[1] for line in lines} == {"validation", "test"}
-    unscored = [line for line in lines if "not scored" in line]
-    lines = [line for line in lines if line not in unscored]
-    assert len(unscored) % 2 == 0 and unscored[: len(unscored) // 2] == unscored[len(unscored) // 2:]  # the same probes for both
-    first, second = lines[: len(lines) // 2], lines[len(lines) // 2:]
-    assert all("diff" not in line for line in first)
-    assert all("diff +0.000 [+0.000, +0.000]" in line for line in second)  # an encoder against itself, paired: exactly 0
+    by_source = {source: [line for line in lines if line.split()[0] == source] for source in ("situation", trained.name)}
+    situation, encoders = by_source["situation"], by_source[trained.name]
+    assert len(situation) + len(encoders) == len(lines) and len(encoders) == 2 * len(situation)
+    scored = [line for line in situation if "not scored" not in line]
+    assert scored and all(" vs " not in line for line in scored)  # the baseline comes first, against nothing
+    first, second = encoders[: len(encoders) // 2], encoders[len(encoders) // 2:]
+    assert [line.split(":")[0] for line in first if "not scored" in line] == [line.split(":")[0] for line in second if "not scored" in line]
+    first, second = [line for line in first if "not scored" not in line], [line for line in second if "not scored" not in line]
+    assert all("vs situation" in line and f"vs {trained.name}" not in line for line in first)
+    assert all(f"vs {trained.name} +0.000 [+0.000, +0.000]" in line for line in second)  # an encoder against itself, paired: exactly 0
     with pytest.raises(SystemExit):
         probes_main([str(data_folder), str(data_folder)])  # a dataset is not an encoder folder
     assert "no checkpoint.pt; not an encoder folder" in capsys.readouterr().err
+
+
+def test_the_situation_baseline_is_a_table_of_the_label_by_speed_and_light():
+    rng = np.random.default_rng(0)
+    n = 20_000  # every cell is seen in training
+    arrays = {"speed": rng.uniform(0, 12, n), "light_present": (rng.random(n) < 0.6).astype(float), "light_green": (rng.random(n) < 0.3).astype(float),
+              "light_distance": rng.uniform(0, 45, n), "in_intersection": (rng.random(n) < 0.1).astype(float)}
+    cells = situation(arrays)
+    assert cells.shape == (n, 1) and len(np.unique(cells)) > 50  # 5 speeds x (1 + 4 distances x 2 states) x 2
+    queued = (arrays["speed"] < 0.5) | ((arrays["light_present"] > 0.5) & (arrays["light_green"] < 0.5) & (arrays["light_distance"] > 20))
+    train, held_out = slice(0, n // 2), slice(n // 2, n)
+    table = situation_table(cells[train], queued[train])
+    assert Scored(table(cells[held_out]), queued[held_out], np.zeros(n // 2, int)).balanced_accuracy() == pytest.approx(1.0)
+    unseen = rng.random(n) < 0.3  # a label that the situation does not determine: chance
+    table = situation_table(cells[train], unseen[train])
+    assert abs(Scored(table(cells[held_out]), unseen[held_out], np.zeros(n // 2, int)).balanced_accuracy() - 0.5) < 0.05
+    assert not np.array_equal(situation(arrays, light_state=False), cells)  # the light-state probe's baseline cannot read the state
+    assert len(np.unique(situation(arrays, light_state=False))) < len(np.unique(cells))
 
 
 def test_the_probe_interval_resamples_whole_episodes():

@@ -7,20 +7,31 @@ to lose the light state and ``noseg`` the obstacles:
 
 * ``light_state``: red or green, on the frames with a light in view;
 * ``obstacle_ahead``: a vehicle or pedestrian within 15 m on the route, on every frame;
-* ``obstacle_ahead_no_light``: the same on the frames without a light in view. The autopilot
-  queues at lights, and keeps more than 15 m behind a moving leader (IDM's gap at 40 km/h),
-  so with a light in view features of the light alone predict obstacles. Such frames are
-  rare: on the mini data, 64 of 5229 training frames and none of the validation or unseen
-  towns' frames.
+* ``obstacle_ahead_no_light``: the same on the frames without a light in view;
+* ``obstacle_in_view``: vehicles or pedestrians cover at least 1.25% of the road ahead in the
+  current frame's labels (its lower half's middle columns), in any lane or direction: what
+  the segmentation loss teaches, and what the autopilot's driving does not reveal, since it
+  answers only to what is on its route.
 
 A split that holds one class of a probe's label gets no score for it: balanced accuracy is
 then the recall of that class alone, not comparable across encoders.
 
-The pretrain stage logs these as ``<split>probe_<name>``. This command re-measures cached
-encoders on one dataset and gives each probe a 95% interval. A recorded episode's frames are
-correlated, so the interval resamples whole episodes (a cluster bootstrap). The encoders after
-the first also get the paired interval of their difference to it: the same resampled episodes
-score both.
+What a probe can know without seeing the obstacle: the autopilot drives by the light and by
+what is ahead, so the light's state and distance and the ego's speed, which any variant's
+features may hold (``noseg``'s light heads, the frame stack's motion), predict obstacles too.
+In the training world it queues only at lights and keeps more than 15 m behind a moving
+leader (IDM's gap at 40 km/h): on the mini data, 82 of 17166 training frames without a light
+in view hold an obstacle, and none of the validation or unseen towns' frames. The command
+therefore also scores the ``situation`` baseline, a table of each probe's label by the
+frame's speed, light distance, light state (not for ``light_state``) and in-intersection, on
+the ground truth; and the obstacle probe's data is collected in the evaluation world, with
+pedestrians crossing ahead often (``traffic=crossings``, see the README).
+
+The pretrain stage logs the probes as ``<split>probe_<name>``. This command re-measures
+cached encoders on one dataset and gives each probe a 95% interval. A recorded episode's
+frames are correlated, so the interval resamples whole episodes (a cluster bootstrap). The
+encoders after the first also get the paired interval of their difference to it: the same
+resampled episodes score both.
 """
 
 from __future__ import annotations
@@ -36,9 +47,13 @@ import torch
 from ia_bench.affordance.dataset import load
 from ia_bench.affordance.features import FrozenEncoder
 from ia_bench.affordance.train import CHECKPOINT, PRECISIONS
+from ia_bench.vocab import SemanticClass
 
 OBSTACLE_AHEAD_M = 15.0
 BOOTSTRAP_SAMPLES = 1000
+SPEED_BINS_MPS = (0.5, 2.0, 5.0, 8.0)  # standing, creeping, slow, moving, cruising (40 km/h: 11 m/s)
+LIGHT_BINS_M = (10.0, 20.0, 30.0)  # the stop line's distance, within the light's 45 m range
+OBSTACLE_IN_VIEW_FRACTION = 0.0125  # of the view's lower half's middle columns (29 px at 96x96)
 
 
 def _light_state(arrays):
@@ -53,8 +68,16 @@ def _obstacle_ahead_no_light(arrays):
     return arrays["light_present"] < 0.5, arrays["obstacle_distance"] < OBSTACLE_AHEAD_M
 
 
+def _obstacle_in_view(arrays):
+    labels = arrays["labels"][:, -1]  # (F, H, W): the current frame's
+    height, width = labels.shape[1:]
+    road_ahead = labels[:, height // 2:, width // 4: 3 * width // 4] == SemanticClass.MOVING_OBSTACLE
+    return np.ones(len(labels), dtype=bool), road_ahead.mean(axis=(1, 2)) >= OBSTACLE_IN_VIEW_FRACTION
+
+
 # name -> arrays -> (the frames it is fit and scored on, the binary label of every frame)
-PROBES = {"light_state": _light_state, "obstacle_ahead": _obstacle_ahead, "obstacle_ahead_no_light": _obstacle_ahead_no_light}
+PROBES = {"light_state": _light_state, "obstacle_ahead": _obstacle_ahead, "obstacle_ahead_no_light": _obstacle_ahead_no_light,
+          "obstacle_in_view": _obstacle_in_view}
 
 
 @dataclass
@@ -77,7 +100,8 @@ class Scored:
 def linear_probe(train_x: np.ndarray, train_y: np.ndarray, seed: int = 0, epochs: int = 300) -> Callable[[np.ndarray], np.ndarray]:
     """A logistic regression (standardised features, class-balanced loss, Adam, L2) fit on
     (train_x, train_y): features (F, D) -> predicted labels (F,) bool."""
-    mean, std = train_x.mean(0), train_x.std(0) + 1e-6
+    mean, std = train_x.mean(0), train_x.std(0)
+    std = np.where(std > 1e-6, std, 1.0)  # a feature constant in training (a dead unit) is not blown up where it fires
     xt = torch.from_numpy((train_x - mean) / std).float()
     yt = torch.from_numpy(train_y.astype(np.int64))
     torch.manual_seed(seed)
@@ -97,24 +121,58 @@ def linear_probe(train_x: np.ndarray, train_y: np.ndarray, seed: int = 0, epochs
     return predict
 
 
-def fit(train_features: np.ndarray, train: dict) -> dict[str, Callable[[np.ndarray], np.ndarray]]:
+def situation(arrays: dict, light_state: bool = True) -> np.ndarray:
+    """(F, 1) each frame's cell of speed (5 bins) x light (none, or 4 distance bins, x its
+    state with ``light_state``) x in-intersection, from the ground truth."""
+    speed = np.digitize(arrays["speed"], SPEED_BINS_MPS)
+    states = 2 if light_state else 1
+    light = 1 + np.digitize(arrays["light_distance"], LIGHT_BINS_M) * states + (arrays["light_green"] > 0.5) * (states - 1)
+    light = np.where(arrays["light_present"] > 0.5, light, 0)
+    cells_per_speed = 1 + (len(LIGHT_BINS_M) + 1) * states
+    return (((speed * cells_per_speed + light) * 2 + (arrays["in_intersection"] > 0.5)).astype(np.int64))[:, None]
+
+
+def situation_table(train_cells: np.ndarray, train_y: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+    """The class-balanced lookup table of the label by cell (train_cells (F, 1), from
+    :func:`situation`): a cell predicts the class it holds more of, each class's count over
+    its total; an unseen cell, none."""
+    cells = train_cells[:, 0]
+    size = int(cells.max()) + 1
+
+    def share(of: np.ndarray) -> np.ndarray:
+        return np.bincount(cells[of], minlength=size) / max(1, int(of.sum()))
+
+    positive = share(train_y) > share(~train_y)
+    return lambda x: np.where(x[:, 0] < size, positive[np.minimum(x[:, 0], size - 1)], False)
+
+
+def situation_features(name: str, arrays: dict) -> np.ndarray:
+    """The situation cells a probe's baseline may read: not the light's state for ``light_state``."""
+    return situation(arrays, light_state=name != "light_state")
+
+
+def fit(train_features: np.ndarray | None, train: dict, situations: bool = False) -> dict[str, Callable[[np.ndarray], np.ndarray]]:
     """Every probe that has frames to fit on (a tiny dataset's may hold one class only: such a
-    probe predicts that class, and its balanced accuracy is that of chance)."""
+    probe predicts that class, and its balanced accuracy is that of chance): linear probes of
+    ``train_features``, or with ``situations`` the situation tables."""
     fitted = {}
     for name, select in PROBES.items():
         frames, label = select(train)
         if frames.any():
-            fitted[name] = linear_probe(train_features[frames], label[frames])
+            fitted[name] = (situation_table(situation_features(name, train)[frames], label[frames]) if situations
+                            else linear_probe(train_features[frames], label[frames]))
     return fitted
 
 
-def score(fitted: dict, features: np.ndarray, split: dict) -> dict[str, Scored]:
-    """The fitted probes on a split, where it has frames of both classes for them."""
+def score(fitted: dict, features: np.ndarray | None, split: dict) -> dict[str, Scored]:
+    """The fitted probes on a split, where it has frames of both classes for them (features
+    None: the situation tables, on the split's situations)."""
     scored = {}
     for name, predict in fitted.items():
         frames, label = PROBES[name](split)
         if label[frames].any() and not label[frames].all():
-            scored[name] = Scored(predict(features[frames]), label[frames], split["episode"][frames])
+            x = situation_features(name, split) if features is None else features
+            scored[name] = Scored(predict(x[frames]), label[frames], split["episode"][frames])
     return scored
 
 
@@ -146,7 +204,8 @@ def interval(values: list[float]) -> tuple[float, float]:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m ia_bench.affordance.probes", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("dataset", type=Path, help="the dataset the encoders were trained on (.ia_bench_cache/dataset/<key>)")
+    parser.add_argument("dataset", type=Path, help="a dataset (.ia_bench_cache/dataset/<key>): the probes fit on its training "
+                        "split and are scored on its validation split (the encoders' own, or the obstacle probe's data)")
     parser.add_argument("encoders", type=Path, nargs="+", help="encoder folders (.ia_bench_cache/encoder/<key>); the first is the reference")
     parser.add_argument("--test", type=Path, help="a test dataset (the unseen towns': the run's test_dataset_key) to score on too")
     parser.add_argument("--precision", choices=sorted(PRECISIONS), default="fp32", help="the features' (the mini scale trains and probes in bf16)")
@@ -165,24 +224,44 @@ def main(argv: list[str] | None = None) -> None:
     resamples = {name: episode_resamples(split["episode"], args.samples) for name, split in splits.items()}
     draws = {(split_name, name): _draws(split, select, resamples[split_name]) for split_name, split in splits.items()
              for name, select in PROBES.items()}  # the same draws score every encoder: paired
-    print(f"balanced accuracy [95% interval over resampled episodes]; differences to {args.encoders[0].name}, paired")
-    reference: dict[tuple[str, str], Scored] = {}
+    print(f"balanced accuracy [95% interval over resampled episodes]; the encoders' paired differences to the situation "
+          f"baseline (speed, light, in-intersection: the ground truth, no pixels) and to {args.encoders[0].name}")
+    situation = _scores(None, train, splits)
+    _print("situation", situation, draws, {})
+    first = None
     for folder in args.encoders:
-        encoder = FrozenEncoder(folder / CHECKPOINT, PRECISIONS[args.precision])
-        fitted = fit(encoder.features(train["images"], progress=f"{folder.name}: training split"), train)
-        for split_name, split in splits.items():
-            scored = score(fitted, encoder.features(split["images"], progress=f"{folder.name}: {split_name}"), split)
-            for name in [n for n in PROBES if n not in scored]:  # in PROBES' order, run after run
-                print(f"{folder.name} {split_name:>10} {name:>24}: not scored (one class only, or no frames)", flush=True)
-            for name, s in scored.items():
-                drawn = draws[split_name, name]
-                low, high = interval([s.balanced_accuracy(d) for d in drawn])
-                line = f"{folder.name} {split_name:>10} {name:>24}: {s.balanced_accuracy():.3f} [{low:.3f}, {high:.3f}]"
-                base = reference.setdefault((split_name, name), s)
-                if base is not s:
+        scores = _scores(folder, train, splits, PRECISIONS[args.precision])
+        _print(folder.name, scores, draws, {"situation": situation, **({args.encoders[0].name: first} if first else {})})
+        first = first or scores
+
+
+def _scores(folder: Path | None, train: dict, splits: dict, dtype: torch.dtype | None = None) -> dict[str, dict[str, Scored]]:
+    """{split: {probe: Scored}}: an encoder folder's linear probes, or (folder None) the situation tables."""
+    if folder is None:
+        fitted = fit(None, train, situations=True)
+        return {name: score(fitted, None, split) for name, split in splits.items()}
+    encoder = FrozenEncoder(folder / CHECKPOINT, dtype)
+    fitted = fit(encoder.features(train["images"], progress=f"{folder.name}: training split"), train)
+    return {name: score(fitted, encoder.features(split["images"], progress=f"{folder.name}: {name}"), split)
+            for name, split in splits.items()}
+
+
+def _print(source: str, scores: dict[str, dict[str, Scored]], draws: dict, references: dict[str, dict]) -> None:
+    """One line per split and probe: the score, its interval, and the paired difference to each
+    reference's score on the same resampled episodes."""
+    for split_name, scored in scores.items():
+        for name in [n for n in PROBES if n not in scored]:  # in PROBES' order, run after run
+            print(f"{source:>16} {split_name:>10} {name:>24}: not scored (one class only, or no frames)", flush=True)
+        for name, s in scored.items():
+            drawn = draws[split_name, name]
+            low, high = interval([s.balanced_accuracy(d) for d in drawn])
+            line = f"{source:>16} {split_name:>10} {name:>24}: {s.balanced_accuracy():.3f} [{low:.3f}, {high:.3f}]"
+            for reference_name, reference in references.items():
+                base = reference[split_name].get(name)
+                if base is not None:
                     low, high = interval([s.balanced_accuracy(d) - base.balanced_accuracy(d) for d in drawn])
-                    line += f"  diff {s.balanced_accuracy() - base.balanced_accuracy():+.3f} [{low:+.3f}, {high:+.3f}]"
-                print(line, flush=True)
+                    line += f"  vs {reference_name} {s.balanced_accuracy() - base.balanced_accuracy():+.3f} [{low:+.3f}, {high:+.3f}]"
+            print(line, flush=True)
 
 
 def _draws(split: dict, select, resamples: list[np.ndarray]) -> list[np.ndarray]:

@@ -55,6 +55,6 @@ def announce(stage: str, folder: Path, done: bool, started: bool = False) -> Non
     """Say whether ``stage`` found its entry ``done`` in the cache, or ``started`` (a killed
     job's: it resumes), or builds it."""
     status = "hit" if done else "resumed" if started else "built"
-    said = {"hit": "from the cache", "resumed": "resumed from its last checkpoint", "built": "built"}[status]
+    said = {"hit": "from the cache", "resumed": "resumed from its last checkpoint", "built": "not cached: building"}[status]
     print(f"ia_bench: {stage}: {folder.parent.name} {folder.name} {said}", file=sys.stderr, flush=True)
     mlflow.set_tag(f"cache_{stage}", status)

@@ -141,7 +141,8 @@ TABLES: tuple[Table, ...] = (
     Table("probes", "Supervised phase: linear probes of the frozen features, segmentation and light state",
           encoder_rows({e: e for e in ("random", "notl", "noseg", "all", "one_in_one_out", "four_in_one_out", "unet_skip")}),
           tuple(Column(m, m.replace("_", " "), (m,), digits=3) for m in (
-              "probe_light_state", "probe_obstacle_ahead", "test_probe_light_state", "test_probe_obstacle_ahead",
+              "probe_light_state", "probe_obstacle_ahead", "probe_obstacle_in_view",
+              "test_probe_light_state", "test_probe_obstacle_ahead", "test_probe_obstacle_in_view",
               "val_miou", "test_miou", "val_light_state_acc", "test_light_state_acc"))),
     Table("resources", "Resources: replay memory per transition against a pixel stack, throughput",
           encoder_rows({e: e for e in ("all", "notl", "noseg", "random", "dqn84", "dqn", "resnet_scratch")}),
