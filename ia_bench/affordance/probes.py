@@ -24,14 +24,15 @@ leader (IDM's gap at 40 km/h): on the mini data, 82 of 17166 training frames wit
 in view hold an obstacle, and none of the validation or unseen towns' frames. The command
 therefore also scores the ``situation`` baseline, a table of each probe's label by the
 frame's speed, light distance, light state (not for ``light_state``) and in-intersection, on
-the ground truth; and the obstacle probe's data is collected in the evaluation world, with
-pedestrians crossing ahead often (``traffic=crossings``, see the README).
+the ground truth. Data with obstacles away from lights can be collected in the evaluation
+world, with pedestrians crossing ahead often (``dataset.world_mode=eval
+dataset.traffic=crossings``, see the README).
 
 The pretrain stage logs the probes as ``<split>probe_<name>``. This command re-measures
 cached encoders on one dataset and gives each probe a 95% interval. A recorded episode's
-frames are correlated, so the interval resamples whole episodes (a cluster bootstrap). The
-encoders after the first also get the paired interval of their difference to it: the same
-resampled episodes score both.
+frames are correlated, so the interval resamples whole episodes (a cluster bootstrap). Each
+encoder also gets the paired interval of its difference to the situation baseline, and each
+after the first of its difference to the first: the same resampled episodes score both.
 """
 
 from __future__ import annotations
