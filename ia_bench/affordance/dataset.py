@@ -32,7 +32,7 @@ from ia_bench.camera.renderer import Camera
 from ia_bench.camera.spec import CameraSpec, camera_spec, viewpoint_affordances
 from ia_bench.camera.stack import FrameStack
 from ia_bench.sim.autopilot import Autopilot
-from ia_bench.sim.spec import ConfigError, check_field
+from ia_bench.sim.spec import ConfigError, check_field, check_world_mode
 from ia_bench.sim.world import World
 
 MANIFEST = "manifest.json"
@@ -60,7 +60,7 @@ class CollectSpec:
         for name in ("shards", "episodes_per_shard", "episode_steps", "validation_every"):
             check_field(getattr(self, name) > 0, where, name, "must be > 0")
         check_field(self.warmup_steps >= 0, where, "warmup_steps", "must be >= 0")
-        check_field(self.world_mode in ("train", "eval"), where, "world_mode", f"must be 'train' or 'eval', got {self.world_mode!r}")
+        check_world_mode(self.world_mode, where, "world_mode")
         camera_spec(self.camera)
 
     def as_dict(self) -> dict:

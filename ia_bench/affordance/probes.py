@@ -227,12 +227,12 @@ def main(argv: list[str] | None = None) -> None:
              for name, select in PROBES.items()}  # the same draws score every encoder: paired
     print(f"balanced accuracy [95% interval over resampled episodes]; the encoders' paired differences to the situation "
           f"baseline (speed, light, in-intersection: the ground truth, no pixels) and to {args.encoders[0].name}")
-    situation = _scores(None, train, splits)
-    _print("situation", situation, draws, {})
+    baseline = _scores(None, train, splits)
+    _print("situation", baseline, draws, {})
     first = None
     for folder in args.encoders:
         scores = _scores(folder, train, splits, PRECISIONS[args.precision])
-        _print(folder.name, scores, draws, {"situation": situation, **({args.encoders[0].name: first} if first else {})})
+        _print(folder.name, scores, draws, {"situation": baseline, **({args.encoders[0].name: first} if first else {})})
         first = first or scores
 
 

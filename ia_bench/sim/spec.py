@@ -187,6 +187,13 @@ class RewardSpec:
         check_field(self.angle_max_deg > 0, where, "angle_max_deg", "must be > 0")
 
 
+WORLD_MODES = ("train", "eval")  # the world's modes (WorldSpec.mode), also a dataset's (CollectSpec.world_mode)
+
+
+def check_world_mode(mode: str, where: str, name: str) -> None:
+    check_field(mode in WORLD_MODES, where, name, f"must be {' or '.join(map(repr, WORLD_MODES))}, got {mode!r}")
+
+
 @dataclass(frozen=True)
 class WorldSpec:
     """Everything the world needs besides the town and the traffic."""
@@ -212,7 +219,7 @@ class WorldSpec:
         return spec_from_dict(cls, data, where)
 
     def validate(self, where: str = "world") -> None:
-        check_field(self.mode in ("train", "eval"), where, "mode", f"must be 'train' or 'eval', got {self.mode!r}")
+        check_world_mode(self.mode, where, "mode")
         check_field(0 < self.dt <= 0.5, where, "dt", "must be in (0, 0.5] s")
         check_field(self.spawn in ("roads", "highway"), where, "spawn", f"must be 'roads' or 'highway', got {self.spawn!r}")
         for name in ("max_speed_kmh", "max_steer_deg", "episode_s", "eval_timeout_s", "stuck_s", "command_distance_m", "light_range_m", "lost_route_m"):
