@@ -248,4 +248,4 @@ def test_a_split_with_one_class_of_a_probe_is_not_scored():
     split = {"light_present": np.zeros(4), "light_green": np.zeros(4), "obstacle_distance": np.full(4, 50.0),
              "episode": np.zeros(4, int), "speed": np.zeros(4)}
     always = {name: (lambda x: np.zeros(len(x), dtype=bool)) for name in ("light_state", "obstacle_ahead")}
-    assert score(always, np.zeros((4, 3)), split) == {}  # no light in view; no obstacle: neither probe has two classes
+    assert score(always, lambda _: np.zeros((4, 3)), split) == {}  # no light in view; no obstacle: neither probe has two classes

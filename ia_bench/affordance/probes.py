@@ -147,33 +147,34 @@ def situation_table(train_cells: np.ndarray, train_y: np.ndarray) -> Callable[[n
     return lambda x: np.where(x[:, 0] < size, positive[np.minimum(x[:, 0], size - 1)], False)
 
 
-def situation_features(name: str, arrays: dict) -> np.ndarray:
-    """The situation cells a probe's baseline may read: not the light's state for ``light_state``."""
-    return situation(arrays, light_state=name != "light_state")
+Inputs = Callable[[str], np.ndarray]  # a probe's name -> what it reads of a split, (F, D) one row per frame
+Learner = Callable[[np.ndarray, np.ndarray], Callable[[np.ndarray], np.ndarray]]  # (x, y) -> predict
 
 
-def fit(train_features: np.ndarray | None, train: dict, situations: bool = False) -> dict[str, Callable[[np.ndarray], np.ndarray]]:
+def situations_of(arrays: dict) -> Inputs:
+    """The situation cells each probe's baseline reads: not the light's state for ``light_state``."""
+    return lambda name: situation(arrays, light_state=name != "light_state")
+
+
+def fit(inputs: Inputs, train: dict, learner: Learner = linear_probe) -> dict[str, Callable[[np.ndarray], np.ndarray]]:
     """Every probe that has frames to fit on (a tiny dataset's may hold one class only: such a
-    probe predicts that class, and its balanced accuracy is that of chance): linear probes of
-    ``train_features``, or with ``situations`` the situation tables."""
+    probe predicts that class, and its balanced accuracy is that of chance), ``learner`` fit on
+    its ``inputs`` of the training split: linear probes of features, or situation tables."""
     fitted = {}
     for name, select in PROBES.items():
         frames, label = select(train)
         if frames.any():
-            fitted[name] = (situation_table(situation_features(name, train)[frames], label[frames]) if situations
-                            else linear_probe(train_features[frames], label[frames]))
+            fitted[name] = learner(inputs(name)[frames], label[frames])
     return fitted
 
 
-def score(fitted: dict, features: np.ndarray | None, split: dict) -> dict[str, Scored]:
-    """The fitted probes on a split, where it has frames of both classes for them (features
-    None: the situation tables, on the split's situations)."""
+def score(fitted: dict, inputs: Inputs, split: dict) -> dict[str, Scored]:
+    """The fitted probes on their ``inputs`` of a split, where it has frames of both classes for them."""
     scored = {}
     for name, predict in fitted.items():
         frames, label = PROBES[name](split)
         if label[frames].any() and not label[frames].all():
-            x = situation_features(name, split) if features is None else features
-            scored[name] = Scored(predict(x[frames]), label[frames], split["episode"][frames])
+            scored[name] = Scored(predict(inputs(name)[frames]), label[frames], split["episode"][frames])
     return scored
 
 
@@ -181,11 +182,12 @@ def probes(encoder: FrozenEncoder, train: dict[str, np.ndarray], evaluations: di
     """The probes fit on ``train`` and scored on each split of ``evaluations`` (``{prefix:
     arrays}``): metrics ``<prefix>probe_<name>``, balanced accuracies, for the probes with
     frames to fit on and to score."""
-    fitted = fit(encoder.features(train["images"], progress="probes: features of the training split"), train)
+    train_features = encoder.features(train["images"], progress="probes: features of the training split")
+    fitted = fit(lambda _: train_features, train)
     results = {}
     for prefix, split in evaluations.items():
         features = encoder.features(split["images"], progress=f"probes: features of the {prefix.rstrip('_') or 'validation'} split")
-        results.update({f"{prefix}probe_{name}": s.balanced_accuracy() for name, s in score(fitted, features, split).items()})
+        results.update({f"{prefix}probe_{name}": s.balanced_accuracy() for name, s in score(fitted, lambda _: features, split).items()})
     return results
 
 
@@ -239,12 +241,16 @@ def main(argv: list[str] | None = None) -> None:
 def _scores(folder: Path | None, train: dict, splits: dict, dtype: torch.dtype | None = None) -> dict[str, dict[str, Scored]]:
     """{split: {probe: Scored}}: an encoder folder's linear probes, or (folder None) the situation tables."""
     if folder is None:
-        fitted = fit(None, train, situations=True)
-        return {name: score(fitted, None, split) for name, split in splits.items()}
+        fitted = fit(situations_of(train), train, situation_table)
+        return {name: score(fitted, situations_of(split), split) for name, split in splits.items()}
     encoder = FrozenEncoder(folder / CHECKPOINT, dtype)
-    fitted = fit(encoder.features(train["images"], progress=f"{folder.name}: training split"), train)
-    return {name: score(fitted, encoder.features(split["images"], progress=f"{folder.name}: {name}"), split)
-            for name, split in splits.items()}
+    train_features = encoder.features(train["images"], progress=f"{folder.name}: training split")
+    fitted = fit(lambda _: train_features, train)
+    scores = {}
+    for name, split in splits.items():
+        features = encoder.features(split["images"], progress=f"{folder.name}: {name}")
+        scores[name] = score(fitted, lambda _: features, split)
+    return scores
 
 
 def _print(source: str, scores: dict[str, dict[str, Scored]], draws: dict, references: dict[str, dict]) -> None:
