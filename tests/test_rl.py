@@ -62,6 +62,20 @@ def test_noisy_layers_resample_their_noise_and_are_exact_in_eval():
     torch.testing.assert_close(layer(x), x @ layer.weight_mu.T + layer.bias_mu)
 
 
+def test_noisy_layers_give_the_same_output_without_gradients_as_with():
+    """Actors and targets apply the factorised noise to the input and output (no_grad); the
+    learner forms the noisy weight matrix (eq. 10-11): the same function."""
+    layer = NoisyLinear(7, 4, std_init=0.5)
+    layer.reset_noise(torch.Generator().manual_seed(0))
+    x = torch.randn(3, 2, 7)
+    weight = layer.weight_mu + layer.weight_sigma * torch.outer(layer.epsilon_out, layer.epsilon_in)
+    expected = x @ weight.T + layer.bias_mu + layer.bias_sigma * layer.epsilon_out
+    with torch.no_grad():
+        torch.testing.assert_close(layer(x), expected)
+    torch.testing.assert_close(layer(x), expected)
+    assert layer(x).requires_grad
+
+
 def test_each_sample_uses_its_own_commands_branch():
     torch.manual_seed(0)
     net = ConditionalIQN(actions=4, state_size=12, hidden=8, branch_hidden=6, embedding=4).eval()

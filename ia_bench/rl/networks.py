@@ -59,8 +59,13 @@ class NoisyLinear(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if not self.training:
             return F.linear(x, self.weight_mu, self.bias_mu)
-        weight = self.weight_mu + self.weight_sigma * torch.outer(self.epsilon_out, self.epsilon_in)
-        return F.linear(x, weight, self.bias_mu + self.bias_sigma * self.epsilon_out)
+        bias = self.bias_mu + self.bias_sigma * self.epsilon_out
+        if torch.is_grad_enabled():  # the learner's update: the noisy weight matrix, whose backward is the cheaper
+            weight = self.weight_mu + self.weight_sigma * torch.outer(self.epsilon_out, self.epsilon_in)
+            return F.linear(x, weight, bias)
+        # Actors and targets: the same y as sigma_w (f(e_out) f(e_in)^T) x = f(e_out) * (sigma_w (f(e_in) * x)),
+        # without forming the (out, in) matrix each call (measured at 8192 -> 256: 2.6x faster for 16 rows, 2x for 256).
+        return F.linear(x, self.weight_mu, bias) + F.linear(x * self.epsilon_in, self.weight_sigma) * self.epsilon_out
 
 
 class ConditionalIQN(nn.Module):
