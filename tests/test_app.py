@@ -20,7 +20,8 @@ def app(cwd: Path, *overrides: str, env: dict | None = None, timeout: int = 300)
 
 
 def test_drive_job_logs_a_summary_and_its_video_to_the_default_store(tmp_path):
-    done = app(tmp_path, "stages=[drive]", "town=town02", "traffic.vehicles=20", "seed=3", "drive.video=true", "drive.video_s=5")
+    done = app(tmp_path, "stages=[drive]", "town=town02", "traffic.vehicles=20", "seed=3", "drive.video=true", "drive.video_s=5",
+               env={"OMP_NUM_THREADS": "1"})
     assert done.returncode == 0, done.stderr
     assert (tmp_path / "mlflow.db").is_file() and (tmp_path / "mlruns").is_dir()
     mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
@@ -29,6 +30,7 @@ def test_drive_job_logs_a_summary_and_its_video_to_the_default_store(tmp_path):
     run = runs.iloc[0]
     assert run["status"] == "FINISHED"
     assert run["tags.town"] == "town02" and run["tags.traffic"] == "default" and run["tags.seed"] == "3"
+    assert run["tags.torch_threads"] == "1"  # a job's numbers repeat for a seed and a thread count
     assert run["params.traffic.vehicles"] == "20"
     assert run["metrics.inters_pct"] == 100.0 and run["metrics.tl_pct"] == 100.0 and run["metrics.red_lights"] == 0.0
     assert run["metrics.sim_steps_per_s"] > 0 and run["metrics.distance_m"] > 300

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import mlflow
+import torch
 from mlflow.exceptions import MlflowException
 from omegaconf import DictConfig, OmegaConf
 
@@ -64,13 +65,15 @@ def git_commit() -> str:
 
 def log_config(cfg: DictConfig, choices: dict[str, str]) -> None:
     """Params: the resolved config flattened. Tags: the group choices, seed, git commit, the RL
-    phase's towns (sorted, comma-joined) and the urban evaluation suite: the report's axes."""
+    phase's towns (sorted, comma-joined) and the urban evaluation suite: the report's axes; and
+    torch's thread count, since a job repeats its numbers for a given seed and thread count only
+    (CPU kernels sum in another order with other thread counts)."""
     resolved = OmegaConf.to_container(cfg, resolve=True)
     params = {k: str(v)[:6000] for k, v in flatten(resolved).items() if not k.startswith("mlflow.")}
     mlflow.log_params(params)
     tags = {k: str(v) for k, v in choices.items() if not k.startswith("hydra")}
     tags.update({"seed": str(cfg.seed), "git_commit": git_commit(), RUN_KIND: "job",
                  "train_towns": ",".join(sorted(cfg.get("train_towns") or [cfg.town.name])),
-                 "eval_suite": str(cfg.evaluate.suite or cfg.town.name)})
+                 "eval_suite": str(cfg.evaluate.suite or cfg.town.name), "torch_threads": str(torch.get_num_threads())})
     mlflow.set_tags(tags)
     mlflow.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config.yaml")
