@@ -182,13 +182,20 @@ def probes(encoder: FrozenEncoder, train: dict[str, np.ndarray], evaluations: di
     """The probes fit on ``train`` and scored on each split of ``evaluations`` (``{prefix:
     arrays}``): metrics ``<prefix>probe_<name>``, balanced accuracies, for the probes with
     frames to fit on and to score."""
-    train_features = encoder.features(train["images"], progress="probes: features of the training split")
+    scores = linear_scores(encoder, train, evaluations, "probes")
+    return {f"{prefix}probe_{name}": s.balanced_accuracy() for prefix, scored in scores.items() for name, s in scored.items()}
+
+
+def linear_scores(encoder: FrozenEncoder, train: dict, splits: dict[str, dict], label: str) -> dict[str, dict[str, Scored]]:
+    """{split: {probe: Scored}}: linear probes of the encoder's features, fit on ``train`` and
+    scored on each split (``label`` names the progress bars)."""
+    train_features = encoder.features(train["images"], progress=f"{label}: training split")
     fitted = fit(lambda _: train_features, train)
-    results = {}
-    for prefix, split in evaluations.items():
-        features = encoder.features(split["images"], progress=f"probes: features of the {prefix.rstrip('_') or 'validation'} split")
-        results.update({f"{prefix}probe_{name}": s.balanced_accuracy() for name, s in score(fitted, lambda _: features, split).items()})
-    return results
+    scores = {}
+    for name, split in splits.items():
+        features = encoder.features(split["images"], progress=f"{label}: {name.rstrip('_') or 'validation'} split")
+        scores[name] = score(fitted, lambda _: features, split)
+    return scores
 
 
 def episode_resamples(episodes: np.ndarray, samples: int = BOOTSTRAP_SAMPLES, seed: int = 0) -> list[np.ndarray]:
@@ -243,14 +250,7 @@ def _scores(folder: Path | None, train: dict, splits: dict, dtype: torch.dtype |
     if folder is None:
         fitted = fit(situations_of(train), train, situation_table)
         return {name: score(fitted, situations_of(split), split) for name, split in splits.items()}
-    encoder = FrozenEncoder(folder / CHECKPOINT, dtype)
-    train_features = encoder.features(train["images"], progress=f"{folder.name}: training split")
-    fitted = fit(lambda _: train_features, train)
-    scores = {}
-    for name, split in splits.items():
-        features = encoder.features(split["images"], progress=f"{folder.name}: {name}")
-        scores[name] = score(fitted, lambda _: features, split)
-    return scores
+    return linear_scores(FrozenEncoder(folder / CHECKPOINT, dtype), train, splits, folder.name)
 
 
 def _print(source: str, scores: dict[str, dict[str, Scored]], draws: dict, references: dict[str, dict]) -> None:
