@@ -10,6 +10,7 @@ import pytest
 import torch
 from conftest import CROSS
 
+import ia_bench.affordance.train as training
 from ia_bench.affordance.dataset import CollectSpec, collect, load
 from ia_bench.affordance.features import FrozenEncoder
 from ia_bench.affordance.model import AffordanceModel, EncoderVariant, affordance_loss
@@ -141,10 +142,27 @@ def test_training_learns_and_reports_validation_metrics(data, tmp_path):
     assert (tmp_path / CHECKPOINT).is_file()
 
 
-def test_a_killed_run_resumes_from_its_last_epoch(data, tmp_path):
-    first = train(*data, tmp_path, 64, EncoderVariant.preset("notl"), TrainSpec(epochs=1, batch_size=16, lr=1e-3))
-    resumed = train(*data, tmp_path, 64, EncoderVariant.preset("notl"), FAST)
-    assert len(resumed) == 2 and resumed[0] == first[0]  # epoch 1 is not redone
+def test_a_killed_run_resumes_from_its_last_epoch(data, tmp_path, monkeypatch):
+    """Killed in its second epoch, a run resumes from the first epoch's weights and Adam moments
+    and ends where an uninterrupted run does; the final checkpoint leaves the moments out."""
+    whole = train(*data, tmp_path / "whole", 64, EncoderVariant.preset("noseg"), FAST)
+    measured, evaluate = [], training.evaluate
+
+    def killed_in_epoch_2(*args, **kwargs):
+        if measured:
+            raise KeyboardInterrupt
+        measured.append(evaluate(*args, **kwargs))
+        return measured[-1]
+
+    with monkeypatch.context() as patch:
+        patch.setattr(training, "evaluate", killed_in_epoch_2)
+        with pytest.raises(KeyboardInterrupt):
+            train(*data, tmp_path / "killed", 64, EncoderVariant.preset("noseg"), FAST)
+    assert torch.load(tmp_path / "killed" / CHECKPOINT, weights_only=False)["optimizer"] is not None
+    resumed = train(*data, tmp_path / "killed", 64, EncoderVariant.preset("noseg"), FAST)
+    assert len(measured) == 1 and {k: resumed[0][k] for k in measured[0]} == measured[0]  # epoch 1 is not redone
+    assert resumed == whole
+    assert torch.load(tmp_path / "killed" / CHECKPOINT, weights_only=False)["optimizer"] is None
 
 
 def test_a_checkpoint_of_another_architecture_is_refused(data, tmp_path):

@@ -124,8 +124,9 @@ def load_model(path: Path, resolution: int | None = None, variant: EncoderVarian
     sig = {k: v for k, v in state["signature"].items() if k != "rl_torso"}  # older checkpoints' signatures held it
     if resolution is not None and variant is not None and sig != _signature(resolution, variant):
         raise ConfigError(f"{path}: a checkpoint of another architecture ({sig}); expected {_signature(resolution, variant)}")
-    model = AffordanceModel(sig["resolution"], EncoderVariant(**{k: v for k, v in sig.items() if k != "resolution"}))
-    model.load_state_dict(state["model"])
+    with torch.device("meta"):  # no random initialisation of ~60M weights that the checkpoint's replace (~1 s)
+        model = AffordanceModel(sig["resolution"], EncoderVariant(**{k: v for k, v in sig.items() if k != "resolution"}))
+    model.load_state_dict(state["model"], assign=True)
     return model.eval(), state
 
 
@@ -228,8 +229,10 @@ def train(train_arrays: dict[str, np.ndarray], val_arrays: dict[str, np.ndarray]
         model, state = load_model(path, resolution, variant)
         history = state["history"]
     model.to(spec.device)
-    optimiser = torch.optim.Adam(model.parameters(), lr=spec.lr, eps=spec.adam_eps)
-    if state is not None:
+    # fused: one pass over the ~50M weights, most of them the FC heads' 8192 x 1024 layers
+    # (measured on 2 cores: 35 ms a step, against 160 ms for the per-tensor loop)
+    optimiser = torch.optim.Adam(model.parameters(), lr=spec.lr, eps=spec.adam_eps, fused=True)
+    if state is not None and state["optimizer"] is not None:
         optimiser.load_state_dict(state["optimizer"])
     epochs = spec.epochs if variant.train else 0
     n = len(train_arrays["speed"])
@@ -253,10 +256,12 @@ def train(train_arrays: dict[str, np.ndarray], val_arrays: dict[str, np.ndarray]
             optimiser.step()
             running += loss.item()
         history.append({"epoch": epoch + 1, "train_loss": running / len(batches), **evaluate(model, val_arrays, spec=spec)})
-        save_model(path, model, optimiser, history)
+        # The last epoch's checkpoint is the encoder: no run resumes from it, so it leaves out
+        # Adam's two moments (two thirds of its bytes: 575 MB -> 190 MB at 64x64, measured).
+        save_model(path, model, optimiser if epoch + 1 < epochs else None, history)
     if not path.exists():  # the random encoder: its frozen initial weights
         history.append({"epoch": 0, **evaluate(model, val_arrays, spec=spec)})
-        save_model(path, model, optimiser, history)
+        save_model(path, model, None, history)
     return history
 
 
