@@ -6,23 +6,44 @@ before any RL, what each encoder variant's features know.
 
 from __future__ import annotations
 
+import copy
 from pathlib import Path
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
-from ia_bench.affordance.model import LIGHT_RANGE_M, ROTATION_SCALE, AffordanceModel, frames_tensor
+from ia_bench.affordance.model import (
+    LIGHT_RANGE_M,
+    ROTATION_SCALE,
+    AffordanceModel,
+    frames_tensor,
+)
 from ia_bench.affordance.train import load_model
 from ia_bench.vocab import LightState
 
 
 class FrozenEncoder:
+    """``dtype`` None: float32; ``torch.bfloat16``: a bfloat16 copy of the encoder's weights in
+    channels-last layout. A bf16 autocast re-casts every weight at every call, and oneDNN's
+    bf16 convolutions want channels last: measured with the mini `all` encoder at 96x96 on 2
+    cores, 18.3 against 29.3 ms for a batch of 2 and 218 against 324 ms for 64, its features
+    within 0.0625 of the autocast's (2 bf16 steps at their largest, 4.6; fp32: within 0.046)."""
+
     def __init__(self, model: AffordanceModel | str | Path, dtype: torch.dtype | None = None):
         self.model = load_model(Path(model))[0] if not isinstance(model, AffordanceModel) else model.eval()
-        self.encoder = self.model.encoder.eval().requires_grad_(False)
+        encoder = self.model.encoder.eval().requires_grad_(False)
+        if dtype is not None:  # a copy: the model (and a caller's training of it) keeps its float32 weights
+            encoder = copy.deepcopy(encoder).to(dtype=dtype, memory_format=torch.channels_last)
+        self.encoder, self.dtype = encoder, dtype
         self.frames_in = self.model.variant.frames_in
-        self.dtype = dtype  # e.g. torch.bfloat16 for reduced-precision inference on CPU
+
+    def _encode(self, stacks: np.ndarray) -> torch.Tensor:
+        """uint8 stacks -> the encoder's state (B, 512, 4, 4), in ``dtype``."""
+        x = frames_tensor(stacks, self.frames_in)
+        if self.dtype is not None:
+            x = x.to(dtype=self.dtype, memory_format=torch.channels_last)
+        return self.encoder(x)
 
     @torch.no_grad()
     def features(self, stacks: np.ndarray, batch_size: int = 64, progress: str | None = None) -> np.ndarray:
@@ -30,9 +51,7 @@ class FrozenEncoder:
         with ``progress``, a progress bar of that name (a whole dataset split takes minutes)."""
         out = []
         for start in tqdm(range(0, len(stacks), batch_size), desc=progress, unit="batch", leave=False, disable=progress is None):
-            x = frames_tensor(stacks[start:start + batch_size], self.frames_in)
-            with torch.autocast("cpu", dtype=self.dtype, enabled=self.dtype is not None):
-                out.append(self.encoder(x).flatten(1).float())
+            out.append(self._encode(stacks[start:start + batch_size]).flatten(1).float())  # flatten: (C, H, W) order whatever the layout
         return torch.cat(out).numpy()
 
     @torch.no_grad()
@@ -41,9 +60,9 @@ class FrozenEncoder:
         keys of ``info["affordances"]`` that ``ia_bench.env.affordance_vector`` reads; without a
         light, as the world gives it: the light's range). The heads predict no obstacle: its
         distance is infinite (nothing within the horizon)."""
-        x = frames_tensor(stacks, self.frames_in)
+        state = self._encode(stacks)
         with torch.autocast("cpu", dtype=self.dtype, enabled=self.dtype is not None):
-            out = {k: v.float() for k, v in self.model.fc_heads(self.encoder(x)).items()}
+            out = {k: v.float() for k, v in self.model.fc_heads(state).items()}
         present, green, inside = (out[k].argmax(1).numpy() for k in ("light_presence", "light_state", "intersection"))
         regression = out["regression"].numpy()
         return [{"light_present": float(present[i]), "light_state": (LightState.GREEN if green[i] else LightState.RED) if present[i] else -1,
