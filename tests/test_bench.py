@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 
@@ -18,6 +19,7 @@ def test_bench_rl_prints_rates_ratios_and_replay_memory():
                            "--updates", "2", "--town", "town02"], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     assert "learner updates/s" in done.stdout and "actor steps/s, inline" in done.stdout
+    assert re.search(r"frozen encoder, a batch of \d+: fp32 [\d.]+ ms, bf16 [\d.]+ ms \(ratio [\d.]+x\)", done.stdout)
     per_entry = 2 * 4 * 4 + 1 + 2 + 4 + 1  # speed and steer histories (float32), command, action, reward, terminal
     assert f"frozen: {8192 * 2 + per_entry:>9,}" in done.stdout  # fp16 features
     assert f"explicit: {9 * 4 + per_entry:>9,}" in done.stdout  # the 9 affordances, fp32

@@ -4,6 +4,7 @@ frozen feature API and the probes."""
 from __future__ import annotations
 
 import itertools
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -144,8 +145,10 @@ def test_training_learns_and_reports_validation_metrics(data, tmp_path):
 
 def test_a_killed_run_resumes_from_its_last_epoch(data, tmp_path, monkeypatch):
     """Killed in its second epoch, a run resumes from the first epoch's weights and Adam moments
-    and ends where an uninterrupted run does; the final checkpoint leaves the moments out."""
-    whole = train(*data, tmp_path / "whole", 64, EncoderVariant.preset("noseg"), FAST)
+    and ends where an uninterrupted run does; the final checkpoint leaves the moments out. Under
+    bf16, the mini scale's precision, whose weights train in the channels-last layout."""
+    spec = replace(FAST, precision="bf16")
+    whole = train(*data, tmp_path / "whole", 64, EncoderVariant.preset("noseg"), spec)
     measured, evaluate = [], training.evaluate
 
     def killed_in_epoch_2(*args, **kwargs):
@@ -157,12 +160,13 @@ def test_a_killed_run_resumes_from_its_last_epoch(data, tmp_path, monkeypatch):
     with monkeypatch.context() as patch:
         patch.setattr(training, "evaluate", killed_in_epoch_2)
         with pytest.raises(KeyboardInterrupt):
-            train(*data, tmp_path / "killed", 64, EncoderVariant.preset("noseg"), FAST)
+            train(*data, tmp_path / "killed", 64, EncoderVariant.preset("noseg"), spec)
     assert torch.load(tmp_path / "killed" / CHECKPOINT, weights_only=False)["optimizer"] is not None
-    resumed = train(*data, tmp_path / "killed", 64, EncoderVariant.preset("noseg"), FAST)
+    resumed = train(*data, tmp_path / "killed", 64, EncoderVariant.preset("noseg"), spec)
     assert len(measured) == 1 and {k: resumed[0][k] for k in measured[0]} == measured[0]  # epoch 1 is not redone
     assert resumed == whole
     assert torch.load(tmp_path / "killed" / CHECKPOINT, weights_only=False)["optimizer"] is None
+    assert all(p.is_contiguous() for p in load_model(tmp_path / "killed" / CHECKPOINT)[0].parameters())  # saved in the default layout
 
 
 def test_a_checkpoint_of_another_architecture_is_refused(data, tmp_path):

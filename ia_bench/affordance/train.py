@@ -83,6 +83,13 @@ class TrainSpec:
     def autocast(self):
         return torch.autocast(self.device, dtype=PRECISIONS[self.precision], enabled=self.precision != "fp32")
 
+    @property
+    def memory_format(self) -> torch.memory_format:
+        """The layout of the convolutions' weights and inputs: channels last under bf16, where
+        oneDNN's bf16 kernels want it (a training batch of 32 at 96x96 on 2 cores: 0.91 against
+        1.33 s, measured); the default under fp32, where channels last is the slower."""
+        return torch.channels_last if self.precision == "bf16" else torch.contiguous_format
+
 
 def segmentation_class_weights(labels: np.ndarray, weighting: str, chunk: int = 256) -> torch.Tensor | None:
     """The segmentation loss's class weights from the training labels (N, masks, H, W):
@@ -103,9 +110,10 @@ def segmentation_class_weights(labels: np.ndarray, weighting: str, chunk: int = 
     return torch.tensor(weights / weights.min(), dtype=torch.float32)
 
 
-def batch_tensors(arrays: dict[str, np.ndarray], idx: np.ndarray, variant: EncoderVariant, device: str = "cpu") -> dict[str, torch.Tensor]:
-    """Samples ``idx`` as the model's inputs and targets, on ``device``."""
-    frames = frames_tensor(arrays["images"][idx], variant.frames_in)
+def batch_tensors(arrays: dict[str, np.ndarray], idx: np.ndarray, variant: EncoderVariant, device: str = "cpu",
+                  memory_format: torch.memory_format = torch.contiguous_format) -> dict[str, torch.Tensor]:
+    """Samples ``idx`` as the model's inputs (frames in ``memory_format``) and targets, on ``device``."""
+    frames = frames_tensor(arrays["images"][idx], variant.frames_in).contiguous(memory_format=memory_format)
     longs = {name: torch.from_numpy(arrays[name][idx].astype(np.int64)) for name in ("light_present", "light_green", "in_intersection")}
     floats = {name: torch.from_numpy(arrays[name][idx].astype(np.float32)) for name in ("light_distance", "lateral_distance", "rotation")}
     labels = torch.from_numpy(arrays["labels"][idx][:, -variant.masks_out:].astype(np.int64))  # (B, masks, H, W)
@@ -145,7 +153,7 @@ def evaluate(model: AffordanceModel, arrays: dict[str, np.ndarray], prefix: str 
     state_confusion = np.zeros((2, 2))  # (true red/green, predicted red/green) where a light is present
     for start in range(0, n, batch_size):
         idx = np.arange(start, min(n, start + batch_size))
-        batch = batch_tensors(arrays, idx, variant, spec.device)
+        batch = batch_tensors(arrays, idx, variant, spec.device, spec.memory_format)
         with spec.autocast():
             out = {k: v.float() for k, v in model(batch["frames"]).items()}
         batch, out = {k: v.cpu() for k, v in batch.items()}, {k: v.cpu() for k, v in out.items()}
@@ -228,7 +236,7 @@ def train(train_arrays: dict[str, np.ndarray], val_arrays: dict[str, np.ndarray]
     if path.exists():
         model, state = load_model(path, resolution, variant)
         history = state["history"]
-    model.to(spec.device)
+    model.to(spec.device, memory_format=spec.memory_format)  # before the optimiser: it updates these tensors
     # fused: one pass over the ~50M weights, most of them the FC heads' 8192 x 1024 layers
     # (measured on 2 cores: 35 ms a step, against 160 ms for the per-tensor loop)
     optimiser = torch.optim.Adam(model.parameters(), lr=spec.lr, eps=spec.adam_eps, fused=True)
@@ -247,7 +255,7 @@ def train(train_arrays: dict[str, np.ndarray], val_arrays: dict[str, np.ndarray]
         for i, start in enumerate(tqdm(batches, desc=f"pretrain {variant.name} epoch {epoch + 1}/{epochs}", unit="batch", leave=False)):
             for group in optimiser.param_groups:
                 group["lr"] = spec.learning_rate(epoch * len(batches) + i, epochs * len(batches))
-            batch = batch_tensors(train_arrays, order[start:start + spec.batch_size], variant, spec.device)
+            batch = batch_tensors(train_arrays, order[start:start + spec.batch_size], variant, spec.device, spec.memory_format)
             with spec.autocast():
                 out = model(batch["frames"])
             loss = affordance_loss({k: v.float() for k, v in out.items()}, batch, variant, class_weights)["total"]
@@ -269,6 +277,7 @@ def save_model(path: Path, model: AffordanceModel, optimiser: torch.optim.Optimi
     """A checkpoint ``load_model`` reads (and ``train`` resumes from, given the optimiser)."""
     path = Path(path)
     tmp = path.with_suffix(".tmp")
-    torch.save({"model": {k: v.cpu() for k, v in model.state_dict().items()}, "optimizer": optimiser.state_dict() if optimiser else None,
+    weights = {k: v.cpu().contiguous() for k, v in model.state_dict().items()}  # in the default layout, whatever training's
+    torch.save({"model": weights, "optimizer": optimiser.state_dict() if optimiser else None,
                 "history": history or [], "signature": _signature(model.resolution, model.variant)}, tmp)
     os.replace(tmp, path)  # a killed run keeps its previous checkpoint whole

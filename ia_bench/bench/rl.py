@@ -9,6 +9,8 @@ Baselines measured in the same run:
   authors' release) against ours, which routes each sample through its own branch only;
 * at the first scale, the learner's update of the Figure 7 baselines, which train their
   torso (DQN at 84x84, DQN and ResNet-18 at full size) from pixels, against the frozen one's;
+* the frozen encoder on an actor's batch (its envs' frame stacks) in bf16 (a bfloat16,
+  channels-last copy of the weights, as the mini scale runs it) against fp32;
 * the replay's bytes per transition against the pixel replays of the Figure 7 baselines
   (4 x 84 x 84 grayscale, 4 x 288 x 288 x 3 RGB), which RL trains from images.
 Medians of ``--repeats``.
@@ -27,6 +29,7 @@ import numpy as np
 import torch
 import yaml
 
+from ia_bench.affordance.features import FrozenEncoder
 from ia_bench.affordance.model import AffordanceModel, EncoderVariant
 from ia_bench.affordance.train import save_model
 from ia_bench.rl import inputs
@@ -100,6 +103,17 @@ def learner_rate(config: ActorConfig, updates: int, released: bool) -> float:
     return updates / (time.perf_counter() - start)
 
 
+def encoder_seconds(checkpoint: Path, resolution: int, batch: int, dtype: torch.dtype | None, calls: int = 10) -> float:
+    """Seconds per call of the frozen encoder on ``batch`` random frame stacks."""
+    encoder = FrozenEncoder(checkpoint, dtype)
+    stacks = np.random.default_rng(0).integers(0, 256, (batch, 4, resolution, resolution, 3), dtype=np.uint8)
+    encoder.features(stacks)  # warm-up
+    start = time.perf_counter()
+    for _ in range(calls):
+        encoder.features(stacks)
+    return (time.perf_counter() - start) / calls
+
+
 def actor_config(agent: AgentSpec, apex: ApexSpec, resolution: int, town: str, encoder: str) -> ActorConfig:
     env = {"town": town, "traffic": "default", "world": {"mode": "train"}, "camera": {"resolution": resolution}}
     return ActorConfig(env=env, encoder=encoder, actions=ActionSet.preset("steer27"), agent=agent, apex=apex, seed=0)
@@ -147,6 +161,10 @@ def run(args: argparse.Namespace) -> None:
                                                   for _ in range(args.repeats)) for torso in PIXEL_TORSOS}
                 print("  learner updates/s trained from pixels (Figure 7): "
                       + ", ".join(f"{torso} {rate:.2f} ({ours / rate:.1f}x slower)" for torso, rate in rates.items()))
+            fp32, bf16 = (statistics.median(encoder_seconds(encoder, resolution, apex.envs_per_actor, dtype) for _ in range(args.repeats))
+                          for dtype in (None, torch.bfloat16))
+            print(f"  frozen encoder, a batch of {apex.envs_per_actor}: fp32 {1000 * fp32:.1f} ms, bf16 {1000 * bf16:.1f} ms "
+                  f"(ratio {fp32 / bf16:.2f}x)")
             inline = statistics.median(inline_actor_rate(config) for _ in range(args.repeats))
             print(f"  actor steps/s, inline, 1 actor: {inline:.1f}")
             if args.ray:
