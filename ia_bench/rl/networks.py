@@ -11,8 +11,10 @@ Following the authors' release (see ``REFERENCE.md``):
 With implicit affordances, x is the frozen encoder's features and the torso only casts them;
 the Figure 7 baselines read pixels with a torso that the loss trains too.
 
-Each sample goes through the branch of its own command only (about twice as fast on CPU as
-computing every branch and masking, which the release does; the result is identical).
+Each sample goes through the branch of its own command only, where the release computes every
+branch and masks (the result is identical). A learner update is 1.3x faster so at the paper's
+size and 1.08x at the mini scale's, on 2 CPU cores (``python -m ia_bench.bench rl``): the
+8192-wide trunk, shared by both, takes most of the time.
 """
 
 from __future__ import annotations
