@@ -103,9 +103,8 @@ def learner_rate(config: ActorConfig, updates: int, released: bool) -> float:
     return updates / (time.perf_counter() - start)
 
 
-def encoder_seconds(checkpoint: Path, resolution: int, batch: int, dtype: torch.dtype | None, calls: int = 10) -> float:
+def encoder_seconds(encoder: FrozenEncoder, resolution: int, batch: int, calls: int = 10) -> float:
     """Seconds per call of the frozen encoder on ``batch`` random frame stacks."""
-    encoder = FrozenEncoder(checkpoint, dtype)
     stacks = np.random.default_rng(0).integers(0, 256, (batch, 4, resolution, resolution, 3), dtype=np.uint8)
     encoder.features(stacks)  # warm-up
     start = time.perf_counter()
@@ -161,8 +160,9 @@ def run(args: argparse.Namespace) -> None:
                                                   for _ in range(args.repeats)) for torso in PIXEL_TORSOS}
                 print("  learner updates/s trained from pixels (Figure 7): "
                       + ", ".join(f"{torso} {rate:.2f} ({ours / rate:.1f}x slower)" for torso, rate in rates.items()))
-            fp32, bf16 = (statistics.median(encoder_seconds(encoder, resolution, apex.envs_per_actor, dtype) for _ in range(args.repeats))
-                          for dtype in (None, torch.bfloat16))
+            frozen = {dtype: FrozenEncoder(encoder, dtype) for dtype in (None, torch.bfloat16)}  # loaded once each
+            fp32, bf16 = (statistics.median(encoder_seconds(e, resolution, apex.envs_per_actor) for _ in range(args.repeats))
+                          for e in frozen.values())
             print(f"  frozen encoder, a batch of {apex.envs_per_actor}: fp32 {1000 * fp32:.1f} ms, bf16 {1000 * bf16:.1f} ms "
                   f"(ratio {fp32 / bf16:.2f}x)")
             inline = statistics.median(inline_actor_rate(config) for _ in range(args.repeats))
