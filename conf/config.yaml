@@ -63,6 +63,7 @@ pretrain:
   device: cpu  # cpu | cuda
   class_weighting: none  # the segmentation loss's: none (the paper's) | inverse_sqrt (rare classes up-weighted; the mini scale's)
   lr_schedule: constant  # constant (the paper's) | cosine (to 0 over the run; the mini scale's)
+  light_state_weighting: none  # the light-state loss's: none (the paper's) | balanced (red and green count alike)
 
 mlflow:
   tracking_uri: null  # null: $MLFLOW_TRACKING_URI if set, else sqlite:///<launch dir>/mlflow.db

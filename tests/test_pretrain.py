@@ -4,6 +4,7 @@ frozen feature API and the probes."""
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -30,6 +31,7 @@ from ia_bench.affordance.train import (
     CHECKPOINT,
     TrainSpec,
     batch_tensors,
+    light_state_class_weights,
     load_model,
     segmentation_class_weights,
     train,
@@ -128,6 +130,30 @@ def test_the_lateral_weight_scales_the_lateral_term_alone_and_keys_old_encoders_
 def test_an_unknown_class_weighting_is_refused():
     with pytest.raises(ConfigError, match="class_weighting"):
         TrainSpec(class_weighting="median").validate()
+    with pytest.raises(ConfigError, match="light_state_weighting"):
+        TrainSpec(light_state_weighting="inverse").validate()
+
+
+def test_balanced_light_state_weights_make_red_and_green_count_alike():
+    present = np.array([1, 1, 1, 1, 1, 0, 0])
+    green = np.array([0, 0, 0, 1, 0, 1, 1])  # 4 red, 1 green where a light is in view; the rest has no light
+    weights = light_state_class_weights(present, green, "balanced")
+    assert weights.tolist() == pytest.approx([5 / 8, 5 / 2])
+    assert light_state_class_weights(present, green, "none") is None
+    # in the loss: a weighted mean, where each state's frames now weigh as much in all
+    out = {"masks": torch.zeros(5, 4, len(SemanticClass), 4, 4), "light_presence": torch.zeros(5, 2), "intersection": torch.zeros(5, 2),
+           "light_state": torch.tensor([[2.0, 0.0]] * 5), "regression": torch.zeros(5, 3)}
+    batch = {"labels": torch.zeros(5, 4, 4, 4, dtype=torch.long), "light_present": torch.ones(5, dtype=torch.long),
+             "light_green": torch.tensor(green[:5]), "in_intersection": torch.zeros(5, dtype=torch.long),
+             "light_distance": torch.zeros(5), "lateral_distance": torch.zeros(5), "rotation": torch.zeros(5)}
+    variant = EncoderVariant.preset("all")
+    red_nll, green_nll = math.log(1 + math.exp(-2.0)), math.log(1 + math.exp(2.0))
+    plain = affordance_loss(out, batch, variant)["light_state"]
+    balanced = affordance_loss(out, batch, variant, light_state_weights=weights)["light_state"]
+    assert plain == pytest.approx(variant.light_weight * (4 * red_nll + green_nll) / 5)
+    assert balanced == pytest.approx(variant.light_weight * (red_nll + green_nll) / 2)
+    assert "light_state_weighting" not in TrainSpec().trained_by()  # the encoders trained before the field keep their keys
+    assert TrainSpec(light_state_weighting="balanced").trained_by()["light_state_weighting"] == "balanced"
 
 
 def test_training_learns_and_reports_validation_metrics(data, tmp_path):

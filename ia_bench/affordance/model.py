@@ -169,13 +169,14 @@ class AffordanceModel(nn.Module):
 
 
 def affordance_loss(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], variant: EncoderVariant,
-                    class_weights: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+                    class_weights: torch.Tensor | None = None, light_state_weights: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
     """Each term of the supervised loss, and their weighted sum under ``"total"``.
 
     batch: labels (B, masks, H, W) long, light_present / light_green / in_intersection (B,)
     long, light_distance / lateral_distance / rotation (B,) float (SI units). class_weights
     (6,): the segmentation cross-entropy's per-class weights (a weighted mean over pixels);
-    None: plain cross-entropy, the paper's.
+    light_state_weights (2,): the light-state cross-entropy's (red, green) weights (a weighted
+    mean over the frames with a light); None: plain cross-entropy, the paper's.
     """
     present = batch["light_present"].bool()
     terms: dict[str, torch.Tensor] = {}
@@ -184,7 +185,8 @@ def affordance_loss(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor]
         terms["segmentation"] = F.cross_entropy(logits, batch["labels"].flatten(0, 1), weight=class_weights)
     terms["light_presence"] = variant.light_weight * F.cross_entropy(out["light_presence"], batch["light_present"])
     if variant.light_state and present.any():
-        terms["light_state"] = variant.light_weight * F.cross_entropy(out["light_state"][present], batch["light_green"][present])
+        terms["light_state"] = variant.light_weight * F.cross_entropy(out["light_state"][present], batch["light_green"][present],
+                                                                     weight=light_state_weights)
     if present.any():
         distance = out["regression"][present, 0]
         terms["light_distance"] = variant.light_weight * F.smooth_l1_loss(distance, batch["light_distance"][present] / LIGHT_RANGE_M)

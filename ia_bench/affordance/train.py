@@ -36,8 +36,9 @@ CHECKPOINT = "checkpoint.pt"
 STATIC_CLASSES = (SemanticClass.ROAD, SemanticClass.SIDEWALK, SemanticClass.BACKGROUND)
 PRECISIONS = {"fp32": None, "bf16": torch.bfloat16}
 CLASS_WEIGHTINGS = ("none", "inverse_sqrt")
+LIGHT_STATE_WEIGHTINGS = ("none", "balanced")
 LR_SCHEDULES = ("constant", "cosine")
-LATER_FIELDS = ("class_weighting", "lr_schedule")  # TrainSpec's fields added after the first encoders were trained
+LATER_FIELDS = ("class_weighting", "lr_schedule", "light_state_weighting")  # TrainSpec's fields added after the first encoders were trained
 
 
 @dataclass(frozen=True)
@@ -51,6 +52,7 @@ class TrainSpec:
     device: str = "cpu"  # cpu | cuda
     class_weighting: str = "none"  # the segmentation loss's: none (the paper's) | inverse_sqrt (see segmentation_class_weights)
     lr_schedule: str = "constant"  # constant (the paper's) | cosine: from lr to 0 over the run's batches (see learning_rate)
+    light_state_weighting: str = "none"  # the light-state loss's: none (the paper's) | balanced (see light_state_class_weights)
 
     @classmethod
     def from_dict(cls, data: dict, where: str = "pretrain") -> TrainSpec:
@@ -62,6 +64,8 @@ class TrainSpec:
         check_field(self.lr > 0 and self.adam_eps > 0, where, "lr", "lr and adam_eps must be > 0")
         check_field(self.precision in PRECISIONS, where, "precision", f"must be one of {sorted(PRECISIONS)}")
         check_field(self.class_weighting in CLASS_WEIGHTINGS, where, "class_weighting", f"must be one of {list(CLASS_WEIGHTINGS)}")
+        check_field(self.light_state_weighting in LIGHT_STATE_WEIGHTINGS, where, "light_state_weighting",
+                    f"must be one of {list(LIGHT_STATE_WEIGHTINGS)}")
         check_field(self.lr_schedule in LR_SCHEDULES, where, "lr_schedule", f"must be one of {list(LR_SCHEDULES)}")
         check_field(self.device == "cpu" or (self.device == "cuda" and torch.cuda.is_available()), where, "device",
                     "must be 'cpu', or 'cuda' on a machine with a CUDA GPU")
@@ -108,6 +112,22 @@ def segmentation_class_weights(labels: np.ndarray, weighting: str, chunk: int = 
         counts += np.bincount(labels[start:start + chunk].ravel(), minlength=len(SemanticClass))
     weights = 1.0 / np.sqrt(np.maximum(counts / counts.sum(), 1e-6))  # an absent class: weight capped at 1000
     return torch.tensor(weights / weights.min(), dtype=torch.float32)
+
+
+def light_state_class_weights(light_present: np.ndarray, light_green: np.ndarray, weighting: str) -> torch.Tensor | None:
+    """The light-state loss's (red, green) weights from the training split's frames with a
+    light in view: ``balanced`` weighs each state by n / (2 n_state), so that red and green
+    count alike (King & Zeng 2001's balanced weights, scikit-learn's ``"balanced"``);
+    ``none``: None (plain cross-entropy).
+
+    Why: the autopilot waits at red, so ~88% of the frames with a light hold a red one. Unweighted,
+    the mini encoder learned red well and green poorly, worst on the unseen US town, where its
+    green recall was 7% (71 frames; red 95.5%, measured on ``c647e81b3dc8c92d``).
+    """
+    if weighting == "none":
+        return None
+    counts = np.bincount(light_green[light_present > 0].astype(np.int64), minlength=2).astype(np.float64)
+    return torch.tensor(counts.sum() / (2.0 * np.maximum(counts, 1.0)), dtype=torch.float32)
 
 
 def batch_tensors(arrays: dict[str, np.ndarray], idx: np.ndarray, variant: EncoderVariant, device: str = "cpu",
@@ -247,6 +267,9 @@ def train(train_arrays: dict[str, np.ndarray], val_arrays: dict[str, np.ndarray]
     class_weights = segmentation_class_weights(train_arrays["labels"], spec.class_weighting) if variant.segmentation and epochs else None
     if class_weights is not None:
         class_weights = class_weights.to(spec.device)
+    light_weights = light_state_class_weights(train_arrays["light_present"], train_arrays["light_green"], spec.light_state_weighting)
+    if light_weights is not None:
+        light_weights = light_weights.to(spec.device)
     for epoch in range(len(history), epochs):
         model.train()
         order = torch.randperm(n, generator=torch.Generator().manual_seed(spec.seed * 1000 + epoch)).numpy()
@@ -258,7 +281,7 @@ def train(train_arrays: dict[str, np.ndarray], val_arrays: dict[str, np.ndarray]
             batch = batch_tensors(train_arrays, order[start:start + spec.batch_size], variant, spec.device, spec.memory_format)
             with spec.autocast():
                 out = model(batch["frames"])
-            loss = affordance_loss({k: v.float() for k, v in out.items()}, batch, variant, class_weights)["total"]
+            loss = affordance_loss({k: v.float() for k, v in out.items()}, batch, variant, class_weights, light_weights)["total"]
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
             optimiser.step()
