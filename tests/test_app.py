@@ -89,6 +89,16 @@ def test_supervised_phase_collects_once_and_trains_each_encoder(tmp_path):
     for run_id in runs["run_id"]:
         assert {"encoder.pt", "samples.png", "confusion.csv"} <= {a.path for a in mlflow.MlflowClient().list_artifacts(run_id)}
     assert runs["metrics.val_miou"].notna().all()  # (these few frames give no probe two classes to score: tests/test_pretrain.py)
+    # another test set: the trained encoder is measured again on it, not retrained
+    checkpoint = next(p for p in (tmp_path / ".ia_bench_cache" / "encoder").glob("*/checkpoint.pt")
+                      if p.parent.name == runs.set_index("tags.encoder").loc["all", "tags.encoder_key"])
+    trained = checkpoint.stat().st_mtime_ns
+    again = app(tmp_path, "stages=[collect,pretrain]", "encoder=all", *small, "dataset.test_shards=2")
+    assert again.returncode == 0, again.stderr
+    assert "measured again (its test_* measures are of the test set" in again.stderr and checkpoint.stat().st_mtime_ns == trained
+    last = mlflow.search_runs(experiment_names=["ia_bench"], order_by=["start_time DESC"]).iloc[0]
+    assert last["tags.cache_pretrain"] == "remeasured" and last["tags.test_dataset_key"] not in set(runs["tags.test_dataset_key"])
+    assert last["metrics.test_miou_static"] != runs.set_index("tags.encoder").loc["all", "metrics.test_miou_static"]
 
 
 def test_pretrain_without_a_dataset_says_so(tmp_path):

@@ -18,7 +18,9 @@ dataset:
   shards: 32
   episodes_per_shard: 5
   episode_steps: 120
-  test_shards: 4
+  # 60 episodes of the unseen towns (30 EU, 30 US). With 20, the light-state bar hung on 3 of
+  # them: the US town's 71 frames of green lights, nearly all missed (measured on c647e81b3dc8c92d).
+  test_shards: 12
 pretrain:
   epochs: 5
   batch_size: 32

@@ -51,10 +51,12 @@ def locked(folder: Path) -> Iterator[Path]:
             fcntl.flock(handle, fcntl.LOCK_UN)
 
 
-def announce(stage: str, folder: Path, done: bool, started: bool = False) -> None:
+def announce(stage: str, folder: Path, done: bool, started: bool = False, stale: str = "") -> None:
     """Say whether ``stage`` found its entry ``done`` in the cache, or ``started`` (a killed
-    job's: it resumes), or builds it."""
-    status = "hit" if done else "resumed" if started else "built"
-    said = {"hit": "from the cache", "resumed": "resumed from its last checkpoint", "built": "not cached: building"}[status]
+    job's: it resumes), or builds it; ``stale``: why an entry built before is measured again
+    (its measures are of other data)."""
+    status = "hit" if done else "remeasured" if stale else "resumed" if started else "built"
+    said = {"hit": "from the cache", "remeasured": f"measured again ({stale})", "resumed": "resumed from its last checkpoint",
+            "built": "not cached: building"}[status]
     print(f"ia_bench: {stage}: {folder.parent.name} {folder.name} {said}", file=sys.stderr, flush=True)
     mlflow.set_tag(f"cache_{stage}", status)

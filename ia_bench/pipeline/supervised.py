@@ -79,9 +79,12 @@ def pretrain_stage(data_folder: Path, test_folder: Path | None, folder: Path, re
     towns' ``test_*`` metrics, the probes, the confusion matrix, the sample grid) into the
     entry's ``outputs/``; log its epochs, metrics and artifacts (from the cache on a hit)."""
     outputs = folder / OUTPUTS
+    test_key = test_folder.name if test_folder is not None else None
     with cache.locked(folder):
-        cache.announce("pretrain", folder, outputs.is_dir(), (folder / CHECKPOINT).is_file())
-        if not outputs.is_dir():
+        measured = json.loads((outputs / "summary.json").read_text()).get("test_dataset_key", "unrecorded") if outputs.is_dir() else test_key
+        stale = f"its test_* measures are of the test set {measured}, not {test_key}" if measured != test_key else ""
+        cache.announce("pretrain", folder, outputs.is_dir() and not stale, (folder / CHECKPOINT).is_file(), stale)
+        if not outputs.is_dir() or stale:
             _train_and_measure(data_folder, test_folder, folder, resolution, variant, spec)
     summary = json.loads((outputs / "summary.json").read_text())
     mlflow.set_tags({"dataset_key": data_folder.name, "encoder_key": folder.name})
@@ -96,7 +99,8 @@ def pretrain_stage(data_folder: Path, test_folder: Path | None, folder: Path, re
 
 def _train_and_measure(data_folder: Path, test_folder: Path | None, folder: Path, resolution: int, variant: EncoderVariant,
                        spec: TrainSpec) -> None:
-    """Write ``outputs/`` whole or not at all (built aside, then renamed)."""
+    """Write ``outputs/`` whole or not at all (built aside, then renamed). A trained encoder
+    is only measured: ``train`` finds its last epoch done."""
     train_arrays, val_arrays = load(data_folder), load(data_folder, "validation")
     history = train(train_arrays, val_arrays, folder, resolution, variant, spec)
     model, _ = load_model(folder / CHECKPOINT, resolution, variant)
@@ -114,7 +118,9 @@ def _train_and_measure(data_folder: Path, test_folder: Path | None, folder: Path
     pd.DataFrame(matrix, index=[f"true_{n}" for n in names], columns=[f"predicted_{n}" for n in names]).to_csv(partial / "confusion.csv")
     torch.save({k: v.half() for k, v in model.encoder.state_dict().items()}, partial / "encoder.pt")
     cv2.imwrite(str(partial / "samples.png"), cv2.cvtColor(sample_grid(shown), cv2.COLOR_RGB2BGR))
-    (partial / "summary.json").write_text(json.dumps({"history": history, "metrics": metrics}, indent=1))
+    test_key = test_folder.name if test_folder is not None else None
+    (partial / "summary.json").write_text(json.dumps({"history": history, "metrics": metrics, "test_dataset_key": test_key}, indent=1))
+    shutil.rmtree(folder / OUTPUTS, ignore_errors=True)  # measures of another test set (killed here: measured again next time)
     os.replace(partial, folder / OUTPUTS)
 
 
