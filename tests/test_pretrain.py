@@ -31,12 +31,14 @@ from ia_bench.affordance.train import (
     CHECKPOINT,
     TrainSpec,
     batch_tensors,
+    evaluate,
     light_state_class_weights,
     load_model,
     segmentation_class_weights,
     train,
 )
 from ia_bench.sim.spec import ConfigError
+from ia_bench.sim.world import LIGHT_TYPES
 from ia_bench.vocab import SemanticClass
 
 VARIANTS = ["all", "notl", "noseg", "random", "one_in_one_out", "four_in_one_out", "unet_skip"]
@@ -167,6 +169,25 @@ def test_training_learns_and_reports_validation_metrics(data, tmp_path):
     assert history[-1]["val_lateral_mae_constant_m"] > 0.05  # the augmentation spreads the labels
     assert history[-1]["val_rotation_mae_constant_deg"] == pytest.approx(np.degrees(np.abs(rotation - np.median(rotation)).mean()), rel=1e-6)
     assert (tmp_path / CHECKPOINT).is_file()
+
+
+def test_light_state_accuracy_is_also_reported_per_light_placement(data):
+    """US (far side) and EU (stop line) lights apart: together they make the overall accuracy."""
+    arrays = dict(data[1])
+    present = np.flatnonzero(arrays["light_present"] > 0)
+    assert len(present) >= 4
+    arrays["light_type"] = np.where(arrays["light_present"] > 0, LIGHT_TYPES["us"], LIGHT_TYPES["none"])
+    arrays["light_type"][present[::2]] = LIGHT_TYPES["eu"]
+    arrays["light_green"] = arrays["light_green"].copy()
+    arrays["light_green"][present[::3]] = 1 - arrays["light_green"][present[::3]]  # both states, whatever the model reads
+    torch.manual_seed(0)
+    metrics = evaluate(AffordanceModel(64, EncoderVariant.preset("all")), arrays)
+    n_eu, n_us = len(present[::2]), len(present) - len(present[::2])
+    assert metrics["val_light_state_acc_eu"] * n_eu + metrics["val_light_state_acc_us"] * n_us == pytest.approx(
+        metrics["val_light_state_acc"] * len(present))
+    arrays["light_type"] = np.where(arrays["light_present"] > 0, LIGHT_TYPES["us"], LIGHT_TYPES["none"])
+    us_only = evaluate(AffordanceModel(64, EncoderVariant.preset("all")), arrays)
+    assert "val_light_state_acc_eu" not in us_only and us_only["val_light_state_acc_us"] == us_only["val_light_state_acc"]
 
 
 def test_a_killed_run_resumes_from_its_last_epoch(data, tmp_path, monkeypatch):

@@ -30,6 +30,7 @@ from ia_bench.affordance.model import (
     frames_tensor,
 )
 from ia_bench.sim.spec import ConfigError, check_field, identity_fields, spec_from_dict
+from ia_bench.sim.world import LIGHT_TYPES
 from ia_bench.vocab import SemanticClass
 
 CHECKPOINT = "checkpoint.pt"
@@ -170,6 +171,7 @@ def evaluate(model: AffordanceModel, arrays: dict[str, np.ndarray], prefix: str 
     sums: dict[str, float] = {}
     inter, union = np.zeros(len(SemanticClass)), np.zeros(len(SemanticClass))
     counts = {"present": 0, "state_ok": 0, "presence_ok": 0, "distance": 0.0, "lateral": 0.0, "rotation": 0.0}
+    placements = {name: [0, 0] for name in LIGHT_TYPES if name != "none"}  # frames with that light, their state read right
     state_confusion = np.zeros((2, 2))  # (true red/green, predicted red/green) where a light is present
     for start in range(0, n, batch_size):
         idx = np.arange(start, min(n, start + batch_size))
@@ -187,7 +189,12 @@ def evaluate(model: AffordanceModel, arrays: dict[str, np.ndarray], prefix: str 
         present = batch["light_present"].bool()
         counts["presence_ok"] += int((out["light_presence"].argmax(1) == batch["light_present"]).sum())
         counts["present"] += int(present.sum())
-        counts["state_ok"] += int((out["light_state"].argmax(1)[present] == batch["light_green"][present]).sum())
+        state_ok = (out["light_state"].argmax(1) == batch["light_green"]) & present
+        counts["state_ok"] += int(state_ok.sum())
+        for name, tally in placements.items():
+            placed = torch.from_numpy(arrays["light_type"][idx] == LIGHT_TYPES[name]) & present
+            tally[0] += int(placed.sum())
+            tally[1] += int((state_ok & placed).sum())
         np.add.at(state_confusion, (batch["light_green"][present].numpy(), out["light_state"].argmax(1)[present].numpy()), 1)
         counts["distance"] += float((out["regression"][present, 0] * LIGHT_RANGE_M - batch["light_distance"][present]).abs().sum())
         counts["lateral"] += float((out["regression"][:, 1] - batch["lateral_distance"]).abs().sum())
@@ -211,6 +218,8 @@ def evaluate(model: AffordanceModel, arrays: dict[str, np.ndarray], prefix: str 
         recalls = np.diag(state_confusion) / np.maximum(state_confusion.sum(1), 1)
         metrics["light_state_balanced_acc"] = float(recalls[state_confusion.sum(1) > 0].mean())
         metrics["light_distance_mae_m"] = counts["distance"] / counts["present"]
+        # per placement: the far-side US lights are the few-pixel ones (the paper's reason for 288x288)
+        metrics.update({f"light_state_acc_{name}": ok / n_placed for name, (n_placed, ok) in placements.items() if n_placed})
     return {f"{prefix}_{k}": v for k, v in metrics.items()}
 
 
