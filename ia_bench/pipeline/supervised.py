@@ -81,8 +81,9 @@ def pretrain_stage(data_folder: Path, test_folder: Path | None, folder: Path, re
     outputs = folder / OUTPUTS
     test_key = test_folder.name if test_folder is not None else None
     with cache.locked(folder):
-        measured = json.loads((outputs / "summary.json").read_text()).get("test_dataset_key", "unrecorded") if outputs.is_dir() else test_key
-        stale = f"its test_* measures are of the test set {measured}, not {test_key}" if measured != test_key else ""
+        measured = json.loads((outputs / "summary.json").read_text()).get("test_dataset_key", "?") if outputs.is_dir() else test_key
+        stale = ("" if measured == test_key else "its test_* measures do not say their test set" if measured == "?"
+                 else f"its test_* measures are of the test set {measured}, not {test_key}")
         cache.announce("pretrain", folder, outputs.is_dir() and not stale, (folder / CHECKPOINT).is_file(), stale)
         if not outputs.is_dir() or stale:
             _train_and_measure(data_folder, test_folder, folder, resolution, variant, spec)
