@@ -121,9 +121,10 @@ def light_state_class_weights(light_present: np.ndarray, light_green: np.ndarray
     count alike (King & Zeng 2001's balanced weights, scikit-learn's ``"balanced"``);
     ``none``: None (plain cross-entropy).
 
-    Why: the autopilot waits at red, so ~88% of the frames with a light hold a red one. Unweighted,
-    the mini encoder learned red well and green poorly, worst on the unseen US town, where its
-    green recall was 7% (71 frames; red 95.5%, measured on ``c647e81b3dc8c92d``).
+    Why try it: the autopilot waits at red, so ~87% of the frames with a light hold a red one,
+    and the mini encoder reads green poorly (recall 0.59 on the unseen towns, red 0.94). At the
+    mini scale it did not help (88.8% -> 89.3%, green recall unchanged: the errors come from
+    memorised training frames, see the README), so it is off there too.
     """
     if weighting == "none":
         return None
