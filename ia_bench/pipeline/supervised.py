@@ -81,21 +81,32 @@ def pretrain_stage(data_folder: Path, test_folder: Path | None, folder: Path, re
     outputs = folder / OUTPUTS
     test_key = test_folder.name if test_folder is not None else None
     with cache.locked(folder):
-        measured = json.loads((outputs / "summary.json").read_text()).get("test_dataset_key", "?") if outputs.is_dir() else test_key
-        stale = ("" if measured == test_key else "its test_* measures do not say their test set" if measured == "?"
-                 else f"its test_* measures are of the test set {measured}, not {test_key}")
+        stale = _stale_measures(outputs, test_key)
         cache.announce("pretrain", folder, outputs.is_dir() and not stale, (folder / CHECKPOINT).is_file(), stale)
         if not outputs.is_dir() or stale:
             _train_and_measure(data_folder, test_folder, folder, resolution, variant, spec)
     summary = json.loads((outputs / "summary.json").read_text())
     mlflow.set_tags({"dataset_key": data_folder.name, "encoder_key": folder.name})
-    if test_folder is not None:
-        mlflow.set_tag("test_dataset_key", test_folder.name)
+    if test_key is not None:
+        mlflow.set_tag("test_dataset_key", test_key)
     for entry in summary["history"]:
         mlflow.log_metrics({k: float(v) for k, v in entry.items() if k != "epoch"}, step=int(entry["epoch"]))
     mlflow.log_metrics(summary["metrics"])
     mlflow.log_artifacts(str(outputs))
     return summary["metrics"]
+
+
+def _stale_measures(outputs: Path, test_key: str | None) -> str:
+    """Why the measures in ``outputs/`` are not of the test set ``test_key`` ("" when they are,
+    or when there are none yet)."""
+    if not outputs.is_dir():
+        return ""
+    measured = json.loads((outputs / "summary.json").read_text()).get("test_dataset_key", "?")
+    if measured == test_key:
+        return ""
+    if measured == "?":  # written before the measures recorded their test set
+        return "its test_* measures do not say their test set"
+    return f"its test_* measures are of the test set {measured}, not {test_key}"
 
 
 def _train_and_measure(data_folder: Path, test_folder: Path | None, folder: Path, resolution: int, variant: EncoderVariant,
