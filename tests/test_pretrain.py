@@ -106,9 +106,22 @@ def test_cosine_schedule_falls_from_lr_to_zero_and_constant_stays():
 
 
 def test_the_cache_identity_holds_later_fields_only_where_they_are_set():
-    assert "class_weighting" not in TrainSpec().trained_by() and "lr_schedule" not in TrainSpec().trained_by()
-    assert TrainSpec(class_weighting="inverse_sqrt").trained_by()["class_weighting"] == "inverse_sqrt"
-    assert TrainSpec(device="cuda").trained_by() == TrainSpec().trained_by()
+    all_losses = EncoderVariant.preset("all")
+    assert "class_weighting" not in TrainSpec().trained_by(all_losses) and "lr_schedule" not in TrainSpec().trained_by(all_losses)
+    assert TrainSpec(class_weighting="inverse_sqrt").trained_by(all_losses)["class_weighting"] == "inverse_sqrt"
+    assert TrainSpec(device="cuda").trained_by(all_losses) == TrainSpec().trained_by(all_losses)
+
+
+def test_the_cache_identity_ignores_what_a_variant_does_not_train():
+    all_losses, noseg, notl, random = (EncoderVariant.preset(name) for name in ("all", "noseg", "notl", "random"))
+    weighted = TrainSpec(class_weighting="inverse_sqrt", light_state_weighting="balanced")
+    assert weighted.trained_by(noseg) == TrainSpec(light_state_weighting="balanced").trained_by(noseg)  # no segmentation loss
+    assert weighted.trained_by(notl) == TrainSpec(class_weighting="inverse_sqrt").trained_by(notl)  # no light-state loss
+    assert weighted.trained_by(all_losses) != TrainSpec().trained_by(all_losses)
+    # the frozen random encoder: its seed and the measures' precision, nothing of the training
+    mini = TrainSpec(epochs=5, lr=5e-4, lr_schedule="cosine", class_weighting="inverse_sqrt", precision="bf16", seed=3)
+    assert mini.trained_by(random) == TrainSpec(precision="bf16", seed=3).trained_by(random)
+    assert mini.trained_by(random) != TrainSpec(precision="bf16", seed=4).trained_by(random)
 
 
 def test_the_lateral_weight_scales_the_lateral_term_alone_and_keys_old_encoders_as_before():
@@ -154,8 +167,8 @@ def test_balanced_light_state_weights_make_red_and_green_count_alike():
     balanced = affordance_loss(out, batch, variant, light_state_weights=weights)["light_state"]
     assert plain == pytest.approx(variant.light_weight * (4 * red_nll + green_nll) / 5)
     assert balanced == pytest.approx(variant.light_weight * (red_nll + green_nll) / 2)
-    assert "light_state_weighting" not in TrainSpec().trained_by()  # the encoders trained before the field keep their keys
-    assert TrainSpec(light_state_weighting="balanced").trained_by()["light_state_weighting"] == "balanced"
+    assert "light_state_weighting" not in TrainSpec().trained_by(variant)  # the encoders trained before the field keep their keys
+    assert TrainSpec(light_state_weighting="balanced").trained_by(variant)["light_state_weighting"] == "balanced"
 
 
 def test_training_learns_and_reports_validation_metrics(data, tmp_path):

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -71,11 +71,24 @@ class TrainSpec:
         check_field(self.device == "cpu" or (self.device == "cuda" and torch.cuda.is_available()), where, "device",
                     "must be 'cpu', or 'cuda' on a machine with a CUDA GPU")
 
-    def trained_by(self) -> dict:
-        """What the trained weights depend on (the encoder's cache key): not the device; the
-        fields added after the first encoders were trained only where they differ from their
-        defaults, so that those encoders keep their keys."""
-        return {**identity_fields(self, LATER_FIELDS), "device": None}
+    def trained_by(self, variant: EncoderVariant) -> dict:
+        """What ``variant``'s trained weights depend on (the encoder's cache key): not the
+        device, nor a field the variant does not use, which keys as its default: the
+        segmentation's class weights without a segmentation loss (``noseg``), the light-state
+        weights without a light-state loss (``notl``), and for the frozen random encoder all
+        but its seed and the measures' precision. So one encoder is one cache entry, whatever
+        the scale preset sets for the losses it lacks. The fields added after the first
+        encoders were trained count only where they differ from their defaults, so that those
+        encoders keep their keys."""
+        unused = set()
+        if not variant.train:
+            unused |= {f.name for f in fields(self)} - {"seed", "precision"}
+        if not variant.segmentation:
+            unused.add("class_weighting")
+        if not variant.light_state:
+            unused.add("light_state_weighting")
+        used = replace(self, **{f.name: f.default for f in fields(self) if f.name in unused})
+        return {**identity_fields(used, LATER_FIELDS), "device": None}
 
     def learning_rate(self, step: int, steps: int) -> float:
         """The rate of batch ``step`` of ``steps``: constant, or cosine (Loshchilov & Hutter

@@ -72,7 +72,7 @@ def _supervised_and_rl(cfg: DictConfig, camera: CameraSpec) -> list[Stage]:
         stages.append(Stage("collect", lambda: collect_stage(datasets, int(cfg.dataset.workers))))
     variant = EncoderVariant.from_dict(_container(cfg.encoder))
     spec = TrainSpec.from_dict(_container(cfg.pretrain))
-    encoder_folder = root / "encoder" / cache.key([data_folder.name, variant.trained_by(), spec.trained_by(), camera.resolution])
+    encoder_folder = root / "encoder" / cache.key([data_folder.name, variant.trained_by(), spec.trained_by(variant), camera.resolution])
     if "pretrain" in cfg.stages and not variant.supervised:
         print(f"ia_bench: pretrain: skipped, encoder={variant.name} has no supervised phase (RL reads {variant.rl_torso})", file=sys.stderr)
     elif "pretrain" in cfg.stages:
