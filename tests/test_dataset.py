@@ -39,6 +39,15 @@ def test_split_is_by_episode(dataset):
     assert not set(train["episode"].tolist()) & set(validation["episode"].tolist())
 
 
+def test_a_split_holds_its_shards_samples_in_shard_order(dataset):
+    folder, manifest = dataset
+    shards = [np.load(folder / manifest["shards"][str(k)]["file"]) for k in range(SPEC.shards)]
+    everything, validation = load(folder, "all"), load(folder, "validation")
+    for name in ("images", "labels", "speed", "episode"):
+        assert np.array_equal(everything[name], np.concatenate([shard[name] for shard in shards]))
+        assert np.array_equal(validation[name], np.concatenate([shard[name][shard["validation"]] for shard in shards]))
+
+
 def test_a_corrupt_shard_is_detected_and_rewritten_identically(dataset, tmp_path):
     folder, manifest = dataset
     copy = tmp_path / "copy"

@@ -185,12 +185,25 @@ def load(folder: str | Path, split: str = "train") -> dict[str, np.ndarray]:
     expected = manifest["config"]["shards"]
     if len(manifest["shards"]) != expected:
         raise ConfigError(f"{manifest_path}: {len(manifest['shards'])} of {expected} shards collected; resume the collection")
-    parts = []
+    paths, keeps = [], []
     for k in range(expected):
         entry = manifest["shards"][str(k)]
         if not _shard_ok(folder, entry):
             raise ConfigError(f"{folder / entry['file']}: missing or corrupt (checksum mismatch); collect again to rewrite it")
-        with np.load(folder / entry["file"]) as shard:
-            keep = np.full(len(shard["validation"]), True) if split == "all" else shard["validation"] == (split == "validation")
-            parts.append({k2: shard[k2][keep] for k2 in shard.files})
-    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+        paths.append(folder / entry["file"])
+        with np.load(paths[-1]) as shard:
+            keeps.append(np.full(len(shard["validation"]), True) if split == "all" else shard["validation"] == (split == "validation"))
+    # Each array filled shard by shard into its final place: the split in memory once, not
+    # twice as concatenating the shards' parts would (the frame stacks are ~147 kB a sample
+    # at 96x96, so a 48k-frame mini dataset peaks at ~7 GB, not ~14).
+    total, out, start = int(sum(keep.sum() for keep in keeps)), {}, 0
+    for path, keep in zip(paths, keeps):
+        with np.load(path) as shard:
+            n = int(keep.sum())
+            for name in shard.files:
+                values = shard[name][keep]
+                if name not in out:
+                    out[name] = np.empty((total, *values.shape[1:]), values.dtype)
+                out[name][start:start + n] = values
+            start += n
+    return out
