@@ -13,6 +13,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from ia_bench.affordance.encoder import STATE_CHANNELS, STATE_GRID
 from ia_bench.affordance.model import (
     LIGHT_RANGE_M,
     ROTATION_SCALE,
@@ -49,10 +50,10 @@ class FrozenEncoder:
     def features(self, stacks: np.ndarray, batch_size: int = 64, progress: str | None = None) -> np.ndarray:
         """stacks (B, K, H, W, 3) uint8, oldest frame first -> features (B, 8192) float32;
         with ``progress``, a progress bar of that name (a whole dataset split takes minutes)."""
-        out = []
+        out = np.empty((len(stacks), STATE_CHANNELS * STATE_GRID**2), np.float32)  # filled in place: in memory once (86k frames: 2.8 GB)
         for start in tqdm(range(0, len(stacks), batch_size), desc=progress, unit="batch", leave=False, disable=progress is None):
-            out.append(self._encode(stacks[start:start + batch_size]).flatten(1).float())  # flatten: (C, H, W) order whatever the layout
-        return torch.cat(out).numpy()
+            out[start:start + batch_size] = self._encode(stacks[start:start + batch_size]).flatten(1).float().numpy()  # flatten: (C, H, W) whatever the layout
+        return out
 
     @torch.no_grad()
     def affordances(self, stacks: np.ndarray) -> list[dict]:

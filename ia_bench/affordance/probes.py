@@ -103,7 +103,9 @@ def linear_probe(train_x: np.ndarray, train_y: np.ndarray, seed: int = 0, epochs
     (train_x, train_y): features (F, D) -> predicted labels (F,) bool."""
     mean, std = train_x.mean(0), train_x.std(0)
     std = np.where(std > 1e-6, std, 1.0)  # a feature constant in training (a dead unit) is not blown up where it fires
-    xt = torch.from_numpy((train_x - mean) / std).float()
+    standardised = train_x - mean
+    standardised /= std  # in place: one copy of the features, not two
+    xt = torch.from_numpy(standardised).float()
     yt = torch.from_numpy(train_y.astype(np.int64))
     torch.manual_seed(seed)
     probe = torch.nn.Linear(xt.shape[1], 2)
@@ -164,7 +166,8 @@ def fit(inputs: Inputs, train: dict, learner: Learner = linear_probe) -> dict[st
     for name, select in PROBES.items():
         frames, label = select(train)
         if frames.any():
-            fitted[name] = learner(inputs(name)[frames], label[frames])
+            x = inputs(name)
+            fitted[name] = learner(x if frames.all() else x[frames], label[frames])  # every frame: no copy of the features
     return fitted
 
 
