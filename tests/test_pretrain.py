@@ -229,6 +229,32 @@ def test_a_killed_run_resumes_from_its_last_epoch(data, tmp_path, monkeypatch):
     assert all(p.is_contiguous() for p in load_model(tmp_path / "killed" / CHECKPOINT)[0].parameters())  # saved in the default layout
 
 
+def test_a_run_killed_within_an_epoch_resumes_at_its_last_batch_checkpoint(data, tmp_path, monkeypatch):
+    """The mini preset trains one epoch: killed after a mid-epoch checkpoint, a run redoes
+    none of the batches before it and ends where an uninterrupted run does."""
+    variant = EncoderVariant.preset("noseg")
+    monkeypatch.setattr(training, "CHECKPOINT_EVERY_BATCHES", 2)  # the first after batch 2 of epoch 1
+    whole = train(*data, tmp_path / "whole", 64, variant, FAST)
+    save = training.save_model
+
+    def killed_after_first_checkpoint(*args, **kwargs):
+        save(*args, **kwargs)
+        raise KeyboardInterrupt
+
+    with monkeypatch.context() as patch:
+        patch.setattr(training, "save_model", killed_after_first_checkpoint)
+        with pytest.raises(KeyboardInterrupt):
+            train(*data, tmp_path / "killed", 64, variant, FAST)
+    position = torch.load(tmp_path / "killed" / CHECKPOINT, weights_only=False)["position"]
+    assert (position["epoch"], position["batches"]) == (0, 2)
+    batches, learning_rate = [], TrainSpec.learning_rate  # asked once per training batch
+    monkeypatch.setattr(TrainSpec, "learning_rate", lambda self, step, steps: batches.append(step) or learning_rate(self, step, steps))
+    resumed = train(*data, tmp_path / "killed", 64, variant, FAST)
+    per_epoch = math.ceil(len(data[0]["speed"]) / FAST.batch_size)
+    assert per_epoch >= 3 and batches == list(range(2, FAST.epochs * per_epoch))  # epoch 1's first two batches are not redone
+    assert resumed == whole
+
+
 def test_a_checkpoint_of_another_architecture_is_refused(data, tmp_path):
     train(*data, tmp_path, 64, EncoderVariant.preset("random"), FAST)
     with pytest.raises(ConfigError, match="checkpoint.pt: a checkpoint of another architecture"):

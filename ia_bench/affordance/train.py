@@ -34,6 +34,9 @@ from ia_bench.sim.world import LIGHT_TYPES
 from ia_bench.vocab import SemanticClass
 
 CHECKPOINT = "checkpoint.pt"
+# Also within an epoch, every this many batches (at the mini scale's one epoch of 2.7k batches,
+# ~6 min of work): a killed run resumes at that batch, not at the epoch's start.
+CHECKPOINT_EVERY_BATCHES = 500
 STATIC_CLASSES = (SemanticClass.ROAD, SemanticClass.SIDEWALK, SemanticClass.BACKGROUND)
 PRECISIONS = {"fp32": None, "bf16": torch.bfloat16}
 CLASS_WEIGHTINGS = ("none", "inverse_sqrt")
@@ -275,10 +278,10 @@ def train(train_arrays: dict[str, np.ndarray], val_arrays: dict[str, np.ndarray]
     torch.manual_seed(spec.seed)
     model = AffordanceModel(resolution, variant)
     history: list[dict[str, float]] = []
-    state = None
+    state, position = None, None
     if path.exists():
         model, state = load_model(path, resolution, variant)
-        history = state["history"]
+        history, position = state["history"], state.get("position")
     model.to(spec.device, memory_format=spec.memory_format)  # before the optimiser: it updates these tensors
     # fused: one pass over the ~50M weights, most of them the FC heads' 8192 x 1024 layers
     # (measured on 2 cores: 35 ms a step, against 160 ms for the per-tensor loop)
@@ -296,9 +299,13 @@ def train(train_arrays: dict[str, np.ndarray], val_arrays: dict[str, np.ndarray]
     for epoch in range(len(history), epochs):
         model.train()
         order = torch.randperm(n, generator=torch.Generator().manual_seed(spec.seed * 1000 + epoch)).numpy()
-        running = 0.0
         batches = range(0, n, spec.batch_size)
-        for i, start in enumerate(tqdm(batches, desc=f"pretrain {variant.name} epoch {epoch + 1}/{epochs}", unit="batch", leave=False)):
+        # Killed within this epoch: its seeded order and the step's learning rate are those of
+        # an unbroken run, so skipping the batches done resumes it exactly.
+        done, running = (position["batches"], position["running"]) if position and position["epoch"] == epoch else (0, 0.0)
+        bar = tqdm(total=len(batches), initial=done, desc=f"pretrain {variant.name} epoch {epoch + 1}/{epochs}", unit="batch", leave=False)
+        for i in range(done, len(batches)):
+            start = batches[i]
             for group in optimiser.param_groups:
                 group["lr"] = spec.learning_rate(epoch * len(batches) + i, epochs * len(batches))
             batch = batch_tensors(train_arrays, order[start:start + spec.batch_size], variant, spec.device, spec.memory_format)
@@ -309,6 +316,10 @@ def train(train_arrays: dict[str, np.ndarray], val_arrays: dict[str, np.ndarray]
             loss.backward()
             optimiser.step()
             running += loss.item()
+            bar.update()
+            if (i + 1) % CHECKPOINT_EVERY_BATCHES == 0 and i + 1 < len(batches):
+                save_model(path, model, optimiser, history, {"epoch": epoch, "batches": i + 1, "running": running})
+        bar.close()
         history.append({"epoch": epoch + 1, "train_loss": running / len(batches), **evaluate(model, val_arrays, spec=spec)})
         # The last epoch's checkpoint is the encoder: no run resumes from it, so it leaves out
         # Adam's two moments (two thirds of its bytes: 575 MB -> 190 MB at 64x64, measured).
@@ -319,11 +330,13 @@ def train(train_arrays: dict[str, np.ndarray], val_arrays: dict[str, np.ndarray]
     return history
 
 
-def save_model(path: Path, model: AffordanceModel, optimiser: torch.optim.Optimizer | None = None, history: list | None = None) -> None:
-    """A checkpoint ``load_model`` reads (and ``train`` resumes from, given the optimiser)."""
+def save_model(path: Path, model: AffordanceModel, optimiser: torch.optim.Optimizer | None = None, history: list | None = None,
+               position: dict | None = None) -> None:
+    """A checkpoint ``load_model`` reads (and ``train`` resumes from, given the optimiser; at
+    ``position``, ``{"epoch", "batches", "running"}``, where it stopped within an epoch)."""
     path = Path(path)
     tmp = path.with_suffix(".tmp")
     weights = {k: v.cpu().contiguous() for k, v in model.state_dict().items()}  # in the default layout, whatever training's
     torch.save({"model": weights, "optimizer": optimiser.state_dict() if optimiser else None,
-                "history": history or [], "signature": _signature(model.resolution, model.variant)}, tmp)
+                "history": history or [], "position": position, "signature": _signature(model.resolution, model.variant)}, tmp)
     os.replace(tmp, path)  # a killed run keeps its previous checkpoint whole
