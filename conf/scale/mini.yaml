@@ -1,6 +1,7 @@
 # @package _global_
 # An hour-class CPU run that must show learning: ~96k frames at 96x96, each encoder variant in
-# ~50 minutes on 2 cores with bf16 autocast (measured). 1 epoch of 32 is ~2.7k updates against
+# about an hour on 2 cores with bf16 autocast (measured for `all`: 3 min collection, 36 min
+# training, 22 min measures). 1 epoch of 32 is ~2.7k updates against
 # the paper's ~600k, so the learning rate is 10x the paper's 5e-5 (measured: at 5e-5, 3 epochs of
 # 6k frames reached a validation mIoU of 0.35), falling to 0 (cosine) so that the last epoch's
 # weights are settled. Vehicles, pedestrians and lights cover ~1% of the pixels: without class weights the

@@ -195,7 +195,7 @@ def load(folder: str | Path, split: str = "train") -> dict[str, np.ndarray]:
             keeps.append(np.full(len(shard["validation"]), True) if split == "all" else shard["validation"] == (split == "validation"))
     # Each array filled shard by shard into its final place: the split in memory once, not
     # twice as concatenating the shards' parts would (the frame stacks are ~147 kB a sample
-    # at 96x96, so a 48k-frame mini dataset peaks at ~7 GB, not ~14).
+    # at 96x96: the mini preset's 86k-frame training split holds 12.7 GB, not 25 at its peak).
     total, out, start = int(sum(keep.sum() for keep in keeps)), {}, 0
     for path, keep in zip(paths, keeps):
         with np.load(path) as shard:
