@@ -87,7 +87,7 @@ def test_supervised_phase_collects_once_and_trains_each_encoder(tmp_path):
     assert runs["tags.test_dataset_key"].nunique() == 1 and runs["metrics.test_miou_static"].notna().all()
     assert runs["tags.encoder_key"].nunique() == 2
     for run_id in runs["run_id"]:
-        assert {"encoder.pt", "samples.png", "confusion.csv"} <= {a.path for a in mlflow.MlflowClient().list_artifacts(run_id)}
+        assert {"encoder.pt", "samples.png", "confusion.csv", "probes.npz"} <= {a.path for a in mlflow.MlflowClient().list_artifacts(run_id)}
     assert runs["metrics.val_miou"].notna().all()  # (these few frames give no probe two classes to score: tests/test_pretrain.py)
     # another test set: the trained encoder is measured again on it, not retrained
     checkpoint = next(p for p in (tmp_path / ".ia_bench_cache" / "encoder").glob("*/checkpoint.pt")

@@ -18,10 +18,14 @@ from ia_bench.affordance.features import FrozenEncoder
 from ia_bench.affordance.model import AffordanceModel, EncoderVariant, affordance_loss
 from ia_bench.affordance.probes import (
     PROBES,
+    SCORES,
     Scored,
+    as_metrics,
     episode_resamples,
     interval,
-    probes,
+    linear_scores,
+    read_scores,
+    save_scores,
     score,
     situation,
     situation_table,
@@ -29,6 +33,7 @@ from ia_bench.affordance.probes import (
 from ia_bench.affordance.probes import main as probes_main
 from ia_bench.affordance.train import (
     CHECKPOINT,
+    OUTPUTS,
     TrainSpec,
     batch_tensors,
     evaluate,
@@ -290,7 +295,7 @@ def test_frozen_features_and_probes(data, trained):
     assert not any(p.requires_grad for p in encoder.encoder.parameters())
     low = FrozenEncoder(trained / CHECKPOINT, dtype=torch.bfloat16).features(stacks)
     assert np.allclose(low, features, rtol=0.1, atol=0.1 * np.abs(features).max())
-    results = probes(encoder, data[0], {"": data[1], "test_": data[0]})
+    results = as_metrics(linear_scores(encoder, data[0], {"validation": data[1], "test": data[0]}, "probes"))
     labels = {name: label[frames] for name, (frames, label) in ((n, select(data[1])) for n, select in PROBES.items())}
     two_classes = {name for name, label in labels.items() if label.any() and not label.all()}
     assert {k.removeprefix("probe_") for k in results if k.startswith("probe_")} == two_classes  # on validation
@@ -315,6 +320,39 @@ def test_the_probes_command_pairs_encoders_on_the_same_resampled_episodes(data_f
     with pytest.raises(SystemExit):
         probes_main([str(data_folder), str(data_folder)])  # a dataset is not an encoder folder
     assert "no checkpoint.pt; not an encoder folder" in capsys.readouterr().err
+
+
+def test_the_probes_command_reads_the_pretrain_stage_predictions_of_the_same_data(data_folder, trained, tmp_path, capsys):
+    """Saved predictions stand for probing again only where they are of the same datasets,
+    precision and probe labels: an encoder whose saved probe says "green" to every light gets
+    that probe's chance score, 0.5; saved for another dataset, it is probed again."""
+    arrays = {"validation": load(data_folder, "validation"), "test": load(data_folder, "all")}
+    keys = {"validation": data_folder.name, "test": data_folder.name}
+    probed = linear_scores(FrozenEncoder(trained / CHECKPOINT), load(data_folder), arrays, "probes")
+    assert "light_state" in probed["validation"]  # the tiny data's validation split has lights of both states
+    always_green = {split: {**scored, "light_state": Scored(np.ones_like(scored["light_state"].label), scored["light_state"].label,
+                                                            scored["light_state"].episode)} for split, scored in probed.items()}
+    encoder = tmp_path / "encoder"
+    (encoder / OUTPUTS).mkdir(parents=True)
+    (encoder / CHECKPOINT).symlink_to(trained / CHECKPOINT)
+    save_scores(encoder / OUTPUTS / SCORES, always_green, keys, "fp32")
+    assert read_scores(encoder / OUTPUTS / SCORES, keys, "bf16") is None
+    assert read_scores(encoder / OUTPUTS / SCORES, {**keys, "test": "another"}, "fp32") is None
+    read = read_scores(encoder / OUTPUTS / SCORES, keys, "fp32")
+    assert all(np.array_equal(read[split][n].predicted, always_green[split][n].predicted) for split in keys for n in probed[split])
+
+    def light_lines(*encoders):
+        probes_main([str(data_folder), *map(str, encoders), "--test", str(data_folder), "--samples", "20"])
+        out = capsys.readouterr()
+        lines = [line for line in out.out.splitlines()[1:] if line.split()[:3] == [encoder.name, "validation", "light_state:"]]
+        return lines, out.err
+
+    lines, err = light_lines(encoder)
+    assert "encoder: the pretrain stage predictions" in err and len(lines) == 1 and "light_state: 0.500 [" in lines[0]
+    save_scores(encoder / OUTPUTS / SCORES, always_green, {**keys, "validation": "another"}, "fp32")
+    lines, err = light_lines(encoder)
+    assert "encoder: probed again" in err
+    assert f"light_state: {probed['validation']['light_state'].balanced_accuracy():.3f} [" in lines[0]
 
 
 def test_the_situation_baseline_is_a_table_of_the_label_by_speed_and_light():

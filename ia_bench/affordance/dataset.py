@@ -172,9 +172,10 @@ def _shard_ok(folder: Path, entry: dict | None) -> bool:
     return path.is_file() and _sha256(path) == entry["sha256"]
 
 
-def load(folder: str | Path, split: str = "train") -> dict[str, np.ndarray]:
+def load(folder: str | Path, split: str = "train", without: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
     """All samples of a split ("train", "validation", or "all": a test set's every episode),
-    checked against the manifest."""
+    checked against the manifest; ``without`` the arrays named (``("images",)`` for what a
+    reader of the labels alone needs: the frame stacks are most of a split)."""
     if split not in ("train", "validation", "all"):
         raise ValueError(f"split must be 'train', 'validation' or 'all', got {split!r}")
     folder = Path(folder)
@@ -200,7 +201,7 @@ def load(folder: str | Path, split: str = "train") -> dict[str, np.ndarray]:
     for path, keep in zip(paths, keeps):
         with np.load(path) as shard:
             n = int(keep.sum())
-            for name in shard.files:
+            for name in (f for f in shard.files if f not in without):
                 values = shard[name][keep]
                 if name not in out:
                     out[name] = np.empty((total, *values.shape[1:]), values.dtype)

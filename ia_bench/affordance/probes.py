@@ -28,16 +28,21 @@ the ground truth. Data with obstacles away from lights can be collected in the e
 world, with pedestrians crossing ahead often (``dataset.world_mode=eval
 dataset.traffic=crossings``, see the README).
 
-The pretrain stage logs the probes as ``<split>probe_<name>``. This command re-measures
-cached encoders on one dataset and gives each probe a 95% interval. A recorded episode's
-frames are correlated, so the interval resamples whole episodes (a cluster bootstrap). Each
-encoder also gets the paired interval of its difference to the situation baseline, and each
-after the first of its difference to the first: the same resampled episodes score both.
+The pretrain stage logs the probes as ``<split>probe_<name>`` and keeps their every prediction
+beside the checkpoint (``outputs/probes.npz``). This command gives each probe a 95% interval,
+from those predictions where they are of the same datasets and precision, else by probing
+the encoder again (its features on every frame of the splits: ~10 min an encoder at the
+mini scale). A recorded episode's frames are correlated, so the interval resamples whole
+episodes (a cluster bootstrap). Each encoder also gets the paired interval of its
+difference to the situation baseline, and each after the first of its difference to the
+first: the same resampled episodes score both.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,7 +52,7 @@ import torch
 
 from ia_bench.affordance.dataset import load
 from ia_bench.affordance.features import FrozenEncoder
-from ia_bench.affordance.train import CHECKPOINT, PRECISIONS
+from ia_bench.affordance.train import CHECKPOINT, OUTPUTS, PRECISIONS
 from ia_bench.vocab import SemanticClass
 
 OBSTACLE_AHEAD_M = 15.0
@@ -55,6 +60,8 @@ BOOTSTRAP_SAMPLES = 1000
 SPEED_BINS_MPS = (0.5, 2.0, 5.0, 8.0)  # standing, creeping, slow, moving, cruising (40 km/h: 11 m/s)
 LIGHT_BINS_M = (10.0, 20.0, 30.0)  # the stop line's distance, within the light's 45 m range
 OBSTACLE_IN_VIEW_FRACTION = 0.0125  # of the view's lower half's middle columns (29 px at 96x96)
+SCORES = "probes.npz"  # in an encoder entry's outputs/: every probe's predictions, see save_scores
+METRIC_PREFIX = {"validation": "", "test": "test_"}  # a split's, in the pretrain stage's metric names
 
 
 def _light_state(arrays):
@@ -181,12 +188,33 @@ def score(fitted: dict, inputs: Inputs, split: dict) -> dict[str, Scored]:
     return scored
 
 
-def probes(encoder: FrozenEncoder, train: dict[str, np.ndarray], evaluations: dict[str, dict[str, np.ndarray]]) -> dict[str, float]:
-    """The probes fit on ``train`` and scored on each split of ``evaluations`` (``{prefix:
-    arrays}``): metrics ``<prefix>probe_<name>``, balanced accuracies, for the probes with
-    frames to fit on and to score."""
-    scores = linear_scores(encoder, train, evaluations, "probes")
-    return {f"{prefix}probe_{name}": s.balanced_accuracy() for prefix, scored in scores.items() for name, s in scored.items()}
+def as_metrics(scores: dict[str, dict[str, Scored]]) -> dict[str, float]:
+    """The pretrain stage's metrics ``<prefix>probe_<name>`` of {split: {probe: Scored}}
+    (split "validation" or "test"): balanced accuracies."""
+    return {f"{METRIC_PREFIX[split]}probe_{name}": s.balanced_accuracy() for split, scored in scores.items() for name, s in scored.items()}
+
+
+def save_scores(path: Path, scores: dict[str, dict[str, Scored]], keys: dict[str, str | None], precision: str) -> None:
+    """Write {split: {probe: Scored}} to ``path`` (.npz) with what they were measured on:
+    ``keys`` {split: its dataset's cache key}, and the features' precision."""
+    arrays = {f"{split}/{name}/{field}": getattr(s, field) for split, scored in scores.items() for name, s in scored.items()
+              for field in ("predicted", "label", "episode")}
+    np.savez_compressed(path, **arrays, measured_on=np.array(json.dumps({"keys": keys, "precision": precision})))
+
+
+def read_scores(path: Path, keys: dict[str, str | None], precision: str) -> dict[str, dict[str, Scored]] | None:
+    """The {split: {probe: Scored}} saved at ``path`` for the splits of ``keys`` ({split: its
+    dataset's cache key}), or None: no file, or one measured on other data or in another
+    precision."""
+    if not path.is_file():
+        return None
+    with np.load(path) as saved:
+        measured = json.loads(str(saved["measured_on"]))
+        if measured["precision"] != precision or any(measured["keys"].get(split) != key for split, key in keys.items()):
+            return None
+        fields = {tuple(name.split("/")): saved[name] for name in saved.files if name != "measured_on"}
+    return {split: {name: Scored(*(fields[split, name, f] for f in ("predicted", "label", "episode")))
+                    for name in PROBES if (split, name, "label") in fields} for split in keys}
 
 
 def linear_scores(encoder: FrozenEncoder, train: dict, splits: dict[str, dict], label: str) -> dict[str, dict[str, Scored]]:
@@ -227,13 +255,19 @@ def main(argv: list[str] | None = None) -> None:
     for folder in args.encoders:
         if not (folder / CHECKPOINT).is_file():
             parser.error(f"{folder}: no {CHECKPOINT}; not an encoder folder")
+    sources = {"train": (args.dataset, "train"), "validation": (args.dataset, "validation"),
+               **({"test": (args.test, "all")} if args.test is not None else {})}
     try:
-        train = load(args.dataset)
-        splits = {"validation": load(args.dataset, "validation")}
-        if args.test is not None:
-            splits["test"] = load(args.test, "all")
+        splits = {name: load(folder, split, without=("images",)) for name, (folder, split) in sources.items()}
     except (FileNotFoundError, ValueError) as error:
         parser.error(str(error))
+    train = splits.pop("train")
+    keys = {name: sources[name][0].name for name in splits}
+    saved = {folder: read_scores(folder / OUTPUTS / SCORES, keys, args.precision) for folder in args.encoders}
+    saved = {folder: s if s is not None and _labelled_as(s, splits) else None for folder, s in saved.items()}
+    if any(s is None for s in saved.values()):  # an encoder to probe again: its features of the frame stacks
+        for name, arrays in {"train": train, **splits}.items():
+            arrays["images"] = load(*sources[name], without=tuple(arrays))["images"]
     resamples = {name: episode_resamples(split["episode"], args.samples) for name, split in splits.items()}
     draws = {(split_name, name): _draws(split, select, resamples[split_name]) for split_name, split in splits.items()
              for name, select in PROBES.items()}  # the same draws score every encoder: paired
@@ -243,9 +277,23 @@ def main(argv: list[str] | None = None) -> None:
     _print("situation", baseline, draws, {})
     first = None
     for folder in args.encoders:
-        scores = _scores(folder, train, splits, PRECISIONS[args.precision])
+        scores = saved[folder]
+        print(f"{folder.name}: {'probed again' if scores is None else 'the pretrain stage predictions'}", file=sys.stderr)
+        if scores is None:  # none saved, or of other data, precision or probe definitions
+            scores = _scores(folder, train, splits, PRECISIONS[args.precision])
         _print(folder.name, scores, draws, {"situation": baseline, **({args.encoders[0].name: first} if first else {})})
         first = first or scores
+
+
+def _labelled_as(scores: dict[str, dict[str, Scored]], splits: dict[str, dict]) -> bool:
+    """Whether saved scores hold the probes this version scores on the splits, with its labels."""
+    for split_name, split in splits.items():
+        expected = {name: label[frames] for name, (frames, label) in ((n, select(split)) for n, select in PROBES.items())
+                    if label[frames].any() and not label[frames].all()}
+        held = scores.get(split_name, {})
+        if held.keys() != expected.keys() or any(not np.array_equal(held[n].label, expected[n]) for n in expected):
+            return False
+    return True
 
 
 def _scores(folder: Path | None, train: dict, splits: dict, dtype: torch.dtype | None = None) -> dict[str, dict[str, Scored]]:

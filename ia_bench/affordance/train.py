@@ -34,6 +34,7 @@ from ia_bench.sim.world import LIGHT_TYPES
 from ia_bench.vocab import SemanticClass
 
 CHECKPOINT = "checkpoint.pt"
+OUTPUTS = "outputs"  # the pretrain stage's measures beside the checkpoint: summary.json, probes.npz, confusion.csv, samples.png, encoder.pt
 # Also within an epoch, every this many batches (at the mini scale's one epoch of 2.7k batches,
 # ~6 min of work): a killed run resumes at that batch, not at the epoch's start.
 CHECKPOINT_EVERY_BATCHES = 500

@@ -18,9 +18,10 @@ from omegaconf import DictConfig, OmegaConf
 from ia_bench.affordance.dataset import MANIFEST, CollectSpec, collect, load
 from ia_bench.affordance.features import FrozenEncoder
 from ia_bench.affordance.model import EncoderVariant
-from ia_bench.affordance.probes import probes
+from ia_bench.affordance.probes import SCORES, as_metrics, linear_scores, save_scores
 from ia_bench.affordance.train import (
     CHECKPOINT,
+    OUTPUTS,
     PRECISIONS,
     TrainSpec,
     confusion_and_samples,
@@ -70,9 +71,6 @@ def collect_stage(datasets: dict[str, tuple[CollectSpec, Path]], workers: int) -
     return metrics
 
 
-OUTPUTS = "outputs"  # an encoder entry's results beside its checkpoint: summary.json, confusion.csv, samples.png, encoder.pt
-
-
 def pretrain_stage(data_folder: Path, test_folder: Path | None, folder: Path, resolution: int, variant: EncoderVariant,
                    spec: TrainSpec) -> dict[str, float]:
     """Train (or resume) the encoder variant on the dataset, then measure it once (the test
@@ -117,11 +115,12 @@ def _train_and_measure(data_folder: Path, test_folder: Path | None, folder: Path
     history = train(train_arrays, val_arrays, folder, resolution, variant, spec)
     model, _ = load_model(folder / CHECKPOINT, resolution, variant)
     metrics = {k: float(v) for k, v in history[-1].items() if k != "epoch"}
-    splits = {"": val_arrays}
+    splits = {"validation": val_arrays}
     if test_folder is not None:
-        splits["test_"] = load(test_folder, "all")
-        metrics.update(evaluate(model, splits["test_"], "test", spec))
-    metrics.update(probes(FrozenEncoder(model, PRECISIONS[spec.precision]), train_arrays, splits))
+        splits["test"] = load(test_folder, "all")
+        metrics.update(evaluate(model, splits["test"], "test", spec))
+    probed = linear_scores(FrozenEncoder(model, PRECISIONS[spec.precision]), train_arrays, splits, "probes")
+    metrics.update(as_metrics(probed))
     matrix, shown = confusion_and_samples(model, val_arrays)
     names = [c.name.lower() for c in SemanticClass]
     partial = folder / f"{OUTPUTS}.partial"
@@ -131,6 +130,7 @@ def _train_and_measure(data_folder: Path, test_folder: Path | None, folder: Path
     torch.save({k: v.half() for k, v in model.encoder.state_dict().items()}, partial / "encoder.pt")
     cv2.imwrite(str(partial / "samples.png"), cv2.cvtColor(sample_grid(shown), cv2.COLOR_RGB2BGR))
     test_key = test_folder.name if test_folder is not None else None
+    save_scores(partial / SCORES, probed, {"validation": data_folder.name, "test": test_key}, spec.precision)
     (partial / "summary.json").write_text(json.dumps({"history": history, "metrics": metrics, "test_dataset_key": test_key}, indent=1))
     shutil.rmtree(folder / OUTPUTS, ignore_errors=True)  # measures of another test set (killed here: measured again next time)
     os.replace(partial, folder / OUTPUTS)
