@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from conftest import CROSS
 
-from ia_bench.affordance.dataset import MANIFEST, CollectSpec, collect, load
+from ia_bench.affordance.dataset import MANIFEST, CollectSpec, collect, load, load_splits
 from ia_bench.sim.idm import FAR
 from ia_bench.sim.spec import ConfigError
 from ia_bench.vocab import SemanticClass
@@ -42,10 +42,13 @@ def test_split_is_by_episode(dataset):
 def test_a_split_holds_its_shards_samples_in_shard_order(dataset):
     folder, manifest = dataset
     shards = [np.load(folder / manifest["shards"][str(k)]["file"]) for k in range(SPEC.shards)]
-    everything, validation = load(folder, "all"), load(folder, "validation")
+    splits = load_splits(folder, ("all", "validation", "train"))  # one pass over the shards
     for name in ("images", "labels", "speed", "episode"):
-        assert np.array_equal(everything[name], np.concatenate([shard[name] for shard in shards]))
-        assert np.array_equal(validation[name], np.concatenate([shard[name][shard["validation"]] for shard in shards]))
+        assert np.array_equal(splits["all"][name], np.concatenate([shard[name] for shard in shards]))
+        assert np.array_equal(splits["validation"][name], np.concatenate([shard[name][shard["validation"]] for shard in shards]))
+        assert np.array_equal(splits["train"][name], np.concatenate([shard[name][~shard["validation"]] for shard in shards]))
+        assert np.array_equal(load(folder, "validation")[name], splits["validation"][name])
+    assert set(load(folder, without=("images", "labels"))) == set(splits["train"]) - {"images", "labels"}
 
 
 def test_a_corrupt_shard_is_detected_and_rewritten_identically(dataset, tmp_path):

@@ -176,8 +176,15 @@ def load(folder: str | Path, split: str = "train", without: tuple[str, ...] = ()
     """All samples of a split ("train", "validation", or "all": a test set's every episode),
     checked against the manifest; ``without`` the arrays named (``("images",)`` for what a
     reader of the labels alone needs: the frame stacks are most of a split)."""
-    if split not in ("train", "validation", "all"):
-        raise ValueError(f"split must be 'train', 'validation' or 'all', got {split!r}")
+    return load_splits(folder, (split,), without)[split]
+
+
+def load_splits(folder: str | Path, splits: tuple[str, ...], without: tuple[str, ...] = ()) -> dict[str, dict[str, np.ndarray]]:
+    """{split: its arrays} as :func:`load` gives them, from one pass over the shards: each
+    checksummed and decompressed once for all the splits (the mini preset's 14 GB, not twice)."""
+    for split in splits:
+        if split not in ("train", "validation", "all"):
+            raise ValueError(f"split must be 'train', 'validation' or 'all', got {split!r}")
     folder = Path(folder)
     manifest_path = folder / MANIFEST
     if not manifest_path.is_file():
@@ -186,25 +193,30 @@ def load(folder: str | Path, split: str = "train", without: tuple[str, ...] = ()
     expected = manifest["config"]["shards"]
     if len(manifest["shards"]) != expected:
         raise ConfigError(f"{manifest_path}: {len(manifest['shards'])} of {expected} shards collected; resume the collection")
-    paths, keeps = [], []
+    paths, keeps = [], []  # keeps: per shard, {split: its samples' mask}
     for k in range(expected):
         entry = manifest["shards"][str(k)]
         if not _shard_ok(folder, entry):
             raise ConfigError(f"{folder / entry['file']}: missing or corrupt (checksum mismatch); collect again to rewrite it")
         paths.append(folder / entry["file"])
         with np.load(paths[-1]) as shard:
-            keeps.append(np.full(len(shard["validation"]), True) if split == "all" else shard["validation"] == (split == "validation"))
+            validation = shard["validation"]
+            keeps.append({split: np.full(len(validation), True) if split == "all" else validation == (split == "validation")
+                          for split in splits})
     # Each array filled shard by shard into its final place: the split in memory once, not
     # twice as concatenating the shards' parts would (the frame stacks are ~147 kB a sample
     # at 96x96: the mini preset's 86k-frame training split holds 12.7 GB, not 25 at its peak).
-    total, out, start = int(sum(keep.sum() for keep in keeps)), {}, 0
+    totals = {split: int(sum(keep[split].sum() for keep in keeps)) for split in splits}
+    out: dict[str, dict[str, np.ndarray]] = {split: {} for split in splits}
+    starts = dict.fromkeys(splits, 0)
     for path, keep in zip(paths, keeps):
         with np.load(path) as shard:
-            n = int(keep.sum())
             for name in (f for f in shard.files if f not in without):
-                values = shard[name][keep]
-                if name not in out:
-                    out[name] = np.empty((total, *values.shape[1:]), values.dtype)
-                out[name][start:start + n] = values
-            start += n
+                values = shard[name]  # decompressed once, for every split
+                for split in splits:
+                    if name not in out[split]:
+                        out[split][name] = np.empty((totals[split], *values.shape[1:]), values.dtype)
+                    out[split][name][starts[split]:starts[split] + int(keep[split].sum())] = values[keep[split]]
+            for split in splits:
+                starts[split] += int(keep[split].sum())
     return out

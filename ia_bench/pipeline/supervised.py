@@ -15,7 +15,13 @@ import pandas as pd
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from ia_bench.affordance.dataset import MANIFEST, CollectSpec, collect, load
+from ia_bench.affordance.dataset import (
+    MANIFEST,
+    CollectSpec,
+    collect,
+    load,
+    load_splits,
+)
 from ia_bench.affordance.features import FrozenEncoder
 from ia_bench.affordance.model import EncoderVariant
 from ia_bench.affordance.probes import SCORES, as_metrics, linear_scores, save_scores
@@ -111,7 +117,7 @@ def _train_and_measure(data_folder: Path, test_folder: Path | None, folder: Path
                        spec: TrainSpec) -> None:
     """Write ``outputs/`` whole or not at all (built aside, then renamed). A trained encoder
     is only measured: ``train`` finds its last epoch done."""
-    train_arrays, val_arrays = load(data_folder), load(data_folder, "validation")
+    train_arrays, val_arrays = load_splits(data_folder, ("train", "validation")).values()
     history = train(train_arrays, val_arrays, folder, resolution, variant, spec)
     model, _ = load_model(folder / CHECKPOINT, resolution, variant)
     metrics = {k: float(v) for k, v in history[-1].items() if k != "epoch"}
