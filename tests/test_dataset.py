@@ -3,12 +3,20 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 from conftest import CROSS
 
-from ia_bench.affordance.dataset import MANIFEST, CollectSpec, collect, load, load_splits
+from ia_bench.affordance.dataset import (
+    MANIFEST,
+    CollectSpec,
+    collect,
+    load,
+    load_splits,
+)
 from ia_bench.sim.idm import FAR
 from ia_bench.sim.spec import ConfigError
 from ia_bench.vocab import SemanticClass
@@ -70,6 +78,28 @@ def test_worker_processes_write_the_same_shards(dataset, tmp_path):
     _, manifest = dataset
     parallel = collect(tmp_path / "parallel", SPEC, workers=2)
     assert parallel["shards"] == manifest["shards"]  # files, sizes and checksums: each shard is seeded on its own
+
+
+def test_worker_processes_end_quietly_under_the_apps_sigterm_handler(tmp_path):
+    """The app raises on SIGTERM; the pool's workers, forked with that handler, must not: the
+    pool ends them with SIGTERM when its work is done (each printed a traceback, and a worker
+    raising while it held the task queue's lock could hang the teardown)."""
+    script = f"""
+import signal
+from dataclasses import asdict
+from ia_bench.affordance.dataset import CollectSpec, collect
+from ia_bench.pipeline.app import _terminate
+from ia_bench.sim.spec import town_spec
+signal.signal(signal.SIGTERM, _terminate)
+spec = CollectSpec(towns=(asdict(town_spec("town02")),), shards=2, episodes_per_shard=1, episode_steps=3, warmup_steps=1,
+                   validation_every=2, camera={{"resolution": 64}})
+collect({str(tmp_path)!r}, spec, workers=2)
+collect({str(tmp_path)!r}, spec, workers=2)  # nothing to do: idle workers, ended at once
+print("collected", flush=True)
+"""
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0 and "collected" in done.stdout, done.stderr
+    assert "Traceback" not in done.stderr and "Terminated" not in done.stderr
 
 
 def test_an_interrupted_collection_resumes_where_it_stopped(dataset, tmp_path):

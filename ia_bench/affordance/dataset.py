@@ -22,6 +22,7 @@ import hashlib
 import json
 import multiprocessing
 import os
+import signal
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -152,8 +153,10 @@ def collect(folder: str | Path, spec: CollectSpec, workers: int = 1) -> dict:
         for k in todo:
             record(k, _write_shard(str(folder), k, spec.as_dict()))
             bar.update()
-    else:
-        with multiprocessing.Pool(workers) as pool:  # leaving the block on an exception (a kill) terminates the workers
+    elif todo:
+        # Leaving the block (done, or on a kill) terminates the workers with SIGTERM: they take
+        # its default action, not the app's handler they were forked with (a traceback each).
+        with multiprocessing.Pool(workers, initializer=signal.signal, initargs=(signal.SIGTERM, signal.SIG_DFL)) as pool:
             for k, entry in zip(todo, pool.imap(_write_shard_job, [(str(folder), k, spec.as_dict()) for k in todo])):
                 record(k, entry)
                 bar.update()
