@@ -16,6 +16,7 @@ from ia_bench.affordance.dataset import (
     collect,
     load,
     load_splits,
+    streamed_stacks,
 )
 from ia_bench.sim.idm import FAR
 from ia_bench.sim.spec import ConfigError
@@ -57,6 +58,20 @@ def test_a_split_holds_its_shards_samples_in_shard_order(dataset):
         assert np.array_equal(splits["train"][name], np.concatenate([shard[name][~shard["validation"]] for shard in shards]))
         assert np.array_equal(load(folder, "validation")[name], splits["validation"][name])
     assert set(load(folder, without=("images", "labels"))) == set(splits["train"]) - {"images", "labels"}
+
+
+def test_streamed_stacks_read_as_the_loaded_split(dataset):
+    folder, manifest = dataset
+    loaded, streamed = load(folder, "all")["images"], streamed_stacks(folder, "all")
+    per_shard = [len(np.load(folder / manifest["shards"][str(k)]["file"])["validation"]) for k in range(SPEC.shards)]
+    assert len(streamed) == len(loaded) == sum(per_shard)
+    across = slice(per_shard[0] - 1, per_shard[0] + per_shard[1] + 1)  # the end of shard 0, all of shard 1, the start of shard 2
+    for part in (slice(0, 2), across, slice(len(loaded) - 1, None), slice(None), slice(1, 1)):
+        assert np.array_equal(streamed[part], loaded[part])
+    with pytest.raises(IndexError, match="contiguous"):
+        streamed[::2]
+    validation = load(folder, "validation")["images"]  # its last shard holds none of the split
+    assert np.array_equal(streamed_stacks(folder, "validation")[:], validation) and len(validation) > 0
 
 
 def test_a_corrupt_shard_is_detected_and_rewritten_identically(dataset, tmp_path):

@@ -185,27 +185,7 @@ def load(folder: str | Path, split: str = "train", without: tuple[str, ...] = ()
 def load_splits(folder: str | Path, splits: tuple[str, ...], without: tuple[str, ...] = ()) -> dict[str, dict[str, np.ndarray]]:
     """{split: its arrays} as :func:`load` gives them, from one pass over the shards: each
     checksummed and decompressed once for all the splits (the mini preset's 14 GB, not twice)."""
-    for split in splits:
-        if split not in ("train", "validation", "all"):
-            raise ValueError(f"split must be 'train', 'validation' or 'all', got {split!r}")
-    folder = Path(folder)
-    manifest_path = folder / MANIFEST
-    if not manifest_path.is_file():
-        raise FileNotFoundError(f"{folder}: no {MANIFEST}; collect the dataset first")
-    manifest = json.loads(manifest_path.read_text())
-    expected = manifest["config"]["shards"]
-    if len(manifest["shards"]) != expected:
-        raise ConfigError(f"{manifest_path}: {len(manifest['shards'])} of {expected} shards collected; resume the collection")
-    paths, keeps = [], []  # keeps: per shard, {split: its samples' mask}
-    for k in range(expected):
-        entry = manifest["shards"][str(k)]
-        if not _shard_ok(folder, entry):
-            raise ConfigError(f"{folder / entry['file']}: missing or corrupt (checksum mismatch); collect again to rewrite it")
-        paths.append(folder / entry["file"])
-        with np.load(paths[-1]) as shard:
-            validation = shard["validation"]
-            keeps.append({split: np.full(len(validation), True) if split == "all" else validation == (split == "validation")
-                          for split in splits})
+    paths, keeps = _checked_shards(folder, splits)
     # Each array filled shard by shard into its final place: the split in memory once, not
     # twice as concatenating the shards' parts would (the frame stacks are ~147 kB a sample
     # at 96x96: the mini preset's 86k-frame training split holds 12.7 GB, not 25 at its peak).
@@ -223,3 +203,71 @@ def load_splits(folder: str | Path, splits: tuple[str, ...], without: tuple[str,
             for split in splits:
                 starts[split] += int(keep[split].sum())
     return out
+
+
+def streamed_stacks(folder: str | Path, split: str = "train") -> StreamedStacks:
+    """A split's frame stacks (``load(folder, split)["images"]``), checked against the manifest,
+    read from disk as they are asked for."""
+    paths, keeps = _checked_shards(folder, (split,))
+    return StreamedStacks([(path, keep[split]) for path, keep in zip(paths, keeps)])
+
+
+class StreamedStacks:
+    """A split's frame stacks, decompressed one shard at a time as a reader walks them in
+    order (as ``FrozenEncoder.features`` does, slice after slice): the probes command needs one
+    shard's stacks in memory (~0.4 GB at the mini scale) for a split's 12.7 GB."""
+
+    def __init__(self, parts: list[tuple[Path, np.ndarray]]):  # (a shard's file, the mask of its samples in the split)
+        self.parts = parts
+        self.starts = np.cumsum([0] + [int(keep.sum()) for _, keep in parts])  # (shards + 1,) each shard's first sample
+        self.held: tuple[int, np.ndarray] | None = None  # (shard, its stacks in the split)
+
+    def __len__(self) -> int:
+        return int(self.starts[-1])
+
+    def __getitem__(self, index: slice) -> np.ndarray:
+        """The stacks of a contiguous slice, (B, K, H, W, 3) uint8."""
+        start, stop, step = index.indices(len(self))
+        if step != 1:
+            raise IndexError("streamed stacks are read in contiguous slices")
+        pieces = []
+        while start < stop:
+            shard = int(np.searchsorted(self.starts, start, side="right")) - 1
+            end = min(stop, int(self.starts[shard + 1]))
+            pieces.append(self._stacks(shard)[start - self.starts[shard]:end - self.starts[shard]])
+            start = end
+        return np.concatenate(pieces) if len(pieces) > 1 else pieces[0] if pieces else self._stacks(0)[:0]
+
+    def _stacks(self, shard: int) -> np.ndarray:
+        if self.held is None or self.held[0] != shard:
+            path, keep = self.parts[shard]
+            with np.load(path) as arrays:
+                self.held = shard, arrays["images"][keep]
+        return self.held[1]
+
+
+def _checked_shards(folder: str | Path, splits: tuple[str, ...]) -> tuple[list[Path], list[dict[str, np.ndarray]]]:
+    """The dataset's shard files, each checked against the manifest's checksum, and per shard
+    {split: the mask of its samples in that split}."""
+    for split in splits:
+        if split not in ("train", "validation", "all"):
+            raise ValueError(f"split must be 'train', 'validation' or 'all', got {split!r}")
+    folder = Path(folder)
+    manifest_path = folder / MANIFEST
+    if not manifest_path.is_file():
+        raise FileNotFoundError(f"{folder}: no {MANIFEST}; collect the dataset first")
+    manifest = json.loads(manifest_path.read_text())
+    expected = manifest["config"]["shards"]
+    if len(manifest["shards"]) != expected:
+        raise ConfigError(f"{manifest_path}: {len(manifest['shards'])} of {expected} shards collected; resume the collection")
+    paths, keeps = [], []
+    for k in range(expected):
+        entry = manifest["shards"][str(k)]
+        if not _shard_ok(folder, entry):
+            raise ConfigError(f"{folder / entry['file']}: missing or corrupt (checksum mismatch); collect again to rewrite it")
+        paths.append(folder / entry["file"])
+        with np.load(paths[-1]) as shard:
+            validation = shard["validation"]
+            keeps.append({split: np.full(len(validation), True) if split == "all" else validation == (split == "validation")
+                          for split in splits})
+    return paths, keeps

@@ -50,7 +50,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ia_bench.affordance.dataset import load, load_splits
+from ia_bench.affordance.dataset import load, load_splits, streamed_stacks
 from ia_bench.affordance.features import FrozenEncoder
 from ia_bench.affordance.train import CHECKPOINT, OUTPUTS, PRECISIONS
 from ia_bench.vocab import SemanticClass
@@ -255,23 +255,21 @@ def main(argv: list[str] | None = None) -> None:
     for folder in args.encoders:
         if not (folder / CHECKPOINT).is_file():
             parser.error(f"{folder}: no {CHECKPOINT}; not an encoder folder")
-    def read(without: tuple[str, ...]) -> dict[str, dict]:
-        """{"train", "validation"(, "test"): their arrays, ``without`` those named}"""
-        try:
-            own = load_splits(args.dataset, ("train", "validation"), without)
-            return {**own, "test": load(args.test, "all", without)} if args.test is not None else own
-        except (FileNotFoundError, ValueError) as error:
-            parser.error(str(error))
-
-    splits = read(("images",))  # the labels first: whether the saved predictions hold
+    sources = {"train": (args.dataset, "train"), "validation": (args.dataset, "validation"),
+               **({"test": (args.test, "all")} if args.test is not None else {})}
+    try:  # the labels, not the frame stacks (most of a split): streamed from disk to the encoders probed again
+        splits = load_splits(args.dataset, ("train", "validation"), without=("images",))
+        if args.test is not None:
+            splits["test"] = load(args.test, "all", without=("images",))
+    except (FileNotFoundError, ValueError) as error:
+        parser.error(str(error))
     train = splits.pop("train")
-    keys = {"validation": args.dataset.name, **({"test": args.test.name} if args.test is not None else {})}
+    keys = {name: sources[name][0].name for name in splits}
     saved = {folder: read_scores(folder / OUTPUTS / SCORES, keys, args.precision) for folder in args.encoders}
     saved = {folder: s if s is not None and _labelled_as(s, splits) else None for folder, s in saved.items()}
-    if any(s is None for s in saved.values()):  # an encoder to probe again: its features of the frame stacks
-        images = read(tuple(train))
+    if any(s is None for s in saved.values()):
         for name, arrays in {"train": train, **splits}.items():
-            arrays["images"] = images[name]["images"]
+            arrays["images"] = streamed_stacks(*sources[name])
     resamples = {name: episode_resamples(split["episode"], args.samples) for name, split in splits.items()}
     draws = {(split_name, name): _draws(split, select, resamples[split_name]) for split_name, split in splits.items()
              for name, select in PROBES.items()}  # the same draws score every encoder: paired
