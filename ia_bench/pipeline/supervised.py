@@ -21,6 +21,7 @@ from ia_bench.affordance.dataset import (
     collect,
     load,
     load_splits,
+    streamed_stacks,
 )
 from ia_bench.affordance.features import FrozenEncoder
 from ia_bench.affordance.model import EncoderVariant
@@ -119,6 +120,9 @@ def _train_and_measure(data_folder: Path, test_folder: Path | None, folder: Path
     is only measured: ``train`` finds its last epoch done."""
     train_arrays, val_arrays = load_splits(data_folder, ("train", "validation")).values()
     history = train(train_arrays, val_arrays, folder, resolution, variant, spec)
+    # Trained: the probes read the training split's stacks once, in order, so they stream
+    # from disk, and the 12.7 GB in memory at the mini scale make room for the features.
+    train_arrays["images"] = streamed_stacks(data_folder, "train")
     model, _ = load_model(folder / CHECKPOINT, resolution, variant)
     metrics = {k: float(v) for k, v in history[-1].items() if k != "epoch"}
     splits = {"validation": val_arrays}
