@@ -182,10 +182,14 @@ def load(folder: str | Path, split: str = "train", without: tuple[str, ...] = ()
     return load_splits(folder, (split,), without)[split]
 
 
-def load_splits(folder: str | Path, splits: tuple[str, ...], without: tuple[str, ...] = ()) -> dict[str, dict[str, np.ndarray]]:
+def load_splits(folder: str | Path, splits: tuple[str, ...], without: tuple[str, ...] = (),
+                stream_images: bool = False) -> dict[str, dict[str, np.ndarray]]:
     """{split: its arrays} as :func:`load` gives them, from one pass over the shards: each
-    checksummed and decompressed once for all the splits (the mini preset's 14 GB, not twice)."""
+    checksummed and decompressed once for all the splits (the mini preset's 14 GB, not twice);
+    with ``stream_images``, each split's "images" are :class:`StreamedStacks`, read from disk
+    only if and when asked for."""
     paths, keeps = _checked_shards(folder, splits)
+    without = (*without, "images") if stream_images else without
     # Each array filled shard by shard into its final place: the split in memory once, not
     # twice as concatenating the shards' parts would (the frame stacks are ~147 kB a sample
     # at 96x96: the mini preset's 86k-frame training split holds 12.7 GB, not 25 at its peak).
@@ -202,6 +206,8 @@ def load_splits(folder: str | Path, splits: tuple[str, ...], without: tuple[str,
                     out[split][name][starts[split]:starts[split] + int(keep[split].sum())] = values[keep[split]]
             for split in splits:
                 starts[split] += int(keep[split].sum())
+    for split in splits if stream_images else ():
+        out[split]["images"] = StreamedStacks.of(paths, keeps, split)
     return out
 
 
@@ -209,7 +215,7 @@ def streamed_stacks(folder: str | Path, split: str = "train") -> StreamedStacks:
     """A split's frame stacks (``load(folder, split)["images"]``), checked against the manifest,
     read from disk as they are asked for."""
     paths, keeps = _checked_shards(folder, (split,))
-    return StreamedStacks([(path, keep[split]) for path, keep in zip(paths, keeps)])
+    return StreamedStacks.of(paths, keeps, split)
 
 
 class StreamedStacks:
@@ -221,6 +227,11 @@ class StreamedStacks:
         self.parts = parts
         self.starts = np.cumsum([0] + [int(keep.sum()) for _, keep in parts])  # (shards + 1,) each shard's first sample
         self.held: tuple[int, np.ndarray] | None = None  # (shard, its stacks in the split)
+
+    @classmethod
+    def of(cls, paths: list[Path], keeps: list[dict[str, np.ndarray]], split: str) -> StreamedStacks:
+        """A split's, from :func:`_checked_shards`' shard files and masks."""
+        return cls([(path, keep[split]) for path, keep in zip(paths, keeps)])
 
     def __len__(self) -> int:
         return int(self.starts[-1])

@@ -50,7 +50,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ia_bench.affordance.dataset import load, load_splits, streamed_stacks
+from ia_bench.affordance.dataset import load_splits
 from ia_bench.affordance.features import FrozenEncoder
 from ia_bench.affordance.train import CHECKPOINT, OUTPUTS, PRECISIONS
 from ia_bench.vocab import SemanticClass
@@ -178,14 +178,17 @@ def fit(inputs: Inputs, train: dict, learner: Learner = linear_probe) -> dict[st
     return fitted
 
 
+def scorable(split: dict, names=PROBES) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """{probe: (its frames, their labels)} for the probes of ``names`` that the split has
+    frames of both classes for."""
+    selected = {name: PROBES[name](split) for name in names}
+    return {name: (frames, label[frames]) for name, (frames, label) in selected.items() if label[frames].any() and not label[frames].all()}
+
+
 def score(fitted: dict, inputs: Inputs, split: dict) -> dict[str, Scored]:
     """The fitted probes on their ``inputs`` of a split, where it has frames of both classes for them."""
-    scored = {}
-    for name, predict in fitted.items():
-        frames, label = PROBES[name](split)
-        if label[frames].any() and not label[frames].all():
-            scored[name] = Scored(predict(inputs(name)[frames]), label[frames], split["episode"][frames])
-    return scored
+    return {name: Scored(fitted[name](inputs(name)[frames]), label, split["episode"][frames])
+            for name, (frames, label) in scorable(split, fitted).items()}
 
 
 def as_metrics(scores: dict[str, dict[str, Scored]]) -> dict[str, float]:
@@ -255,21 +258,16 @@ def main(argv: list[str] | None = None) -> None:
     for folder in args.encoders:
         if not (folder / CHECKPOINT).is_file():
             parser.error(f"{folder}: no {CHECKPOINT}; not an encoder folder")
-    sources = {"train": (args.dataset, "train"), "validation": (args.dataset, "validation"),
-               **({"test": (args.test, "all")} if args.test is not None else {})}
-    try:  # the labels, not the frame stacks (most of a split): streamed from disk to the encoders probed again
-        splits = load_splits(args.dataset, ("train", "validation"), without=("images",))
+    try:  # the frame stacks (most of a split) streamed from disk, read only for the encoders probed again
+        splits = load_splits(args.dataset, ("train", "validation"), stream_images=True)
         if args.test is not None:
-            splits["test"] = load(args.test, "all", without=("images",))
+            splits["test"] = load_splits(args.test, ("all",), stream_images=True)["all"]
     except (FileNotFoundError, ValueError) as error:
         parser.error(str(error))
     train = splits.pop("train")
-    keys = {name: sources[name][0].name for name in splits}
+    keys = {"validation": args.dataset.name, **({"test": args.test.name} if args.test is not None else {})}
     saved = {folder: read_scores(folder / OUTPUTS / SCORES, keys, args.precision) for folder in args.encoders}
     saved = {folder: s if s is not None and _labelled_as(s, splits) else None for folder, s in saved.items()}
-    if any(s is None for s in saved.values()):
-        for name, arrays in {"train": train, **splits}.items():
-            arrays["images"] = streamed_stacks(*sources[name])
     resamples = {name: episode_resamples(split["episode"], args.samples) for name, split in splits.items()}
     draws = {(split_name, name): _draws(split, select, resamples[split_name]) for split_name, split in splits.items()
              for name, select in PROBES.items()}  # the same draws score every encoder: paired
@@ -290,10 +288,8 @@ def main(argv: list[str] | None = None) -> None:
 def _labelled_as(scores: dict[str, dict[str, Scored]], splits: dict[str, dict]) -> bool:
     """Whether saved scores hold the probes this version scores on the splits, with its labels."""
     for split_name, split in splits.items():
-        expected = {name: label[frames] for name, (frames, label) in ((n, select(split)) for n, select in PROBES.items())
-                    if label[frames].any() and not label[frames].all()}
-        held = scores.get(split_name, {})
-        if held.keys() != expected.keys() or any(not np.array_equal(held[n].label, expected[n]) for n in expected):
+        expected, held = scorable(split), scores.get(split_name, {})
+        if held.keys() != expected.keys() or any(not np.array_equal(held[n].label, label) for n, (_, label) in expected.items()):
             return False
     return True
 
