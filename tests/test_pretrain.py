@@ -24,6 +24,7 @@ from ia_bench.affordance.probes import (
     episode_resamples,
     interval,
     linear_scores,
+    obstacle_in_view,
     read_scores,
     save_scores,
     score,
@@ -295,6 +296,16 @@ def test_frozen_features_and_probes(data, trained):
     assert not any(p.requires_grad for p in encoder.encoder.parameters())
     low = FrozenEncoder(trained / CHECKPOINT, dtype=torch.bfloat16).features(stacks)
     assert np.allclose(low, features, rtol=0.1, atol=0.1 * np.abs(features).max())
+    with torch.no_grad():  # a decoder that says "road" for the older frames' masks and "moving obstacle" for the current one's
+        out = encoder.model.decoder.out
+        out.weight.zero_(), out.bias.zero_()
+        out.bias.view(4, len(SemanticClass))[:-1, SemanticClass.ROAD] = 1.0
+        out.bias.view(4, len(SemanticClass))[-1, SemanticClass.MOVING_OBSTACLE] = 1.0
+    seen = encoder.current_labels(stacks, batch_size=4)
+    assert seen.shape == (6, 64, 64) and seen.dtype == np.uint8 and (seen == SemanticClass.MOVING_OBSTACLE).all()
+    assert obstacle_in_view(seen).all()
+    with pytest.raises(ValueError, match="'noseg' encoder has no segmentation decoder"):
+        FrozenEncoder(AffordanceModel(64, EncoderVariant.preset("noseg"))).current_labels(stacks)
     results = as_metrics(linear_scores(encoder, data[0], {"validation": data[1], "test": data[0]}, "probes"))
     labels = {name: label[frames] for name, (frames, label) in ((n, select(data[1])) for n, select in PROBES.items())}
     two_classes = {name for name, label in labels.items() if label.any() and not label.all()}
@@ -304,8 +315,12 @@ def test_frozen_features_and_probes(data, trained):
 
 
 def test_the_probes_command_pairs_encoders_on_the_same_resampled_episodes(data_folder, trained, capsys):
-    probes_main([str(data_folder), str(trained), str(trained), "--test", str(data_folder), "--samples", "50"])
+    probes_main([str(data_folder), str(trained), str(trained), "--test", str(data_folder), "--samples", "50", "--decoder"])
     lines = capsys.readouterr().out.splitlines()[1:]
+    decoder = [line for line in lines if line.split()[1] == "decoder"]  # after each encoder's probes: its decoder's reading
+    assert [line.split()[2:4] for line in decoder] == 2 * [["validation", "obstacle_in_view:"], ["test", "obstacle_in_view:"]]
+    assert all(f"vs {trained.name} " in line for line in decoder)  # paired with the encoder's own linear probe
+    lines = [line for line in lines if line not in decoder]
     assert {line.split()[1] for line in lines} == {"validation", "test"}
     by_source = {source: [line for line in lines if line.split()[0] == source] for source in ("situation", trained.name)}
     situation, encoders = by_source["situation"], by_source[trained.name]

@@ -56,6 +56,22 @@ class FrozenEncoder:
         return out
 
     @torch.no_grad()
+    def current_labels(self, stacks: np.ndarray, batch_size: int = 64, progress: str | None = None) -> np.ndarray:
+        """stacks (B, K, H, W, 3) uint8 -> the segmentation decoder's labels of the current
+        frame (B, H, W) uint8, SemanticClass values: what the decoder sees, which the probes
+        compare with what a linear probe reads of the features. The whole model, in float32 or
+        under ``dtype``'s autocast (the decoder has no low-precision copy)."""
+        if not self.model.variant.segmentation:
+            raise ValueError(f"the {self.model.variant.name!r} encoder has no segmentation decoder")
+        out = np.empty((len(stacks), self.model.resolution, self.model.resolution), np.uint8)
+        for start in tqdm(range(0, len(stacks), batch_size), desc=progress, unit="batch", leave=False, disable=progress is None):
+            frames = frames_tensor(stacks[start:start + batch_size], self.frames_in)
+            with torch.autocast("cpu", dtype=self.dtype, enabled=self.dtype is not None):
+                masks = self.model(frames)["masks"]  # (b, masks, 6, H, W) logits, oldest first: the current frame's last
+            out[start:start + batch_size] = masks[:, -1].argmax(1).numpy()
+        return out
+
+    @torch.no_grad()
     def affordances(self, stacks: np.ndarray) -> list[dict]:
         """stacks (B, K, H, W, 3) uint8 -> the FC heads' affordances of each, in SI units (the
         keys of ``info["affordances"]`` that ``ia_bench.env.affordance_vector`` reads; without a

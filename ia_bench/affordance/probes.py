@@ -76,11 +76,16 @@ def _obstacle_ahead_no_light(arrays):
     return arrays["light_present"] < 0.5, arrays["obstacle_distance"] < OBSTACLE_AHEAD_M
 
 
-def _obstacle_in_view(arrays):
-    labels = arrays["labels"][:, -1]  # (F, H, W): the current frame's
+def obstacle_in_view(labels: np.ndarray) -> np.ndarray:
+    """Label images (F, H, W) -> (F,) bool: moving obstacles cover at least
+    OBSTACLE_IN_VIEW_FRACTION of the road ahead (the lower half's middle columns)."""
     height, width = labels.shape[1:]
     road_ahead = labels[:, height // 2:, width // 4: 3 * width // 4] == SemanticClass.MOVING_OBSTACLE
-    return np.ones(len(labels), dtype=bool), road_ahead.mean(axis=(1, 2)) >= OBSTACLE_IN_VIEW_FRACTION
+    return road_ahead.mean(axis=(1, 2)) >= OBSTACLE_IN_VIEW_FRACTION
+
+
+def _obstacle_in_view(arrays):
+    return np.ones(len(arrays["labels"]), dtype=bool), obstacle_in_view(arrays["labels"][:, -1])  # the current frame's
 
 
 # name -> arrays -> (the frames it is fit and scored on, the binary label of every frame)
@@ -232,6 +237,20 @@ def linear_scores(encoder: FrozenEncoder, train: dict, splits: dict[str, dict], 
     return scores
 
 
+def decoder_scores(encoder: FrozenEncoder, splits: dict[str, dict], label: str) -> dict[str, dict[str, Scored]]:
+    """{split: {"obstacle_in_view": Scored}}: the probe's label read from the encoder's own
+    segmentation of the current frame, nothing fit. Where the decoder sees the obstacles
+    that a linear probe of the features misses, the features hold them but not linearly;
+    where it does not either, the segmentation loss has not taught them."""
+    scores = {}
+    for name, split in splits.items():
+        scores[name] = {}
+        for probe, (frames, truth) in scorable(split, ("obstacle_in_view",)).items():
+            seen = encoder.current_labels(split["images"], progress=f"{label}: {name.rstrip('_') or 'validation'} split, decoder")
+            scores[name][probe] = Scored(obstacle_in_view(seen)[frames], truth, split["episode"][frames])
+    return scores
+
+
 def episode_resamples(episodes: np.ndarray, samples: int = BOOTSTRAP_SAMPLES, seed: int = 0) -> list[np.ndarray]:
     """Frame indices of ``samples`` cluster-bootstrap draws: whole episodes, with replacement."""
     ids = np.unique(episodes)
@@ -254,6 +273,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--test", type=Path, help="a test dataset (the unseen towns': the run's test_dataset_key) to score on too")
     parser.add_argument("--precision", choices=sorted(PRECISIONS), default="fp32", help="the features' (the mini scale trains and probes in bf16)")
     parser.add_argument("--samples", type=int, default=BOOTSTRAP_SAMPLES, help="bootstrap draws")
+    parser.add_argument("--decoder", action="store_true", help="also score obstacle_in_view as each encoder's segmentation decoder "
+                        "sees it, against its linear probe (encoders with a decoder; ~3 min a split at the mini scale)")
     args = parser.parse_args(argv)
     for folder in args.encoders:
         if not (folder / CHECKPOINT).is_file():
@@ -283,6 +304,10 @@ def main(argv: list[str] | None = None) -> None:
             scores = _scores(folder, train, splits, PRECISIONS[args.precision])
         _print(folder.name, scores, draws, {"situation": baseline, **({args.encoders[0].name: first} if first else {})})
         first = first or scores
+        encoder = FrozenEncoder(folder / CHECKPOINT, PRECISIONS[args.precision]) if args.decoder else None
+        if encoder is not None and encoder.model.variant.segmentation:
+            _print(f"{folder.name} decoder", decoder_scores(encoder, splits, folder.name), draws, {"situation": baseline, folder.name: scores},
+                   ("obstacle_in_view",))
 
 
 def _labelled_as(scores: dict[str, dict[str, Scored]], splits: dict[str, dict]) -> bool:
@@ -302,11 +327,11 @@ def _scores(folder: Path | None, train: dict, splits: dict, dtype: torch.dtype |
     return linear_scores(FrozenEncoder(folder / CHECKPOINT, dtype), train, splits, folder.name)
 
 
-def _print(source: str, scores: dict[str, dict[str, Scored]], draws: dict, references: dict[str, dict]) -> None:
-    """One line per split and probe: the score, its interval, and the paired difference to each
-    reference's score on the same resampled episodes."""
+def _print(source: str, scores: dict[str, dict[str, Scored]], draws: dict, references: dict[str, dict], names=PROBES) -> None:
+    """One line per split and probe of ``names``: the score, its interval, and the paired
+    difference to each reference's score on the same resampled episodes."""
     for split_name, scored in scores.items():
-        for name in [n for n in PROBES if n not in scored]:  # in PROBES' order, run after run
+        for name in [n for n in names if n not in scored]:  # in PROBES' order, run after run
             print(f"{source:>16} {split_name:>10} {name:>24}: not scored (one class only, or no frames)", flush=True)
         for name, s in scored.items():
             drawn = draws[split_name, name]
