@@ -209,12 +209,19 @@ def test_light_state_accuracy_is_also_reported_per_light_placement(data):
     assert "val_light_state_acc_eu" not in us_only and us_only["val_light_state_acc_us"] == us_only["val_light_state_acc"]
 
 
-def test_a_killed_run_resumes_from_its_last_epoch(data, tmp_path, monkeypatch):
+RESUMED = replace(FAST, precision="bf16")  # the mini scale's precision, whose weights train in the channels-last layout
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(data, tmp_path_factory):
+    """What a `noseg` run under RESUMED ends with, never killed: what the resumed runs must end with."""
+    return train(*data, tmp_path_factory.mktemp("uninterrupted"), 64, EncoderVariant.preset("noseg"), RESUMED)
+
+
+def test_a_killed_run_resumes_from_its_last_epoch(data, uninterrupted, tmp_path, monkeypatch):
     """Killed in its second epoch, a run resumes from the first epoch's weights and Adam moments
-    and ends where an uninterrupted run does; the final checkpoint leaves the moments out. Under
-    bf16, the mini scale's precision, whose weights train in the channels-last layout."""
-    spec = replace(FAST, precision="bf16")
-    whole = train(*data, tmp_path / "whole", 64, EncoderVariant.preset("noseg"), spec)
+    and ends where an uninterrupted run does; the final checkpoint leaves the moments out."""
+    spec = RESUMED
     measured, evaluate = [], training.evaluate
 
     def killed_in_epoch_2(*args, **kwargs):
@@ -230,17 +237,17 @@ def test_a_killed_run_resumes_from_its_last_epoch(data, tmp_path, monkeypatch):
     assert torch.load(tmp_path / "killed" / CHECKPOINT, weights_only=False)["optimizer"] is not None
     resumed = train(*data, tmp_path / "killed", 64, EncoderVariant.preset("noseg"), spec)
     assert len(measured) == 1 and {k: resumed[0][k] for k in measured[0]} == measured[0]  # epoch 1 is not redone
-    assert resumed == whole
+    assert resumed == uninterrupted
     assert torch.load(tmp_path / "killed" / CHECKPOINT, weights_only=False)["optimizer"] is None
     assert all(p.is_contiguous() for p in load_model(tmp_path / "killed" / CHECKPOINT)[0].parameters())  # saved in the default layout
 
 
-def test_a_run_killed_within_an_epoch_resumes_at_its_last_batch_checkpoint(data, tmp_path, monkeypatch):
+def test_a_run_killed_within_an_epoch_resumes_at_its_last_batch_checkpoint(data, uninterrupted, tmp_path, monkeypatch):
     """The mini preset trains one epoch: killed after a mid-epoch checkpoint, a run redoes
-    none of the batches before it and ends where an uninterrupted run does."""
-    variant = EncoderVariant.preset("noseg")
+    none of the batches before it and ends where an uninterrupted run does (one that never
+    checkpointed within an epoch: the checkpoints change nothing)."""
+    variant, spec = EncoderVariant.preset("noseg"), RESUMED
     monkeypatch.setattr(training, "CHECKPOINT_EVERY_BATCHES", 2)  # the first after batch 2 of epoch 1
-    whole = train(*data, tmp_path / "whole", 64, variant, FAST)
     save = training.save_model
 
     def killed_after_first_checkpoint(*args, **kwargs):
@@ -250,15 +257,15 @@ def test_a_run_killed_within_an_epoch_resumes_at_its_last_batch_checkpoint(data,
     with monkeypatch.context() as patch:
         patch.setattr(training, "save_model", killed_after_first_checkpoint)
         with pytest.raises(KeyboardInterrupt):
-            train(*data, tmp_path / "killed", 64, variant, FAST)
+            train(*data, tmp_path / "killed", 64, variant, spec)
     position = torch.load(tmp_path / "killed" / CHECKPOINT, weights_only=False)["position"]
     assert (position["epoch"], position["batches"]) == (0, 2)
     batches, learning_rate = [], TrainSpec.learning_rate  # asked once per training batch
     monkeypatch.setattr(TrainSpec, "learning_rate", lambda self, step, steps: batches.append(step) or learning_rate(self, step, steps))
-    resumed = train(*data, tmp_path / "killed", 64, variant, FAST)
-    per_epoch = math.ceil(len(data[0]["speed"]) / FAST.batch_size)
-    assert per_epoch >= 3 and batches == list(range(2, FAST.epochs * per_epoch))  # epoch 1's first two batches are not redone
-    assert resumed == whole
+    resumed = train(*data, tmp_path / "killed", 64, variant, spec)
+    per_epoch = math.ceil(len(data[0]["speed"]) / spec.batch_size)
+    assert per_epoch >= 3 and batches == list(range(2, spec.epochs * per_epoch))  # epoch 1's first two batches are not redone
+    assert resumed == uninterrupted
 
 
 def test_a_checkpoint_of_another_architecture_is_refused(data, tmp_path):
