@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import mlflow
+import pandas as pd
 import torch
 from mlflow.exceptions import MlflowException
 from omegaconf import DictConfig, OmegaConf
@@ -77,3 +78,35 @@ def log_config(cfg: DictConfig, choices: dict[str, str]) -> None:
                  "eval_suite": str(cfg.evaluate.suite or cfg.town.name), "torch_threads": str(torch.get_num_threads())})
     mlflow.set_tags(tags)
     mlflow.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config.yaml")
+
+
+class Store:
+    """Reading an MLflow store, for the report (which must not import mlflow itself): its
+    experiments, their runs as MLflow's DataFrame, a run's metric series and artifacts, and
+    logging a folder back as a run's artifacts."""
+
+    def __init__(self, uri: str):
+        self.uri, self.client = uri, mlflow.MlflowClient(uri)
+
+    def experiments(self) -> dict[str, str]:
+        """{name: id} of every experiment."""
+        return {e.name: e.experiment_id for e in self.client.search_experiments()}
+
+    def runs(self, experiment_ids: list[str]) -> pd.DataFrame:
+        """Every run of the experiments, one row each: ``run_id``, ``status``, ``start_time``,
+        ``experiment_id``, ``tags.<name>``, ``params.<name>``, ``metrics.<name>`` (final values)."""
+        mlflow.set_tracking_uri(self.uri)  # search_runs' pandas form reads the global store
+        return mlflow.search_runs(experiment_ids=experiment_ids, output_format="pandas")
+
+    def metric_history(self, run_id: str, key: str) -> list[tuple[int, float, int]]:
+        """A run's metric series: (step, value, timestamp in ms) per logged point."""
+        return [(m.step, m.value, m.timestamp) for m in self.client.get_metric_history(run_id, key)]
+
+    def artifact(self, run_id: str, path: str, folder: Path) -> Path | None:
+        """Download one root artifact of a run into ``folder``; None when the run has none of that name."""
+        if path not in {a.path for a in self.client.list_artifacts(run_id)}:
+            return None
+        return Path(mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=path, dst_path=str(folder), tracking_uri=self.uri))
+
+    def log_artifacts(self, run_id: str, folder: Path, artifact_path: str) -> None:
+        self.client.log_artifacts(run_id, str(folder), artifact_path=artifact_path)

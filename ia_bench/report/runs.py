@@ -1,6 +1,7 @@
 """MLflow runs as one tidy DataFrame: one row per finished job, its ablation axes and final metrics.
 
-The report never reads MLflow elsewhere: tables and figures take :class:`Runs`. Sweep parent
+The report never reads MLflow elsewhere (and reads it through ``pipeline.tracking.Store``, as
+only the pipeline imports mlflow): tables and figures take :class:`Runs`. Sweep parent
 runs (tag ``ia_bench.run=sweep``) are not data; they give the report its sweep commands and
 the run its folder is logged back to. Failed jobs are skipped and counted, so a partial sweep
 reports what finished and says what did not. Older runs lack ``train_towns`` and
@@ -13,11 +14,9 @@ import datetime
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import mlflow
 import pandas as pd
-from mlflow import MlflowClient
 
-from ia_bench.pipeline.tracking import RUN_KIND
+from ia_bench.pipeline.tracking import RUN_KIND, Store
 
 AXES = ("encoder", "reward", "actions", "town", "traffic", "camera", "apex", "scale", "train_towns", "eval_suite", "git_commit")
 
@@ -32,8 +31,7 @@ class Runs:
     ``start_time``, ``seed``, ``rl_steps``, the :data:`AXES`, then the final metrics by bare
     name), ``parents`` (sweep runs) and the counts of jobs that did not finish."""
 
-    uri: str
-    client: MlflowClient
+    store: Store
     experiments: list[str]
     jobs: pd.DataFrame
     parents: pd.DataFrame
@@ -44,36 +42,30 @@ class Runs:
     def history(self, run_id: str, key: str) -> pd.DataFrame:
         """A run's metric series (``step``, ``value``, ``timestamp``), fetched once."""
         if (run_id, key) not in self._histories:
-            points = self.client.get_metric_history(run_id, key)
-            self._histories[run_id, key] = pd.DataFrame(
-                [(m.step, m.value, m.timestamp) for m in points], columns=["step", "value", "timestamp"])
+            self._histories[run_id, key] = pd.DataFrame(self.store.metric_history(run_id, key), columns=["step", "value", "timestamp"])
         return self._histories[run_id, key]
 
     def artifact(self, run_id: str, path: str, folder: Path) -> Path | None:
         """Download one root artifact of a run into ``folder``; None when the run has none of that name."""
-        if path not in {a.path for a in self.client.list_artifacts(run_id)}:
-            return None
-        return Path(mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=path, dst_path=str(folder),
-                                                        tracking_uri=self.uri))
+        return self.store.artifact(run_id, path, folder)
 
 
 def load(uri: str, experiments: list[str] | None) -> Runs:
     """Every run of the named experiments (all experiments of the store when None)."""
     if uri.startswith("sqlite:///") and not Path(uri.removeprefix("sqlite:///")).is_file():
         raise ReportError(f"no MLflow store at {uri} (set --tracking-uri or MLFLOW_TRACKING_URI)")
-    client = MlflowClient(uri)
-    known = {e.name: e.experiment_id for e in client.search_experiments()}
+    store = Store(uri)
+    known = store.experiments()
     names = sorted(known) if experiments is None else experiments
     unknown = [n for n in names if n not in known]
     if unknown:
         raise ReportError(f"no experiment named {', '.join(map(repr, unknown))} in {uri} (known: {', '.join(sorted(known))})")
-    mlflow.set_tracking_uri(uri)
-    raw = mlflow.search_runs(experiment_ids=[known[n] for n in names], output_format="pandas")
+    raw = store.runs([known[n] for n in names])
     raw["experiment"] = raw["experiment_id"].map({i: n for n, i in known.items()})
     sweep = _tag(raw, RUN_KIND) == "sweep"
     jobs, parents = raw[~sweep], raw[sweep]
     finished = jobs[jobs["status"] == "FINISHED"]
-    return Runs(uri, client, names, _tidy(finished), _parents(parents),
+    return Runs(store, names, _tidy(finished), _parents(parents),
                 failed=int((jobs["status"] == "FAILED").sum()), unfinished=int((~jobs["status"].isin(["FINISHED", "FAILED"])).sum()))
 
 
@@ -112,7 +104,7 @@ def metadata(runs: Runs) -> dict[str, str]:
     commands = runs.parents.sort_values("start_time")["sweep_command"].dropna().tolist()
     return {
         "experiments": ", ".join(runs.experiments) or "none",
-        "tracking URI": runs.uri,
+        "tracking URI": runs.store.uri,
         "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
         "git commit(s)": unique("git_commit"),
         "scale(s)": unique("scale"),
@@ -126,7 +118,7 @@ def log_report(runs: Runs, folder: Path) -> list[str]:
     """Log the report folder as artifacts (under ``report/``) of each experiment's latest sweep parent run."""
     logged = []
     for _, latest in runs.parents.sort_values("start_time").groupby("experiment").tail(1).iterrows():
-        runs.client.log_artifacts(latest["run_id"], str(folder), artifact_path="report")
+        runs.store.log_artifacts(latest["run_id"], folder, "report")
         logged.append(latest["run_id"])
     return logged
 
