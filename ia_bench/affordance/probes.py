@@ -35,7 +35,11 @@ the encoder again (its features on every frame of the splits: ~10 min an encoder
 mini scale). A recorded episode's frames are correlated, so the interval resamples whole
 episodes (a cluster bootstrap). Each encoder also gets the paired interval of its
 difference to the situation baseline, and each after the first of its difference to the
-first: the same resampled episodes score both.
+first: the same resampled episodes score both. With ``--decoder``, an encoder with a
+segmentation decoder also gets ``obstacle_in_view`` as its decoder sees it (the label
+computed on the decoder's mask of the current frame, nothing fit), paired with its linear
+probe: a decoder that sees the obstacles the probe misses means features that hold them
+non-linearly; one that does not either, a loss that has not taught them.
 """
 
 from __future__ import annotations
