@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
 
 import mlflow
 import pytest
+
+from ia_bench.pipeline import termination
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -149,3 +152,24 @@ def test_a_pixel_baseline_skips_the_supervised_phase_and_trains_from_images(tmp_
 def test_train_without_an_encoder_says_so(tmp_path):
     done = app(tmp_path, "stages=[train]")
     assert done.returncode != 0 and "not trained yet" in done.stderr and "Traceback" not in done.stderr
+
+
+def test_a_sigterm_whose_exception_python_drops_is_raised_again_at_the_next_check():
+    """A signal handler's exception raised inside a finaliser is printed ("Exception ignored")
+    and dropped by Python: the job would go on after a kill. ``termination.check``, which the
+    train stage calls every round, raises it again."""
+    previous = signal.getsignal(signal.SIGTERM)
+
+    class Finalised:
+        def __del__(self):
+            os.kill(os.getpid(), signal.SIGTERM)  # the handler runs here, inside the finaliser
+
+    try:
+        termination.install()
+        termination.check()  # no SIGTERM yet: nothing raised
+        Finalised()  # finalised at once: its Terminated is dropped
+        with pytest.raises(termination.Terminated):
+            termination.check()
+    finally:
+        termination.install()  # forget the signal, for the tests that follow in this process
+        signal.signal(signal.SIGTERM, previous)

@@ -100,12 +100,11 @@ def test_worker_processes_end_quietly_under_the_apps_sigterm_handler(tmp_path):
     pool ends them with SIGTERM when its work is done (each printed a traceback, and a worker
     raising while it held the task queue's lock could hang the teardown)."""
     script = f"""
-import signal
 from dataclasses import asdict
 from ia_bench.affordance.dataset import CollectSpec, collect
-from ia_bench.pipeline.app import _terminate
+from ia_bench.pipeline import termination
 from ia_bench.sim.spec import town_spec
-signal.signal(signal.SIGTERM, _terminate)
+termination.install()
 spec = CollectSpec(towns=(asdict(town_spec("town02")),), shards=2, episodes_per_shard=1, episode_steps=3, warmup_steps=1,
                    validation_every=2, camera={{"resolution": 64}})
 collect({str(tmp_path)!r}, spec, workers=2)

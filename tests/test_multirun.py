@@ -80,7 +80,7 @@ def test_a_job_killed_in_the_train_stage_resumes_from_its_checkpoint(tmp_path):
     command then finds the dataset and encoder done, resumes the agent and finishes it."""
     process, stderr = sigterm_once(tmp_path, "agent/*/checkpoint.pt", ["stages=[collect,pretrain,train]", *TINY, "rl.steps=600",
                                                                        "rl.checkpoint_every=100"], wait=240, settle=0.0, exit_within=60)
-    assert process.returncode == 143 and "train: SIGTERM" in stderr and "Traceback" not in stderr
+    assert process.returncode == 143 and "train: SIGTERM" in stderr and "Traceback" not in stderr, stderr[-3000:]
     killed_at = trained_steps(next((tmp_path / ".ia_bench_cache").glob("agent/*")))
     assert 0 < killed_at < 600
 

@@ -12,7 +12,6 @@ and exits 143 / 130; each stage's checkpoints stay in the cache, so the same com
 from __future__ import annotations
 
 import os
-import signal
 import sys
 
 import hydra
@@ -21,22 +20,13 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig
 
-from ia_bench.pipeline import stages, tracking
+from ia_bench.pipeline import stages, termination, tracking
 from ia_bench.pipeline.callbacks import SWEEP_RUN
 from ia_bench.sim.spec import ConfigError, conf_dir
 
 
 class JobFailed(Exception):
     """One job of a multirun failed on its config (the message says which field)."""
-
-
-class Terminated(BaseException):
-    """SIGTERM, raised where the job is (a BaseException, like KeyboardInterrupt, so that no
-    ``except Exception`` on the way swallows it)."""
-
-
-def _terminate(signum, frame) -> None:
-    raise Terminated()
 
 
 @hydra.main(version_base="1.3", config_path=str(conf_dir()), config_name="config")
@@ -54,7 +44,7 @@ def main(cfg: DictConfig) -> dict[str, float]:
                 _fail(f"config error: {err}", multirun)
         _fail(f"config error: {err}", multirun)  # a single job: before anything is written
     metrics: dict[str, float] = {}
-    signal.signal(signal.SIGTERM, _terminate)
+    termination.install()
     with _job_run(cfg, name):
         tracking.log_config(cfg, choices)
         for stage in plan:
@@ -62,7 +52,7 @@ def main(cfg: DictConfig) -> dict[str, float]:
                 metrics.update(stage.run())
             except ConfigError as err:  # found only once the stage runs (e.g. more actors than Ray has CPUs)
                 _fail(f"{stage.name}: {err}", multirun)
-            except (Terminated, KeyboardInterrupt) as stop:
+            except (termination.Terminated, KeyboardInterrupt) as stop:
                 _killed(stage.name, stop)
     return metrics
 
@@ -74,11 +64,11 @@ def _job_run(cfg: DictConfig, name: str) -> mlflow.ActiveRun:
 
 
 def _killed(stage: str, stop: BaseException) -> None:
-    how = "SIGTERM" if isinstance(stop, Terminated) else "interrupted"
+    how = "SIGTERM" if isinstance(stop, termination.Terminated) else "interrupted"
     print(f"ia_bench: {stage}: {how}; its last checkpoint is in the cache, the same command resumes", file=sys.stderr, flush=True)
     mlflow.set_tag("error", f"{stage}: {how}")
     mlflow.end_run("KILLED")
-    sys.exit(143 if isinstance(stop, Terminated) else 130)
+    sys.exit(143 if isinstance(stop, termination.Terminated) else 130)
 
 
 def _fail(message: str, multirun: bool) -> None:
