@@ -154,6 +154,7 @@ def test_train_without_an_encoder_says_so(tmp_path):
     assert done.returncode != 0 and "not trained yet" in done.stderr and "Traceback" not in done.stderr
 
 
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")  # the dropped exception, as expected
 def test_a_sigterm_whose_exception_python_drops_is_raised_again_at_the_next_check():
     """A signal handler's exception raised inside a finaliser is printed ("Exception ignored")
     and dropped by Python: the job would go on after a kill. ``termination.check``, which the
