@@ -278,7 +278,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--precision", choices=sorted(PRECISIONS), default="fp32", help="the features' (the mini scale trains and probes in bf16)")
     parser.add_argument("--samples", type=int, default=BOOTSTRAP_SAMPLES, help="bootstrap draws")
     parser.add_argument("--decoder", action="store_true", help="also score obstacle_in_view as each encoder's segmentation decoder "
-                        "sees it, against its linear probe (encoders with a decoder; ~3 min a split at the mini scale)")
+                        "sees it, against its linear probe (encoders with a decoder; ~1.5 min a split at the mini scale)")
     args = parser.parse_args(argv)
     for folder in args.encoders:
         if not (folder / CHECKPOINT).is_file():

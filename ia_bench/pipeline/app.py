@@ -50,6 +50,7 @@ def main(cfg: DictConfig) -> dict[str, float]:
         for stage in plan:
             try:
                 metrics.update(stage.run())
+                termination.check()  # a SIGTERM whose exception was dropped: no next stage
             except ConfigError as err:  # found only once the stage runs (e.g. more actors than Ray has CPUs)
                 _fail(f"{stage.name}: {err}", multirun)
             except (termination.Terminated, KeyboardInterrupt) as stop:
