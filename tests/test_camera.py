@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 from conftest import CROSS, force_light, start_on
 
-from ia_bench.camera.renderer import LAMP_RGB, VEHICLE_RGB, Camera
+from ia_bench.camera.renderer import LAMP_RGB, PEDESTRIAN_RGB, VEHICLE_RGB, Camera
 from ia_bench.camera.spec import WEATHERS, CameraSpec
 from ia_bench.camera.stack import FrameStack
+from ia_bench.camera.static import ROAD_RGB, SIDEWALK_RGB
 from ia_bench.sim.world import World
 from ia_bench.vocab import LightState
 from ia_bench.vocab import SemanticClass as C
@@ -42,6 +43,14 @@ def test_a_vehicles_pixels_are_labelled_moving_obstacle(scene):
     area = world.traffic.length[0] * world.traffic.width[0] * camera.px_per_m**2
     assert abs(label_mask.sum() - area) < 0.2 * area  # polygon fills include their edge pixels
     assert np.array_equal(label_mask, colour_mask)  # the same pixels, exactly
+
+
+def test_every_paint_stands_out_of_the_ground_it_moves_on_by_more_than_the_sensor_noise():
+    """A car in the road's grey would be labelled but unseen: a label no encoder can learn."""
+    threshold = 5 * CameraSpec().noise
+    for paints, grounds in ((VEHICLE_RGB, [ROAD_RGB]), (PEDESTRIAN_RGB, [ROAD_RGB, SIDEWALK_RGB])):
+        distance = np.linalg.norm(paints[:, None, :] - np.array(grounds)[None, :, :], axis=-1)  # (paints, grounds)
+        assert distance.min() > threshold, paints[distance.min(axis=1) <= threshold]
 
 
 def test_a_red_lights_pixels_are_red_and_labelled_traffic_light_in_every_weather(scene):

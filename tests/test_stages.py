@@ -10,6 +10,7 @@ from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
 from ia_bench.affordance.model import EncoderVariant
+from ia_bench.pipeline import cache
 from ia_bench.pipeline.evaluate import plan_evaluation
 from ia_bench.pipeline.stages import agent_key, plan, rl_config
 from ia_bench.rl.apex import build_actor
@@ -60,6 +61,26 @@ def test_multi_town_training_deals_the_towns_over_the_actors_envs():
 def test_bad_training_towns_name_the_field(towns):
     with pytest.raises(ConfigError, match="train_towns"):
         rl_config(composed("encoder=dqn84", f"train_towns={towns}"), None, "dqn84")
+
+
+def planned_keys(monkeypatch, *overrides: str) -> list[str]:
+    """The cache keys of the world's entries that planning these stages names: the dataset, its
+    test set, then the agent."""
+    keys, world_key = [], cache.world_key
+    monkeypatch.setattr(cache, "world_key", lambda config, rendered=False: keys.append(world_key(config, rendered)) or keys[-1])
+    plan(composed(*overrides))
+    monkeypatch.setattr(cache, "world_key", world_key)
+    return keys
+
+
+def test_a_camera_change_rekeys_what_is_made_from_pixels_and_not_the_oracle(monkeypatch, tmp_path):
+    monkeypatch.chdir(tmp_path)
+    jobs = [("stages=[collect,pretrain,train]", "encoder=all"), ("stages=[train]", "encoder=dqn84"), ("stages=[train]", "encoder=explicit")]
+    before = [planned_keys(monkeypatch, *job) for job in jobs]
+    monkeypatch.setattr(cache, "RENDERING_VERSION", cache.RENDERING_VERSION + 1)
+    pixels_all, pixels_dqn, oracle = [planned_keys(monkeypatch, *job) for job in jobs]
+    assert len(pixels_all) == 3 and not set(pixels_all) & set(before[0])
+    assert pixels_dqn[-1] != before[1][-1] and oracle[-1] == before[2][-1]  # the agents
 
 
 def test_the_explicit_oracles_envs_observe_the_ground_truth_and_only_theirs():

@@ -25,8 +25,10 @@ from ia_bench.sim.world import World
 from ia_bench.vocab import LightState
 from ia_bench.vocab import SemanticClass as C
 
-VEHICLE_RGB = np.array([(92, 92, 98), (200, 200, 205), (30, 30, 34), (170, 30, 35), (35, 60, 150), (150, 150, 155),
-                        (20, 110, 60), (210, 170, 40), (110, 70, 40), (240, 240, 240), (80, 80, 84), (60, 120, 170)])
+# Paints, each more than 5 sensor-noise deviations (Euclidean) from the ground it moves on: a car
+# in the road's grey is labelled but all but invisible in the RGB.
+VEHICLE_RGB = np.array([(110, 28, 48), (200, 200, 205), (30, 30, 34), (170, 30, 35), (35, 60, 150), (150, 150, 155),
+                        (20, 110, 60), (210, 170, 40), (110, 70, 40), (240, 240, 240), (215, 105, 30), (60, 120, 170)])
 PEDESTRIAN_RGB = np.array([(200, 60, 60), (60, 60, 200), (230, 200, 60), (40, 40, 40), (220, 220, 220), (120, 60, 150)])
 LAMP_RGB = {int(LightState.RED): (235, 25, 25), int(LightState.YELLOW): (245, 200, 25), int(LightState.GREEN): (30, 225, 90)}
 HOUSING_RGB = (28, 28, 30)

@@ -6,7 +6,8 @@ wait for the one that builds it; each stage's own completeness check (the datase
 verified manifest, the encoder's ``outputs/``, the agent's checkpoint, the evaluation's records
 file) tells a finished entry from a partial one. Whether a job found its entry finished is
 said in its log and as its MLflow tag ``cache_<stage>``: ``hit``, ``resumed`` or ``built``.
-The entries the world makes are keyed by its behaviour version too (:func:`world_key`).
+The entries the world makes are keyed by its behaviour version too, and those made from
+rendered pixels by the camera's rendering version (:func:`world_key`).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from typing import Any, Iterator
 
 import mlflow
 
+from ia_bench.camera import RENDERING_VERSION
 from ia_bench.sim import BEHAVIOUR_VERSION
 
 
@@ -33,11 +35,14 @@ def key(config: Any) -> str:
     return hashlib.sha256(json.dumps(config, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def world_key(config: Any) -> str:
+def world_key(config: Any, rendered: bool = False) -> str:
     """:func:`key` of ``config`` and the world's :data:`BEHAVIOUR_VERSION`: for what the world's
     behaviour makes (a dataset, an agent, an evaluation's records), which a change of
-    behaviour must not read back."""
-    return key({"world_behaviour": BEHAVIOUR_VERSION, "config": config})
+    behaviour must not read back; and, where it is made from ``rendered`` pixels, the camera's
+    :data:`RENDERING_VERSION` (entries of the world alone, such as an oracle agent, keep
+    their keys across camera changes)."""
+    versions = {"world_behaviour": BEHAVIOUR_VERSION, **({"rendering": RENDERING_VERSION} if rendered else {})}
+    return key({**versions, "config": config})
 
 
 @contextmanager

@@ -130,7 +130,7 @@ def evaluation_key(policy: PolicySpec, protocol: Protocol) -> dict:
 def cached_evaluation(policy: PolicySpec, protocol: Protocol, name: str, root: Path) -> tuple[pd.DataFrame, Path | None]:
     """The records (and film) of ``policy`` on ``protocol``, from the cache or evaluated into it.
     The records file appears last, by an atomic rename: a killed evaluation leaves no entry."""
-    folder = root / "evaluation" / cache.world_key(evaluation_key(policy, protocol))
+    folder = root / "evaluation" / cache.world_key(evaluation_key(policy, protocol), rendered=protocol.video_s > 0)
     records, video = folder / "records.csv", folder / f"{name}.mp4"
     with cache.locked(folder):
         cache.announce("evaluate", folder, records.is_file())

@@ -64,7 +64,7 @@ def plan(cfg: DictConfig) -> list[Stage]:
 
 def _supervised_and_rl(cfg: DictConfig, camera: CameraSpec) -> list[Stage]:
     root, stages = cache.cache_root(cfg.cache_dir), []
-    datasets = {name: (spec, root / "dataset" / cache.world_key(spec.as_dict()))
+    datasets = {name: (spec, root / "dataset" / cache.world_key(spec.as_dict(), rendered=True))
                 for name, spec in (("dataset", collect_spec(cfg)), ("test_dataset", collect_spec(cfg, test=True))) if spec is not None}
     data_folder = datasets["dataset"][1]
     test_folder = datasets["test_dataset"][1] if "test_dataset" in datasets else None
@@ -82,7 +82,7 @@ def _supervised_and_rl(cfg: DictConfig, camera: CameraSpec) -> list[Stage]:
         stages.append(Stage("pretrain", lambda: pretrain_stage(data_folder, test_folder, encoder_folder, camera.resolution, variant, spec)))
     actor_config = rl_config(cfg, encoder_folder / CHECKPOINT if variant.supervised else None, variant.rl_torso)
     encoder_key = encoder_folder.name if variant.supervised else f"rl_torso={variant.rl_torso}"  # no dataset behind the other torsos
-    agent_folder = root / "agent" / cache.world_key(agent_key(actor_config, encoder_key))
+    agent_folder = root / "agent" / cache.world_key(agent_key(actor_config, encoder_key), rendered=variant.rl_torso != "explicit")
     if "train" in cfg.stages:
         if variant.supervised and "pretrain" not in cfg.stages and not (encoder_folder / CHECKPOINT).is_file():
             raise ConfigError(f"train: the encoder {encoder_folder.name} ({variant.name}) is not trained yet; add 'pretrain' to stages")
