@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import os
+import signal
+
 import numpy as np
 import pytest
 
+from ia_bench.pipeline import termination
 from ia_bench.sim.scenario import Scenario
 from ia_bench.sim.spec import TownSpec
 from ia_bench.sim.town import build_town
@@ -15,6 +19,21 @@ from ia_bench.sim.world import World
 SMALL = dict(name="small", rows=2, cols=3, block_length=80.0, lanes_per_direction=2, light_placement="us")
 # 3x3 single-lane EU town: the centre intersection has four arms.
 CROSS = dict(name="cross", rows=3, cols=3, block_length=80.0, lanes_per_direction=1, light_placement="eu")
+
+
+@pytest.fixture
+def sigterm_dropped():
+    """The job's SIGTERM handler installed, and a SIGTERM received whose exception went
+    nowhere (as when Python drops it in a finaliser): only ``termination.check`` still knows."""
+    previous = signal.getsignal(signal.SIGTERM)
+    termination.install()
+    try:
+        os.kill(os.getpid(), signal.SIGTERM)
+    except termination.Terminated:
+        pass
+    yield
+    termination.install()  # forget the signal, for the tests that follow in this process
+    signal.signal(signal.SIGTERM, previous)
 
 
 @pytest.fixture(scope="session")

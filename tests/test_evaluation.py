@@ -11,13 +11,14 @@ import pandas as pd
 import pytest
 from conftest import CROSS
 
+import ia_bench.evaluation.protocol as protocol_module
 from ia_bench.env import UrbanDrivingEnv
 from ia_bench.evaluation.episode import run_episode
 from ia_bench.evaluation.metrics import aggregate
 from ia_bench.evaluation.policies import PolicySpec, bag, bagged_control
 from ia_bench.evaluation.protocol import Protocol, evaluate
 from ia_bench.evaluation.suites import load_suite
-from ia_bench.pipeline import cache
+from ia_bench.pipeline import cache, termination
 from ia_bench.pipeline.evaluate import cached_evaluation
 from ia_bench.rl.actions import ActionSet
 from ia_bench.sim.scenario import Scenario
@@ -162,6 +163,14 @@ def test_the_protocol_on_ray_gives_the_same_records():
 def test_the_first_episode_is_filmed_on_request():
     _, video = evaluate(PolicySpec("autopilot"), replace(_protocol(workers=1), runs=1, video_s=1.0), "filmed")
     assert video is not None and video.name == "filmed.mp4" and video.stat().st_size > 1000
+
+
+def test_a_dropped_sigterm_ends_an_evaluation_at_its_next_episode_and_leaves_no_records(tmp_path, monkeypatch, sigterm_dropped):
+    episodes, episode = [], protocol_module._episode
+    monkeypatch.setattr(protocol_module, "_episode", lambda *job: episodes.append(job) or episode(*job))
+    with pytest.raises(termination.Terminated):
+        cached_evaluation(PolicySpec("random", actions=ActionSet.preset("steer9")), _protocol(workers=1), "random", tmp_path)
+    assert len(episodes) == 1 and not list(tmp_path.glob("evaluation/*/records.csv"))  # of the protocol's 2
 
 
 def test_cached_records_are_not_read_back_once_the_worlds_behaviour_changes(tmp_path, monkeypatch, capsys):

@@ -43,6 +43,8 @@ from ia_bench.affordance.train import (
     segmentation_class_weights,
     train,
 )
+from ia_bench.pipeline import termination
+from ia_bench.pipeline.supervised import train_and_measure
 from ia_bench.sim.spec import ConfigError
 from ia_bench.sim.world import LIGHT_TYPES
 from ia_bench.vocab import SemanticClass
@@ -266,6 +268,15 @@ def test_a_run_killed_within_an_epoch_resumes_at_its_last_batch_checkpoint(data,
     per_epoch = math.ceil(len(data[0]["speed"]) / spec.batch_size)
     assert per_epoch >= 3 and batches == list(range(2, spec.epochs * per_epoch))  # epoch 1's first two batches are not redone
     assert resumed == uninterrupted
+
+
+def test_a_dropped_sigterm_stops_the_pretrain_stage_at_its_next_checkpoint(data_folder, tmp_path, monkeypatch, sigterm_dropped):
+    """No batch is lost: it stops just after a checkpoint is written, where a rerun resumes."""
+    monkeypatch.setattr(training, "CHECKPOINT_EVERY_BATCHES", 2)
+    with pytest.raises(termination.Terminated):
+        train_and_measure(data_folder, None, tmp_path, 64, EncoderVariant.preset("noseg"), FAST)
+    position = torch.load(tmp_path / CHECKPOINT, weights_only=False)["position"]
+    assert (position["epoch"], position["batches"]) == (0, 2) and not (tmp_path / OUTPUTS).exists()
 
 
 def test_a_checkpoint_of_another_architecture_is_refused(data, tmp_path):

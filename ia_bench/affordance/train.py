@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
@@ -269,8 +270,10 @@ def confusion_and_samples(model: AffordanceModel, arrays: dict[str, np.ndarray],
 
 
 def train(train_arrays: dict[str, np.ndarray], val_arrays: dict[str, np.ndarray], out_dir: str | Path, resolution: int,
-          variant: EncoderVariant, spec: TrainSpec) -> list[dict[str, float]]:
-    """Train (or, for a frozen random encoder, only initialise) and return the per-epoch history."""
+          variant: EncoderVariant, spec: TrainSpec, checkpointed: Callable[[], None] = lambda: None) -> list[dict[str, float]]:
+    """Train (or, for a frozen random encoder, only initialise) and return the per-epoch history.
+    ``checkpointed`` is called after each checkpoint is written: where a caller that must stop
+    (the pipeline, on a SIGTERM) loses no batch by raising."""
     spec.validate()
     variant.validate()
     out_dir = Path(out_dir)
@@ -320,11 +323,13 @@ def train(train_arrays: dict[str, np.ndarray], val_arrays: dict[str, np.ndarray]
             bar.update()
             if (i + 1) % CHECKPOINT_EVERY_BATCHES == 0 and i + 1 < len(batches):
                 save_model(path, model, optimiser, history, {"epoch": epoch, "batches": i + 1, "running": running})
+                checkpointed()
         bar.close()
         history.append({"epoch": epoch + 1, "train_loss": running / len(batches), **evaluate(model, val_arrays, spec=spec)})
         # The last epoch's checkpoint is the encoder: no run resumes from it, so it leaves out
         # Adam's two moments (two thirds of its bytes: 575 MB -> 190 MB at 64x64, measured).
         save_model(path, model, optimiser if epoch + 1 < epochs else None, history)
+        checkpointed()
     if not path.exists():  # the random encoder: its frozen initial weights
         history.append({"epoch": 0, **evaluate(model, val_arrays, spec=spec)})
         save_model(path, model, None, history)

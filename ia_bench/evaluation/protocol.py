@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import multiprocessing
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -76,21 +77,29 @@ def _episode_job(job: tuple) -> dict:
     return _episode(*job)
 
 
-def evaluate(policy: PolicySpec, protocol: Protocol, name: str = "evaluate") -> tuple[pd.DataFrame, Path | None]:
-    """The episode records (one row each, in episode order) and the first episode's video (or None)."""
+def evaluate(policy: PolicySpec, protocol: Protocol, name: str = "evaluate",
+             after_episode: Callable[[], None] = lambda: None) -> tuple[pd.DataFrame, Path | None]:
+    """The episode records (one row each, in episode order) and the first episode's video (or
+    None). ``after_episode`` is called as each record comes in: where a caller that must stop
+    (the pipeline, on a SIGTERM) raises, and the workers are ended."""
     episodes = protocol.episodes()
     filming = protocol.video_s > 0
     video = Path(tempfile.mkdtemp()) / f"{name}.mp4" if filming else None
     jobs = [(i, run, seed, str(video) if filming and k == 0 else None) for k, (i, run, seed) in enumerate(episodes)]
     bar = tqdm(total=len(jobs), desc=name, unit="episode")
     records = []
+
+    def received(record: dict) -> None:
+        records.append(record)
+        bar.update()
+        after_episode()
+
     if protocol.backend == "ray":
-        records = _on_ray(policy, protocol, jobs, filming, bar)
+        _on_ray(policy, protocol, jobs, filming, received)
     elif protocol.workers <= 1:
         _start_worker(policy, protocol.env, filming)
         for job in jobs:
-            records.append(_episode(protocol, *job))
-            bar.update()
+            received(_episode(protocol, *job))
         _worker.clear()
     else:  # spawn: a clean interpreter per worker, safe whatever threads torch started here
         context = multiprocessing.get_context("spawn")
@@ -99,8 +108,7 @@ def evaluate(policy: PolicySpec, protocol: Protocol, name: str = "evaluate") -> 
         # queued episode to its end.
         with context.Pool(min(protocol.workers, len(jobs)), _start_worker, (policy, protocol.env, filming)) as pool:
             for record in pool.imap(_episode_job, [(protocol, *job) for job in jobs]):
-                records.append(record)
-                bar.update()
+                received(record)
     bar.close()
     return pd.DataFrame(records), video if video is not None and video.is_file() else None
 
@@ -115,7 +123,7 @@ class _RayEpisodeWorker:
         return _episode(protocol, *job)
 
 
-def _on_ray(policy: PolicySpec, protocol: Protocol, jobs: list, filming: bool, bar: tqdm) -> list[dict]:
+def _on_ray(policy: PolicySpec, protocol: Protocol, jobs: list, filming: bool, received: Callable[[dict], None]) -> None:
     try:
         import ray
         from ray.util import ActorPool
@@ -126,11 +134,8 @@ def _on_ray(policy: PolicySpec, protocol: Protocol, jobs: list, filming: bool, b
     host = ray.remote(num_cpus=1)(_RayEpisodeWorker)
     workers = [host.remote(policy, protocol.env, filming) for _ in range(max(1, min(protocol.workers, len(jobs))))]
     try:
-        records = []
         for record in ActorPool(workers).map(lambda worker, job: worker.run.remote(protocol, *job), jobs):  # in job order
-            records.append(record)
-            bar.update()
-        return records
+            received(record)
     finally:
         for worker in workers:
             ray.kill(worker)

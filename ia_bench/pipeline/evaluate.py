@@ -25,7 +25,7 @@ from ia_bench.evaluation.metrics import aggregate
 from ia_bench.evaluation.policies import POLICIES, PolicySpec
 from ia_bench.evaluation.protocol import Protocol, evaluate
 from ia_bench.evaluation.suites import Suite, load_suite
-from ia_bench.pipeline import cache
+from ia_bench.pipeline import cache, termination
 from ia_bench.rl import inputs
 from ia_bench.rl.actions import ActionSet
 from ia_bench.rl.snapshots import load_config, snapshot_steps
@@ -136,7 +136,7 @@ def cached_evaluation(policy: PolicySpec, protocol: Protocol, name: str, root: P
         cache.announce("evaluate", folder, records.is_file())
         if records.is_file():
             return pd.read_csv(records), video if video.is_file() else None
-        table, film = evaluate(policy, protocol, name)
+        table, film = evaluate(policy, protocol, name, after_episode=termination.check)  # a dropped SIGTERM ends it at the next episode
         if film is not None:
             shutil.move(film, video)
         table.to_csv(folder / "records.csv.partial", index=False)

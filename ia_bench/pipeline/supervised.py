@@ -37,7 +37,7 @@ from ia_bench.affordance.train import (
     train,
 )
 from ia_bench.camera.samples import colour_labels
-from ia_bench.pipeline import cache
+from ia_bench.pipeline import cache, termination
 from ia_bench.sim.spec import town_spec, traffic_spec
 from ia_bench.vocab import SemanticClass
 
@@ -89,7 +89,7 @@ def pretrain_stage(data_folder: Path, test_folder: Path | None, folder: Path, re
         stale = _stale_measures(outputs, test_key)
         cache.announce("pretrain", folder, outputs.is_dir() and not stale, (folder / CHECKPOINT).is_file(), stale)
         if not outputs.is_dir() or stale:
-            _train_and_measure(data_folder, test_folder, folder, resolution, variant, spec)
+            train_and_measure(data_folder, test_folder, folder, resolution, variant, spec)
     summary = json.loads((outputs / "summary.json").read_text())
     mlflow.set_tags({"dataset_key": data_folder.name, "encoder_key": folder.name})
     if test_key is not None:
@@ -114,12 +114,12 @@ def _stale_measures(outputs: Path, test_key: str | None) -> str:
     return f"its test_* measures are of the test set {measured}, not {test_key}"
 
 
-def _train_and_measure(data_folder: Path, test_folder: Path | None, folder: Path, resolution: int, variant: EncoderVariant,
+def train_and_measure(data_folder: Path, test_folder: Path | None, folder: Path, resolution: int, variant: EncoderVariant,
                        spec: TrainSpec) -> None:
     """Write ``outputs/`` whole or not at all (built aside, then renamed). A trained encoder
     is only measured: ``train`` finds its last epoch done."""
     train_arrays, val_arrays = load_splits(data_folder, ("train", "validation")).values()
-    history = train(train_arrays, val_arrays, folder, resolution, variant, spec)
+    history = train(train_arrays, val_arrays, folder, resolution, variant, spec, checkpointed=termination.check)
     # Trained: the probes read the training split's stacks once, in order, so they stream
     # from disk, and the 12.7 GB in memory at the mini scale make room for the features.
     train_arrays["images"] = streamed_stacks(data_folder, "train")

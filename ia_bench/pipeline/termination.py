@@ -4,8 +4,9 @@ Python dropped it.
 A signal handler's exception is raised in whatever the main thread runs at that moment; if
 that is a finaliser (``__del__``, a weakref callback, the garbage collector's), Python prints
 "Exception ignored" and goes on, and the job would run to its end after a ``kill``. So the
-handler also records the signal, and :func:`check` raises it again: in the train stage's
-per-round callback, and in the app after each stage.
+handler also records the signal, and :func:`check` raises it again: after each checkpoint of
+the pretrain stage, each round of the train stage and each episode of the evaluate stage
+(the callbacks the pipeline passes their loops), and in the app after each stage.
 """
 
 from __future__ import annotations
