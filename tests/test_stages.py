@@ -4,16 +4,19 @@ training (Table 3), the oracles' envs."""
 from __future__ import annotations
 
 import re
+from dataclasses import replace
 
 import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
 from ia_bench.affordance.model import EncoderVariant
+from ia_bench.evaluation.policies import PolicySpec
 from ia_bench.pipeline import cache
-from ia_bench.pipeline.evaluate import plan_evaluation
+from ia_bench.pipeline.evaluate import plan_evaluation, reads_pixels
 from ia_bench.pipeline.stages import agent_key, plan, rl_config
 from ia_bench.rl.apex import build_actor
+from ia_bench.rl.snapshots import save_config
 from ia_bench.sim.spec import ConfigError, conf_dir
 
 
@@ -81,6 +84,16 @@ def test_a_camera_change_rekeys_what_is_made_from_pixels_and_not_the_oracle(monk
     pixels_all, pixels_dqn, oracle = [planned_keys(monkeypatch, *job) for job in jobs]
     assert len(pixels_all) == 3 and not set(pixels_all) & set(before[0])
     assert pixels_dqn[-1] != before[1][-1] and oracle[-1] == before[2][-1]  # the agents
+
+
+def test_an_agents_evaluation_is_keyed_by_the_camera_unless_the_agent_is_the_oracle(tmp_path):
+    protocol = plan_evaluation(composed("evaluate.policies=[autopilot]", "evaluate.video_s=0"), tmp_path, None).protocols[""]
+    for encoder, torso, sees in (("explicit", "explicit", False), ("dqn84", "dqn84", True), ("all", "frozen", True)):
+        (tmp_path / encoder).mkdir()
+        save_config(tmp_path / encoder, rl_config(composed(f"encoder={encoder}"), tmp_path / "encoder.pt" if torso == "frozen" else None, torso))
+        assert reads_pixels(PolicySpec("agent", agent=str(tmp_path / encoder)), protocol) == sees
+    assert not reads_pixels(PolicySpec("autopilot"), protocol)
+    assert reads_pixels(PolicySpec("autopilot"), replace(protocol, video_s=5.0))  # its film is drawn
 
 
 def test_the_explicit_oracles_envs_observe_the_ground_truth_and_only_theirs():

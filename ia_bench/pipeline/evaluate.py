@@ -127,10 +127,16 @@ def evaluation_key(policy: PolicySpec, protocol: Protocol) -> dict:
     return {"policy": asdict(policy), "protocol": asdict(protocol)}
 
 
+def reads_pixels(policy: PolicySpec, protocol: Protocol) -> bool:
+    """Whether what the camera draws shapes the records: a film, or an agent that sees (every
+    torso but the oracle's), whose cache key alone would not change with the camera."""
+    return protocol.video_s > 0 or (policy.kind == "agent" and load_config(Path(policy.agent)).torso != "explicit")
+
+
 def cached_evaluation(policy: PolicySpec, protocol: Protocol, name: str, root: Path) -> tuple[pd.DataFrame, Path | None]:
     """The records (and film) of ``policy`` on ``protocol``, from the cache or evaluated into it.
     The records file appears last, by an atomic rename: a killed evaluation leaves no entry."""
-    folder = root / "evaluation" / cache.world_key(evaluation_key(policy, protocol), rendered=protocol.video_s > 0)
+    folder = root / "evaluation" / cache.world_key(evaluation_key(policy, protocol), rendered=reads_pixels(policy, protocol))
     records, video = folder / "records.csv", folder / f"{name}.mp4"
     with cache.locked(folder):
         cache.announce("evaluate", folder, records.is_file())
