@@ -168,7 +168,8 @@ def test_the_first_episode_is_filmed_on_request():
 def test_a_dropped_sigterm_ends_an_evaluation_at_its_next_episode_and_leaves_no_records(tmp_path, monkeypatch, sigterm_dropped):
     episodes, episode = [], protocol_module._episode
     monkeypatch.setattr(protocol_module, "_episode", lambda *job: episodes.append(job) or episode(*job))
-    with pytest.raises(termination.Terminated):
+    mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    with mlflow.start_run(), pytest.raises(termination.Terminated):
         cached_evaluation(PolicySpec("random", actions=ActionSet.preset("steer9")), _protocol(workers=1), "random", tmp_path)
     assert len(episodes) == 1 and not list(tmp_path.glob("evaluation/*/records.csv"))  # of the protocol's 2
 
