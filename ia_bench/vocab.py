@@ -70,3 +70,4 @@ class LightState(IntEnum):
 ENCODER_TORSOS = ("frozen", "predicted")  # the torsos that read a pretrained encoder
 PIXEL_TORSOS = ("dqn84", "dqn", "resnet18")
 RL_TORSOS = (*ENCODER_TORSOS, "explicit", *PIXEL_TORSOS)
+CAMERA_TORSOS = (*ENCODER_TORSOS, *PIXEL_TORSOS)  # whose states the camera's frames make: all but the oracle's

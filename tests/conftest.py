@@ -22,18 +22,24 @@ CROSS = dict(name="cross", rows=3, cols=3, block_length=80.0, lanes_per_directio
 
 
 @pytest.fixture
-def sigterm_dropped():
-    """The job's SIGTERM handler installed, and a SIGTERM received whose exception went
-    nowhere (as when Python drops it in a finaliser): only ``termination.check`` still knows."""
+def sigterm_handler():
+    """The job's SIGTERM handler installed; afterwards the signal forgotten and pytest's
+    handler back, for the tests that follow in this process."""
     previous = signal.getsignal(signal.SIGTERM)
     termination.install()
+    yield
+    termination.install()
+    signal.signal(signal.SIGTERM, previous)
+
+
+@pytest.fixture
+def sigterm_dropped(sigterm_handler):
+    """A SIGTERM received whose exception went nowhere (as when Python drops it in a
+    finaliser): only ``termination.check`` still knows."""
     try:
         os.kill(os.getpid(), signal.SIGTERM)
     except termination.Terminated:
         pass
-    yield
-    termination.install()  # forget the signal, for the tests that follow in this process
-    signal.signal(signal.SIGTERM, previous)
 
 
 @pytest.fixture(scope="session")

@@ -155,22 +155,16 @@ def test_train_without_an_encoder_says_so(tmp_path):
 
 
 @pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")  # the dropped exception, as expected
-def test_a_sigterm_whose_exception_python_drops_is_raised_again_at_the_next_check():
+def test_a_sigterm_whose_exception_python_drops_is_raised_again_at_the_next_check(sigterm_handler):
     """A signal handler's exception raised inside a finaliser is printed ("Exception ignored")
-    and dropped by Python: the job would go on after a kill. ``termination.check``, which the
-    train stage calls every round, raises it again."""
-    previous = signal.getsignal(signal.SIGTERM)
+    and dropped by Python: the job would go on after a kill. ``termination.check``, which each
+    stage's loop calls, raises it again."""
 
     class Finalised:
         def __del__(self):
             os.kill(os.getpid(), signal.SIGTERM)  # the handler runs here, inside the finaliser
 
-    try:
-        termination.install()
-        termination.check()  # no SIGTERM yet: nothing raised
-        Finalised()  # finalised at once: its Terminated is dropped
-        with pytest.raises(termination.Terminated):
-            termination.check()
-    finally:
-        termination.install()  # forget the signal, for the tests that follow in this process
-        signal.signal(signal.SIGTERM, previous)
+    termination.check()  # no SIGTERM yet: nothing raised
+    Finalised()  # finalised at once: its Terminated is dropped
+    with pytest.raises(termination.Terminated):
+        termination.check()

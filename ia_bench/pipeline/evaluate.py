@@ -31,6 +31,7 @@ from ia_bench.rl.actions import ActionSet
 from ia_bench.rl.snapshots import load_config, snapshot_steps
 from ia_bench.sim.spec import ConfigError, town_spec
 from ia_bench.sim.town import build_town
+from ia_bench.vocab import CAMERA_TORSOS
 
 HIGHWAY_SUITE = "town04_highway"
 REPORTED = ("inters_pct", "tl_pct", "ped_pct", "osc_deg", "distance_m")
@@ -128,9 +129,9 @@ def evaluation_key(policy: PolicySpec, protocol: Protocol) -> dict:
 
 
 def reads_pixels(policy: PolicySpec, protocol: Protocol) -> bool:
-    """Whether what the camera draws shapes the records: a film, or an agent that sees (every
-    torso but the oracle's), whose cache key alone would not change with the camera."""
-    return protocol.video_s > 0 or (policy.kind == "agent" and load_config(Path(policy.agent)).torso != "explicit")
+    """Whether what the camera draws shapes the records: a film, or an agent that sees, whose
+    cache key alone would not change with the camera."""
+    return protocol.video_s > 0 or (policy.kind == "agent" and load_config(Path(policy.agent)).torso in CAMERA_TORSOS)
 
 
 def cached_evaluation(policy: PolicySpec, protocol: Protocol, name: str, root: Path) -> tuple[pd.DataFrame, Path | None]:

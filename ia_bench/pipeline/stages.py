@@ -28,6 +28,7 @@ from ia_bench.rl.actions import ActionSet
 from ia_bench.rl.spec import ActorConfig, AgentSpec, ApexSpec
 from ia_bench.sim.spec import ConfigError, TownSpec, TrafficSpec, WorldSpec, town_spec
 from ia_bench.sim.town import build_town
+from ia_bench.vocab import CAMERA_TORSOS
 
 KNOWN_STAGES = ("drive", "collect", "pretrain", "train", "evaluate")
 
@@ -82,7 +83,7 @@ def _supervised_and_rl(cfg: DictConfig, camera: CameraSpec) -> list[Stage]:
         stages.append(Stage("pretrain", lambda: pretrain_stage(data_folder, test_folder, encoder_folder, camera.resolution, variant, spec)))
     actor_config = rl_config(cfg, encoder_folder / CHECKPOINT if variant.supervised else None, variant.rl_torso)
     encoder_key = encoder_folder.name if variant.supervised else f"rl_torso={variant.rl_torso}"  # no dataset behind the other torsos
-    agent_folder = root / "agent" / cache.world_key(agent_key(actor_config, encoder_key), rendered=variant.rl_torso != "explicit")
+    agent_folder = root / "agent" / cache.world_key(agent_key(actor_config, encoder_key), rendered=variant.rl_torso in CAMERA_TORSOS)
     if "train" in cfg.stages:
         if variant.supervised and "pretrain" not in cfg.stages and not (encoder_folder / CHECKPOINT).is_file():
             raise ConfigError(f"train: the encoder {encoder_folder.name} ({variant.name}) is not trained yet; add 'pretrain' to stages")
