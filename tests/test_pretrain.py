@@ -27,6 +27,7 @@ from ia_bench.affordance.probes import (
     obstacle_in_view,
     read_scores,
     save_scores,
+    scorable,
     score,
     situation,
     situation_table,
@@ -386,6 +387,42 @@ def test_the_probes_command_reads_the_pretrain_stage_predictions_of_the_same_dat
     lines, err = light_lines(encoder)
     assert "encoder: probed again" in err
     assert f"light_state: {probed['validation']['light_state'].balanced_accuracy():.3f} [" in lines[0]
+
+
+def test_the_probes_command_pools_the_trainings_of_a_variant(data_folder, trained, tmp_path, capsys):
+    """Two trainings of `all`, saved as always saying yes (0.5 on every probe) and always
+    right (1.0), pool to 0.75 on every resampled draw, with their range; an untrained `noseg`
+    is paired with that mean. One training of each variant prints no pooled lines."""
+    arrays = {"validation": load(data_folder, "validation"), "test": load(data_folder, "all")}
+    keys = {"validation": data_folder.name, "test": data_folder.name}
+
+    def predicting(answer):  # {split: {probe: Scored}}, answer(label) the prediction
+        return {split: {name: Scored(answer(label), label, arrays[split]["episode"][frames]) for name, (frames, label) in scorable(a).items()}
+                for split, a in arrays.items()}
+
+    folders = {name: tmp_path / name for name in ("yes", "right", "noseg")}
+    for name, answer in (("yes", np.ones_like), ("right", np.copy)):
+        (folders[name] / OUTPUTS).mkdir(parents=True)
+        (folders[name] / CHECKPOINT).symlink_to(trained / CHECKPOINT)
+        save_scores(folders[name] / OUTPUTS / SCORES, predicting(answer), keys, "fp32")
+    folders["noseg"].mkdir()
+    training.save_model(folders["noseg"] / CHECKPOINT, AffordanceModel(64, EncoderVariant.preset("noseg")))
+
+    def probe_lines(*names):
+        probes_main([str(data_folder), *(str(folders[n]) for n in names), "--test", str(data_folder), "--samples", "20"])
+        return capsys.readouterr().out.splitlines()
+
+    assert not any(line.startswith("by variant") for line in probe_lines("yes", "noseg"))
+    lines = probe_lines("yes", "right", "noseg")
+    header = lines.index(next(line for line in lines if line.startswith("by variant")))
+    lines, pooled = lines[:header], lines[header + 1:]
+    alls = [line for line in pooled if line.split()[:2] == ["all", "x2"] and "not scored" not in line]
+    assert alls and all(": 0.750 [0.750, 0.750]" in line and line.endswith("trainings 0.500..1.000") and " vs " not in line for line in alls)
+    for line in (line for line in pooled if line.split()[:2] == ["noseg", "x1"] and "not scored" not in line):
+        split, probe = line.split()[2:4]
+        alone = next(a for a in lines if a.split()[:3] == ["noseg", split, probe])
+        assert float(line.split("vs all x2 ")[1].split()[0]) == pytest.approx(float(alone.split()[3]) - 0.75, abs=1.1e-3)
+    assert len(pooled) == 2 * len([line for line in lines if line.split()[0] == "noseg"])
 
 
 def test_the_situation_baseline_is_a_table_of_the_label_by_speed_and_light():

@@ -40,6 +40,12 @@ segmentation decoder also gets ``obstacle_in_view`` as its decoder sees it (the 
 computed on the decoder's mask of the current frame, nothing fit), paired with its linear
 probe: a decoder that sees the obstacles the probe misses means features that hold them
 non-linearly; one that does not either, a loss that has not taught them.
+
+The intervals are over episodes, not over trainings: two trainings of one variant differ
+too. Encoders of the same variant (the checkpoint's, as trained with another
+``pretrain.seed``) are therefore also pooled: the variant's score is the mean of its
+trainings' on the same resampled episodes, paired with the first encoder's variant the same
+way, and its line gives the range of its trainings' scores.
 """
 
 from __future__ import annotations
@@ -112,6 +118,29 @@ class Scored:
         if label.all() or not label.any():
             return float("nan")
         return float(np.mean([np.mean(predicted[label == c] == c) for c in (False, True)]))
+
+
+@dataclass
+class Pooled:
+    """One probe of several trainings of a variant, on the same frames: scored as the mean of
+    their balanced accuracies, so that a paired draw scores the variant, not one training."""
+
+    trainings: list[Scored]
+
+    def balanced_accuracy(self, frames: np.ndarray | None = None) -> float:
+        return float(np.mean([s.balanced_accuracy(frames) for s in self.trainings]))
+
+    def spread(self) -> str:
+        """The range of the trainings' scores on the whole split."""
+        scores = [s.balanced_accuracy() for s in self.trainings]
+        return f"{min(scores):.3f}..{max(scores):.3f}"
+
+
+def pool(trainings: list[dict[str, dict[str, Scored]]]) -> dict[str, dict[str, Pooled]]:
+    """{split: {probe: Pooled}} of several trainings' {split: {probe: Scored}}, for the probes
+    each of them was scored on."""
+    return {split: {name: Pooled([t[split][name] for t in trainings]) for name in scored if all(name in t[split] for t in trainings)}
+            for split, scored in trainings[0].items()}
 
 
 def linear_probe(train_x: np.ndarray, train_y: np.ndarray, seed: int = 0, epochs: int = 300) -> Callable[[np.ndarray], np.ndarray]:
@@ -298,20 +327,44 @@ def main(argv: list[str] | None = None) -> None:
              for name, select in PROBES.items()}  # the same draws score every encoder: paired
     print(f"balanced accuracy [95% interval over resampled episodes]; the encoders' paired differences to the situation "
           f"baseline (speed, light, in-intersection: the ground truth, no pixels) and to {args.encoders[0].name}")
-    baseline = _scores(None, train, splits)
+    baseline = _situation_scores(train, splits)
     _print("situation", baseline, draws, {})
-    first = None
+    measured = {}  # folder -> its linear probes' {split: {probe: Scored}}
     for folder in args.encoders:
         scores = saved[folder]
         print(f"{folder.name}: {'probed again' if scores is None else 'the pretrain stage predictions'}", file=sys.stderr)
-        if scores is None:  # none saved, or of other data, precision or probe definitions
-            scores = _scores(folder, train, splits, PRECISIONS[args.precision])
+        # none saved, or of other data, precision or probe definitions: probed again; loaded once for both
+        encoder = FrozenEncoder(folder / CHECKPOINT, PRECISIONS[args.precision]) if scores is None or args.decoder else None
+        if scores is None:
+            scores = linear_scores(encoder, train, splits, folder.name)
+        first = measured.get(args.encoders[0])
         _print(folder.name, scores, draws, {"situation": baseline, **({args.encoders[0].name: first} if first else {})})
-        first = first or scores
-        encoder = FrozenEncoder(folder / CHECKPOINT, PRECISIONS[args.precision]) if args.decoder else None
-        if encoder is not None and encoder.model.variant.segmentation:
+        measured[folder] = scores
+        if args.decoder and encoder.model.variant.segmentation:
             _print(f"{folder.name} decoder", decoder_scores(encoder, splits, folder.name), draws, {"situation": baseline, folder.name: scores},
                    ("obstacle_in_view",))
+    _print_variants(measured, draws, reference=args.encoders[0])
+
+
+def _print_variants(measured: dict[Path, dict], draws: dict, reference: Path) -> None:
+    """Where several encoders are trainings of one variant: each variant's pooled probes,
+    paired with the reference encoder's variant."""
+    trainings: dict[str, list[Path]] = {}
+    for folder in measured:
+        trainings.setdefault(variant_name(folder), []).append(folder)
+    if all(len(folders) == 1 for folders in trainings.values()):
+        return
+    print("by variant: the mean of its trainings' scores, paired on the same resampled episodes; then the range of its trainings' scores "
+          f"({'; '.join(f'{name}: ' + ', '.join(f.name for f in folders) for name, folders in trainings.items())})")
+    pooled = {name: pool([measured[f] for f in folders]) for name, folders in trainings.items()}
+    first = variant_name(reference)
+    for name, scores in pooled.items():
+        _print(f"{name} x{len(trainings[name])}", scores, draws, {} if name == first else {f"{first} x{len(trainings[first])}": pooled[first]})
+
+
+def variant_name(folder: Path) -> str:
+    """The encoder variant of a folder's checkpoint (its tensors memory-mapped, not read)."""
+    return torch.load(folder / CHECKPOINT, map_location="cpu", weights_only=False, mmap=True)["signature"]["name"]
 
 
 def _labelled_as(scores: dict[str, dict[str, Scored]], splits: dict[str, dict]) -> bool:
@@ -323,17 +376,16 @@ def _labelled_as(scores: dict[str, dict[str, Scored]], splits: dict[str, dict]) 
     return True
 
 
-def _scores(folder: Path | None, train: dict, splits: dict, dtype: torch.dtype | None = None) -> dict[str, dict[str, Scored]]:
-    """{split: {probe: Scored}}: an encoder folder's linear probes, or (folder None) the situation tables."""
-    if folder is None:
-        fitted = fit(situations_of(train), train, situation_table)
-        return {name: score(fitted, situations_of(split), split) for name, split in splits.items()}
-    return linear_scores(FrozenEncoder(folder / CHECKPOINT, dtype), train, splits, folder.name)
+def _situation_scores(train: dict, splits: dict) -> dict[str, dict[str, Scored]]:
+    """{split: {probe: Scored}}: the situation tables, fit on ``train``."""
+    fitted = fit(situations_of(train), train, situation_table)
+    return {name: score(fitted, situations_of(split), split) for name, split in splits.items()}
 
 
-def _print(source: str, scores: dict[str, dict[str, Scored]], draws: dict, references: dict[str, dict], names=PROBES) -> None:
-    """One line per split and probe of ``names``: the score, its interval, and the paired
-    difference to each reference's score on the same resampled episodes."""
+def _print(source: str, scores: dict[str, dict[str, Scored | Pooled]], draws: dict, references: dict[str, dict], names=PROBES) -> None:
+    """One line per split and probe of ``names``: the score, its interval, the paired
+    difference to each reference's score on the same resampled episodes, and a pooled
+    score's range over its trainings."""
     for split_name, scored in scores.items():
         for name in [n for n in names if n not in scored]:  # in PROBES' order, run after run
             print(f"{source:>16} {split_name:>10} {name:>24}: not scored (one class only, or no frames)", flush=True)
@@ -346,6 +398,8 @@ def _print(source: str, scores: dict[str, dict[str, Scored]], draws: dict, refer
                 if base is not None:
                     low, high = interval([s.balanced_accuracy(d) - base.balanced_accuracy(d) for d in drawn])
                     line += f"  vs {reference_name} {s.balanced_accuracy() - base.balanced_accuracy():+.3f} [{low:+.3f}, {high:+.3f}]"
+            if isinstance(s, Pooled):
+                line += f"  trainings {s.spread()}"
             print(line, flush=True)
 
 
