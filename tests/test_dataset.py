@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from conftest import CROSS
 
+import ia_bench.affordance.dataset as dataset_module
 from ia_bench.affordance.dataset import (
     MANIFEST,
     CollectSpec,
@@ -87,6 +88,28 @@ def test_a_corrupt_shard_is_detected_and_rewritten_identically(dataset, tmp_path
     again = collect(copy, SPEC)
     assert again["shards"]["1"]["sha256"] == manifest["shards"]["1"]["sha256"]  # same seed, same shard
     assert np.array_equal(load(copy)["images"], load(folder)["images"])
+
+
+def test_a_shard_is_hashed_once_a_process_until_its_file_is_written(dataset, tmp_path, monkeypatch):
+    folder, manifest = dataset
+    copy = tmp_path / "copy"
+    copy.mkdir()
+    for path in folder.iterdir():
+        (copy / path.name).write_bytes(path.read_bytes())
+    hashed, sha256 = [], dataset_module._sha256
+    monkeypatch.setattr(dataset_module, "_sha256", lambda path: hashed.append(path.name) or sha256(path))
+    load(copy)
+    assert sorted(hashed) == sorted(entry["file"] for entry in manifest["shards"].values())
+    hashed.clear()
+    load(copy, "validation"), streamed_stacks(copy), collect(copy, SPEC)  # the pretrain stage's reads, and a finished collection's check
+    assert hashed == []
+    shard = copy / manifest["shards"]["1"]["file"]
+    content = bytearray(shard.read_bytes())
+    content[len(content) // 2] ^= 0xFF  # one byte flipped in place: the same file, the same size
+    shard.write_bytes(bytes(content))
+    with pytest.raises(ConfigError, match="shard-00001.npz: missing or corrupt"):
+        load(copy)
+    assert hashed == [shard.name]
 
 
 def test_worker_processes_write_the_same_shards(dataset, tmp_path):

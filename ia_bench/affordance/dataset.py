@@ -14,6 +14,10 @@ Shard ``k`` is fully determined by ``(seed, k)``, so an interrupted collection r
 the first shard that is missing or whose checksum does not match (a partial or corrupt
 file is rewritten, never read as data), and gives the same dataset as an uninterrupted
 run. Episodes never straddle shards, and the validation split is by episode.
+
+A process hashes a shard file once while it stays the same file (inode, size, modification
+and change times): the app's collect and pretrain stages read the mini preset's 14 GB three
+times (the collection's check, the training split, the probes' stream), ~34 s of hashing each.
 """
 
 from __future__ import annotations
@@ -66,6 +70,19 @@ class CollectSpec:
 
     def as_dict(self) -> dict:
         return json.loads(json.dumps(asdict(self)))
+
+
+_HASHED: dict[tuple, str] = {}  # a file's identity (see _file_sha256) -> its sha256, as this process hashed it
+
+
+def _file_sha256(path: Path) -> str:
+    """``path``'s sha256, hashed again only if the file was replaced or written since this
+    process last hashed it."""
+    stat = path.stat()
+    identity = (str(path.resolve()), stat.st_ino, stat.st_size, stat.st_mtime_ns, stat.st_ctime_ns)
+    if identity not in _HASHED:
+        _HASHED[identity] = _sha256(path)
+    return _HASHED[identity]
 
 
 def _sha256(path: Path) -> str:
@@ -172,7 +189,7 @@ def _shard_ok(folder: Path, entry: dict | None) -> bool:
     if entry is None:
         return False
     path = folder / entry["file"]
-    return path.is_file() and _sha256(path) == entry["sha256"]
+    return path.is_file() and _file_sha256(path) == entry["sha256"]
 
 
 def load(folder: str | Path, split: str = "train", without: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
