@@ -422,6 +422,7 @@ def test_the_probes_command_pools_the_trainings_of_a_variant(data_folder, traine
         split, probe = line.split()[2:4]
         alone = next(a for a in lines if a.split()[:3] == ["noseg", split, probe])
         assert float(line.split("vs all x2 ")[1].split()[0]) == pytest.approx(float(alone.split()[3]) - 0.75, abs=1.1e-3)
+        assert "trainings" not in line  # one training: no range
     assert len(pooled) == 2 * len([line for line in lines if line.split()[0] == "noseg"])
 
 

@@ -398,7 +398,7 @@ def _print(source: str, scores: dict[str, dict[str, Scored | Pooled]], draws: di
                 if base is not None:
                     low, high = interval([s.balanced_accuracy(d) - base.balanced_accuracy(d) for d in drawn])
                     line += f"  vs {reference_name} {s.balanced_accuracy() - base.balanced_accuracy():+.3f} [{low:+.3f}, {high:+.3f}]"
-            if isinstance(s, Pooled):
+            if isinstance(s, Pooled) and len(s.trainings) > 1:
                 line += f"  trainings {s.spread()}"
             print(line, flush=True)
 
