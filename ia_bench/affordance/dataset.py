@@ -17,7 +17,7 @@ run. Episodes never straddle shards, and the validation split is by episode.
 
 A process hashes a shard file once while it stays the same file (inode, size, modification
 and change times): the app's collect and pretrain stages read the mini preset's 14 GB three
-times (the collection's check, the training split, the probes' stream), ~34 s of hashing each.
+times (the collection's check, the training split, the probes' stream), ~30 s of hashing each.
 """
 
 from __future__ import annotations
