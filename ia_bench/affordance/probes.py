@@ -62,7 +62,7 @@ import torch
 
 from ia_bench.affordance.dataset import load_splits
 from ia_bench.affordance.features import FrozenEncoder
-from ia_bench.affordance.train import CHECKPOINT, OUTPUTS, PRECISIONS
+from ia_bench.affordance.train import CHECKPOINT, OUTPUTS, PRECISIONS, read_signature
 from ia_bench.vocab import SemanticClass
 
 OBSTACLE_AHEAD_M = 15.0
@@ -349,22 +349,18 @@ def main(argv: list[str] | None = None) -> None:
 def _print_variants(measured: dict[Path, dict], draws: dict, reference: Path) -> None:
     """Where several encoders are trainings of one variant: each variant's pooled probes,
     paired with the reference encoder's variant."""
+    names = {folder: read_signature(folder / CHECKPOINT)["name"] for folder in measured}
     trainings: dict[str, list[Path]] = {}
-    for folder in measured:
-        trainings.setdefault(variant_name(folder), []).append(folder)
+    for folder, name in names.items():
+        trainings.setdefault(name, []).append(folder)
     if all(len(folders) == 1 for folders in trainings.values()):
         return
     print("by variant: the mean of its trainings' scores, paired on the same resampled episodes; then the range of its trainings' scores "
           f"({'; '.join(f'{name}: ' + ', '.join(f.name for f in folders) for name, folders in trainings.items())})")
     pooled = {name: pool([measured[f] for f in folders]) for name, folders in trainings.items()}
-    first = variant_name(reference)
+    first = names[reference]
     for name, scores in pooled.items():
         _print(f"{name} x{len(trainings[name])}", scores, draws, {} if name == first else {f"{first} x{len(trainings[first])}": pooled[first]})
-
-
-def variant_name(folder: Path) -> str:
-    """The encoder variant of a folder's checkpoint (its tensors memory-mapped, not read)."""
-    return torch.load(folder / CHECKPOINT, map_location="cpu", weights_only=False, mmap=True)["signature"]["name"]
 
 
 def _labelled_as(scores: dict[str, dict[str, Scored]], splits: dict[str, dict]) -> bool:

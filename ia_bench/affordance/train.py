@@ -164,6 +164,12 @@ def _signature(resolution: int, variant: EncoderVariant) -> dict:
     return {"resolution": resolution, **variant.trained_by()}
 
 
+def read_signature(path: Path) -> dict:
+    """The architecture a checkpoint was saved with (resolution and variant fields), its
+    tensors memory-mapped, not read."""
+    return torch.load(path, map_location="cpu", weights_only=False, mmap=True)["signature"]
+
+
 def load_model(path: Path, resolution: int | None = None, variant: EncoderVariant | None = None) -> tuple[AffordanceModel, dict]:
     """A trained (or random) model from its checkpoint; refuses another architecture."""
     if not path.is_file():
