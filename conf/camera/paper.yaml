@@ -2,4 +2,5 @@
 resolution: 288
 view_m: 64.0
 frame_offsets: [-10, -2, -1, 0]
-weathers: train
+# Every weather, as the paper's Town05 training (see default.yaml).
+weathers: all

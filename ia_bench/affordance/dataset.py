@@ -49,7 +49,7 @@ AFFORDANCES = ("light_present", "light_green", "light_distance", "light_type", "
 class CollectSpec:
     towns: tuple = ("town05",)
     traffic: str = "default"
-    camera: dict = field(default_factory=lambda: {"lateral_augment_m": 1.0, "yaw_augment_deg": 10.0, "weathers": "train"})
+    camera: dict = field(default_factory=lambda: {"lateral_augment_m": 1.0, "yaw_augment_deg": 10.0, "weathers": "all"})
     shards: int = 4
     episodes_per_shard: int = 2
     episode_steps: int = 100  # frames recorded per episode (10 s at 10 FPS)

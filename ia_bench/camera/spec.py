@@ -13,7 +13,8 @@ SUPPORTED_RESOLUTIONS = (64, 96, 128, 288)  # the encoder's input sizes (288: th
 WEATHERS = ("clear", "overcast", "wet_road", "rain", "fog", "dusk", "night", "low_sun")
 WEATHER_SETS = {
     # As the CARLA benchmark, disjoint sets for training and testing; low sun (the paper's
-    # failure case: glare read as obstacles) and night are test-only.
+    # failure case: glare read as obstacles) and night are test-only. The paper's Town05
+    # benchmark, the default, trains under all of them (conf/camera/default.yaml).
     "train": ("clear", "overcast", "wet_road", "rain"),
     "test": ("fog", "dusk", "night", "low_sun"),
     "all": WEATHERS,
@@ -31,7 +32,7 @@ class CameraSpec:
     view_m: float = 64.0  # metres of ground across the image
     ego_row: float = 0.12
     frame_offsets: tuple = (-3, -2, -1, 0)  # the stack's frames, in policy steps (release: -10, -2, -1, 0)
-    weathers: str | tuple = "train"  # a set name of WEATHER_SETS or a list of presets, drawn per episode
+    weathers: str | tuple = "all"  # a set name of WEATHER_SETS or a list of presets, drawn per episode (conf/camera/default.yaml: why all)
     lateral_augment_m: float = 0.0  # viewpoint augmentation: camera moved up to +-this sideways
     yaw_augment_deg: float = 0.0  # ...and turned up to +-this
     labels: bool = False  # put the label stack in info (costs a little; RL does not need it)
