@@ -59,7 +59,7 @@ pretrain:
   lr: 5.0e-5  # the paper's; the mini scale raises it for its ~100x fewer updates
   adam_eps: 3.0e-4
   seed: 1  # the encoder's own seed: a sweep over `seed` (the RL phase's) trains each encoder once
-  precision: fp32  # fp32 | bf16 (autocast; ~3x faster on CPUs with AVX512-BF16)
+  precision: fp32  # fp32 | bf16 (autocast; ~3x faster on CPUs with AVX512-BF16, ~14x slower on AVX2 ones) | auto: bf16 where the hardware computes in it
   device: cpu  # cpu | cuda
   class_weighting: none  # the segmentation loss's: none (the paper's) | inverse_sqrt (rare classes up-weighted; the mini scale's)
   lr_schedule: constant  # constant (the paper's) | cosine (to 0 over the run; the mini scale's)
@@ -115,7 +115,7 @@ rl:
   snapshot_every: 1000000
   checkpoint_every: 100000
   checkpoint_replay: false
-  encoder_precision: fp32
+  encoder_precision: fp32  # the actors' frozen encoder: fp32 | bf16 | auto (as pretrain.precision)
 
 # The test protocol (ia_bench.evaluation): suites in conf/scenarios/, test weathers, the world in
 # eval mode (only going off-road ends an episode; world.eval_timeout_s its time limit).

@@ -11,6 +11,7 @@ from pathlib import Path
 import mlflow
 import pytest
 
+from ia_bench.affordance.train import resolve_precision
 from ia_bench.pipeline import termination
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -88,7 +89,7 @@ def test_supervised_phase_collects_once_and_trains_each_encoder(tmp_path):
     assert sorted(runs["tags.encoder"]) == ["all", "random"] and runs["tags.dataset_key"].nunique() == 1
     assert runs.set_index("tags.encoder").loc[["all", "random"], "tags.cache_collect"].tolist() == ["built", "hit"]
     assert runs["tags.test_dataset_key"].nunique() == 1 and runs["metrics.test_miou_static"].notna().all()
-    assert runs["tags.encoder_key"].nunique() == 2
+    assert runs["tags.encoder_key"].nunique() == 2 and runs["tags.pretrain_precision"].eq("fp32").all()
     for run_id in runs["run_id"]:
         assert {"encoder.pt", "samples.png", "confusion.csv", "probes.npz"} <= {a.path for a in mlflow.MlflowClient().list_artifacts(run_id)}
     assert runs["metrics.val_miou"].notna().all()  # (these few frames give no probe two classes to score: tests/test_pretrain.py)
@@ -115,7 +116,7 @@ def test_the_whole_pipeline_trains_evaluates_and_logs_to_mlflow(tmp_path):
     that finds the agent finished."""
     small = ("encoder=random", "town=town02", "dataset.towns=[town02]", "dataset.test_towns=[]", "dataset.shards=1",
              "dataset.episodes_per_shard=2", "dataset.episode_steps=10", "dataset.warmup_steps=5", "dataset.validation_every=2",
-             "dataset.workers=1", "rl.steps=400")
+             "dataset.workers=1", "rl.steps=400", "rl.encoder_precision=auto")
     done = app(tmp_path, "stages=[collect,pretrain,train,evaluate]", "actions=steer9", "reward=no_angle", "world.eval_timeout_s=15",
                *small)
     assert done.returncode == 0, done.stderr
@@ -123,6 +124,7 @@ def test_the_whole_pipeline_trains_evaluates_and_logs_to_mlflow(tmp_path):
     run = mlflow.search_runs(experiment_names=["ia_bench"]).iloc[0]
     assert run["tags.actions"] == "steer9" and run["tags.reward"] == "no_angle" and run["params.world.reward.angle_term"] == "False"
     assert run["metrics.train_actor_steps"] == 400 and run["metrics.replay_size"] > 200
+    assert run["params.rl.encoder_precision"] == "auto" and run["tags.rl_encoder_precision"] == resolve_precision("auto")
     history = mlflow.MlflowClient().get_metric_history(run["run_id"], "replay_size")
     assert [m.step for m in history] == list(range(100, 401, 100))
     snapshots = {a.path for a in mlflow.MlflowClient().list_artifacts(run["run_id"], "snapshots")}

@@ -46,6 +46,7 @@ from ia_bench.affordance.train import (
 )
 from ia_bench.pipeline import termination
 from ia_bench.pipeline.supervised import train_and_measure
+from ia_bench.rl.spec import AgentSpec
 from ia_bench.sim.spec import ConfigError
 from ia_bench.sim.world import LIGHT_TYPES
 from ia_bench.vocab import SemanticClass
@@ -156,6 +157,19 @@ def test_an_unknown_class_weighting_is_refused():
         TrainSpec(class_weighting="median").validate()
     with pytest.raises(ConfigError, match="light_state_weighting"):
         TrainSpec(light_state_weighting="inverse").validate()
+
+
+@pytest.mark.parametrize("native", [True, False])
+def test_auto_precision_is_bf16_only_where_the_cpu_computes_in_it_and_is_held_resolved(monkeypatch, native):
+    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: native)
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: False)
+    expected = "bf16" if native else "fp32"
+    spec = TrainSpec.from_dict({"precision": "auto"})
+    assert spec.precision == expected and spec.trained_by(EncoderVariant.preset("all"))["precision"] == expected
+    assert AgentSpec.from_dict({"encoder_precision": "auto"}).encoder_precision == expected
+    assert TrainSpec(precision="bf16").precision == "bf16"  # a precision set by name runs as set
+    with pytest.raises(ConfigError, match="pretrain.precision: must be one of .* or auto"):
+        TrainSpec.from_dict({"precision": "bf17"})
 
 
 def test_balanced_light_state_weights_make_red_and_green_count_alike():

@@ -1,7 +1,7 @@
 # @package _global_
 # An hour-class CPU run that must show learning: ~96k frames at 96x96, each encoder variant in
-# about an hour on 2 cores with bf16 autocast (measured for `all`: 3 min collection, 36 min
-# training, 22 min measures). 1 epoch of 32 is ~2.7k updates against
+# about an hour on 2 cores of a CPU with AVX512-BF16, in bf16 autocast (measured for `all`: 3 min
+# collection, 36 min training, 22 min measures; on an AVX2 CPU, fp32: ~2.6 h of training). 1 epoch of 32 is ~2.7k updates against
 # the paper's ~600k, so the learning rate is 10x the paper's 5e-5 (measured: at 5e-5, 3 epochs of
 # 6k frames reached a validation mIoU of 0.35), falling to 0 (cosine) so that the last epoch's
 # weights are settled. Vehicles, pedestrians and lights cover ~1% of the pixels: without class weights the
@@ -31,7 +31,7 @@ pretrain:
   lr: 5.0e-4
   lr_schedule: cosine
   class_weighting: inverse_sqrt
-  precision: bf16
+  precision: auto  # bf16 on a CPU with AVX512-BF16 or AMX (where the times above were measured), else fp32
 # RL on CPU: a smaller head (256 / 128, N = N' = K = 8) and schedule, the learning rate 4x the
 # paper's for ~100x fewer updates (the learning check: lane following on town04's highway loop,
 # see the README).
@@ -49,7 +49,7 @@ rl:
   steps: 30000
   snapshot_every: 5000
   checkpoint_every: 5000
-  encoder_precision: bf16
+  encoder_precision: auto
 apex:
   actors: 2
   envs_per_actor: 2

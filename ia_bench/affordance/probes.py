@@ -62,7 +62,14 @@ import torch
 
 from ia_bench.affordance.dataset import load_splits
 from ia_bench.affordance.features import FrozenEncoder
-from ia_bench.affordance.train import CHECKPOINT, OUTPUTS, PRECISIONS, read_signature
+from ia_bench.affordance.train import (
+    AUTO,
+    CHECKPOINT,
+    OUTPUTS,
+    PRECISIONS,
+    read_signature,
+    resolve_precision,
+)
 from ia_bench.vocab import SemanticClass
 
 OBSTACLE_AHEAD_M = 15.0
@@ -304,11 +311,13 @@ def main(argv: list[str] | None = None) -> None:
                         "split and are scored on its validation split (the encoders' own, or the obstacle probe's data)")
     parser.add_argument("encoders", type=Path, nargs="+", help="encoder folders (.ia_bench_cache/encoder/<key>); the first is the reference")
     parser.add_argument("--test", type=Path, help="a test dataset (the unseen towns': the run's test_dataset_key) to score on too")
-    parser.add_argument("--precision", choices=sorted(PRECISIONS), default="fp32", help="the features' (the mini scale trains and probes in bf16)")
+    parser.add_argument("--precision", choices=[*sorted(PRECISIONS), AUTO], default="fp32",
+                        help="the features' (the mini scale trains and probes in auto's: bf16 where the CPU computes in it)")
     parser.add_argument("--samples", type=int, default=BOOTSTRAP_SAMPLES, help="bootstrap draws")
     parser.add_argument("--decoder", action="store_true", help="also score obstacle_in_view as each encoder's segmentation decoder "
                         "sees it, against its linear probe (encoders with a decoder; ~1.5 min a split at the mini scale)")
     args = parser.parse_args(argv)
+    args.precision = resolve_precision(args.precision)
     for folder in args.encoders:
         if not (folder / CHECKPOINT).is_file():
             parser.error(f"{folder}: no {CHECKPOINT}; not an encoder folder")

@@ -6,8 +6,8 @@ Validation metrics per epoch: each loss term, mIoU and per-class IoU, traffic-li
 presence and state accuracy, distance, lateral and rotation errors (SI units).
 
 ``precision="bf16"`` trains under ``torch.autocast`` (weights, optimiser state and the loss
-stay float32): on a CPU with AVX512-BF16 it is about 3x faster than float32 at 96x96
-(``python -m ia_bench.bench pretrain``), which is what makes the mini scale fit a CPU.
+stay float32): on a CPU with AVX512-BF16 it is about 3x faster than float32 at 96x96, which is
+what makes the mini scale fit a CPU; on one without, ~14x slower (see ``resolve_precision``).
 """
 
 from __future__ import annotations
@@ -41,10 +41,26 @@ OUTPUTS = "outputs"  # the pretrain stage's measures beside the checkpoint: summ
 CHECKPOINT_EVERY_BATCHES = 500
 STATIC_CLASSES = (SemanticClass.ROAD, SemanticClass.SIDEWALK, SemanticClass.BACKGROUND)
 PRECISIONS = {"fp32": None, "bf16": torch.bfloat16}
+AUTO = "auto"  # a precision setting resolved for the machine (resolve_precision)
 CLASS_WEIGHTINGS = ("none", "inverse_sqrt")
 LIGHT_STATE_WEIGHTINGS = ("none", "balanced")
 LR_SCHEDULES = ("constant", "cosine")
 LATER_FIELDS = ("class_weighting", "lr_schedule", "light_state_weighting")  # TrainSpec's fields added after the first encoders were trained
+
+
+def resolve_precision(precision: str, device: str = "cpu") -> str:
+    """``auto``: bf16 where the hardware computes in it (a CUDA GPU that supports it; a CPU with
+    AVX512-BF16 or AMX), else fp32; any other setting as it is. Elsewhere oneDNN emulates bf16:
+    on 2 cores of an AVX2 EPYC (Zen 3) a mini training batch (32 at 96x96) took 50 s under
+    bf16 autocast against 3.5 s in fp32 (measured), where an AVX512-BF16 CPU took 0.85 s. The
+    specs resolve it on construction, so a cache key (and the run's ``pretrain_precision`` and
+    ``rl_encoder_precision`` tags) hold what ran."""
+    if precision != AUTO:
+        return precision
+    if device == "cuda":
+        return "bf16" if torch.cuda.is_available() and torch.cuda.is_bf16_supported() else "fp32"
+    native = (getattr(torch.cpu, name, lambda: False)() for name in ("_is_avx512_bf16_supported", "_is_amx_tile_supported"))
+    return "bf16" if any(native) else "fp32"
 
 
 @dataclass(frozen=True)
@@ -54,11 +70,14 @@ class TrainSpec:
     lr: float = 5e-5
     adam_eps: float = 3e-4
     seed: int = 1
-    precision: str = "fp32"  # fp32 | bf16 (autocast)
+    precision: str = "fp32"  # fp32 | bf16 (autocast) | auto (resolve_precision: held resolved)
     device: str = "cpu"  # cpu | cuda
     class_weighting: str = "none"  # the segmentation loss's: none (the paper's) | inverse_sqrt (see segmentation_class_weights)
     lr_schedule: str = "constant"  # constant (the paper's) | cosine: from lr to 0 over the run's batches (see learning_rate)
     light_state_weighting: str = "none"  # the light-state loss's: none (the paper's) | balanced (see light_state_class_weights)
+
+    def __post_init__(self):
+        object.__setattr__(self, "precision", resolve_precision(self.precision, self.device))
 
     @classmethod
     def from_dict(cls, data: dict, where: str = "pretrain") -> TrainSpec:
@@ -68,7 +87,7 @@ class TrainSpec:
         for name in ("epochs", "batch_size"):
             check_field(getattr(self, name) > 0, where, name, "must be > 0")
         check_field(self.lr > 0 and self.adam_eps > 0, where, "lr", "lr and adam_eps must be > 0")
-        check_field(self.precision in PRECISIONS, where, "precision", f"must be one of {sorted(PRECISIONS)}")
+        check_field(self.precision in PRECISIONS, where, "precision", f"must be one of {sorted(PRECISIONS)} or {AUTO}")
         check_field(self.class_weighting in CLASS_WEIGHTINGS, where, "class_weighting", f"must be one of {list(CLASS_WEIGHTINGS)}")
         check_field(self.light_state_weighting in LIGHT_STATE_WEIGHTINGS, where, "light_state_weighting",
                     f"must be one of {list(LIGHT_STATE_WEIGHTINGS)}")

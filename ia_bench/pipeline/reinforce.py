@@ -24,7 +24,7 @@ def _log_round(metrics: dict[str, float], step: int) -> None:
 def train_stage(config: ActorConfig, folder: Path) -> dict[str, float]:
     """Train (or resume) the agent in its cache folder; log each round, the replay's memory
     against a pixel replay's, and the snapshots as artifacts."""
-    mlflow.set_tag("agent_key", folder.name)
+    mlflow.set_tags({"agent_key": folder.name, "rl_encoder_precision": config.agent.encoder_precision})  # auto resolved
     with cache.locked(folder):  # parallel jobs wanting this agent (e.g. one per evaluation suite) wait for it
         done = trained_steps(folder)
         cache.announce("train", folder, done >= config.agent.steps, done > 0)

@@ -91,7 +91,7 @@ def pretrain_stage(data_folder: Path, test_folder: Path | None, folder: Path, re
         if not outputs.is_dir() or stale:
             train_and_measure(data_folder, test_folder, folder, resolution, variant, spec)
     summary = json.loads((outputs / "summary.json").read_text())
-    mlflow.set_tags({"dataset_key": data_folder.name, "encoder_key": folder.name})
+    mlflow.set_tags({"dataset_key": data_folder.name, "encoder_key": folder.name, "pretrain_precision": spec.precision})  # auto resolved
     if test_key is not None:
         mlflow.set_tag("test_dataset_key", test_key)
     for entry in summary["history"]:

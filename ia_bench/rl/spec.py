@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from ia_bench.affordance.train import AUTO, PRECISIONS, resolve_precision
 from ia_bench.rl import inputs
 from ia_bench.rl.actions import ActionSet
 from ia_bench.sim.spec import check_field, spec_from_dict
@@ -49,7 +50,10 @@ class AgentSpec:
     snapshot_every: int = 1_000_000  # kept for bagging and curves
     checkpoint_every: int = 100_000  # resume point (network, optimiser, counters)
     checkpoint_replay: bool = False  # also save the replay (its size: memory x ~16 kB)
-    encoder_precision: str = "fp32"  # the frozen encoder on the actors: fp32 | bf16
+    encoder_precision: str = "fp32"  # the frozen encoder on the actors' CPU: fp32 | bf16 | auto (held resolved)
+
+    def __post_init__(self):
+        object.__setattr__(self, "encoder_precision", resolve_precision(self.encoder_precision))
 
     @classmethod
     def from_dict(cls, data: dict, where: str = "rl") -> AgentSpec:
@@ -65,7 +69,7 @@ class AgentSpec:
         check_field(0 <= self.beta_start <= 1, where, "beta_start", "must be in [0, 1]")
         check_field(self.batch_size <= self.learn_start <= self.memory, where, "learn_start", "must be in [batch_size, memory]")
         check_field(self.target_update % self.update_every == 0, where, "target_update", "must be a multiple of update_every")
-        check_field(self.encoder_precision in ("fp32", "bf16"), where, "encoder_precision", "must be fp32 or bf16")
+        check_field(self.encoder_precision in PRECISIONS, where, "encoder_precision", f"must be one of {sorted(PRECISIONS)} or {AUTO}")
 
 
 @dataclass(frozen=True)
