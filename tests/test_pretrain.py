@@ -8,6 +8,7 @@ import math
 from dataclasses import replace
 
 import numpy as np
+import pandas as pd
 import pytest
 import torch
 from conftest import CROSS
@@ -15,6 +16,7 @@ from conftest import CROSS
 import ia_bench.affordance.train as training
 from ia_bench.affordance.dataset import CollectSpec, collect, load
 from ia_bench.affordance.features import FrozenEncoder
+from ia_bench.affordance.measure import main as measure_main
 from ia_bench.affordance.model import AffordanceModel, EncoderVariant, affordance_loss
 from ia_bench.affordance.probes import (
     PROBES,
@@ -44,6 +46,7 @@ from ia_bench.affordance.train import (
     segmentation_class_weights,
     train,
 )
+from ia_bench.camera.spec import CameraSpec
 from ia_bench.pipeline import termination
 from ia_bench.pipeline.supervised import train_and_measure
 from ia_bench.rl.spec import AgentSpec
@@ -438,6 +441,22 @@ def test_the_probes_command_pools_the_trainings_of_a_variant(data_folder, traine
         assert float(line.split("vs all x2 ")[1].split()[0]) == pytest.approx(float(alone.split()[3]) - 0.75, abs=1.1e-3)
         assert "trainings" not in line  # one training: no range
     assert len(pooled) == 2 * len([line for line in lines if line.split()[0] == "noseg"])
+
+
+def test_the_measure_command_scores_every_encoder_on_every_dataset_as_the_pretrain_stage(data_folder, data, trained, tmp_path, capsys):
+    table = tmp_path / "heads.csv"
+    measure_main([str(trained), str(trained), "--data", str(data_folder), "--split", "validation", "--csv", str(table)])
+    rows = pd.read_csv(table)
+    expected = evaluate(load_model(trained / CHECKPOINT)[0], data[1], "val")
+    assert len(rows) == 2 and rows["frames"].eq(len(data[1]["speed"])).all() and rows["weathers"].eq(CameraSpec.weathers).all()
+    for name in ("miou_static", "lateral_mae_m", "rotation_mae_deg"):
+        assert rows[name].tolist() == pytest.approx(2 * [expected[f"val_{name}"]])
+    assert trained.name in capsys.readouterr().out
+    for argv, message in (([str(data_folder), "--data", str(data_folder)], "not an encoder folder"),
+                          ([str(trained), "--data", str(trained)], "not a dataset folder")):
+        with pytest.raises(SystemExit):
+            measure_main(argv)
+        assert message in capsys.readouterr().err
 
 
 def test_the_situation_baseline_is_a_table_of_the_label_by_speed_and_light():

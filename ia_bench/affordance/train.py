@@ -206,7 +206,7 @@ def load_model(path: Path, resolution: int | None = None, variant: EncoderVarian
 @torch.no_grad()
 def evaluate(model: AffordanceModel, arrays: dict[str, np.ndarray], prefix: str = "val", spec: TrainSpec = TrainSpec(),
              batch_size: int = 64) -> dict[str, float]:
-    """The metrics of a split, each named ``<prefix>_<metric>``; ``<prefix>_miou_static`` is the
+    """The metrics of a split, each named ``<prefix>_<metric>`` (or bare with no prefix); ``miou_static`` is the
     mIoU over road, sidewalk and background (the classes a town's layout consists of). The
     segmentation loss here is the plain cross-entropy, comparable across class weightings."""
     model.eval()
@@ -264,7 +264,7 @@ def evaluate(model: AffordanceModel, arrays: dict[str, np.ndarray], prefix: str 
         metrics["light_distance_mae_m"] = counts["distance"] / counts["present"]
         # per placement: the far-side US lights are the few-pixel ones (the paper's reason for 288x288)
         metrics.update({f"light_state_acc_{name}": ok / n_placed for name, (n_placed, ok) in placements.items() if n_placed})
-    return {f"{prefix}_{k}": v for k, v in metrics.items()}
+    return {f"{prefix}_{k}" if prefix else k: v for k, v in metrics.items()}
 
 
 def _median_guess_error(values: np.ndarray) -> float:
