@@ -229,7 +229,10 @@ def test_light_state_accuracy_is_also_reported_per_light_placement(data):
     assert "val_light_state_acc_eu" not in us_only and us_only["val_light_state_acc_us"] == us_only["val_light_state_acc"]
 
 
-RESUMED = replace(FAST, precision="bf16")  # the mini scale's precision, whose weights train in the channels-last layout
+# The mini scale's precision: bf16 where the CPU computes in it, whose weights then train in the
+# channels-last layout; fp32 elsewhere, where emulated bf16 made these resumes 7 of the suite's
+# 23 minutes (an AVX2 CPU, measured).
+RESUMED = replace(FAST, precision="auto")
 
 
 @pytest.fixture(scope="module")
