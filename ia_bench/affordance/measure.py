@@ -54,11 +54,11 @@ def measure(encoders: list[Path], datasets: list[Path], split: str = "all", prec
     with tqdm(total=len(encoders) * len(datasets), desc="measure", unit="pair") as bar:
         for dataset in datasets:
             arrays = load(dataset, split)
+            about = {"dataset": dataset.name, **describe(dataset), "frames": len(arrays["speed"]),
+                     "light_frames": int(arrays["light_present"].sum())}
             for folder, model in models:
                 metrics = evaluate(model, arrays, "", spec)  # no prefix: the bare names
-                rows.append({"encoder": folder.name, "dataset": dataset.name, **describe(dataset), "frames": len(arrays["speed"]),
-                             "light_frames": int(arrays["light_present"].sum()),
-                             **{name: metrics.get(name, float("nan")) for name in METRICS}})
+                rows.append({"encoder": folder.name, **about, **{name: metrics.get(name, float("nan")) for name in METRICS}})
                 bar.update()
     return pd.DataFrame(rows)
 
