@@ -229,6 +229,26 @@ def test_light_state_accuracy_is_also_reported_per_light_placement(data):
     assert "val_light_state_acc_eu" not in us_only and us_only["val_light_state_acc_us"] == us_only["val_light_state_acc"]
 
 
+def test_the_lateral_and_rotation_errors_are_also_reported_in_lanes_and_in_intersections(data):
+    """The connectors' frames apart (their reference is the route's turn): the two make the overall error."""
+    arrays = dict(data[1])
+    inside = np.zeros(len(arrays["speed"]))
+    inside[::3] = 1  # a third of the frames, whatever the town gave
+    arrays["in_intersection"] = inside
+    torch.manual_seed(0)
+    model = AffordanceModel(64, EncoderVariant.preset("all"))
+    metrics = evaluate(model, arrays, "")
+    share = inside.mean()
+    for name, unit in (("lateral", "m"), ("rotation", "deg")):
+        assert (1 - share) * metrics[f"{name}_mae_lane_{unit}"] + share * metrics[f"{name}_mae_intersection_{unit}"] == pytest.approx(
+            metrics[f"{name}_mae_{unit}"])
+    lateral = arrays["lateral_distance"][inside > 0.5]
+    assert metrics["lateral_mae_constant_intersection_m"] == pytest.approx(np.abs(lateral - np.median(lateral)).mean())
+    outside = evaluate(model, {**arrays, "in_intersection": np.zeros_like(inside)}, "")
+    within = evaluate(model, {**arrays, "in_intersection": np.ones_like(inside)}, "")
+    assert "lateral_mae_intersection_m" not in outside and "lateral_mae_lane_m" not in within
+    assert outside["intersection_acc"] + within["intersection_acc"] == pytest.approx(1.0)  # each frame's guess is right in one
+
 # The mini scale's precision: bf16 where the CPU computes in it, whose weights then train in the
 # channels-last layout; fp32 elsewhere, where emulated bf16 made these resumes 7 of the suite's
 # 23 minutes (an AVX2 CPU, measured).

@@ -35,7 +35,9 @@ from ia_bench.affordance.train import (
 from ia_bench.camera.spec import CameraSpec
 
 METRICS = ("miou_static", "iou_moving_obstacle", "light_presence_acc", "light_state_acc", "light_state_balanced_acc",
-           "light_distance_mae_m", "lateral_mae_m", "lateral_mae_constant_m", "rotation_mae_deg")
+           "light_distance_mae_m", "intersection_acc", "lateral_mae_m", "lateral_mae_constant_m", "rotation_mae_deg",
+           "lateral_mae_intersection_m", "lateral_mae_constant_intersection_m", "rotation_mae_intersection_deg",
+           "rotation_mae_constant_intersection_deg")
 
 
 def describe(dataset: Path) -> dict[str, str]:

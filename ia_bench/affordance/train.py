@@ -214,7 +214,8 @@ def evaluate(model: AffordanceModel, arrays: dict[str, np.ndarray], prefix: str 
     n = len(arrays["speed"])
     sums: dict[str, float] = {}
     inter, union = np.zeros(len(SemanticClass)), np.zeros(len(SemanticClass))
-    counts = {"present": 0, "state_ok": 0, "presence_ok": 0, "distance": 0.0, "lateral": 0.0, "rotation": 0.0}
+    counts = {"present": 0, "state_ok": 0, "presence_ok": 0, "intersection_ok": 0, "distance": 0.0}
+    lateral_error, rotation_error = np.zeros(n), np.zeros(n)  # per frame: |predicted - true| (m, rad)
     placements = {name: [0, 0] for name in LIGHT_TYPES if name != "none"}  # frames with that light, their state read right
     state_confusion = np.zeros((2, 2))  # (true red/green, predicted red/green) where a light is present
     for start in range(0, n, batch_size):
@@ -241,16 +242,27 @@ def evaluate(model: AffordanceModel, arrays: dict[str, np.ndarray], prefix: str 
             tally[1] += int((state_ok & placed).sum())
         np.add.at(state_confusion, (batch["light_green"][present].numpy(), out["light_state"].argmax(1)[present].numpy()), 1)
         counts["distance"] += float((out["regression"][present, 0] * LIGHT_RANGE_M - batch["light_distance"][present]).abs().sum())
-        counts["lateral"] += float((out["regression"][:, 1] - batch["lateral_distance"]).abs().sum())
-        counts["rotation"] += float((out["regression"][:, 2] * ROTATION_SCALE - batch["rotation"]).abs().sum())
+        counts["intersection_ok"] += int((out["intersection"].argmax(1) == batch["in_intersection"]).sum())
+        lateral_error[idx] = (out["regression"][:, 1] - batch["lateral_distance"]).abs().numpy()
+        rotation_error[idx] = (out["regression"][:, 2] * ROTATION_SCALE - batch["rotation"]).abs().numpy()
     iou = np.where(union > 0, inter / np.maximum(union, 1), np.nan)
     metrics = {f"loss_{k}": v / n for k, v in sums.items()}
     metrics.update({f"iou_{c.name.lower()}": float(iou[c]) for c in SemanticClass if not np.isnan(iou[c])})
     metrics["miou"] = float(np.nanmean(iou))
     metrics["miou_static"] = float(np.nanmean(iou[list(STATIC_CLASSES)]))
     metrics["light_presence_acc"] = counts["presence_ok"] / n
-    metrics["lateral_mae_m"] = counts["lateral"] / n
-    metrics["rotation_mae_deg"] = float(np.degrees(counts["rotation"] / n))
+    metrics["intersection_acc"] = counts["intersection_ok"] / n
+    metrics["lateral_mae_m"] = float(lateral_error.mean())
+    metrics["rotation_mae_deg"] = float(np.degrees(rotation_error.mean()))
+    # Inside an intersection the reference is the route's connector, which the camera shows no
+    # marking of and the encoder is not told (no command): the turns' share of the error.
+    inside = arrays["in_intersection"] > 0.5
+    for where, frames in (("lane", ~inside), ("intersection", inside)):
+        if frames.any():
+            metrics[f"lateral_mae_{where}_m"] = float(lateral_error[frames].mean())
+            metrics[f"lateral_mae_constant_{where}_m"] = _median_guess_error(arrays["lateral_distance"][frames])
+            metrics[f"rotation_mae_{where}_deg"] = float(np.degrees(rotation_error[frames].mean()))
+            metrics[f"rotation_mae_constant_{where}_deg"] = float(np.degrees(_median_guess_error(arrays["rotation"][frames])))
     # The best constant guess's errors (the split's median): the heads have learned only what
     # they beat. Viewpoint augmentation spreads the labels (about 0.5 m and 5 deg at the mini scale).
     metrics["lateral_mae_constant_m"] = _median_guess_error(arrays["lateral_distance"])
