@@ -7,6 +7,7 @@ import signal
 
 import numpy as np
 import pytest
+import torch
 
 from ia_bench.pipeline import termination
 from ia_bench.sim.scenario import Scenario
@@ -14,6 +15,15 @@ from ia_bench.sim.spec import TownSpec
 from ia_bench.sim.town import build_town
 from ia_bench.sim.traffic import Occupant
 from ia_bench.sim.world import World
+
+
+def pytest_configure(config):
+    """Under pytest-xdist (``-n``, the default) a worker has about one core: one torch thread, in
+    its process and in the jobs its tests start, so that the workers do not oversubscribe the cores."""
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        os.environ["OMP_NUM_THREADS"] = "1"
+        torch.set_num_threads(1)
+
 
 # Two lanes per direction, US lights, 2x3 grid: every intersection is a T or a corner.
 SMALL = dict(name="small", rows=2, cols=3, block_length=80.0, lanes_per_direction=2, light_placement="us")
