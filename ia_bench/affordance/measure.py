@@ -29,6 +29,7 @@ from ia_bench.affordance.train import (
     CHECKPOINT,
     PRECISIONS,
     TrainSpec,
+    encoder_folder,
     evaluate,
     load_model,
 )
@@ -68,15 +69,12 @@ def measure(encoders: list[Path], datasets: list[Path], split: str = "all", prec
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m ia_bench.affordance.measure", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("encoders", type=Path, nargs="+", help="encoder folders (.ia_bench_cache/encoder/<key>)")
+    parser.add_argument("encoders", type=encoder_folder, nargs="+", help="encoder folders (.ia_bench_cache/encoder/<key>)")
     parser.add_argument("--data", type=Path, nargs="+", required=True, help="dataset folders (.ia_bench_cache/dataset/<key>)")
     parser.add_argument("--split", choices=("all", "train", "validation"), default="all", help="which of each dataset's episodes")
     parser.add_argument("--precision", choices=[*sorted(PRECISIONS), AUTO], default="fp32", help="the heads' (as pretrain.precision)")
     parser.add_argument("--csv", type=Path, help="also write the table here")
     args = parser.parse_args(argv)
-    for folder in args.encoders:
-        if not (folder / CHECKPOINT).is_file():
-            parser.error(f"{folder}: no {CHECKPOINT}; not an encoder folder")
     for folder in args.data:
         if not (folder / MANIFEST).is_file():
             parser.error(f"{folder}: no {MANIFEST}; not a dataset folder")

@@ -67,6 +67,7 @@ from ia_bench.affordance.train import (
     CHECKPOINT,
     OUTPUTS,
     PRECISIONS,
+    encoder_folder,
     read_signature,
     resolve_precision,
 )
@@ -309,7 +310,7 @@ def main(argv: list[str] | None = None) -> None:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("dataset", type=Path, help="a dataset (.ia_bench_cache/dataset/<key>): the probes fit on its training "
                         "split and are scored on its validation split (the encoders' own, or the obstacle probe's data)")
-    parser.add_argument("encoders", type=Path, nargs="+", help="encoder folders (.ia_bench_cache/encoder/<key>); the first is the reference")
+    parser.add_argument("encoders", type=encoder_folder, nargs="+", help="encoder folders (.ia_bench_cache/encoder/<key>); the first is the reference")
     parser.add_argument("--test", type=Path, help="a test dataset (the unseen towns': the run's test_dataset_key) to score on too")
     parser.add_argument("--precision", choices=[*sorted(PRECISIONS), AUTO], default="fp32",
                         help="the features' (the mini scale trains and probes in auto's: bf16 where the CPU computes in it)")
@@ -318,9 +319,6 @@ def main(argv: list[str] | None = None) -> None:
                         "sees it, against its linear probe (encoders with a decoder; ~1.5 min a split at the mini scale)")
     args = parser.parse_args(argv)
     args.precision = resolve_precision(args.precision)
-    for folder in args.encoders:
-        if not (folder / CHECKPOINT).is_file():
-            parser.error(f"{folder}: no {CHECKPOINT}; not an encoder folder")
     try:  # the frame stacks (most of a split) streamed from disk, read only for the encoders probed again
         splits = load_splits(args.dataset, ("train", "validation"), stream_images=True)
         if args.test is not None:

@@ -12,6 +12,7 @@ what makes the mini scale fit a CPU; on one without, ~14x slower (see ``resolve_
 
 from __future__ import annotations
 
+import argparse
 import math
 import os
 from collections.abc import Callable
@@ -181,6 +182,15 @@ def batch_tensors(arrays: dict[str, np.ndarray], idx: np.ndarray, variant: Encod
 
 def _signature(resolution: int, variant: EncoderVariant) -> dict:
     return {"resolution": resolution, **variant.trained_by()}
+
+
+def encoder_folder(text: str) -> Path:
+    """An argument naming a trained encoder's folder (``argparse``'s ``type``): refused, with
+    why, where it holds no checkpoint (a dataset's folder given for an encoder's, say)."""
+    folder = Path(text)
+    if not (folder / CHECKPOINT).is_file():
+        raise argparse.ArgumentTypeError(f"{folder}: no {CHECKPOINT}; not an encoder folder")
+    return folder
 
 
 def read_signature(path: Path) -> dict:
