@@ -18,11 +18,14 @@ from ia_bench.sim.world import World
 
 
 def pytest_configure(config):
-    """Under pytest-xdist (``-n``, the default) a worker has about one core: one torch thread, in
-    its process and in the jobs its tests start, so that the workers do not oversubscribe the cores."""
-    if os.environ.get("PYTEST_XDIST_WORKER"):
-        os.environ["OMP_NUM_THREADS"] = "1"
-        torch.set_num_threads(1)
+    """Under pytest-xdist (``-n``, the default) the cores are shared out between the workers: each
+    worker's torch threads, in its process and in the jobs its tests start, are its share, so that
+    the workers do not oversubscribe the cores (one thread each on 2 cores)."""
+    workers = os.environ.get("PYTEST_XDIST_WORKER_COUNT")
+    if workers:
+        threads = max(1, (os.cpu_count() or 1) // int(workers))
+        os.environ["OMP_NUM_THREADS"] = str(threads)
+        torch.set_num_threads(threads)
 
 
 # Two lanes per direction, US lights, 2x3 grid: every intersection is a T or a corner.
