@@ -130,5 +130,6 @@ evaluate:
   curves: false  # also every snapshot's bag on the suite: curve_<metric> over actor steps (Figure 7)
   curve_runs: 1
   agent: null  # an agent folder (.ia_bench_cache/agent/<key>) to evaluate instead of this job's
+  step: null  # the actor step of the snapshot the agent's bag ends at (evaluate.curves gives them all); null: the last
   workers: 2  # episode worker processes
   video_s: 0.0  # film the first episode of each policy this long (eval/<policy>-<suite>.mp4)

@@ -6,17 +6,20 @@ from __future__ import annotations
 import re
 from dataclasses import replace
 
+import numpy as np
 import pytest
+import torch
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
 from ia_bench.affordance.model import EncoderVariant
-from ia_bench.evaluation.policies import PolicySpec
+from ia_bench.evaluation.policies import AgentPolicy, PolicySpec
 from ia_bench.pipeline import cache
-from ia_bench.pipeline.evaluate import plan_evaluation, reads_pixels
+from ia_bench.pipeline.evaluate import evaluation_key, plan_evaluation, reads_pixels
 from ia_bench.pipeline.stages import agent_key, plan, rl_config
 from ia_bench.rl.apex import build_actor
-from ia_bench.rl.snapshots import save_config
+from ia_bench.rl.learner import make_network
+from ia_bench.rl.snapshots import save_config, save_snapshot
 from ia_bench.sim.spec import ConfigError, conf_dir
 
 
@@ -128,3 +131,38 @@ def test_bad_oracle_noise_names_the_field(noise):
 def test_oracle_noise_on_an_agent_without_the_oracle_is_refused():
     with pytest.raises(ConfigError, match="oracle_noise: .*use encoder=explicit"):
         rl_config(composed("encoder=dqn84", "oracle_noise=[0.5,3]"), None, "dqn84")
+
+
+def test_evaluate_step_picks_the_bag_an_existing_agent_is_evaluated_at(tmp_path):
+    """``evaluate.step`` ends the bag at an earlier snapshot than the last: the policy averages
+    other networks, and its records are another cache entry; a step without a snapshot, or past
+    the training this job runs, is named before any episode."""
+    config = rl_config(composed("encoder=explicit", "rl.snapshot_every=10"), None, "explicit")
+    folder = tmp_path / "agent"
+    folder.mkdir()
+    save_config(folder, config)
+    for step in (10, 20, 30):
+        torch.manual_seed(step)
+        save_snapshot(folder, step, make_network(config), config)
+
+    def planned(*overrides: str):
+        cfg = composed("encoder=explicit", "stages=[evaluate]", "evaluate.policies=[agent]", f"evaluate.agent={folder}", *overrides)
+        return plan_evaluation(cfg, tmp_path / "unused", None)
+
+    at_20, last = (planned(*o) for o in (["evaluate.step=20"], []))
+    assert at_20.policies[0].step == 20 and last.policies[0].step is None
+    observation = build_actor(config, 0).obs[0]
+    q_20, q_last = (policy.build().q_values(observation) for policy in (at_20.policies[0], last.policies[0]))
+    assert q_20.shape == (2, config.actions.n) and q_last.shape == (3, config.actions.n)  # the bag at 20: snapshots 10 and 20
+    assert not np.allclose(q_20[-1], q_last[-1])
+    protocol = last.protocols[""]
+    assert evaluation_key(at_20.policies[0], protocol) != evaluation_key(last.policies[0], protocol)
+    assert evaluation_key(replace(at_20.policies[0], step=30), protocol) == evaluation_key(last.policies[0], protocol)
+    assert AgentPolicy(folder, 20, "none").members == [20]
+
+    with pytest.raises(ConfigError, match=re.escape("evaluate.step: no snapshot at step 25; the agent has [10, 20, 30]")):
+        planned("evaluate.step=25")
+    with pytest.raises(ConfigError, match="evaluate.step: an actor step"):
+        planned("evaluate.step=late")
+    with pytest.raises(ConfigError, match=re.escape("evaluate.step: 2000000 is past the training's end (rl.steps=")):
+        plan_evaluation(composed("encoder=explicit", "stages=[train,evaluate]", "evaluate.step=2000000"), folder, config.env)

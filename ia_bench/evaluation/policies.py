@@ -54,6 +54,16 @@ def bag(steps: list[int], every: int, step: int, size: int = BAG_SIZE) -> list[i
     return [index[j] for j in wanted]
 
 
+def bag_members(folder: Path, step: int | None, bagging: str) -> list[int]:
+    """The snapshots of the agent in ``folder`` that its policy averages: the bag ending at
+    ``step`` (None: the last snapshot), or that snapshot alone with ``bagging="none"``."""
+    steps = snapshot_steps(folder)
+    if not steps:
+        raise ConfigError(f"evaluate: the agent {folder} has no snapshots yet")
+    step = steps[-1] if step is None else step
+    return bag(steps, load_config(folder).agent.snapshot_every, step, 1 if bagging == "none" else BAG_SIZE)
+
+
 def bagged_control(q: np.ndarray, actions: ActionSet, previous_steer: float, mode: str) -> np.ndarray:
     """q (M, A): each snapshot's Q-values, the last one the newest -> a control (3,)."""
     if mode == "q_mean":
@@ -71,11 +81,7 @@ class AgentPolicy:
 
     def __init__(self, folder: Path, step: int | None = None, bagging: str = "q_mean"):
         self.config = config = load_config(folder)
-        steps = snapshot_steps(folder)
-        if not steps:
-            raise ConfigError(f"evaluate: the agent {folder} has no snapshots yet")
-        self.step = steps[-1] if step is None else step
-        members = [self.step] if bagging == "none" else bag(steps, config.agent.snapshot_every, self.step)
+        members = bag_members(folder, step, bagging)
         self.networks = []
         for s in members:
             network = make_network(config).eval()
@@ -138,6 +144,8 @@ class PolicySpec:
             raise ConfigError(f"evaluate.policies: unknown policy {self.kind!r}; choose from {list(POLICIES)}")
         if self.bagging not in BAGGING:
             raise ConfigError(f"evaluate.bagging: {self.bagging!r}; choose one of {list(BAGGING)}")
+        if self.step is not None and (isinstance(self.step, bool) or not isinstance(self.step, int) or self.step <= 0):
+            raise ConfigError(f"evaluate.step: an actor step with a snapshot (a positive integer), or null for the last; got {self.step!r}")
 
     def build(self):
         if self.kind == "agent":

@@ -22,7 +22,7 @@ import pandas as pd
 from omegaconf import DictConfig, OmegaConf
 
 from ia_bench.evaluation.metrics import aggregate
-from ia_bench.evaluation.policies import POLICIES, PolicySpec
+from ia_bench.evaluation.policies import POLICIES, PolicySpec, bag_members
 from ia_bench.evaluation.protocol import Protocol, evaluate
 from ia_bench.evaluation.suites import Suite, load_suite
 from ia_bench.pipeline import cache, termination
@@ -83,7 +83,13 @@ def plan_evaluation(cfg: DictConfig, agent_folder: Path, trained_env: dict | Non
     for p in protocols.values():
         p.episodes()  # index and runs checks
     actions = ActionSet.from_dict(OmegaConf.to_container(cfg.actions, resolve=True))
-    policies = tuple(PolicySpec(k, str(agent) if k == "agent" else None, bagging=str(e.bagging), actions=actions) for k in kinds)
+    policies = tuple(PolicySpec(k, str(agent) if k == "agent" else None, e.step if k == "agent" else None, str(e.bagging), actions)
+                     for k in kinds)
+    if "agent" in kinds and e.step is not None:
+        if trained_env is None or e.agent:
+            bag_members(agent, e.step, str(e.bagging))  # an existing agent: its snapshots, now
+        elif e.step > cfg.rl.steps:  # this job's agent: its snapshots once trained (evaluate_stage)
+            raise ConfigError(f"evaluate.step: {e.step} is past the training's end (rl.steps={cfg.rl.steps})")
     curves = None
     if e.curves:
         if "agent" not in kinds:
@@ -100,6 +106,9 @@ def _suite(name: str) -> Suite:
 
 
 def evaluate_stage(plan: EvaluationPlan) -> dict[str, float]:
+    for policy in plan.policies:
+        if policy.kind == "agent":
+            bag_members(Path(policy.agent), policy.step, policy.bagging)  # a missing snapshot: a clear error before any episode
     metrics: dict[str, float] = {}
     for policy in plan.policies:
         for prefix, protocol in plan.protocols.items():
