@@ -52,9 +52,9 @@ from ia_bench.pipeline.supervised import train_and_measure
 from ia_bench.rl.spec import AgentSpec
 from ia_bench.sim.spec import ConfigError
 from ia_bench.sim.world import LIGHT_TYPES
-from ia_bench.vocab import SemanticClass
+from ia_bench.vocab import Command, SemanticClass
 
-VARIANTS = ["all", "notl", "noseg", "random", "one_in_one_out", "four_in_one_out", "unet_skip"]
+VARIANTS = ["all", "notl", "noseg", "random", "one_in_one_out", "four_in_one_out", "unet_skip", "predicted_conditional"]
 FAST = TrainSpec(epochs=2, batch_size=16, lr=1e-3)
 
 
@@ -77,7 +77,7 @@ def test_variants_switch_inputs_outputs_and_loss_terms(data, name):
     model = AffordanceModel(64, variant)
     batch = batch_tensors(data[0], np.arange(4), variant)
     assert batch["frames"].shape == (4, 3 * variant.frames_in, 64, 64) and batch["labels"].shape[1] == variant.masks_out
-    terms = affordance_loss(model(batch["frames"]), batch, variant)
+    terms = affordance_loss(model(batch["frames"], batch["command"]), batch, variant)
     assert ("segmentation" in terms) == variant.segmentation
     if not variant.light_state:
         assert "light_state" not in terms
@@ -153,6 +153,31 @@ def test_the_lateral_weight_scales_the_lateral_term_alone_and_keys_old_encoders_
     assert EncoderVariant(lateral_weight=20.0).trained_by()["lateral_weight"] == 20.0
     with pytest.raises(ConfigError, match="lateral_weight"):
         EncoderVariant(lateral_weight=0.0).validate()
+
+
+def test_conditional_lane_heads_give_the_frames_command_its_own_lateral_distance_and_rotation(data):
+    variant = EncoderVariant.preset("predicted_conditional")
+    model = AffordanceModel(64, variant)
+    batch = batch_tensors(data[0], np.arange(4), variant)
+    command = torch.tensor([Command.LEFT, Command.RIGHT, Command.STRAIGHT, Command.FOLLOW_LANE])
+    state = model.encoder(batch["frames"])
+    every = model.regression(state.flatten(1))  # (4, 1 + 2 * 6): light distance, then a (lateral, rotation) pair per command
+    picked = model.fc_heads(state, command)["regression"]  # (4, 3)
+    for i, c in enumerate(command.tolist()):
+        assert torch.equal(picked[i], torch.stack([every[i, 0], every[i, 1 + 2 * c], every[i, 2 + 2 * c]]))
+    # the loss trains only the pair of each frame's command
+    affordance_loss(model(batch["frames"], command), batch, variant)["total"].backward()
+    grad = model.regression[-1].weight.grad.norm(dim=1)[1:].view(len(Command), 2)  # per command: lateral, rotation rows
+    trained = set(command.tolist())
+    assert all((grad[c] > 0).all() == (c in trained) for c in range(len(Command)))
+    # the heads' control reads the pair of the observation's command
+    frozen = FrozenEncoder(model.eval())
+    stacks = data[0]["images"][:1]
+    left, right = (frozen.affordances(stacks, [c])[0]["lateral_distance"] for c in (Command.LEFT, Command.RIGHT))
+    assert left != right
+    with pytest.raises(ValueError, match="conditional: they need the frames' commands"):
+        frozen.affordances(stacks)
+    assert "conditional_lane" not in EncoderVariant().trained_by() and variant.trained_by()["conditional_lane"] is True
 
 
 def test_an_unknown_class_weighting_is_refused():

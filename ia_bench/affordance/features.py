@@ -67,19 +67,21 @@ class FrozenEncoder:
         for start in tqdm(range(0, len(stacks), batch_size), desc=progress, unit="batch", leave=False, disable=progress is None):
             frames = frames_tensor(stacks[start:start + batch_size], self.frames_in)
             with torch.autocast("cpu", dtype=self.dtype, enabled=self.dtype is not None):
-                masks = self.model(frames)["masks"]  # (b, masks, 6, H, W) logits, oldest first: the current frame's last
+                masks = self.model.segment(frames)  # (b, masks, 6, H, W) logits, oldest first: the current frame's last
             out[start:start + batch_size] = masks[:, -1].argmax(1).numpy()
         return out
 
     @torch.no_grad()
-    def affordances(self, stacks: np.ndarray) -> list[dict]:
-        """stacks (B, K, H, W, 3) uint8 -> the FC heads' affordances of each, in SI units (the
-        keys of ``info["affordances"]`` that ``ia_bench.env.affordance_vector`` reads; without a
+    def affordances(self, stacks: np.ndarray, commands: np.ndarray | None = None) -> list[dict]:
+        """stacks (B, K, H, W, 3) uint8 and their navigation commands (B,), which conditional
+        lane heads read -> the FC heads' affordances of each, in SI units (the keys of
+        ``info["affordances"]`` that ``ia_bench.env.affordance_vector`` reads; without a
         light, as the world gives it: the light's range). The heads predict no obstacle: its
         distance is infinite (nothing within the horizon)."""
         state = self._encode(stacks)
+        command = None if commands is None else torch.as_tensor(np.asarray(commands, np.int64))
         with torch.autocast("cpu", dtype=self.dtype, enabled=self.dtype is not None):
-            out = {k: v.float() for k, v in self.model.fc_heads(state).items()}
+            out = {k: v.float() for k, v in self.model.fc_heads(state, command).items()}
         present, green, inside = (out[k].argmax(1).numpy() for k in ("light_presence", "light_state", "intersection"))
         regression = out["regression"].numpy()
         return [{"light_present": float(present[i]), "light_state": (LightState.GREEN if green[i] else LightState.RED) if present[i] else -1,

@@ -8,7 +8,8 @@ torso, which reads the FC heads' outputs):
   predicts the 6-class masks of the input frames (or of the current one);
 * fully connected heads with one hidden layer of 1024 on the flattened state: traffic-light
   presence and state (red/green), distance to the stop line, in-intersection, lateral
-  distance and rotation of the current frame.
+  distance and rotation of the current frame (with ``conditional_lane``, one lateral distance
+  and rotation per navigation command, the frame's command picking its pair).
 
 Loss: cross-entropy for the masks and the classes, smooth L1 for the regressions; weight 10
 on the traffic-light terms, 1 on the others (the lateral term's is a field: the mini scale
@@ -26,12 +27,12 @@ from torch import nn
 
 from ia_bench.affordance.encoder import STATE_CHANNELS, STATE_GRID, ResNet18Encoder
 from ia_bench.sim.spec import check_field, identity_fields, preset, spec_from_dict
-from ia_bench.vocab import ENCODER_TORSOS, RL_TORSOS, SemanticClass
+from ia_bench.vocab import ENCODER_TORSOS, RL_TORSOS, Command, SemanticClass
 
 CLASSES = len(SemanticClass)
 LIGHT_RANGE_M = 45.0  # distances are regressed as a fraction of the light range
 ROTATION_SCALE = 0.5  # rad: rotations are regressed in these units
-LATER_FIELDS = ("lateral_weight",)  # EncoderVariant's fields added after the first encoders were trained
+LATER_FIELDS = ("lateral_weight", "conditional_lane")  # EncoderVariant's fields added after the first encoders were trained
 
 
 @dataclass(frozen=True)
@@ -51,6 +52,13 @@ class EncoderVariant:
     # updates, 1 leaves the lateral head and the features near the median guess (a lateral
     # offset moves a 96 px view by ~1.5 px per metre); see the mini scale.
     lateral_weight: float = 1.0
+    # True: the lateral-distance and rotation heads have one output pair per navigation command
+    # and the frame's command picks it, as CAL's conditional affordances (Sauer et al. 2018), a
+    # control for the ``predicted`` torso, not the paper's. Inside an intersection the labels
+    # are relative to the route's connector, which the image alone does not tell: measured on
+    # the mini all-weather `all` encoder's validation frames, its unconditioned heads there
+    # did no better than each command's constant guess.
+    conditional_lane: bool = False
     # "frozen": RL reads this encoder's features; "predicted": its heads' affordances; else no
     # supervised phase: the ground truth ("explicit") or RL from pixels (Figure 7)
     rl_torso: str = "frozen"
@@ -132,7 +140,8 @@ class AffordanceModel(nn.Module):
         skip_channels = [512, 256, 128, 64] if variant.skip else None
         self.decoder = Decoder(sizes, skip_channels, variant.masks_out)
         self.light_presence, self.light_state, self.intersection = _mlp(2), _mlp(2), _mlp(2)
-        self.regression = _mlp(3)  # light distance, lateral distance, rotation
+        # light distance, then lateral distance and rotation (a pair per command where conditional)
+        self.regression = _mlp(1 + 2 * (len(Command) if variant.conditional_lane else 1))
 
     def _trunk_sizes(self) -> list[int]:
         with torch.no_grad():
@@ -144,8 +153,18 @@ class AffordanceModel(nn.Module):
                 grids.append(x.shape[-1])
         return [grids[4], grids[3], grids[2], grids[1], grids[0], self.resolution]
 
-    def forward(self, frames: torch.Tensor) -> dict[str, torch.Tensor]:
-        """frames: (B, 3 * frames_in, H, W) float in [0, 1]."""
+    def forward(self, frames: torch.Tensor, command: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """frames: (B, 3 * frames_in, H, W) float in [0, 1]; command (B,) long, the frames'
+        navigation commands, which only ``conditional_lane`` heads read."""
+        state, skips = self._state(frames)
+        return {"masks": self.decoder(state, skips), **self.fc_heads(state, command)}
+
+    def segment(self, frames: torch.Tensor) -> torch.Tensor:
+        """frames -> the decoder's masks logits (B, masks, 6, H, W), without the FC heads."""
+        return self.decoder(*self._state(frames))
+
+    def _state(self, frames: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor] | None]:
+        """The encoder's state (B, 512, 4, 4), and the trunk's outputs for ``unet_skip``."""
         skips = None
         if self.variant.skip:
             x = self.encoder.stem(frames)
@@ -157,15 +176,22 @@ class AffordanceModel(nn.Module):
             skips = outs[::-1]  # layer4, layer3, layer2, layer1
         else:
             state = self.encoder(frames)
-        return {"masks": self.decoder(state, skips), **self.fc_heads(state)}
+        return state, skips
 
-    def fc_heads(self, state: torch.Tensor) -> dict[str, torch.Tensor]:
+    def fc_heads(self, state: torch.Tensor, command: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """The fully connected heads on the state (B, 512, 4, 4): logits (B, 2) for light
         presence, light state (red, green) and in-intersection; ``regression`` (B, 3): light
-        distance / LIGHT_RANGE_M, lateral distance (m), rotation / ROTATION_SCALE."""
+        distance / LIGHT_RANGE_M, lateral distance (m), rotation / ROTATION_SCALE, the last two
+        those of ``command`` (B,) where the lane heads are conditional."""
         flat = state.flatten(1)  # (B, 8192)
+        regression = self.regression(flat)  # (B, 3), or (B, 1 + 2C) conditional
+        if self.variant.conditional_lane:
+            if command is None:
+                raise ValueError(f"the {self.variant.name!r} encoder's lane heads are conditional: they need the frames' commands")
+            pairs = regression[:, 1:].unflatten(1, (len(Command), 2))  # (B, C, 2): each command's lateral, rotation
+            regression = torch.cat([regression[:, :1], pairs[torch.arange(len(flat)), command]], dim=1)  # (B, 3)
         return {"light_presence": self.light_presence(flat), "light_state": self.light_state(flat),
-                "intersection": self.intersection(flat), "regression": self.regression(flat)}
+                "intersection": self.intersection(flat), "regression": regression}
 
 
 def affordance_loss(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], variant: EncoderVariant,

@@ -174,7 +174,7 @@ def batch_tensors(arrays: dict[str, np.ndarray], idx: np.ndarray, variant: Encod
                   memory_format: torch.memory_format = torch.contiguous_format) -> dict[str, torch.Tensor]:
     """Samples ``idx`` as the model's inputs (frames in ``memory_format``) and targets, on ``device``."""
     frames = frames_tensor(arrays["images"][idx], variant.frames_in).contiguous(memory_format=memory_format)
-    longs = {name: torch.from_numpy(arrays[name][idx].astype(np.int64)) for name in ("light_present", "light_green", "in_intersection")}
+    longs = {name: torch.from_numpy(arrays[name][idx].astype(np.int64)) for name in ("light_present", "light_green", "in_intersection", "command")}
     floats = {name: torch.from_numpy(arrays[name][idx].astype(np.float32)) for name in ("light_distance", "lateral_distance", "rotation")}
     labels = torch.from_numpy(arrays["labels"][idx][:, -variant.masks_out:].astype(np.int64))  # (B, masks, H, W)
     return {k: v.to(device) for k, v in {"frames": frames, "labels": labels, **longs, **floats}.items()}
@@ -232,7 +232,7 @@ def evaluate(model: AffordanceModel, arrays: dict[str, np.ndarray], prefix: str 
         idx = np.arange(start, min(n, start + batch_size))
         batch = batch_tensors(arrays, idx, variant, spec.device, spec.memory_format)
         with spec.autocast():
-            out = {k: v.float() for k, v in model(batch["frames"]).items()}
+            out = {k: v.float() for k, v in model(batch["frames"], batch["command"]).items()}
         batch, out = {k: v.cpu() for k, v in batch.items()}, {k: v.cpu() for k, v in out.items()}
         for name, value in affordance_loss(out, batch, variant).items():
             sums[name] = sums.get(name, 0.0) + float(value) * len(idx)
@@ -305,7 +305,7 @@ def confusion_and_samples(model: AffordanceModel, arrays: dict[str, np.ndarray],
     for start in range(0, n, 64):
         idx = np.arange(start, min(n, start + 64))
         batch = batch_tensors(arrays, idx, model.variant)
-        out = model(batch["frames"])
+        out = model(batch["frames"], batch["command"])
         predicted, truth = out["masks"][:, -1].argmax(1).numpy(), batch["labels"][:, -1].numpy()
         matrix += np.bincount(truth.ravel() * len(SemanticClass) + predicted.ravel(), minlength=len(SemanticClass) ** 2).reshape(matrix.shape)
         if not shown:
@@ -361,7 +361,7 @@ def train(train_arrays: dict[str, np.ndarray], val_arrays: dict[str, np.ndarray]
                 group["lr"] = spec.learning_rate(epoch * len(batches) + i, epochs * len(batches))
             batch = batch_tensors(train_arrays, order[start:start + spec.batch_size], variant, spec.device, spec.memory_format)
             with spec.autocast():
-                out = model(batch["frames"])
+                out = model(batch["frames"], batch["command"])
             loss = affordance_loss({k: v.float() for k, v in out.items()}, batch, variant, class_weights, light_weights)["total"]
             optimiser.zero_grad(set_to_none=True)
             loss.backward()

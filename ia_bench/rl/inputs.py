@@ -162,7 +162,8 @@ def make_observer(torso: str, encoder=None, world: WorldSpec | None = None) -> C
     if torso == "predicted":
         if world is None:
             raise ValueError("the predicted torso needs the world's spec, which scales the affordances")
-        return lambda observations: np.stack([affordance_vector(a, world) for a in encoder.affordances(_stacks(observations))])
+        return lambda observations: np.stack([affordance_vector(a, world) for a in
+                                              encoder.affordances(_stacks(observations), [o["command"] for o in observations])])
     pixels = grayscale_84 if torso == "dqn84" else channels_first
     return lambda observations: pixels(_stacks(observations))
 
