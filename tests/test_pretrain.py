@@ -269,6 +269,16 @@ def test_the_lateral_and_rotation_errors_are_also_reported_in_lanes_and_in_inter
             metrics[f"{name}_mae_{unit}"])
     lateral = arrays["lateral_distance"][inside > 0.5]
     assert metrics["lateral_mae_constant_intersection_m"] == pytest.approx(np.abs(lateral - np.median(lateral)).mean())
+    # per turn command: the intersection's frames of each, beside the guess that knows the command
+    arrays["command"] = np.full(len(inside), int(Command.FOLLOW_LANE))
+    arrays["command"][inside > 0.5] = np.resize([Command.LEFT, Command.RIGHT, Command.STRAIGHT], int(inside.sum()))
+    turns = evaluate(model, arrays, "")
+    for name, unit in (("lateral", "m"), ("rotation", "deg")):
+        parts = [(np.mean((inside > 0.5) & (arrays["command"] == c)), turns[f"{name}_mae_intersection_{c.name.lower()}_{unit}"])
+                 for c in (Command.LEFT, Command.RIGHT, Command.STRAIGHT)]
+        assert sum(w * e for w, e in parts) / sum(w for w, _ in parts) == pytest.approx(turns[f"{name}_mae_intersection_{unit}"])
+    right = arrays["lateral_distance"][(inside > 0.5) & (arrays["command"] == Command.RIGHT)]
+    assert turns["lateral_mae_constant_intersection_right_m"] == pytest.approx(np.abs(right - np.median(right)).mean())
     outside = evaluate(model, {**arrays, "in_intersection": np.zeros_like(inside)}, "")
     within = evaluate(model, {**arrays, "in_intersection": np.ones_like(inside)}, "")
     assert "lateral_mae_intersection_m" not in outside and "lateral_mae_lane_m" not in within

@@ -34,11 +34,14 @@ from ia_bench.affordance.train import (
     load_model,
 )
 from ia_bench.camera.spec import CameraSpec
+from ia_bench.vocab import Manoeuvre
 
 METRICS = ("miou_static", "iou_moving_obstacle", "light_presence_acc", "light_state_acc", "light_state_balanced_acc",
            "light_distance_mae_m", "intersection_acc", "lateral_mae_m", "lateral_mae_constant_m", "rotation_mae_deg",
            "lateral_mae_intersection_m", "lateral_mae_constant_intersection_m", "rotation_mae_intersection_deg",
-           "rotation_mae_constant_intersection_deg")
+           "rotation_mae_constant_intersection_deg",
+           *(f"{name}_mae{guess}_intersection_{m.name.lower()}_{unit}" for m in Manoeuvre
+             for name, unit in (("lateral", "m"), ("rotation", "deg")) for guess in ("", "_constant")))
 
 
 def describe(dataset: Path) -> dict[str, str]:

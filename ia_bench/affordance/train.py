@@ -33,7 +33,7 @@ from ia_bench.affordance.model import (
 )
 from ia_bench.sim.spec import ConfigError, check_field, identity_fields, spec_from_dict
 from ia_bench.sim.world import LIGHT_TYPES
-from ia_bench.vocab import SemanticClass
+from ia_bench.vocab import Manoeuvre, SemanticClass
 
 CHECKPOINT = "checkpoint.pt"
 OUTPUTS = "outputs"  # the pretrain stage's measures beside the checkpoint: summary.json, probes.npz, confusion.csv, samples.png, encoder.pt
@@ -265,9 +265,12 @@ def evaluate(model: AffordanceModel, arrays: dict[str, np.ndarray], prefix: str 
     metrics["lateral_mae_m"] = float(lateral_error.mean())
     metrics["rotation_mae_deg"] = float(np.degrees(rotation_error.mean()))
     # Inside an intersection the reference is the route's connector, which the camera shows no
-    # marking of and the encoder is not told (no command): the turns' share of the error.
+    # marking of and unconditioned heads are not told (no command): the turns' share of the
+    # error, and per turn command, beside the guess that knows only the command.
     inside = arrays["in_intersection"] > 0.5
-    for where, frames in (("lane", ~inside), ("intersection", inside)):
+    places = {"lane": ~inside, "intersection": inside,
+              **{f"intersection_{m.name.lower()}": inside & (arrays["command"] == m.command) for m in Manoeuvre}}
+    for where, frames in places.items():
         if frames.any():
             metrics[f"lateral_mae_{where}_m"] = float(lateral_error[frames].mean())
             metrics[f"lateral_mae_constant_{where}_m"] = _median_guess_error(arrays["lateral_distance"][frames])
