@@ -20,13 +20,13 @@ from ia_bench.affordance.model import (
 from ia_bench.env import AFFORDANCE_STATE, UrbanDrivingEnv
 from ia_bench.rl import inputs
 from ia_bench.sim.spec import WorldSpec
-from ia_bench.vocab import RL_TORSOS
+from ia_bench.vocab import RL_TORSOS, Command
 
 
 @pytest.mark.parametrize("torso", RL_TORSOS)
 def test_each_torso_reads_its_stored_state_into_the_iqn_state(torso):
     resolution, rng = 64, np.random.default_rng(0)
-    observations = [{"image": rng.integers(0, 256, (4, resolution, resolution, 3), dtype=np.uint8),
+    observations = [{"image": rng.integers(0, 256, (4, resolution, resolution, 3), dtype=np.uint8), "command": int(Command.FOLLOW_LANE),
                      "affordances": rng.uniform(-1, 1, len(AFFORDANCE_STATE)).astype(np.float32)} for _ in range(2)]
     encoder = FrozenEncoder(AffordanceModel(resolution, EncoderVariant.preset("all")))
     stored = inputs.make_observer(torso, encoder, WorldSpec())(observations)
@@ -74,7 +74,7 @@ def test_the_predicted_torso_reads_the_encoders_heads_as_the_oracles_vector():
             last.weight.zero_()
             last.bias.copy_(torch.tensor(bias))
     world = WorldSpec()
-    stacks = [{"image": np.zeros((4, 64, 64, 3), np.uint8)}] * 2
+    stacks = [{"image": np.zeros((4, 64, 64, 3), np.uint8), "command": int(Command.LEFT)}] * 2
     state = dict(zip(AFFORDANCE_STATE, inputs.make_observer("predicted", FrozenEncoder(model), world)(stacks)[1].tolist()))
     assert state["lateral_distance"] == pytest.approx(0.7 / world.reward.d_max_m)
     assert state["rotation"] == pytest.approx(0.1 * ROTATION_SCALE / np.deg2rad(world.reward.angle_max_deg))
@@ -83,6 +83,20 @@ def test_the_predicted_torso_reads_the_encoders_heads_as_the_oracles_vector():
     assert state["in_intersection"] == 0.0 and state["obstacle_distance"] == 1.0  # no obstacle head: none ahead
     with pytest.raises(ValueError, match="world's spec"):
         inputs.make_observer("predicted", FrozenEncoder(model))
+
+
+def test_the_predicted_torso_reads_each_observations_command_pair_from_conditional_lane_heads():
+    model = AffordanceModel(64, EncoderVariant.preset("predicted_conditional"))
+    with torch.no_grad():  # heads that ignore the image: command c's lateral distance 0.1 * c m, its rotation -0.1 * c
+        last = model.regression[-1]
+        last.weight.zero_()
+        last.bias.copy_(torch.tensor([0.0, *(v for c in Command for v in (0.1 * c, -0.1 * c))]))
+    world = WorldSpec()
+    observations = [{"image": np.zeros((4, 64, 64, 3), np.uint8), "command": int(c)} for c in (Command.LEFT, Command.RIGHT, Command.STRAIGHT)]
+    state = inputs.make_observer("predicted", FrozenEncoder(model), world)(observations)
+    assert state[:, AFFORDANCE_STATE.index("lateral_distance")] * world.reward.d_max_m == pytest.approx([0.1, 0.2, 0.3])
+    assert state[:, AFFORDANCE_STATE.index("rotation")] == pytest.approx(
+        -np.array([0.1, 0.2, 0.3]) * ROTATION_SCALE / np.deg2rad(world.reward.angle_max_deg))
 
 
 @pytest.mark.parametrize("torso", ["frozen", "predicted"])
