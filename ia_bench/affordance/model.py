@@ -189,7 +189,7 @@ class AffordanceModel(nn.Module):
             if command is None:
                 raise ValueError(f"the {self.variant.name!r} encoder's lane heads are conditional: they need the frames' commands")
             pairs = regression[:, 1:].unflatten(1, (len(Command), 2))  # (B, C, 2): each command's lateral, rotation
-            regression = torch.cat([regression[:, :1], pairs[torch.arange(len(flat)), command]], dim=1)  # (B, 3)
+            regression = torch.cat([regression[:, :1], pairs[torch.arange(len(flat), device=flat.device), command]], dim=1)  # (B, 3)
         return {"light_presence": self.light_presence(flat), "light_state": self.light_state(flat),
                 "intersection": self.intersection(flat), "regression": regression}
 
