@@ -54,8 +54,9 @@ def plan_evaluation(cfg: DictConfig, agent_folder: Path, trained_env: dict | Non
     if not kinds or any(k not in POLICIES for k in kinds):
         raise ConfigError(f"evaluate.policies: {kinds}; choose among {list(POLICIES)}")
     agent = Path(e.agent) if e.agent else agent_folder
+    trained_before = trained_env is None or bool(e.agent)  # the agent is on disk already, not trained by this job
     agent_env = {"camera": OmegaConf.to_container(cfg.camera, resolve=True)}
-    if "agent" in kinds and (trained_env is None or e.agent):
+    if "agent" in kinds and trained_before:
         if not (agent / "config.json").is_file():
             raise ConfigError(f"evaluate: no trained agent in {agent}; add 'train' to stages or set evaluate.agent to an agent folder")
         agent_env = load_config(agent).env
@@ -86,7 +87,7 @@ def plan_evaluation(cfg: DictConfig, agent_folder: Path, trained_env: dict | Non
     policies = tuple(PolicySpec(k, str(agent) if k == "agent" else None, e.step if k == "agent" else None, str(e.bagging), actions)
                      for k in kinds)
     if "agent" in kinds and e.step is not None:
-        if trained_env is None or e.agent:
+        if trained_before:
             bag_members(agent, e.step, str(e.bagging))  # an existing agent: its snapshots, now
         elif e.step > cfg.rl.steps:  # this job's agent: its snapshots once trained (evaluate_stage)
             raise ConfigError(f"evaluate.step: {e.step} is past the training's end (rl.steps={cfg.rl.steps})")
