@@ -1,0 +1,56 @@
+"""``python -m ia_bench.pipeline.perception AGENT [overrides]``: the heads where the agent drives.
+
+The agent (its bag of snapshots) and the autopilot, its camera moved as the dataset's
+(``dataset.lateral_augment_m``, ``dataset.yaw_augment_deg``), drive the evaluate stage's
+protocol (its world, traffic, test weathers and seeds: the further arguments are the app's
+overrides), and an encoder's lateral-distance and rotation heads read every frame
+(``ia_bench.evaluation.perception``)::
+
+    python -m ia_bench.pipeline.perception .ia_bench_cache/agent/<key> scale=mini town=town05 \\
+        'evaluate.scenarios=[0,1,2,3]' evaluate.runs=1 evaluate.timeout_s=60
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from hydra import compose, initialize_config_dir
+from hydra.errors import HydraException
+
+from ia_bench.affordance.train import AUTO, CHECKPOINT, PRECISIONS, encoder_folder
+from ia_bench.evaluation.perception import Augmentation, measure
+from ia_bench.evaluation.policies import AgentPolicy
+from ia_bench.pipeline.evaluate import plan_evaluation
+from ia_bench.sim.spec import ConfigError, conf_dir
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m ia_bench.pipeline.perception", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("agent", type=Path, help="a trained agent's folder (.ia_bench_cache/agent/<key>)")
+    parser.add_argument("overrides", nargs="*", help="the app's overrides (scale=mini town=town05 evaluate.scenarios=[0,1] ...)")
+    parser.add_argument("--encoder", type=encoder_folder, help="the heads to measure (default: the agent's own encoder)")
+    parser.add_argument("--precision", choices=[*sorted(PRECISIONS), AUTO], help="the heads' (default: the agent's rl.encoder_precision)")
+    parser.add_argument("--csv", type=Path, help="also write every frame's ground truth and reading here")
+    args = parser.parse_args(argv)
+    if not (args.agent / "config.json").is_file():
+        parser.error(f"{args.agent}: no config.json; not an agent folder")
+    try:
+        with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+            cfg = compose("config", overrides=[*args.overrides, "stages=[evaluate]", "evaluate.policies=[agent]", f"evaluate.agent={args.agent}"])
+        protocol = plan_evaluation(cfg, args.agent, None).protocols[""]
+        augmentation = Augmentation(float(cfg.dataset.lateral_augment_m), float(cfg.dataset.yaw_augment_deg))
+        agent = AgentPolicy(args.agent, cfg.evaluate.step, str(cfg.evaluate.bagging))
+        table, frames = measure(protocol, agent, augmentation, args.encoder / CHECKPOINT if args.encoder else None, args.precision)
+    except (ConfigError, HydraException) as error:
+        parser.error(str(error))
+    print(f"the autopilot's camera moved up to {augmentation.lateral_m} m and {augmentation.yaw_deg} deg "
+          "(dataset.lateral_augment_m, dataset.yaw_augment_deg)")
+    print(table.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
+    if args.csv is not None:
+        frames.to_csv(args.csv, index=False)
+
+
+if __name__ == "__main__":
+    main()
