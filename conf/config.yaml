@@ -46,7 +46,10 @@ drive:
 dataset:
   towns: [town05, town02]  # the paper trains its encoder on a US and an EU town
   traffic: default
-  lateral_augment_m: 1.0  # viewpoint augmentation, mandatory for good RL (the paper)
+  # Viewpoint augmentation, mandatory for good RL (the paper). The agents' states reach further
+  # (python -m ia_bench.pipeline.perception): at 2 m and 20 deg the mini heads' control crossed
+  # 11.5% of the intersections against 4.0% at these defaults (the README, "A wider augmentation").
+  lateral_augment_m: 1.0
   yaw_augment_deg: 10.0
   warmup_steps: 20
   validation_every: 10  # every 10th episode is validation
