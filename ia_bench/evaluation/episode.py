@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass
-from typing import Protocol
+from typing import Callable, Protocol
 
 import numpy as np
 
@@ -50,15 +50,19 @@ class EpisodeRecord:
 
 
 def run_episode(env: UrbanDrivingEnv, policy: Policy, scenario: Scenario | None, seed: int, scenario_index: int = -1, run: int = 0,
-                max_steps: int | None = None, frames: list | None = None, film_steps: int = 0) -> EpisodeRecord:
+                max_steps: int | None = None, frames: list | None = None, film_steps: int = 0,
+                watch: Callable[[dict, dict], None] | None = None) -> EpisodeRecord:
     """Reset ``env`` with ``scenario`` and ``seed`` (weather, traffic), drive ``policy`` until the
-    episode ends or ``max_steps``; with ``frames``, the first ``film_steps`` human views go there."""
+    episode ends or ``max_steps``; with ``frames``, the first ``film_steps`` human views go there;
+    ``watch`` is shown each (observation, info) the policy acts on."""
     observation, info = env.reset(seed=seed, options={"scenario": scenario})
     policy.reset(env, seed)
     start, reason = time.perf_counter(), ""
     while max_steps is None or env.world.stats.steps < max_steps:
         if frames is not None and len(frames) < film_steps:
             frames.append(env.render())
+        if watch is not None:
+            watch(observation, info)
         observation, _, terminated, truncated, info = env.step(policy.act(observation))
         if terminated or truncated:
             reason = info["reason"] or ""

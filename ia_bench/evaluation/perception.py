@@ -25,7 +25,7 @@ from tqdm import tqdm
 from ia_bench.affordance.features import FrozenEncoder
 from ia_bench.affordance.train import PRECISIONS, resolve_precision
 from ia_bench.env import UrbanDrivingEnv
-from ia_bench.evaluation.episode import Policy
+from ia_bench.evaluation.episode import Policy, run_episode
 from ia_bench.evaluation.policies import AgentPolicy, AutopilotPolicy
 from ia_bench.evaluation.protocol import Protocol
 from ia_bench.sim.spec import ConfigError, WorldSpec
@@ -45,17 +45,14 @@ def drive(env: UrbanDrivingEnv, driver: Policy, heads: FrozenEncoder, protocol: 
     (for the camera's viewpoint) and the heads' reading of the same frame, with its command."""
     rows = []
     for index, run, seed in tqdm(protocol.episodes(), desc=name, unit="episode"):
-        observation, info = env.reset(seed=seed, options={"scenario": protocol.suite.scenarios[index]})
-        driver.reset(env, seed)
-        while True:
-            read = heads.affordances(observation["image"][None], [observation["command"]])[0]
+        def read(observation: dict, info: dict, index: int = index, run: int = run) -> None:
+            heads_read = heads.affordances(observation["image"][None], [observation["command"]])[0]
             truth = info["affordances"]
             rows.append({"driver": name, "scenario": index, "run": run, "weather": info["weather"], "command": int(observation["command"]),
-                         "lateral_true_m": truth["lateral_distance"], "lateral_heads_m": read["lateral_distance"],
-                         "rotation_true_deg": np.degrees(truth["rotation"]), "rotation_heads_deg": np.degrees(read["rotation"])})
-            observation, _, terminated, truncated, info = env.step(driver.act(observation))
-            if terminated or truncated:
-                break
+                         "lateral_true_m": truth["lateral_distance"], "lateral_heads_m": heads_read["lateral_distance"],
+                         "rotation_true_deg": np.degrees(truth["rotation"]), "rotation_heads_deg": np.degrees(heads_read["rotation"])})
+
+        run_episode(env, driver, protocol.suite.scenarios[index], seed, index, run, watch=read)
     return pd.DataFrame(rows)
 
 
