@@ -17,13 +17,14 @@ from ia_bench.evaluation.episode import run_episode
 from ia_bench.evaluation.metrics import aggregate
 from ia_bench.evaluation.policies import PolicySpec, bag, bagged_control
 from ia_bench.evaluation.protocol import Protocol, evaluate
-from ia_bench.evaluation.suites import load_suite
+from ia_bench.evaluation.suites import Suite, load_suite
 from ia_bench.pipeline import cache, termination
 from ia_bench.pipeline.evaluate import cached_evaluation
 from ia_bench.rl.actions import ActionSet
 from ia_bench.sim.scenario import Scenario
 from ia_bench.sim.spec import ConfigError, town_spec
 from ia_bench.sim.town import build_town
+from ia_bench.vocab import Manoeuvre
 
 
 def record(**fields) -> dict:
@@ -47,6 +48,25 @@ def test_metrics_on_hand_made_episodes():
     assert m["osc_deg"] == pytest.approx(2.0) and m["distance_m"] == pytest.approx(2300 / 3)
     assert m["infractions"] == 2 and m["termination_route_complete"] == 2 and m["termination_collision_static"] == 1
     assert np.isnan(aggregate(pd.DataFrame([record(pedestrians_passed=0)]))["ped_pct"])  # nobody met: no score
+
+
+def test_inters_by_manoeuvre_counts_the_crossed_and_the_one_an_episode_failed_before():
+    L, R, S = Manoeuvre.LEFT, Manoeuvre.RIGHT, Manoeuvre.STRAIGHT
+    suite = Suite("hand_made", "town05", 1, (Scenario("r0c0:E", orders=(L, R, S)), Scenario("r1c1:N", orders=(R, L, L))))
+    table = pd.DataFrame([
+        record(scenario=0, intersections_crossed=3, intersections_total=3),  # the route complete: L, R and S crossed
+        record(scenario=0, intersections_crossed=1, intersections_total=3, reason="collision_static"),  # L crossed, ended before R
+        record(scenario=1, intersections_crossed=0, intersections_total=3, reason="lost_route"),  # failed its first R
+        record(scenario=1, intersections_crossed=2, intersections_total=3, reason="timeout"),  # R, L crossed; the time limit is no failure
+    ])
+    m = aggregate(table, suite)
+    assert (m["inters_left_attempted"], m["inters_right_attempted"], m["inters_straight_attempted"]) == (3, 4, 1)
+    assert m["inters_left_pct"] == 100 and m["inters_right_pct"] == 50 and m["inters_straight_pct"] == 100
+    assert m["inters_pct"] == pytest.approx((100 + 100 / 3 + 0 + 200 / 3) / 4)  # the mean over episodes is unchanged
+    failed_its_first_turn = aggregate(table.iloc[2:3], suite)
+    assert failed_its_first_turn["inters_left_attempted"] == 0 and np.isnan(failed_its_first_turn["inters_left_pct"])
+    assert failed_its_first_turn["inters_right_pct"] == 0
+    assert "inters_left_pct" not in aggregate(table)  # no suite, no split
 
 
 def test_oscillation_is_the_mean_absolute_rotation_to_the_road_of_a_weaving_drive():

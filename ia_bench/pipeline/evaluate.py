@@ -31,7 +31,7 @@ from ia_bench.rl.actions import ActionSet
 from ia_bench.rl.snapshots import load_config, snapshot_steps
 from ia_bench.sim.spec import ConfigError, town_spec
 from ia_bench.sim.town import build_town
-from ia_bench.vocab import CAMERA_TORSOS
+from ia_bench.vocab import CAMERA_TORSOS, Manoeuvre
 
 HIGHWAY_SUITE = "town04_highway"
 REPORTED = ("inters_pct", "tl_pct", "ped_pct", "osc_deg", "distance_m")
@@ -118,7 +118,7 @@ def evaluate_stage(plan: EvaluationPlan) -> dict[str, float]:
             mlflow.log_text(records.to_csv(index=False), f"eval/{name}.csv")
             if video is not None:
                 mlflow.log_artifact(str(video), "eval")
-            metrics.update({f"{prefix}{policy.kind}_{k}": v for k, v in aggregate(records).items()})
+            metrics.update({f"{prefix}{policy.kind}_{k}": v for k, v in aggregate(records, protocol.suite).items()})
             mlflow.set_tag(f"eval_suite_{protocol.suite.name}", f"v{protocol.suite.version}")
             _print_row(name, metrics, f"{prefix}{policy.kind}_")
     mlflow.log_metrics(metrics)
@@ -170,4 +170,9 @@ def _curves(agent: PolicySpec, protocol: Protocol, root: Path) -> None:
 
 
 def _print_row(name: str, metrics: dict[str, float], prefix: str) -> None:
-    print(f"{name:>28}: " + "  ".join(f"{k} {metrics[prefix + k]:.1f}" for k in REPORTED), flush=True)
+    row = "  ".join(f"{k} {metrics[prefix + k]:.1f}" for k in REPORTED)
+    kinds = [m.name.lower() for m in Manoeuvre if metrics.get(f"{prefix}inters_{m.name.lower()}_attempted")]
+    if kinds:  # an urban suite: where the crossings fail
+        row += "  (Inters. by turn: " + ", ".join(
+            f"{k} {metrics[f'{prefix}inters_{k}_pct']:.1f}% of {metrics[f'{prefix}inters_{k}_attempted']:.0f}" for k in kinds) + ")"
+    print(f"{name:>28}: {row}", flush=True)
