@@ -48,7 +48,8 @@ dataset:
   traffic: default
   # Viewpoint augmentation, mandatory for good RL (the paper). The agents' states reach further
   # (python -m ia_bench.pipeline.perception): at 2 m and 20 deg the mini heads' control crossed
-  # 11.5% of the intersections against 4.0% at these defaults (the README, "A wider augmentation").
+  # 11.5% and 4.5% of the intersections (two seeds) against 4.0% at these defaults (one seed; the
+  # README, "A wider augmentation"): not yet a reason to change them.
   lateral_augment_m: 1.0
   yaw_augment_deg: 10.0
   warmup_steps: 20
