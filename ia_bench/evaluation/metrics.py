@@ -9,8 +9,8 @@
 
 plus the distance driven, the infractions by kind, and the termination causes. Given the suite
 the episodes drove, Inters. is also split by manoeuvre (``inters_<left|right|straight>_pct``):
-where a policy fails is often one kind of turn, which the mean hides (an agent that crosses
-every left turn and no right one scores the share of right turns it meets first).
+where a policy fails is often one kind of turn, which the mean hides (an agent that takes
+every left turn and no right one scores by how far into its routes the first right turn lies).
 """
 
 from __future__ import annotations
