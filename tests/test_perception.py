@@ -3,6 +3,8 @@ and end to end on a real agent of the heads' control at the smoke scale."""
 
 from __future__ import annotations
 
+import io
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -17,6 +19,7 @@ from ia_bench.pipeline.stages import rl_config
 from ia_bench.rl.learner import make_network
 from ia_bench.rl.snapshots import save_config, save_snapshot
 from ia_bench.sim.spec import WorldSpec, conf_dir
+from ia_bench.vocab import Command
 
 HEADS_LATERAL_M = 0.7  # what the test encoder's heads read in every frame
 
@@ -78,6 +81,11 @@ def test_the_agent_and_the_augmented_autopilot_are_read_by_the_heads_against_the
     assert abs(shift[0]) > 0.05 and shift == pytest.approx(shift[0], abs=1e-6)  # the episode's one viewpoint, the same drive
     agent_frames = [f[f["driver"] == "agent"].drop(columns="lateral_heads_m").reset_index(drop=True) for f in (still, moved)]
     pd.testing.assert_frame_equal(*agent_frames)  # the agent's camera is its own: never augmented
+    capsys.readouterr()
+    by_command = measured(agent, tmp_path, "dataset.lateral_augment_m=0", "dataset.yaw_augment_deg=0", "--by-command")
+    rows = pd.read_csv(io.StringIO(capsys.readouterr().out), sep=r"\s+", skiprows=1)  # the table under its one-line header
+    assert set(rows["command"]) == {Command(c).name.lower() for c in by_command["command"]}
+    assert rows.groupby("driver")["frames"].sum().to_dict() == by_command["driver"].value_counts().to_dict()
 
 
 def test_a_folder_that_is_no_agent_and_an_oracle_without_heads_are_named(tmp_path, capsys):

@@ -29,6 +29,7 @@ from ia_bench.evaluation.episode import Policy, run_episode
 from ia_bench.evaluation.policies import AgentPolicy, AutopilotPolicy
 from ia_bench.evaluation.protocol import Protocol
 from ia_bench.sim.spec import ConfigError, WorldSpec
+from ia_bench.vocab import Command
 
 
 @dataclass(frozen=True)
@@ -72,10 +73,12 @@ def summarise(frames: pd.DataFrame, world: WorldSpec, augmentation: Augmentation
 
 
 def measure(protocol: Protocol, agent: AgentPolicy, augmentation: Augmentation, encoder: Path | None = None,
-            precision: str | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
+            precision: str | None = None, by_command: bool = False) -> tuple[pd.DataFrame, pd.DataFrame]:
     """(table, frames): a row per driver (the agent, the autopilot with its camera moved by
-    ``augmentation``) and every frame. ``encoder``, a checkpoint, holds the heads (default: the
-    agent's), read in ``precision`` (default: as the agent read them, its ``encoder_precision``)."""
+    ``augmentation``), or per driver and command with ``by_command`` (the heads may hold on the
+    lane and fail where the route turns), and every frame. ``encoder``, a checkpoint, holds the
+    heads (default: the agent's), read in ``precision`` (default: as the agent read them, its
+    ``encoder_precision``)."""
     config = agent.config
     encoder = encoder or (Path(config.encoder) if config.encoder else None)
     if encoder is None:
@@ -85,5 +88,8 @@ def measure(protocol: Protocol, agent: AgentPolicy, augmentation: Augmentation, 
     frames = pd.concat([drive(UrbanDrivingEnv(**protocol.env), agent, heads, protocol, "agent"),
                         drive(UrbanDrivingEnv(**{**protocol.env, "camera": augmented}), AutopilotPolicy(), heads, protocol, "autopilot")])
     world = WorldSpec.from_dict(config.env.get("world") or {})  # the agent's reward, whose range its training episodes keep to
-    table = pd.DataFrame([{"driver": name, **summarise(group, world, augmentation)} for name, group in frames.groupby("driver", sort=False)])
+    keys = ["driver", "command"] if by_command else ["driver"]
+    table = pd.DataFrame([{**dict(zip(keys, key)), **summarise(group, world, augmentation)} for key, group in frames.groupby(keys, sort=False)])
+    if by_command:
+        table["command"] = [Command(c).name.lower() for c in table["command"]]
     return table, frames

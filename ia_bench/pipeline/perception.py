@@ -33,6 +33,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--encoder", type=encoder_folder, help="the heads to measure (default: the agent's own encoder)")
     parser.add_argument("--precision", choices=[*sorted(PRECISIONS), AUTO], help="the heads' (default: the agent's rl.encoder_precision)")
     parser.add_argument("--csv", type=Path, help="also write every frame's ground truth and reading here")
+    parser.add_argument("--by-command", action="store_true", help="a row per driver and navigation command (where the route turns)")
     args = parser.parse_args(argv)
     if not (args.agent / "config.json").is_file():
         parser.error(f"{args.agent}: no config.json; not an agent folder")
@@ -42,7 +43,8 @@ def main(argv: list[str] | None = None) -> None:
         protocol = plan_evaluation(cfg, args.agent, None).protocols[""]
         augmentation = Augmentation(float(cfg.dataset.lateral_augment_m), float(cfg.dataset.yaw_augment_deg))
         agent = AgentPolicy(args.agent, cfg.evaluate.step, str(cfg.evaluate.bagging))
-        table, frames = measure(protocol, agent, augmentation, args.encoder / CHECKPOINT if args.encoder else None, args.precision)
+        table, frames = measure(protocol, agent, augmentation, args.encoder / CHECKPOINT if args.encoder else None, args.precision,
+                               args.by_command)
     except (ConfigError, HydraException) as error:
         parser.error(str(error))
     print(f"the autopilot's camera moved up to {augmentation.lateral_m} m and {augmentation.yaw_deg} deg "
