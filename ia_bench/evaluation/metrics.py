@@ -21,6 +21,7 @@ from ia_bench.evaluation.suites import Suite
 from ia_bench.vocab import Manoeuvre
 
 INFRACTIONS = ("red_lights", "collisions_vehicle", "collisions_pedestrian", "collisions_static")
+MANOEUVRES = tuple(m.name.lower() for m in Manoeuvre)  # the <kind> of inters_<kind>_pct and inters_<kind>_attempted
 FAILURES = ("collision_static", "lost_route")  # what ends an evaluation episode short of its route, bar the time limit
 
 
@@ -69,8 +70,7 @@ def by_manoeuvre(records: pd.DataFrame, suite: Suite) -> dict[str, float]:
         if reason in FAILURES and count < len(orders):
             attempted[orders[count]] += 1
     metrics = {}
-    for manoeuvre in Manoeuvre:
-        name = manoeuvre.name.lower()
+    for manoeuvre, name in zip(Manoeuvre, MANOEUVRES):
         metrics[f"inters_{name}_attempted"] = float(attempted[manoeuvre])
         metrics[f"inters_{name}_pct"] = _percent(crossed[manoeuvre], attempted[manoeuvre])
     return metrics

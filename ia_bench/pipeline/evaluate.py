@@ -21,7 +21,7 @@ import mlflow
 import pandas as pd
 from omegaconf import DictConfig, OmegaConf
 
-from ia_bench.evaluation.metrics import aggregate
+from ia_bench.evaluation.metrics import MANOEUVRES, aggregate
 from ia_bench.evaluation.policies import POLICIES, PolicySpec, bag_members
 from ia_bench.evaluation.protocol import Protocol, evaluate
 from ia_bench.evaluation.suites import Suite, load_suite
@@ -31,7 +31,7 @@ from ia_bench.rl.actions import ActionSet
 from ia_bench.rl.snapshots import load_config, snapshot_steps
 from ia_bench.sim.spec import ConfigError, town_spec
 from ia_bench.sim.town import build_town
-from ia_bench.vocab import CAMERA_TORSOS, Manoeuvre
+from ia_bench.vocab import CAMERA_TORSOS
 
 HIGHWAY_SUITE = "town04_highway"
 REPORTED = ("inters_pct", "tl_pct", "ped_pct", "osc_deg", "distance_m")
@@ -171,7 +171,7 @@ def _curves(agent: PolicySpec, protocol: Protocol, root: Path) -> None:
 
 def _print_row(name: str, metrics: dict[str, float], prefix: str) -> None:
     row = "  ".join(f"{k} {metrics[prefix + k]:.1f}" for k in REPORTED)
-    kinds = [m.name.lower() for m in Manoeuvre if metrics.get(f"{prefix}inters_{m.name.lower()}_attempted")]
+    kinds = [k for k in MANOEUVRES if metrics.get(f"{prefix}inters_{k}_attempted")]
     if kinds:  # an urban suite: where the crossings fail
         row += "  (Inters. by turn: " + ", ".join(
             f"{k} {metrics[f'{prefix}inters_{k}_pct']:.1f}% of {metrics[f'{prefix}inters_{k}_attempted']:.0f}" for k in kinds) + ")"
