@@ -2,6 +2,8 @@
 # Seconds to a few minutes on 2 CPU cores: tests and CI.
 camera:
   resolution: 64
+encoder:
+  state_grid: 2  # the max pool kept at 64 px: a quarter of the encoder's cost
 dataset:
   shards: 2
   episodes_per_shard: 2

@@ -8,10 +8,12 @@ paper; an odd input is padded by one row and column at the bottom right so that 
 shortcut meets the main path) or 1x1 (the authors' release, where the attribute was set
 after construction and the weights stayed 1x1).
 
-Smaller inputs keep the 4 x 4 grid: where the trunk would end below 8 x 8, the stem's max
-pool is dropped (doubling the grid), and the final convolution is ``k=2, s=2`` from 8 or 9,
-else ``k = grid - 3, s=1``: 288 -> 9 -> 4, 128 -> 8 -> 4 (no pool), 96 -> 6 -> 4 (k=3),
-64 -> 4 -> 4 (k=1).
+The state's grid g is a choice (``EncoderVariant.state_grid``): the paper's 4, or a smaller one
+that lets a small input keep the stem's max pool. Where the trunk would end below g x g, the
+max pool is dropped (doubling the trunk's grid, at 4x the cost of every layer after it); the
+final convolution has stride 2 from a trunk of at least 2g, else stride 1 and
+``k = trunk - g + 1``. For g = 4: 288 -> 9 -> 4 (k=2, s=2), 96 -> 6 -> 4 (no pool, k=3),
+64 -> 4 -> 4 (no pool, k=1); for g = 2: 64 -> 2 -> 2 (the pool kept, k=1), the mini scale's.
 """
 
 from __future__ import annotations
@@ -20,8 +22,13 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-STATE_GRID = 4
+STATE_GRID = 4  # the paper's 512 x 4 x 4 = 8192 features
 STATE_CHANNELS = 512
+
+
+def state_size(grid: int = STATE_GRID) -> int:
+    """The RL state's size, 512 x grid x grid features."""
+    return STATE_CHANNELS * grid**2
 
 
 class BasicBlock(nn.Module):
@@ -46,29 +53,29 @@ class BasicBlock(nn.Module):
         return F.relu(out + self.shortcut(x))
 
 
-def final_layer_plan(resolution: int) -> tuple[bool, int, int]:
-    """(keep the stem's max pool, final kernel, final stride) that end on a 4 x 4 grid."""
-    grid = resolution
+def final_layer_plan(resolution: int, grid: int = STATE_GRID) -> tuple[bool, int, int]:
+    """(keep the stem's max pool, final kernel, final stride) that end on a ``grid`` x ``grid`` state."""
+    trunk = resolution
     for _ in range(5):  # conv1 and max pool (stride 2 each), then layers 2-4
-        grid = (grid + 1) // 2
-    keep_pool = grid >= 8
+        trunk = (trunk + 1) // 2
+    keep_pool = trunk >= grid
     if not keep_pool:
-        grid *= 2
-    if grid >= 8:
-        return keep_pool, 2, 2
-    if grid < STATE_GRID:
-        raise ValueError(f"resolution {resolution}: too small for a {STATE_GRID}x{STATE_GRID} state (at least 64)")
-    return keep_pool, grid - STATE_GRID + 1, 1
+        trunk *= 2
+    if trunk < grid:
+        raise ValueError(f"resolution {resolution}: too small for a {grid}x{grid} state (at least {16 * grid})")
+    if trunk >= 2 * grid:
+        return keep_pool, max(2, trunk - 2 * grid + 1), 2
+    return keep_pool, trunk - grid + 1, 1
 
 
 class ResNet18Encoder(nn.Module):
-    """Float frames (B, 3 * frames, H, W), stacked oldest first, to the state (B, 512, 4, 4)."""
+    """Float frames (B, 3 * frames, H, W), stacked oldest first, to the state (B, 512, g, g)."""
 
-    def __init__(self, resolution: int, frames: int = 4, shortcut_kernel: int = 2):
+    def __init__(self, resolution: int, frames: int = 4, shortcut_kernel: int = 2, grid: int = STATE_GRID):
         super().__init__()
         if shortcut_kernel not in (1, 2):
             raise ValueError(f"shortcut_kernel must be 1 (the release) or 2 (the paper), got {shortcut_kernel}")
-        keep_pool, kernel, stride = final_layer_plan(resolution)
+        keep_pool, kernel, stride = final_layer_plan(resolution, grid)
         self.stem = nn.Sequential(nn.Conv2d(3 * frames, 64, 7, 2, 3, bias=False), nn.BatchNorm2d(64), nn.ReLU(inplace=True),
                                   *([nn.MaxPool2d(3, 2, 1)] if keep_pool else []))
         widths = (64, 128, 256, 512)
@@ -79,8 +86,13 @@ class ResNet18Encoder(nn.Module):
             inputs = width
         self.trunk = nn.Sequential(*layers)
         self.to_state = nn.Sequential(nn.Conv2d(512, STATE_CHANNELS, kernel, stride), nn.BatchNorm2d(STATE_CHANNELS))
-        self.resolution, self.frames = resolution, frames
+        self.resolution, self.frames, self.grid = resolution, frames, grid
+
+    @property
+    def state_size(self) -> int:
+        """S = 512 g^2, the flattened state's size."""
+        return state_size(self.grid)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        trunk = self.trunk(self.stem(x))  # (B, 512, g, g): g = 9 at 288
-        return self.to_state(trunk)  # (B, 512, 4, 4): the implicit affordances
+        trunk = self.trunk(self.stem(x))  # (B, 512, t, t): t = 9 at 288
+        return self.to_state(trunk)  # (B, 512, g, g): the implicit affordances

@@ -1,4 +1,4 @@
-"""The implicit affordances: a frozen encoder maps uint8 frame stacks to (B, 8192) features.
+"""The implicit affordances: a frozen encoder maps uint8 frame stacks to (B, S) features (S = 8192 at the paper's grid).
 
 Used by RL, by evaluation and by the probes (``ia_bench.affordance.probes``), which measure,
 before any RL, what each encoder variant's features know.
@@ -13,7 +13,6 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from ia_bench.affordance.encoder import STATE_CHANNELS, STATE_GRID
 from ia_bench.affordance.model import (
     LIGHT_RANGE_M,
     ROTATION_SCALE,
@@ -38,9 +37,10 @@ class FrozenEncoder:
             encoder = copy.deepcopy(encoder).to(dtype=dtype, memory_format=torch.channels_last)
         self.encoder, self.dtype = encoder, dtype
         self.frames_in = self.model.variant.frames_in
+        self.state_size = self.model.encoder.state_size
 
     def _encode(self, stacks: np.ndarray) -> torch.Tensor:
-        """uint8 stacks -> the encoder's state (B, 512, 4, 4), in ``dtype``."""
+        """uint8 stacks -> the encoder's state (B, 512, g, g), in ``dtype``."""
         x = frames_tensor(stacks, self.frames_in)
         if self.dtype is not None:
             x = x.to(dtype=self.dtype, memory_format=torch.channels_last)
@@ -48,9 +48,9 @@ class FrozenEncoder:
 
     @torch.no_grad()
     def features(self, stacks: np.ndarray, batch_size: int = 64, progress: str | None = None) -> np.ndarray:
-        """stacks (B, K, H, W, 3) uint8, oldest frame first -> features (B, 8192) float32;
+        """stacks (B, K, H, W, 3) uint8, oldest frame first -> features (B, S) float32;
         with ``progress``, a progress bar of that name (a whole dataset split takes minutes)."""
-        out = np.empty((len(stacks), STATE_CHANNELS * STATE_GRID**2), np.float32)  # filled in place: in memory once (86k frames: 2.8 GB)
+        out = np.empty((len(stacks), self.state_size), np.float32)  # filled in place: in memory once (86k frames: 2.8 GB)
         for start in tqdm(range(0, len(stacks), batch_size), desc=progress, unit="batch", leave=False, disable=progress is None):
             out[start:start + batch_size] = self._encode(stacks[start:start + batch_size]).flatten(1).float().numpy()  # flatten: (C, H, W) whatever the layout
         return out

@@ -1,6 +1,6 @@
 """The encoder with its training heads, and the supervised loss with the paper's variants.
 
-Heads on the 512 x 4 x 4 state (only the encoder is kept for RL, but for the ``predicted``
+Heads on the 512 x g x g state (g = 4, the paper's; only the encoder is kept for RL, but for the ``predicted``
 torso, which reads the FC heads' outputs):
 
 * a semantic decoder - nearest-neighbour upsampling back through the trunk's grid sizes,
@@ -32,7 +32,7 @@ from ia_bench.vocab import ENCODER_TORSOS, RL_TORSOS, Command, SemanticClass
 CLASSES = len(SemanticClass)
 LIGHT_RANGE_M = 45.0  # distances are regressed as a fraction of the light range
 ROTATION_SCALE = 0.5  # rad: rotations are regressed in these units
-LATER_FIELDS = ("lateral_weight", "conditional_lane")  # EncoderVariant's fields added after the first encoders were trained
+LATER_FIELDS = ("lateral_weight", "conditional_lane", "state_grid")  # EncoderVariant's fields added after the first encoders were trained
 
 
 @dataclass(frozen=True)
@@ -59,6 +59,9 @@ class EncoderVariant:
     # the mini all-weather `all` encoder's validation frames, its unconditioned heads there
     # did no better than each command's constant guess.
     conditional_lane: bool = False
+    # The state's grid, 512 x g x g features: the paper's 4, or 2, which keeps the stem's max
+    # pool at 64 px (``ia_bench.affordance.encoder``): the mini scale's, for a CPU's RL loop.
+    state_grid: int = STATE_GRID
     # "frozen": RL reads this encoder's features; "predicted": its heads' affordances; else no
     # supervised phase: the ground truth ("explicit") or RL from pixels (Figure 7)
     rl_torso: str = "frozen"
@@ -91,6 +94,7 @@ class EncoderVariant:
         check_field(self.light_weight > 0, where, "light_weight", "must be > 0")
         check_field(self.lateral_weight > 0, where, "lateral_weight", "must be > 0")
         check_field(self.rl_torso in RL_TORSOS, where, "rl_torso", f"must be one of {list(RL_TORSOS)}")
+        check_field(self.state_grid in (1, 2, 3, 4), where, "state_grid", "must be 1 to 4 (the paper's: 4)")
 
 
 def frames_tensor(images, frames_in: int) -> torch.Tensor:
@@ -101,12 +105,12 @@ def frames_tensor(images, frames_in: int) -> torch.Tensor:
     return images.permute(0, 1, 4, 2, 3).reshape(b, 3 * k, h, w).float().div_(255.0)
 
 
-def _mlp(outputs: int) -> nn.Sequential:
-    return nn.Sequential(nn.Linear(STATE_CHANNELS * STATE_GRID**2, 1024), nn.ReLU(inplace=True), nn.Linear(1024, outputs))
+def _mlp(inputs: int, outputs: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(inputs, 1024), nn.ReLU(inplace=True), nn.Linear(1024, outputs))
 
 
 class Decoder(nn.Module):
-    """State (B, 512, 4, 4) -> masks logits (B, masks, 6, H, W), upsampling through ``sizes``."""
+    """State (B, 512, g, g) -> masks logits (B, masks, 6, H, W), upsampling through ``sizes``."""
 
     def __init__(self, sizes: list[int], skips: list[int] | None, masks: int):
         super().__init__()
@@ -135,13 +139,14 @@ class AffordanceModel(nn.Module):
         super().__init__()
         variant.validate()
         self.variant, self.resolution = variant, resolution
-        self.encoder = ResNet18Encoder(resolution, variant.frames_in, variant.shortcut_kernel)
+        self.encoder = ResNet18Encoder(resolution, variant.frames_in, variant.shortcut_kernel, variant.state_grid)
         sizes = self._trunk_sizes()  # grid after layer4, layer3, layer2, layer1, stem, and the input
         skip_channels = [512, 256, 128, 64] if variant.skip else None
         self.decoder = Decoder(sizes, skip_channels, variant.masks_out)
-        self.light_presence, self.light_state, self.intersection = _mlp(2), _mlp(2), _mlp(2)
+        features = self.encoder.state_size
+        self.light_presence, self.light_state, self.intersection = _mlp(features, 2), _mlp(features, 2), _mlp(features, 2)
         # light distance, then lateral distance and rotation (a pair per command where conditional)
-        self.regression = _mlp(1 + 2 * (len(Command) if variant.conditional_lane else 1))
+        self.regression = _mlp(features, 1 + 2 * (len(Command) if variant.conditional_lane else 1))
 
     def _trunk_sizes(self) -> list[int]:
         with torch.no_grad():
@@ -164,7 +169,7 @@ class AffordanceModel(nn.Module):
         return self.decoder(*self._state(frames))
 
     def _state(self, frames: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor] | None]:
-        """The encoder's state (B, 512, 4, 4), and the trunk's outputs for ``unet_skip``."""
+        """The encoder's state (B, 512, g, g), and the trunk's outputs for ``unet_skip``."""
         skips = None
         if self.variant.skip:
             x = self.encoder.stem(frames)
@@ -179,11 +184,11 @@ class AffordanceModel(nn.Module):
         return state, skips
 
     def fc_heads(self, state: torch.Tensor, command: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
-        """The fully connected heads on the state (B, 512, 4, 4): logits (B, 2) for light
+        """The fully connected heads on the state (B, 512, g, g): logits (B, 2) for light
         presence, light state (red, green) and in-intersection; ``regression`` (B, 3): light
         distance / LIGHT_RANGE_M, lateral distance (m), rotation / ROTATION_SCALE, the last two
         those of ``command`` (B,) where the lane heads are conditional."""
-        flat = state.flatten(1)  # (B, 8192)
+        flat = state.flatten(1)  # (B, S): S = 8192 at the paper's grid
         regression = self.regression(flat)  # (B, 3), or (B, 1 + 2C) conditional
         if self.variant.conditional_lane:
             if command is None:

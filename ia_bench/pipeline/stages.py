@@ -14,6 +14,7 @@ from typing import Callable
 
 from omegaconf import DictConfig, OmegaConf
 
+from ia_bench.affordance.encoder import STATE_GRID
 from ia_bench.affordance.model import EncoderVariant
 from ia_bench.affordance.train import CHECKPOINT, TrainSpec
 from ia_bench.camera.spec import CameraSpec
@@ -82,7 +83,7 @@ def _supervised_and_rl(cfg: DictConfig, camera: CameraSpec) -> list[Stage]:
             raise ConfigError(f"pretrain: the dataset(s) {missing} are not collected yet; add 'collect' to stages")
         stages.append(Stage("pretrain", lambda: pretrain_stage(data_folder, test_folder, encoder_folder, camera.resolution, variant, spec)))
     actor_config = rl_config(cfg, encoder_folder / CHECKPOINT if variant.supervised else None, variant.rl_torso)
-    encoder_key = encoder_folder.name if variant.supervised else f"rl_torso={variant.rl_torso}"  # no dataset behind the other torsos
+    encoder_key = encoder_folder.name if variant.supervised else _torso_key(variant)  # no dataset behind the other torsos
     agent_folder = root / "agent" / cache.world_key(agent_key(actor_config, encoder_key), rendered=variant.rl_torso in CAMERA_TORSOS)
     if "train" in cfg.stages:
         if variant.supervised and "pretrain" not in cfg.stages and not (encoder_folder / CHECKPOINT).is_file():
@@ -92,6 +93,13 @@ def _supervised_and_rl(cfg: DictConfig, camera: CameraSpec) -> list[Stage]:
         evaluation = plan_evaluation(cfg, agent_folder, actor_config.env if "train" in cfg.stages else None)
         stages.append(Stage("evaluate", lambda: evaluate_stage(evaluation)))
     return stages
+
+
+def _torso_key(variant: EncoderVariant) -> str:
+    """An agent's encoder key without a supervised phase: its torso, and the ResNet-18 torso's
+    grid where it is not the paper's (the keys of earlier agents unchanged)."""
+    grid = f",state_grid={variant.state_grid}" if variant.rl_torso == "resnet18" and variant.state_grid != STATE_GRID else ""
+    return f"rl_torso={variant.rl_torso}{grid}"
 
 
 def rl_config(cfg: DictConfig, encoder: Path | None, torso: str = "frozen") -> ActorConfig:
@@ -111,7 +119,7 @@ def rl_config(cfg: DictConfig, encoder: Path | None, torso: str = "frozen") -> A
            "world": {**asdict(world), "reward": asdict(world.reward)}, "camera": _container(cfg.camera), **_torso_env(cfg, torso)}
     config = ActorConfig(env=env, encoder=None if encoder is None else str(encoder), actions=ActionSet.from_dict(_container(cfg.actions)),
                          agent=AgentSpec.from_dict(rl), apex=ApexSpec.from_dict(apex), seed=int(cfg.seed), torso=torso,
-                         towns=tuple(asdict(t) for t in towns) if len(towns) > 1 else ())
+                         towns=tuple(asdict(t) for t in towns) if len(towns) > 1 else (), state_grid=EncoderVariant.from_dict(_container(cfg.encoder)).state_grid)
     config.validate()
     return config
 

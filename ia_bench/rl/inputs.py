@@ -1,7 +1,8 @@
 """The RL state: what the actors store in the replay, and the torso the network reads it with.
 
 * ``frozen`` (implicit affordances, the paper's method): actors run the frozen encoder and
-  store its (8192,) features in float16; the torso only casts them to float32.
+  store its (512 g^2,) features in float16 (8192 at the paper's grid g = 4); the torso only
+  casts them to float32.
 * ``predicted`` (a control, not in the paper): actors run the frozen encoder and its FC heads,
   and store their affordances as the (9,) ``AFFORDANCE_STATE`` vector, as CAL (Sauer et al.
   2018) drives from explicit affordances; beside ``frozen``, it tells reading the features
@@ -32,7 +33,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from ia_bench.affordance.encoder import STATE_CHANNELS, STATE_GRID, ResNet18Encoder
+from ia_bench.affordance.encoder import STATE_GRID, ResNet18Encoder
+from ia_bench.affordance.encoder import state_size as encoder_state_size
 from ia_bench.env import AFFORDANCE_STATE, affordance_vector, check_affordance_noise
 from ia_bench.sim.spec import WorldSpec
 from ia_bench.vocab import ENCODER_TORSOS, RL_TORSOS
@@ -49,11 +51,11 @@ def _check(torso: str) -> None:
         raise ValueError(f"unknown RL torso {torso!r}; known: {list(RL_TORSOS)}")
 
 
-def state_shape(torso: str, resolution: int) -> tuple[int, ...]:
-    """One replay entry's state: features (8192,) or affordances (9,), or the pixels (C, H, W)."""
+def state_shape(torso: str, resolution: int, grid: int = STATE_GRID) -> tuple[int, ...]:
+    """One replay entry's state: features (512 grid^2,) or affordances (9,), or the pixels (C, H, W)."""
     _check(torso)
     if torso == "frozen":
-        return (STATE_CHANNELS * STATE_GRID**2,)
+        return (encoder_state_size(grid),)
     if torso in AFFORDANCE_TORSOS:
         return (len(AFFORDANCE_STATE),)
     if torso == "dqn84":
@@ -66,12 +68,13 @@ def state_dtype(torso: str) -> np.dtype:
     return np.dtype(np.float16 if torso == "frozen" else np.float32 if torso in AFFORDANCE_TORSOS else np.uint8)
 
 
-def state_size(torso: str) -> int:
-    """S, the torso's output size, which the IQN's quantile embedding matches."""
+def state_size(torso: str, grid: int = STATE_GRID) -> int:
+    """S, the torso's output size, which the IQN's quantile embedding matches (``grid``: the
+    ResNet-18's state grid, frozen or trained by RL)."""
     _check(torso)
     if torso in AFFORDANCE_TORSOS:
         return len(AFFORDANCE_STATE)
-    return DQN_GRID**2 * 64 if torso in ("dqn84", "dqn") else STATE_CHANNELS * STATE_GRID**2
+    return DQN_GRID**2 * 64 if torso in ("dqn84", "dqn") else encoder_state_size(grid)
 
 
 class FeatureTorso(nn.Module):
@@ -96,22 +99,22 @@ class NatureCNN(nn.Module):
 
 
 class ResNetTorso(nn.Module):
-    """The paper's ResNet-18 encoder trained by RL: uint8 frames (B, 12, H, W) -> (B, 8192)."""
+    """The paper's ResNet-18 encoder trained by RL: uint8 frames (B, 12, H, W) -> (B, 512 g^2)."""
 
-    def __init__(self, resolution: int):
+    def __init__(self, resolution: int, grid: int = STATE_GRID):
         super().__init__()
-        self.encoder = ResNet18Encoder(resolution, FRAMES)
+        self.encoder = ResNet18Encoder(resolution, FRAMES, grid=grid)
 
     def forward(self, pixels: torch.Tensor) -> torch.Tensor:
         return self.encoder(pixels.float() / 255.0).flatten(1)
 
 
-def make_torso(torso: str, resolution: int) -> nn.Module:
+def make_torso(torso: str, resolution: int, grid: int = STATE_GRID) -> nn.Module:
     _check(torso)
     if torso == "frozen" or torso in AFFORDANCE_TORSOS:
         return FeatureTorso()
     if torso == "resnet18":
-        return ResNetTorso(resolution)
+        return ResNetTorso(resolution, grid)
     return NatureCNN(FRAMES if torso == "dqn84" else 3 * FRAMES)
 
 

@@ -25,7 +25,7 @@ STATE_KEYS = ("state", "next_state")  # kept as stored (float16 features or uint
 def make_network(config: ActorConfig) -> ConditionalIQN:
     agent = config.agent
     return ConditionalIQN(config.actions.n, config.state_size, agent.hidden, agent.branch_hidden, agent.embedding,
-                          noisy_std=agent.noisy_std, torso=make_torso(config.torso, config.resolution))
+                          noisy_std=agent.noisy_std, torso=make_torso(config.torso, config.resolution, config.state_grid))
 
 
 def make_optimiser(parameters, spec: AgentSpec) -> torch.optim.Optimizer:

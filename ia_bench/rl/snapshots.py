@@ -19,6 +19,7 @@ from pathlib import Path
 
 import torch
 
+from ia_bench.affordance.encoder import STATE_GRID
 from ia_bench.rl.actions import ActionSet
 from ia_bench.rl.networks import ConditionalIQN
 from ia_bench.rl.spec import ActorConfig, AgentSpec, ApexSpec
@@ -47,7 +48,7 @@ def load_config(folder: Path) -> ActorConfig:
     d = json.loads(path.read_text())
     return ActorConfig(env=d["env"], encoder=d["encoder"], actions=ActionSet.from_dict(d["actions"]), agent=AgentSpec.from_dict(d["agent"]),
                        apex=ApexSpec.from_dict(d["apex"]), seed=d["seed"], torso=d.get("torso", "frozen"),
-                       towns=tuple(d.get("towns", ())))  # folders from before these fields: their defaults
+                       towns=tuple(d.get("towns", ())), state_grid=d.get("state_grid", STATE_GRID))  # folders from before these fields: their defaults
 
 
 def snapshot_path(folder: Path, step: int) -> Path:

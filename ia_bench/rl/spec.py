@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from ia_bench.affordance.encoder import STATE_GRID
 from ia_bench.affordance.train import AUTO, PRECISIONS, resolve_precision
 from ia_bench.rl import inputs
 from ia_bench.rl.actions import ActionSet
@@ -110,6 +111,7 @@ class ActorConfig:
     seed: int
     torso: str = "frozen"  # ia_bench.rl.inputs: the frozen encoder's features or heads, the ground truth, or pixels
     towns: tuple[dict, ...] = ()  # multi-town training (the paper's Table 3): TownSpec dicts dealt over the envs; () is env["town"] alone
+    state_grid: int = STATE_GRID  # the ResNet-18's state grid (the encoder variant's), frozen or trained by RL
 
     def env_of(self, stream: int) -> dict:
         """The env keyword arguments of replay stream ``stream`` (one env of one actor): in
@@ -125,12 +127,12 @@ class ActorConfig:
     @property
     def state_size(self) -> int:
         """S, what the torso gives the IQN head."""
-        return inputs.state_size(self.torso)
+        return inputs.state_size(self.torso, self.state_grid)
 
     @property
     def state_shape(self) -> tuple[int, ...]:
         """One replay entry's state."""
-        return inputs.state_shape(self.torso, self.resolution)
+        return inputs.state_shape(self.torso, self.resolution, self.state_grid)
 
     @property
     def state_dtype(self):
