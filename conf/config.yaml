@@ -120,6 +120,8 @@ rl:
   checkpoint_every: 100000
   checkpoint_replay: false
   encoder_precision: fp32  # the actors' frozen encoder: fp32 | bf16 | auto (as pretrain.precision)
+  device: auto  # the learner, the actors' networks and the frozen encoder: cpu | cuda | auto (the GPU where torch sees one)
+  encoder_runtime: auto  # the frozen encoder's inference: torch | openvino | auto (OpenVINO on the CPU where installed: ~2x torch)
 
 # The test protocol (ia_bench.evaluation): suites in conf/scenarios/, test weathers, the world in
 # eval mode (only going off-road ends an episode; world.eval_timeout_s its time limit).

@@ -17,7 +17,7 @@ from ia_bench.rl.apex import train
 from ia_bench.rl.check import drive
 from ia_bench.rl.check import main as check_main
 from ia_bench.rl.learner import Learner, as_tensors, make_network
-from ia_bench.rl.loss import quantile_huber_loss
+from ia_bench.rl.loss import iqn_loss, quantile_huber_loss
 from ia_bench.rl.networks import ConditionalIQN, NoisyLinear
 from ia_bench.rl.replay import PrioritizedReplay
 from ia_bench.rl.snapshots import load_config, load_snapshot
@@ -63,8 +63,8 @@ def test_noisy_layers_resample_their_noise_and_are_exact_in_eval():
 
 
 def test_noisy_layers_give_the_same_output_without_gradients_as_with():
-    """Actors and targets apply the factorised noise to the input and output (no_grad); the
-    learner forms the noisy weight matrix (eq. 10-11): the same function."""
+    """Without autograd (actors, targets, the double-Q selection) the noisy weights are formed
+    once and reused; with it, formed each call for the gradient (eq. 10-11): the same function."""
     layer = NoisyLinear(7, 4, std_init=0.5)
     layer.reset_noise(torch.Generator().manual_seed(0))
     x = torch.randn(3, 2, 7)
@@ -74,6 +74,34 @@ def test_noisy_layers_give_the_same_output_without_gradients_as_with():
         torch.testing.assert_close(layer(x), expected)
     torch.testing.assert_close(layer(x), expected)
     assert layer(x).requires_grad
+
+
+def test_noisy_weights_formed_without_gradients_follow_new_noise_and_new_weights():
+    """The reused noisy weights are formed again after a noise draw, an optimiser step or a
+    load_state_dict, never stale."""
+    layer = NoisyLinear(6, 3, std_init=0.5)
+    x = torch.randn(4, 6)
+
+    def exact() -> torch.Tensor:
+        weight = layer.weight_mu + layer.weight_sigma * torch.outer(layer.epsilon_out, layer.epsilon_in)
+        return x @ weight.T + layer.bias_mu + layer.bias_sigma * layer.epsilon_out
+
+    layer.reset_noise(torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        first = layer(x)
+        torch.testing.assert_close(layer(x), first)  # reused
+    layer.reset_noise(torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        torch.testing.assert_close(layer(x), exact())
+    optimiser = torch.optim.SGD(layer.parameters(), lr=0.5)
+    layer(x).sum().backward()
+    optimiser.step()
+    with torch.no_grad():
+        torch.testing.assert_close(layer(x), exact())
+    other = NoisyLinear(6, 3, std_init=0.5)
+    layer.load_state_dict(other.state_dict())
+    with torch.no_grad():
+        torch.testing.assert_close(layer(x), exact())
 
 
 def test_each_sample_uses_its_own_commands_branch():
@@ -97,6 +125,41 @@ def test_quantile_huber_loss_by_hand():
     # target 3.0: deltas 3, 2 -> huber 2.5, 1.5, weights 0.25, 0.75: 1.75; mean over the 2 targets
     loss = quantile_huber_loss(quantiles, taus, torch.tensor([[0.5, 3.0]]), kappa=1.0)
     torch.testing.assert_close(loss, torch.tensor([(0.0625 + 1.75) / 2]))
+
+
+def test_the_iqn_loss_of_a_fixed_batch_by_hand():
+    """iqn_loss on two transitions against the equations computed one term at a time in float64:
+    the double-Q selection by the online net's mean over K, the n-step target from the target
+    net, the chosen action's quantiles, the quantile Huber weights, sum over i, mean over j."""
+    torch.manual_seed(0)
+    online, target = (ConditionalIQN(3, 4, hidden=5, branch_hidden=4, embedding=3) for _ in range(2))
+    for net, seed in ((online, 1), (target, 2)):
+        net.reset_noise(torch.Generator().manual_seed(seed))
+    batch = {"state": torch.randn(2, 4), "speed": torch.rand(2, 4), "steer": torch.rand(2, 4) - 0.5, "command": torch.tensor([0, 2]),
+             "action": torch.tensor([2, 0]), "returns": torch.tensor([0.5, -1.0]), "discounts": torch.tensor([0.99**3, 0.0]),
+             "next_state": torch.randn(2, 4), "next_speed": torch.rand(2, 4), "next_steer": torch.rand(2, 4) - 0.5,
+             "next_command": torch.tensor([1, 2])}
+    n, n_target, k, kappa = 3, 2, 4, 1.0
+    losses = iqn_loss(online, target, batch, n, n_target, k, kappa, torch.Generator().manual_seed(7))  # (2,)
+
+    draws = torch.Generator().manual_seed(7)  # the same draws, in the loss's order: K, N', then N taus
+    taus_k, taus_target, taus = (torch.rand(2, m, generator=draws) for m in (k, n_target, n))
+    nxt = [batch[f"next_{key}"] for key in ("state", "speed", "steer", "command")]
+    with torch.no_grad():
+        z_select = online(*nxt, taus_k).double()  # (2, K, A)
+        z_target = target(*nxt, taus_target).double()  # (2, N', A)
+        z = online(batch["state"], batch["speed"], batch["steer"], batch["command"], taus).double()  # (2, N, A)
+    for b in range(2):
+        q = [sum(z_select[b, i, a].item() for i in range(k)) / k for a in range(3)]
+        best = max(range(3), key=q.__getitem__)
+        t = [batch["returns"][b].item() + batch["discounts"][b].item() * z_target[b, j, best].item() for j in range(n_target)]
+        total = 0.0
+        for j in range(n_target):
+            for i in range(n):
+                delta = t[j] - z[b, i, batch["action"][b]].item()
+                huber = 0.5 * delta**2 if abs(delta) <= kappa else kappa * (abs(delta) - 0.5 * kappa)
+                total += abs(taus[b, i].item() - (delta < 0)) * huber / kappa
+        assert losses[b].item() == pytest.approx(total / n_target, rel=1e-5)
 
 
 def _filled_replay(spec: AgentSpec, rng: np.random.Generator, state_size: int = 16) -> PrioritizedReplay:
@@ -177,6 +240,39 @@ def test_apex_inline_learns_from_what_its_actors_push_and_is_deterministic(encod
     last = first[-1][1]
     assert last["replay_size"] > 300 and "loss" in last and last["replay_bytes_per_transition"] > 8192 * 2
     assert sorted(p.name for p in (tmp_path / "a").glob("snapshot-*.pt")) == ["snapshot-000000000200.pt", "snapshot-000000000400.pt"]
+
+
+def test_the_process_backend_plays_beside_the_learner_and_is_deterministic(encoder_path, tmp_path):
+    """Each actor in its own process, a round playing while the learner trains on the one
+    before: the same numbers for the same seed, whatever the timing."""
+    config = _config(encoder_path, steps=400, backend="process")
+    first, second = _run(config, tmp_path / "a"), _run(config, tmp_path / "b")
+    untimed = [[(step, {k: v for k, v in m.items() if not k.endswith("_per_s")}) for step, m in logs] for logs in (first, second)]
+    assert untimed[0] == untimed[1]
+    assert [s for s, _ in first] == list(range(50, 401, 50))  # both actors' reports, 50 steps each
+    assert "loss" in first[-1][1] and first[-1][1]["loop_updates_per_s"] > 0
+    weights = [load_snapshot(folder / "snapshot-000000000400.pt")[0] for folder in (tmp_path / "a", tmp_path / "b")]
+    assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
+
+
+def test_an_actor_process_that_fails_is_an_error_with_its_traceback(encoder_path, tmp_path):
+    config = _config(encoder_path, steps=100, backend="process")
+    config = dataclasses.replace(config, encoder=str(tmp_path / "missing.pt"))
+    with pytest.raises(RuntimeError, match="(?s)actor 0 failed.*missing.pt: no such encoder checkpoint"):
+        _run(config, tmp_path / "run")
+
+
+def test_a_device_or_runtime_this_machine_lacks_is_a_config_error(monkeypatch):
+    if not torch.cuda.is_available():
+        with pytest.raises(ConfigError, match="rl.device: 'cuda', but torch sees no CUDA GPU"):
+            AgentSpec.from_dict({"device": "cuda"})
+    assert AgentSpec.from_dict({"device": "auto"}).torch_device == ("cuda" if torch.cuda.is_available() else "cpu")
+    with pytest.raises(ConfigError, match="rl.encoder_runtime: must be one of"):
+        AgentSpec.from_dict({"encoder_runtime": "tensorrt"})
+    monkeypatch.setattr("ia_bench.affordance.runtime.openvino_installed", lambda: False)
+    with pytest.raises(ConfigError, match=r"rl.encoder_runtime: 'openvino' needs OpenVINO, which is not installed: pip install"):
+        AgentSpec.from_dict({"encoder_runtime": "openvino"})
+    assert AgentSpec.from_dict({"encoder_runtime": "auto"}).encoder_runtime == "auto"  # resolved where it runs: torch here
 
 
 def test_a_killed_run_resumes_from_its_checkpoint(encoder_path, tmp_path, capsys):

@@ -7,3 +7,4 @@ sync_every: 400
 synchronised: true
 lag: 800
 ray_address: null
+actor_threads: 1  # (the process backend's)

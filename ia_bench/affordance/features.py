@@ -19,6 +19,7 @@ from ia_bench.affordance.model import (
     AffordanceModel,
     frames_tensor,
 )
+from ia_bench.affordance.runtime import OpenVinoModule, resolve_runtime
 from ia_bench.affordance.train import load_model
 from ia_bench.vocab import LightState
 
@@ -28,20 +29,34 @@ class FrozenEncoder:
     channels-last layout. A bf16 autocast re-casts every weight at every call, and oneDNN's
     bf16 convolutions want channels last: measured with the mini `all` encoder at 96x96 on 2
     cores, 18.3 against 29.3 ms for a batch of 2 and 218 against 324 ms for 64, its features
-    within 0.0625 of the autocast's (2 bf16 steps at their largest, 4.6; fp32: within 0.046)."""
+    within 0.0625 of the autocast's (2 bf16 steps at their largest, 4.6; fp32: within 0.046).
+    ``runtime``: the encoder's inference in torch or OpenVINO (``ia_bench.affordance.runtime``;
+    ``auto``: OpenVINO where installed); the heads and the decoder always run in torch, on
+    ``device`` (cpu or cuda), as the torch encoder does."""
 
-    def __init__(self, model: AffordanceModel | str | Path, dtype: torch.dtype | None = None):
+    def __init__(self, model: AffordanceModel | str | Path, dtype: torch.dtype | None = None, runtime: str = "torch",
+                 device: str = "cpu"):
         self.model = load_model(Path(model))[0] if not isinstance(model, AffordanceModel) else model.eval()
+        self.model.to(device)
+        self.device = device
         encoder = self.model.encoder.eval().requires_grad_(False)
-        if dtype is not None:  # a copy: the model (and a caller's training of it) keeps its float32 weights
+        self.runtime = resolve_runtime(runtime, device)
+        self._openvino = None
+        if self.runtime == "openvino":
+            shape = (3 * self.model.variant.frames_in, self.model.resolution, self.model.resolution)
+            self._openvino = OpenVinoModule(encoder, shape, bf16=dtype == torch.bfloat16)
+        elif dtype is not None:  # a copy: the model (and a caller's training of it) keeps its float32 weights
             encoder = copy.deepcopy(encoder).to(dtype=dtype, memory_format=torch.channels_last)
         self.encoder, self.dtype = encoder, dtype
         self.frames_in = self.model.variant.frames_in
         self.state_size = self.model.encoder.state_size
 
     def _encode(self, stacks: np.ndarray) -> torch.Tensor:
-        """uint8 stacks -> the encoder's state (B, 512, g, g), in ``dtype``."""
+        """uint8 stacks -> the encoder's state (B, 512, g, g), in ``dtype`` (float32 from OpenVINO)."""
         x = frames_tensor(stacks, self.frames_in)
+        if self._openvino is not None:
+            return torch.from_numpy(self._openvino(x.numpy()))
+        x = x.to(self.device)
         if self.dtype is not None:
             x = x.to(dtype=self.dtype, memory_format=torch.channels_last)
         return self.encoder(x)
@@ -52,7 +67,7 @@ class FrozenEncoder:
         with ``progress``, a progress bar of that name (a whole dataset split takes minutes)."""
         out = np.empty((len(stacks), self.state_size), np.float32)  # filled in place: in memory once (86k frames: 2.8 GB)
         for start in tqdm(range(0, len(stacks), batch_size), desc=progress, unit="batch", leave=False, disable=progress is None):
-            out[start:start + batch_size] = self._encode(stacks[start:start + batch_size]).flatten(1).float().numpy()  # flatten: (C, H, W) whatever the layout
+            out[start:start + batch_size] = self._encode(stacks[start:start + batch_size]).flatten(1).float().cpu().numpy()  # flatten: (C, H, W) whatever the layout
         return out
 
     @torch.no_grad()
@@ -65,10 +80,10 @@ class FrozenEncoder:
             raise ValueError(f"the {self.model.variant.name!r} encoder has no segmentation decoder")
         out = np.empty((len(stacks), self.model.resolution, self.model.resolution), np.uint8)
         for start in tqdm(range(0, len(stacks), batch_size), desc=progress, unit="batch", leave=False, disable=progress is None):
-            frames = frames_tensor(stacks[start:start + batch_size], self.frames_in)
-            with torch.autocast("cpu", dtype=self.dtype, enabled=self.dtype is not None):
+            frames = frames_tensor(stacks[start:start + batch_size], self.frames_in).to(self.device)
+            with torch.autocast(self.device, dtype=self.dtype, enabled=self.dtype is not None):
                 masks = self.model.segment(frames)  # (b, masks, 6, H, W) logits, oldest first: the current frame's last
-            out[start:start + batch_size] = masks[:, -1].argmax(1).numpy()
+            out[start:start + batch_size] = masks[:, -1].argmax(1).cpu().numpy()
         return out
 
     @torch.no_grad()
@@ -78,10 +93,10 @@ class FrozenEncoder:
         ``info["affordances"]`` that ``ia_bench.env.affordance_vector`` reads; without a
         light, as the world gives it: the light's range). The heads predict no obstacle: its
         distance is infinite (nothing within the horizon)."""
-        state = self._encode(stacks)
-        command = None if commands is None else torch.as_tensor(np.asarray(commands, np.int64))
-        with torch.autocast("cpu", dtype=self.dtype, enabled=self.dtype is not None):
-            out = {k: v.float() for k, v in self.model.fc_heads(state, command).items()}
+        state = self._encode(stacks).to(self.device)
+        command = None if commands is None else torch.as_tensor(np.asarray(commands, np.int64), device=self.device)
+        with torch.autocast(self.device, dtype=self.dtype, enabled=self.dtype is not None):
+            out = {k: v.float().cpu() for k, v in self.model.fc_heads(state, command).items()}
         present, green, inside = (out[k].argmax(1).numpy() for k in ("light_presence", "light_state", "intersection"))
         regression = out["regression"].numpy()
         return [{"light_present": float(present[i]), "light_state": (LightState.GREEN if green[i] else LightState.RED) if present[i] else -1,

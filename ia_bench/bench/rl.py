@@ -34,7 +34,7 @@ from ia_bench.affordance.model import AffordanceModel, EncoderVariant
 from ia_bench.affordance.train import save_model
 from ia_bench.rl import inputs
 from ia_bench.rl.actions import ActionSet
-from ia_bench.rl.apex import RayBackend, build_actor
+from ia_bench.rl.backends import RayBackend, build_actor
 from ia_bench.rl.learner import Learner, make_network
 from ia_bench.rl.networks import ConditionalIQN
 from ia_bench.rl.replay import PrioritizedReplay

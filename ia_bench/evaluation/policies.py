@@ -22,7 +22,7 @@ import torch
 
 from ia_bench.env import UrbanDrivingEnv
 from ia_bench.rl.actions import ActionSet
-from ia_bench.rl.apex import observer
+from ia_bench.rl.inputs import observer
 from ia_bench.rl.learner import make_network
 from ia_bench.rl.snapshots import (
     load_config,

@@ -147,10 +147,12 @@ def train_towns(cfg: DictConfig, town: TownSpec) -> list[TownSpec]:
 
 
 def agent_key(config: ActorConfig, encoder_key: str) -> dict:
-    """What determines a trained agent; where its actors run (backend, cluster) and the
-    evaluation's time limit (training episodes have their own) do not."""
-    apex = {k: v for k, v in asdict(config.apex).items() if k not in ("backend", "ray_address")}
+    """What determines a trained agent; where its actors and learner run (backend, cluster,
+    device, the encoder's runtime) and the evaluation's time limit (training episodes have
+    their own) do not."""
+    apex = {k: v for k, v in asdict(config.apex).items() if k not in ("backend", "ray_address", "actor_threads")}
+    agent = {k: v for k, v in asdict(config.agent).items() if k not in ("device", "encoder_runtime")}
     env = {**config.env, "world": {k: v for k, v in config.env["world"].items() if k != "eval_timeout_s"}}
-    key = {"encoder": encoder_key, "env": env, "actions": asdict(config.actions), "agent": asdict(config.agent),
+    key = {"encoder": encoder_key, "env": env, "actions": asdict(config.actions), "agent": agent,
            "apex": apex, "seed": config.seed}
     return {**key, "towns": list(config.towns)} if config.towns else key  # single-town keys as before multi-town training

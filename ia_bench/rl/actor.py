@@ -70,7 +70,8 @@ class _Stream:
 class Actor:
     def __init__(self, index: int, envs: list, observe: Callable[[list[dict]], np.ndarray], network: ConditionalIQN,
                  actions: ActionSet, spec: AgentSpec, local_buffer: int, seed: int, stream_starts: list[int] | None = None):
-        self.envs, self.observe, self.network, self.actions, self.spec = envs, observe, network.train(), actions, spec
+        self.device = spec.torch_device
+        self.envs, self.observe, self.network, self.actions, self.spec = envs, observe, network.to(self.device).train(), actions, spec
         self.network.torso.eval()  # a BatchNorm torso normalises with the learner's statistics, not those of a few envs
         self.network.requires_grad_(False)
         self.local_buffer = local_buffer
@@ -102,9 +103,9 @@ class Actor:
         speed = np.stack([o["speed"] for o in obs])  # (E, 4)
         steer = np.stack([o["steer"] for o in obs])  # (E, 4)
         command = np.array([o["command"] for o in obs])  # (E,)
-        taus = sample_taus(len(obs), self.spec.k_taus, self.generator)
-        q = self.network.q_values(torch.from_numpy(states), torch.from_numpy(speed), torch.from_numpy(steer),
-                                  torch.from_numpy(command), taus)  # (E, A)
+        taus = sample_taus(len(obs), self.spec.k_taus, self.generator, self.device)
+        inputs = (torch.as_tensor(a, device=self.device) for a in (states, speed, steer, command))
+        q = self.network.q_values(*inputs, taus).cpu()  # (E, A)
         best = q.max(dim=1)
         self._q_sum, self._q_count = self._q_sum + float(best.values.sum()), self._q_count + len(obs)
         actions = best.indices.numpy()
@@ -175,8 +176,8 @@ class Actor:
         merged = {k: np.concatenate([b[k] for b in batches]) for k in batches[0]}
         out = []
         for start in range(0, sum(sizes), spec.batch_size):
-            part = as_tensors({k: v[start:start + spec.batch_size] for k, v in merged.items()})
+            part = as_tensors({k: v[start:start + spec.batch_size] for k, v in merged.items()}, self.device)
             out.append(iqn_loss(self.network, self.network, part, spec.n_taus, spec.n_target_taus, spec.k_taus, spec.kappa,
-                                self.generator).numpy())
+                                self.generator).cpu().numpy())
         losses = np.concatenate(out) if out else np.zeros(0)
         return np.split(losses, np.cumsum(sizes)[:-1])

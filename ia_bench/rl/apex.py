@@ -1,11 +1,7 @@
 """Ape-X (Horgan et al. 2018): actors fill a prioritised replay, one learner trains from it.
 
-``train`` is the algorithm, top to bottom; *where* the actors run is a backend:
-
-* ``InlineBackend``: every actor in this process, one round each in turn, the learner
-  catching up after each round: deterministic for a seed (the CPU default and the tests);
-* ``RayBackend``: one Ray actor per Ape-X actor, on this machine or a cluster
-  (``ray.init(address=...)``); the learner trains while the actors play.
+``train`` is the algorithm, top to bottom; *where* the actors run is a backend
+(``ia_bench.rl.backends``: inline, in processes beside the learner, or on Ray).
 
 A round is ``sync_every`` actor steps with fixed weights; new weights go out with the next
 round. Synchronised (the paper's single-town setting): the learner takes one update per
@@ -17,118 +13,21 @@ learner updates as fast as it can while the actors play, and no actor ever waits
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
-from ia_bench.affordance.features import FrozenEncoder
-from ia_bench.affordance.train import PRECISIONS
-from ia_bench.env import UrbanDrivingEnv
-from ia_bench.rl.actor import Actor, Report
-from ia_bench.rl.inputs import make_observer
+from ia_bench.rl.actor import Report
+from ia_bench.rl.backends import BACKENDS
 from ia_bench.rl.learner import Learner, make_network
 from ia_bench.rl.replay import PrioritizedReplay
 from ia_bench.rl.snapshots import Checkpoint, save_config, save_snapshot
-from ia_bench.rl.spec import ActorConfig, AgentSpec, ApexSpec
-from ia_bench.sim.spec import ConfigError, WorldSpec
-from ia_bench.vocab import ENCODER_TORSOS
-
-
-def build_actor(config: ActorConfig, index: int, round_seed: int = 0, stream_starts: list[int] | None = None) -> Actor:
-    """Actor ``index``; ``round_seed`` varies its env seeds across resumes of a run, whose
-    streams continue at ``stream_starts`` (the replay's entries written so far)."""
-    first = index * config.apex.envs_per_actor
-    envs = [UrbanDrivingEnv(**config.env_of(first + e)) for e in range(config.apex.envs_per_actor)]
-    seed = int(np.random.SeedSequence([config.seed, index, round_seed]).generate_state(1)[0])
-    return Actor(index, envs, observer(config), make_network(config), config.actions, config.agent, config.apex.local_buffer, seed,
-                 stream_starts)
-
-
-def observer(config: ActorConfig):
-    """What the actors store of a batch of observations: the frozen encoder's features or its
-    heads' affordances (run where the actor runs), the ground-truth affordances, or the pixels
-    for a torso trained by RL."""
-    encoder = FrozenEncoder(config.encoder, PRECISIONS[config.agent.encoder_precision]) if config.torso in ENCODER_TORSOS else None
-    return make_observer(config.torso, encoder, WorldSpec.from_dict(config.env.get("world") or {}))  # as the env builds it
-
-
-def _starts(written: list[int], apex: ApexSpec, index: int) -> list[int]:
-    return written[index * apex.envs_per_actor:(index + 1) * apex.envs_per_actor]
-
-
-class InlineBackend:
-    def __init__(self, config: ActorConfig, round_seed: int, written: list[int]):
-        self.apex = config.apex
-        self.actors = [build_actor(config, i, round_seed, _starts(written, config.apex, i)) for i in range(config.apex.actors)]
-        self._next = 0
-
-    def rounds(self, weights: Callable[[], dict], may_run: Callable[[], bool], block: bool = True) -> list[Report]:
-        """The next actor's round (inline, the learner never lags: ``may_run`` always holds)."""
-        actor = self.actors[self._next]
-        self._next = (self._next + 1) % len(self.actors)
-        actor.set_weights(weights())
-        return [actor.run(self.apex.sync_every)]
-
-    def close(self) -> None:
-        pass
-
-
-class RayBackend:
-    def __init__(self, config: ActorConfig, round_seed: int, written: list[int]):
-        try:
-            import ray
-        except ImportError:
-            raise ConfigError("apex.backend: 'ray' needs Ray: pip install -e '.[ray]'") from None
-        self.ray, self.apex = ray, config.apex
-        if not ray.is_initialized():
-            ray.init(address=config.apex.ray_address, include_dashboard=False, log_to_driver=False)
-        available = int(ray.cluster_resources().get("CPU", 0))
-        if config.apex.actors > available:
-            raise ConfigError(f"apex.actors: {config.apex.actors} actors, but the Ray cluster has {available} CPUs (one per actor)")
-        host = ray.remote(num_cpus=1)(_RayActorHost)
-        self.actors = [host.remote(config, i, round_seed, _starts(written, config.apex, i)) for i in range(config.apex.actors)]
-        self.running: dict = {}  # future -> actor index
-        self.parked = list(range(len(self.actors)))
-
-    def rounds(self, weights: Callable[[], dict], may_run: Callable[[], bool], block: bool = True) -> list[Report]:
-        """Start the parked actors the learner allows, then the rounds that finished (waiting
-        for one if ``block``)."""
-        if self.parked and may_run():
-            ref = self.ray.put(weights())
-            for i in self.parked:
-                self.running[self.actors[i].run.remote(ref, self.apex.sync_every)] = i
-            self.parked = []
-        if not self.running:
-            return []
-        done, _ = self.ray.wait(list(self.running), num_returns=1, timeout=None if block else 0)
-        reports = []
-        for future in done:
-            reports.append(self.ray.get(future))
-            self.parked.append(self.running.pop(future))
-        return reports
-
-    def close(self) -> None:
-        for actor in self.actors:
-            self.ray.kill(actor)
-
-
-class _RayActorHost:
-    """An Actor inside a Ray worker: one thread for torch, weights in, reports out."""
-
-    def __init__(self, config: ActorConfig, index: int, round_seed: int, stream_starts: list[int]):
-        torch.set_num_threads(1)
-        self.actor = build_actor(config, index, round_seed, stream_starts)
-
-    def run(self, weights: dict, steps: int) -> Report:
-        self.actor.set_weights(weights)
-        return self.actor.run(steps)
-
-
-BACKENDS = {"inline": InlineBackend, "ray": RayBackend}
+from ia_bench.rl.spec import ActorConfig, AgentSpec
 
 
 @dataclass
@@ -164,6 +63,7 @@ def train(config: ActorConfig, folder: str | Path, log: Callable[[dict[str, floa
         return progress
     backend = BACKENDS[apex.backend](config, progress.resumes, replay.written.tolist())
     bar = tqdm(total=agent.steps, initial=progress.actor_steps, desc="train", unit="step", disable=not progress_bar)
+    rate = _WallRate(progress.actor_steps, learner.updates)
 
     free_running = apex.backend == "ray" and not apex.synchronised
     learned: list[dict[str, float]] = []  # the learner's updates since the last logged round
@@ -183,9 +83,10 @@ def train(config: ActorConfig, folder: str | Path, log: Callable[[dict[str, floa
                     progress.learning_began, progress.updates_before = progress.actor_steps, learner.updates
                 if not free_running:
                     learned += _catch_up(learner, progress, agent)
-                log(_round_metrics(report, learned, replay), progress.actor_steps)
+                log({**_round_metrics(report, learned, replay), **rate.metrics(progress.actor_steps, learner.updates)}, progress.actor_steps)
                 learned = []
                 bar.update(report.steps)
+                bar.set_postfix_str(f"{rate.updates_per_s:.1f} updates/s", refresh=False)
                 if progress.actor_steps // agent.snapshot_every > len(progress.snapshots):
                     progress.snapshots.append(progress.actor_steps)
                     save_snapshot(folder, progress.actor_steps, learner.online, config)
@@ -197,6 +98,23 @@ def train(config: ActorConfig, folder: str | Path, log: Callable[[dict[str, floa
         bar.close()
         backend.close()
     return progress
+
+
+class _WallRate:
+    """The loop's env steps/s and learner updates/s by the wall clock (actors and learner
+    together), over the run so far and since the last report."""
+
+    def __init__(self, steps: int, updates: int):
+        self.start = self.last = (time.perf_counter(), steps, updates)
+        self.updates_per_s = 0.0
+
+    def metrics(self, steps: int, updates: int) -> dict[str, float]:
+        now = time.perf_counter()
+        t0, _, u0 = self.start
+        t1, s1, u1 = self.last
+        self.last = (now, steps, updates)
+        self.updates_per_s = (updates - u0) / max(now - t0, 1e-9)
+        return {"loop_steps_per_s": (steps - s1) / max(now - t1, 1e-9), "loop_updates_per_s": (updates - u1) / max(now - t1, 1e-9)}
 
 
 def _beta(agent: AgentSpec, actor_steps: int) -> float:

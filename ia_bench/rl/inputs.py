@@ -26,7 +26,7 @@ embedding; ``state_size`` is that S.
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import cv2
 import numpy as np
@@ -35,6 +35,8 @@ from torch import nn
 
 from ia_bench.affordance.encoder import STATE_GRID, ResNet18Encoder
 from ia_bench.affordance.encoder import state_size as encoder_state_size
+from ia_bench.affordance.features import FrozenEncoder
+from ia_bench.affordance.train import PRECISIONS
 from ia_bench.env import AFFORDANCE_STATE, affordance_vector, check_affordance_noise
 from ia_bench.sim.spec import WorldSpec
 from ia_bench.vocab import ENCODER_TORSOS, RL_TORSOS
@@ -169,6 +171,16 @@ def make_observer(torso: str, encoder=None, world: WorldSpec | None = None) -> C
                                               encoder.affordances(_stacks(observations), [o["command"] for o in observations])])
     pixels = grayscale_84 if torso == "dqn84" else channels_first
     return lambda observations: pixels(_stacks(observations))
+
+
+def observer(config) -> Callable[[list[dict]], np.ndarray]:
+    """``make_observer`` for an ActorConfig: the frozen encoder (its precision, runtime and
+    device as the agent's spec says) for the torsos that read one, the world's spec as the env
+    builds it."""
+    agent, encoder = config.agent, None
+    if config.torso in ENCODER_TORSOS:
+        encoder = FrozenEncoder(config.encoder, PRECISIONS[agent.encoder_precision], agent.encoder_runtime, agent.torch_device)
+    return make_observer(config.torso, encoder, WorldSpec.from_dict(config.env.get("world") or {}))
 
 
 def _stacks(observations: list[dict]) -> np.ndarray:

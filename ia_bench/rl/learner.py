@@ -37,18 +37,18 @@ def make_optimiser(parameters, spec: AgentSpec) -> torch.optim.Optimizer:
     return torch.optim.Adam(parameters, lr=spec.lr, eps=spec.adam_eps, fused=True)
 
 
-def as_tensors(batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+def as_tensors(batch: dict[str, np.ndarray], device: str = "cpu") -> dict[str, torch.Tensor]:
     def tensor(key: str, value: np.ndarray) -> torch.Tensor:
         if key in STATE_KEYS:
-            return torch.as_tensor(value)
-        return torch.as_tensor(value, dtype=torch.int64 if key in INT_KEYS else torch.float32)
+            return torch.as_tensor(value, device=device)
+        return torch.as_tensor(value, dtype=torch.int64 if key in INT_KEYS else torch.float32, device=device)
     return {k: tensor(k, v) for k, v in batch.items() if k != "slots"}
 
 
 class Learner:
     def __init__(self, network: ConditionalIQN, replay: PrioritizedReplay, spec: AgentSpec, seed: int):
-        self.spec, self.replay = spec, replay
-        self.online = network.train()
+        self.spec, self.replay, self.device = spec, replay, spec.torch_device
+        self.online = network.to(self.device).train()
         self.target = copy.deepcopy(network).train()  # noisy in the target too, as in the authors' code
         self.target.requires_grad_(False)
         self.optimiser = make_optimiser(self.online.parameters(), spec)
@@ -59,7 +59,7 @@ class Learner:
         """One learning step on a batch drawn with importance-sampling exponent ``beta``."""
         spec, started = self.spec, time.perf_counter()
         sample = self.replay.sample(spec.batch_size, beta)
-        batch = as_tensors(sample)
+        batch = as_tensors(sample, self.device)
         self.online.reset_noise(self.generator)
         self.target.reset_noise(self.generator)
         losses = iqn_loss(self.online, self.target, batch, spec.n_taus, spec.n_target_taus, spec.k_taus, spec.kappa, self.generator)  # (B,)
@@ -68,16 +68,17 @@ class Learner:
         loss.backward()
         torch.nn.utils.clip_grad_norm_(self.online.parameters(), spec.grad_clip)
         self.optimiser.step()
-        self.replay.update_priorities(sample["slots"], losses.detach().numpy())
+        losses = losses.detach().cpu().numpy()  # (B,)
+        self.replay.update_priorities(sample["slots"], losses)
         self.updates += 1
         if self.updates % (spec.target_update // spec.update_every) == 0:
             self.target.load_state_dict(self.online.state_dict())
-        return {"loss": float(loss.detach()), "priority": float(np.mean(losses.detach().numpy() ** spec.priority_exponent)),
+        return {"loss": float(loss.detach()), "priority": float(np.mean(losses ** spec.priority_exponent)),
                 "seconds": time.perf_counter() - started}
 
     def weights(self) -> dict[str, torch.Tensor]:
-        """A copy of the online weights, for the actors."""
-        return {k: v.detach().clone() for k, v in self.online.state_dict().items()}
+        """A copy of the online weights on the CPU, for the actors."""
+        return {k: v.detach().to("cpu", copy=True) for k, v in self.online.state_dict().items()}
 
     def state_dict(self) -> dict:
         return {"online": self.online.state_dict(), "target": self.target.state_dict(), "optimiser": self.optimiser.state_dict(),

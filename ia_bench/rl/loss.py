@@ -21,8 +21,9 @@ from ia_bench.rl.networks import ConditionalIQN
 
 
 def sample_taus(batch: int, n: int, generator: torch.Generator | None, device=None) -> torch.Tensor:
-    """(batch, n) quantile fractions tau ~ U(0, 1)."""
-    return torch.rand(batch, n, generator=generator, device=device)
+    """(batch, n) quantile fractions tau ~ U(0, 1), drawn on the CPU (its generator: the same
+    draws on any device) and moved to ``device``."""
+    return torch.rand(batch, n, generator=generator).to(device)
 
 
 def quantile_huber_loss(quantiles: torch.Tensor, taus: torch.Tensor, targets: torch.Tensor, kappa: float = 1.0) -> torch.Tensor:
@@ -37,10 +38,10 @@ def quantile_huber_loss(quantiles: torch.Tensor, taus: torch.Tensor, targets: to
 def double_q_targets(online: ConditionalIQN, target: ConditionalIQN, batch: dict[str, torch.Tensor], n_target: int, k: int,
                      generator: torch.Generator | None) -> torch.Tensor:
     """T_j = R + gamma^n (1 - done) Z_target(s', a*; tau'_j): (B, N')."""
-    b = batch["returns"].shape[0]
+    b, device = batch["returns"].shape[0], batch["returns"].device
     nxt = (batch["next_state"], batch["next_speed"], batch["next_steer"], batch["next_command"])
-    best = online.q_values(*nxt, sample_taus(b, k, generator)).argmax(dim=1)  # (B,) a*
-    z_next = target(*nxt, sample_taus(b, n_target, generator))  # (B, N', A)
+    best = online.q_values(*nxt, sample_taus(b, k, generator, device)).argmax(dim=1)  # (B,) a*
+    z_next = target(*nxt, sample_taus(b, n_target, generator, device))  # (B, N', A)
     z_best = z_next.gather(2, best[:, None, None].expand(b, n_target, 1)).squeeze(2)  # (B, N')
     return batch["returns"][:, None] + batch["discounts"][:, None] * z_best  # discounts hold gamma^n (1 - done)
 
@@ -50,7 +51,7 @@ def iqn_loss(online: ConditionalIQN, target: ConditionalIQN, batch: dict[str, to
     """The per-sample IQN loss (B,) of a replay batch (tensors as ``PrioritizedReplay.sample`` names them)."""
     targets = double_q_targets(online, target, batch, n_target, k, generator)  # (B, N')
     b = targets.shape[0]
-    taus = sample_taus(b, n, generator)  # (B, N)
+    taus = sample_taus(b, n, generator, targets.device)  # (B, N)
     z = online(batch["state"], batch["speed"], batch["steer"], batch["command"], taus)  # (B, N, A)
     chosen = z.gather(2, batch["action"][:, None, None].expand(b, n, 1)).squeeze(2)  # (B, N): Z(s, a; tau_i)
     return quantile_huber_loss(chosen, taus, targets, kappa)

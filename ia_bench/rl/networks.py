@@ -61,13 +61,29 @@ class NoisyLinear(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if not self.training:
             return F.linear(x, self.weight_mu, self.bias_mu)
-        bias = self.bias_mu + self.bias_sigma * self.epsilon_out
-        if torch.is_grad_enabled():  # the learner's update: the noisy weight matrix, whose backward is the cheaper
-            weight = self.weight_mu + self.weight_sigma * torch.outer(self.epsilon_out, self.epsilon_in)
-            return F.linear(x, weight, bias)
-        # Actors and targets: the same y as sigma_w (f(e_out) f(e_in)^T) x = f(e_out) * (sigma_w (f(e_in) * x)),
-        # without forming the (out, in) matrix each call (measured at 8192 -> 256: 2.6x faster for 16 rows, 2x for 256).
-        return F.linear(x, self.weight_mu, bias) + F.linear(x * self.epsilon_in, self.weight_sigma) * self.epsilon_out
+        if torch.is_grad_enabled():  # the learner's update: autograd through the noisy weights
+            return F.linear(x, self._noisy(self.weight_mu, self.weight_sigma, self.epsilon_out, self.epsilon_in), self._noisy_bias())
+        return F.linear(x, *self._frozen_noisy())
+
+    def _noisy_bias(self) -> torch.Tensor:
+        return self.bias_mu + self.bias_sigma * self.epsilon_out
+
+    @staticmethod
+    def _noisy(mu: torch.Tensor, sigma: torch.Tensor, e_out: torch.Tensor, e_in: torch.Tensor) -> torch.Tensor:
+        return torch.addcmul(mu, sigma, torch.outer(e_out, e_in))  # (out, in)
+
+    def _frozen_noisy(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The noisy (weight, bias) without autograd, formed once per noise draw and weight
+        change (tensor versions) and reused: an actor's passes between noise resets, the
+        learner's double-Q selection and target passes. Measured at 2048 -> 256 on one AVX2
+        core: the factorised form's second matmul made the two target passes 25 ms of a
+        56 ms update."""
+        tensors = (self.weight_mu, self.weight_sigma, self.bias_mu, self.bias_sigma, self.epsilon_in, self.epsilon_out)
+        key = tuple((t.data_ptr(), t._version) for t in tensors)
+        if getattr(self, "_cache_key", None) != key:
+            self._cache = (self._noisy(self.weight_mu, self.weight_sigma, self.epsilon_out, self.epsilon_in), self._noisy_bias())
+            self._cache_key = key
+        return self._cache
 
 
 class ConditionalIQN(nn.Module):

@@ -9,15 +9,18 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import torch
+
 from ia_bench.affordance.encoder import STATE_GRID
+from ia_bench.affordance.runtime import check_device, check_runtime, resolve_device
 from ia_bench.affordance.train import AUTO, PRECISIONS, resolve_precision
 from ia_bench.rl import inputs
 from ia_bench.rl.actions import ActionSet
-from ia_bench.sim.spec import check_field, spec_from_dict
+from ia_bench.sim.spec import ConfigError, check_field, spec_from_dict
 from ia_bench.vocab import ENCODER_TORSOS, RL_TORSOS
 
 OPTIMISERS = ("radam", "adam")
-BACKENDS = ("inline", "ray")
+BACKENDS = ("inline", "process", "ray")
 
 
 @dataclass(frozen=True)
@@ -52,9 +55,14 @@ class AgentSpec:
     checkpoint_every: int = 100_000  # resume point (network, optimiser, counters)
     checkpoint_replay: bool = False  # also save the replay (its size: memory x ~16 kB)
     encoder_precision: str = "fp32"  # the frozen encoder on the actors' CPU: fp32 | bf16 | auto (held resolved)
+    # where it runs (not in an agent's key): resolved by each process that builds a network or an encoder
+    device: str = "auto"  # the learner, the actors' networks and the frozen encoder: cpu | cuda | auto (the GPU where there is one)
+    encoder_runtime: str = "auto"  # the frozen encoder's inference: torch | openvino | auto (OpenVINO on a CPU where installed)
 
     def __post_init__(self):
-        object.__setattr__(self, "encoder_precision", resolve_precision(self.encoder_precision))
+        usable = self.device == AUTO or self.device == "cpu" or (self.device == "cuda" and torch.cuda.is_available())
+        device = resolve_device(self.device) if usable else "cpu"  # validate names a bad device
+        object.__setattr__(self, "encoder_precision", resolve_precision(self.encoder_precision, device))
 
     @classmethod
     def from_dict(cls, data: dict, where: str = "rl") -> AgentSpec:
@@ -71,11 +79,22 @@ class AgentSpec:
         check_field(self.batch_size <= self.learn_start <= self.memory, where, "learn_start", "must be in [batch_size, memory]")
         check_field(self.target_update % self.update_every == 0, where, "target_update", "must be a multiple of update_every")
         check_field(self.encoder_precision in PRECISIONS, where, "encoder_precision", f"must be one of {sorted(PRECISIONS)} or {AUTO}")
+        for name, check in (("device", lambda: check_device(self.device)),
+                            ("encoder_runtime", lambda: check_runtime(self.encoder_runtime, resolve_device(self.device)))):
+            try:
+                check()
+            except ValueError as error:
+                raise ConfigError(f"{where}.{name}: {error}") from None
+
+    @property
+    def torch_device(self) -> str:
+        """``device`` resolved on this machine."""
+        return resolve_device(self.device)
 
 
 @dataclass(frozen=True)
 class ApexSpec:
-    backend: str = "inline"  # inline: one process, deterministic | ray: Ray actors
+    backend: str = "inline"  # inline: one process | process: an actor per process, beside the learner | ray: Ray actors
     actors: int = 3  # 3 single town, 9 multi-town
     envs_per_actor: int = 1  # an actor steps its envs together and encodes their frames in one batch
     local_buffer: int = 1000  # transitions an actor keeps before pushing them with their priorities
@@ -83,6 +102,7 @@ class ApexSpec:
     synchronised: bool = True  # an actor waits while learn_start + T_learner + lag <= T_actors
     lag: int = 800  # the slack of the synchronised mode, in actor steps
     ray_address: str | None = None  # None: a local Ray; "auto" or "ray://host:10001": a cluster
+    actor_threads: int = 1  # torch threads of each actor's process (backend process)
 
     @classmethod
     def from_dict(cls, data: dict, where: str = "apex") -> ApexSpec:
@@ -90,7 +110,7 @@ class ApexSpec:
 
     def validate(self, where: str = "apex") -> None:
         check_field(self.backend in BACKENDS, where, "backend", f"must be one of {list(BACKENDS)}")
-        for name in ("actors", "envs_per_actor", "local_buffer", "sync_every", "lag"):
+        for name in ("actors", "envs_per_actor", "local_buffer", "sync_every", "lag", "actor_threads"):
             check_field(getattr(self, name) > 0, where, name, "must be > 0")
 
     @property

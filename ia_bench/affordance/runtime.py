@@ -1,0 +1,81 @@
+"""Where the frozen encoder runs its inference: torch, or OpenVINO's CPU plugin.
+
+The actors encode every frame stack they see, so the encoder's inference is most of an actor's
+time. OpenVINO compiles the frozen ResNet-18 once (batch norms folded, fused kernels) and on the
+CPUs here runs it about twice as fast as torch: the mini scale's 64 px, 2 x 2 encoder on one AVX2
+core took 4.7 ms a frame against 10.2 (a batch of 8; 2 cores: 3.6 against 6.4), its features
+within 2e-7 of torch's (measured 2026-12-19). torch stays the fallback, and the only runtime on a
+GPU. ``auto`` takes OpenVINO where it is installed and the encoder runs on the CPU.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+
+import numpy as np
+import torch
+from torch import nn
+
+RUNTIMES = ("torch", "openvino")
+DEVICES = ("cpu", "cuda")
+AUTO = "auto"
+INSTALL = "pip install -e '.[openvino]'"
+
+
+def check_device(device: str) -> None:
+    """A ValueError naming what is wrong with ``device`` (cpu, cuda or auto) on this machine."""
+    if device not in (*DEVICES, AUTO):
+        raise ValueError(f"must be one of {[*DEVICES, AUTO]}, got {device!r}")
+    if device == "cuda" and not torch.cuda.is_available():
+        raise ValueError("'cuda', but torch sees no CUDA GPU here (torch.cuda.is_available() is False): use 'cpu' or 'auto'")
+
+
+def resolve_device(device: str) -> str:
+    """``auto``: the GPU where torch sees one, else the CPU."""
+    check_device(device)
+    if device != AUTO:
+        return device
+    return "cuda" if torch.cuda.is_available() else "cpu"
+
+
+def openvino_installed() -> bool:
+    return importlib.util.find_spec("openvino") is not None
+
+
+def check_runtime(runtime: str, device: str = "cpu") -> None:
+    """A ValueError naming what is wrong with ``runtime`` on ``device``, before any work."""
+    if runtime not in (*RUNTIMES, AUTO):
+        raise ValueError(f"must be one of {[*RUNTIMES, AUTO]}, got {runtime!r}")
+    if runtime == "openvino" and not openvino_installed():
+        raise ValueError(f"'openvino' needs OpenVINO, which is not installed: {INSTALL} (or 'torch', or 'auto')")
+    if runtime == "openvino" and device != "cpu":
+        raise ValueError(f"'openvino' runs the encoder on the CPU; on {device!r} use 'torch' (or 'auto')")
+
+
+def resolve_runtime(runtime: str, device: str = "cpu") -> str:
+    """``auto``: OpenVINO where it is installed and the device is the CPU, else torch."""
+    check_runtime(runtime, device)
+    if runtime != AUTO:
+        return runtime
+    return "openvino" if device == "cpu" and openvino_installed() else "torch"
+
+
+class OpenVinoModule:
+    """A frozen torch module compiled by OpenVINO for float32 inputs of shape (any batch, *shape):
+    numpy in, numpy out. ``bf16``: OpenVINO's bfloat16 inference, where the CPU computes in it."""
+
+    def __init__(self, module: nn.Module, shape: tuple[int, ...], bf16: bool = False, threads: int | None = None):
+        import openvino as ov
+
+        example = torch.zeros(2, *shape)
+        with torch.no_grad():
+            model = ov.convert_model(module.eval(), example_input=example, input=[(-1, *shape)])
+        config = {"INFERENCE_NUM_THREADS": threads or torch.get_num_threads(), "INFERENCE_PRECISION_HINT": "bf16" if bf16 else "f32",
+                  "PERFORMANCE_HINT": "LATENCY"}  # one request at a time, on the threads this process has
+        self.compiled = ov.Core().compile_model(model, "CPU", config)
+        self.request = self.compiled.create_infer_request()
+        self.output = self.compiled.output(0)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """x (B, *shape) float32 -> the module's output (B, ...) float32 (a copy: the request reuses its buffers)."""
+        return np.array(self.request.infer({0: np.ascontiguousarray(x, np.float32)})[self.output])

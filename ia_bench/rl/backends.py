@@ -1,0 +1,215 @@
+"""Where the Ape-X actors run: a backend builds them and hands ``train`` their rounds' reports.
+
+* ``InlineBackend``: every actor in the learner's process, one round each in turn, the learner
+  catching up after each round; deterministic for a seed, one core (the tests' default);
+* ``ProcessBackend``: each actor in a worker process, all playing while the learner trains;
+  still deterministic for a seed (below), every core busy (the mini scale's);
+* ``RayBackend``: one Ray actor per Ape-X actor, on this machine or a cluster
+  (``ray.init(address=...)``); free-running where ``apex.synchronised`` is false.
+
+``rounds(weights, may_run, block)`` returns reports of finished rounds; ``weights()`` gives the
+learner's current online weights for the rounds it starts.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import traceback
+from collections.abc import Callable
+
+import numpy as np
+import torch
+
+from ia_bench.env import UrbanDrivingEnv
+from ia_bench.rl.actor import Actor, Report
+from ia_bench.rl.inputs import observer
+from ia_bench.rl.learner import make_network
+from ia_bench.rl.spec import ActorConfig, ApexSpec
+from ia_bench.sim.spec import ConfigError
+
+
+def build_actor(config: ActorConfig, index: int, round_seed: int = 0, stream_starts: list[int] | None = None) -> Actor:
+    """Actor ``index``; ``round_seed`` varies its env seeds across resumes of a run, whose
+    streams continue at ``stream_starts`` (the replay's entries written so far)."""
+    first = index * config.apex.envs_per_actor
+    envs = [UrbanDrivingEnv(**config.env_of(first + e)) for e in range(config.apex.envs_per_actor)]
+    seed = int(np.random.SeedSequence([config.seed, index, round_seed]).generate_state(1)[0])
+    return Actor(index, envs, observer(config), make_network(config), config.actions, config.agent, config.apex.local_buffer, seed,
+                 stream_starts)
+
+
+def _starts(written: list[int], apex: ApexSpec, index: int) -> list[int]:
+    return written[index * apex.envs_per_actor:(index + 1) * apex.envs_per_actor]
+
+
+class InlineBackend:
+    def __init__(self, config: ActorConfig, round_seed: int, written: list[int]):
+        self.apex = config.apex
+        self.actors = [build_actor(config, i, round_seed, _starts(written, config.apex, i)) for i in range(config.apex.actors)]
+        self._next = 0
+
+    def rounds(self, weights: Callable[[], dict], may_run: Callable[[], bool], block: bool = True) -> list[Report]:
+        """The next actor's round (inline, the learner never lags: ``may_run`` always holds)."""
+        actor = self.actors[self._next]
+        self._next = (self._next + 1) % len(self.actors)
+        actor.set_weights(weights())
+        return [actor.run(self.apex.sync_every)]
+
+    def close(self) -> None:
+        pass
+
+
+def _worker(config: ActorConfig, index: int, round_seed: int, stream_starts: list[int], threads: int, connection) -> None:
+    """A ProcessBackend actor: (weights, steps) in, its round's Report out, until None; an
+    exception goes back as its traceback, for the learner's process to raise."""
+    torch.set_num_threads(threads)
+    try:
+        actor = build_actor(config, index, round_seed, stream_starts)
+        connection.send(("ready", None))
+        while (message := connection.recv()) is not None:
+            weights, steps = message
+            actor.set_weights(weights)
+            connection.send(("report", actor.run(steps)))
+    except Exception:  # noqa: BLE001 - any failure, reported whole to the learner's process
+        try:
+            connection.send(("error", traceback.format_exc()))
+        except OSError:  # the learner's process has gone already (another actor's failure ended it)
+            pass
+
+
+class ProcessBackend:
+    """Each actor in its own process (``apex.actor_threads`` torch threads each), the learner in
+    this one, overlapped and still deterministic for a seed:
+
+        call k:  wait for every actor's round k - 1;  start round k with the current weights;
+                 return round k - 1's reports     (the learner then trains on them while round k plays)
+
+    so round k always plays with the weights that learned from rounds 0 .. k - 2, whatever the
+    timing: one round staler than inline, which Ape-X's actors are anyway. The actors are
+    spawned (not forked: torch's thread pools do not survive a fork)."""
+
+    def __init__(self, config: ActorConfig, round_seed: int, written: list[int]):
+        self.apex = config.apex
+        context = multiprocessing.get_context("spawn")
+        self.connections, self.processes = [], []
+        with _passive_openmp():
+            for i in range(config.apex.actors):
+                mine, theirs = context.Pipe()
+                process = context.Process(target=_worker, name=f"ia_bench-actor-{i}", daemon=True,
+                                          args=(config, i, round_seed, _starts(written, config.apex, i), config.apex.actor_threads, theirs))
+                process.start()
+                theirs.close()  # the worker's end lives in the worker alone: its death reads as EOF here
+                self.connections.append(mine)
+                self.processes.append(process)
+        self._in_flight = False
+        try:
+            for i in range(len(self.connections)):
+                self._receive(i, "ready")
+        except BaseException:
+            self.close()
+            raise
+
+    def _receive(self, i: int, expected: str):
+        try:
+            kind, payload = self.connections[i].recv()
+        except EOFError:
+            raise RuntimeError(f"actor {i}'s process died (exit code {self.processes[i].exitcode})") from None
+        if kind != expected:
+            raise RuntimeError(f"actor {i} failed:\n{payload}" if kind == "error" else f"actor {i} sent {kind!r}, not {expected!r}")
+        return payload
+
+    def _start(self, weights: dict) -> None:
+        for connection in self.connections:
+            connection.send((weights, self.apex.sync_every))
+        self._in_flight = True
+
+    def rounds(self, weights: Callable[[], dict], may_run: Callable[[], bool], block: bool = True) -> list[Report]:
+        """Every actor's last round, the next one started first (``may_run`` always holds: the
+        learner is never more than one round behind)."""
+        current = weights()
+        if not self._in_flight:  # the first call: round 0, with the initial weights, before anything else
+            self._start(current)
+        reports = [self._receive(i, "report") for i in range(len(self.connections))]
+        self._start(current)
+        return reports
+
+    def close(self) -> None:
+        for connection, process in zip(self.connections, self.processes):
+            try:
+                connection.send(None)
+            except (BrokenPipeError, OSError):
+                pass
+            process.join(timeout=5)
+            if process.is_alive():
+                process.terminate()
+
+
+class _passive_openmp:
+    """Spawned actors' OpenMP threads sleep when idle instead of spinning (OMP_WAIT_POLICY,
+    read when their torch starts): with a learner beside them, a spinning pool takes a core
+    from it."""
+
+    def __enter__(self):
+        self.before = os.environ.get("OMP_WAIT_POLICY")
+        os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
+
+    def __exit__(self, *exc):
+        if self.before is None:
+            os.environ.pop("OMP_WAIT_POLICY", None)
+        else:
+            os.environ["OMP_WAIT_POLICY"] = self.before
+
+
+class RayBackend:
+    def __init__(self, config: ActorConfig, round_seed: int, written: list[int]):
+        try:
+            import ray
+        except ImportError:
+            raise ConfigError("apex.backend: 'ray' needs Ray: pip install -e '.[ray]'") from None
+        self.ray, self.apex = ray, config.apex
+        if not ray.is_initialized():
+            ray.init(address=config.apex.ray_address, include_dashboard=False, log_to_driver=False)
+        available = int(ray.cluster_resources().get("CPU", 0))
+        if config.apex.actors > available:
+            raise ConfigError(f"apex.actors: {config.apex.actors} actors, but the Ray cluster has {available} CPUs (one per actor)")
+        host = ray.remote(num_cpus=1)(_RayActorHost)
+        self.actors = [host.remote(config, i, round_seed, _starts(written, config.apex, i)) for i in range(config.apex.actors)]
+        self.running: dict = {}  # future -> actor index
+        self.parked = list(range(len(self.actors)))
+
+    def rounds(self, weights: Callable[[], dict], may_run: Callable[[], bool], block: bool = True) -> list[Report]:
+        """Start the parked actors the learner allows, then the rounds that finished (waiting
+        for one if ``block``)."""
+        if self.parked and may_run():
+            ref = self.ray.put(weights())
+            for i in self.parked:
+                self.running[self.actors[i].run.remote(ref, self.apex.sync_every)] = i
+            self.parked = []
+        if not self.running:
+            return []
+        done, _ = self.ray.wait(list(self.running), num_returns=1, timeout=None if block else 0)
+        reports = []
+        for future in done:
+            reports.append(self.ray.get(future))
+            self.parked.append(self.running.pop(future))
+        return reports
+
+    def close(self) -> None:
+        for actor in self.actors:
+            self.ray.kill(actor)
+
+
+class _RayActorHost:
+    """An Actor inside a Ray worker: one thread for torch, weights in, reports out."""
+
+    def __init__(self, config: ActorConfig, index: int, round_seed: int, stream_starts: list[int]):
+        torch.set_num_threads(1)
+        self.actor = build_actor(config, index, round_seed, stream_starts)
+
+    def run(self, weights: dict, steps: int) -> Report:
+        self.actor.set_weights(weights)
+        return self.actor.run(steps)
+
+
+BACKENDS = {"inline": InlineBackend, "process": ProcessBackend, "ray": RayBackend}
