@@ -1,7 +1,7 @@
 """The evaluation's cost: snapshot bagging's overhead, and the protocol's episode rate.
 
-For each scale (``--scales mini paper``: the ``rl`` sizes and camera resolution the app would
-use), an agent of random weights (3 snapshots, a random frozen encoder: speed does not depend
+For each scale (``--scales mini paper``: the train stage's config at that scale, as
+``ia_bench.bench.rl`` composes it), an agent of random weights (3 snapshots, a random frozen encoder: speed does not depend
 on the weights) acts on real observations of ``--town``:
 
 * baseline: one snapshot (``bagging=none``): the frozen encoder and one head per step;
@@ -23,9 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ia_bench.affordance.model import AffordanceModel, EncoderVariant
-from ia_bench.affordance.train import save_model
-from ia_bench.bench.rl import actor_config, scale_config
+from ia_bench.bench.rl import save_random_encoder, stage_config
 from ia_bench.env import UrbanDrivingEnv
 from ia_bench.evaluation.episode import run_episode
 from ia_bench.evaluation.policies import BAG_SIZE, AgentPolicy
@@ -42,14 +40,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def random_agent(folder: Path, scale: str, town: str) -> None:
     """An agent folder of 3 random snapshots on a random frozen encoder, at a scale's sizes."""
-    agent, apex, resolution = scale_config(scale)
-    agent = replace(agent, snapshot_every=100)
     encoder = folder / "encoder.pt"
-    save_model(encoder, AffordanceModel(resolution, EncoderVariant.preset("random")))
-    config = actor_config(agent, apex, resolution, town, str(encoder))
+    config = stage_config(scale, town, encoder)
+    config = replace(config, agent=replace(config.agent, snapshot_every=100))
+    save_random_encoder(encoder, config)
     save_config(folder, config)
     for k in range(1, BAG_SIZE + 1):
-        save_snapshot(folder, k * agent.snapshot_every, make_network(config), config)
+        save_snapshot(folder, k * config.agent.snapshot_every, make_network(config), config)
 
 
 def observations(config_env: dict, count: int) -> list[dict]:

@@ -1,19 +1,28 @@
-"""The RL phase's throughput: learner updates/s, actor steps/s (inline, Ray), replay memory.
+"""The RL phase's throughput: the learner, one actor, the train stage's loop, the replay's memory.
 
-Sizes: the ``rl`` and ``apex`` blocks of ``conf/config.yaml`` with a scale's overrides
-(``--scales mini paper``), the camera at that scale's resolution, the frozen encoder a
-random ResNet-18 (speed does not depend on its weights), on ``--town`` with its traffic.
+Every size is the train stage's own: the app's config composed with ``scale=<s>`` on
+``--town`` with its default traffic, the encoder's precision, runtime and device resolved as
+the stage resolves them (``auto``); the frozen encoder is a random ResNet-18 of the scale's
+input and grid (speed does not depend on its weights). For each scale, three lines with fixed
+prefixes that a script can read:
 
-Baselines measured in the same run:
-* the learner's update with every command branch computed and the active one masked (the
-  authors' release) against ours, which routes each sample through its own branch only;
-* at the first scale, the learner's update of the Figure 7 baselines, which train their
-  torso (DQN at 84x84, DQN and ResNet-18 at full size) from pixels, against the frozen one's;
-* the frozen encoder on an actor's batch (its envs' frame stacks) in bf16 (a bfloat16,
-  channels-last copy of the weights, as the mini scale runs it) against fp32;
-* the replay's bytes per transition against the pixel replays of the Figure 7 baselines
-  (4 x 84 x 84 grayscale, 4 x 288 x 288 x 3 RGB), which RL trains from images.
-Medians of ``--repeats``.
+    learner updates/s [mini]: X (...)
+    actor env steps/s [mini]: X (1 actor, N envs)
+    loop env steps/s [mini]: X (updates/s Y, samples per env step Z)
+
+the last timed over ``--loop-s`` seconds of the stage's real loop (``ia_bench.rl.apex.train``,
+its backend, once the learner has begun), and baselines measured in the same run:
+
+* the learner: with the paper's 8192 features (grid 4) at the same head, and with every command
+  branch computed and the active one masked (the authors' release); the Figure 7 torsos
+  trained from pixels (not with ``--quick``);
+* the actor: with one env, and the frozen encoder alone in each runtime (torch, OpenVINO);
+* the loop: the inline backend, actors and learner in turns in one process;
+* the replay's bytes per transition against the pixel replays (4 x 84 x 84 grayscale,
+  4 x 288 x 288 x 3 RGB), which RL from images needs.
+
+Medians of ``--repeats``. ``--quick`` (one repeat, 20 s loops, no pixel torsos, no Ray):
+under 3 minutes on 2 cores.
 """
 
 from __future__ import annotations
@@ -27,45 +36,50 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import yaml
+from hydra import compose, initialize_config_dir
 
 from ia_bench.affordance.features import FrozenEncoder
 from ia_bench.affordance.model import AffordanceModel, EncoderVariant
-from ia_bench.affordance.train import save_model
+from ia_bench.affordance.runtime import openvino_installed
+from ia_bench.affordance.train import PRECISIONS, save_model
+from ia_bench.pipeline.stages import rl_config
 from ia_bench.rl import inputs
-from ia_bench.rl.actions import ActionSet
+from ia_bench.rl.apex import train
 from ia_bench.rl.backends import RayBackend, build_actor
 from ia_bench.rl.learner import Learner, make_network
 from ia_bench.rl.networks import ConditionalIQN
 from ia_bench.rl.replay import PrioritizedReplay
-from ia_bench.rl.spec import ActorConfig, AgentSpec, ApexSpec
-from ia_bench.sim.spec import conf_dir, preset
+from ia_bench.rl.spec import ActorConfig
+from ia_bench.sim.spec import conf_dir
 from ia_bench.vocab import PIXEL_TORSOS, RL_TORSOS
 
-STATE = 8192
-STATE_NOTES = {"frozen": "the frozen encoder's features, fp16", "predicted": "its heads' affordances, fp32: CAL-like",
+STATE_NOTES = {"frozen": "the frozen encoder's features, fp16, at the paper's grid", "predicted": "its heads' affordances, fp32: CAL-like",
                "explicit": "the ground-truth affordances, fp32: the oracle"}
 PAPER_RESOLUTION = 288
+PAPER_GRID = 4
 WARM_UP = 20  # actor steps before timing (first calls, lazy allocations)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scales", nargs="+", default=["mini", "paper"])
     parser.add_argument("--town", default="town05")
-    parser.add_argument("--updates", type=int, default=5)
-    parser.add_argument("--ray", action=argparse.BooleanOptionalAction, default=True, help="also time 2 Ray actors")
+    parser.add_argument("--updates", type=int, default=20, help="learner updates per timing")
+    parser.add_argument("--loop-s", type=float, default=30.0, help="seconds of the train loop timed, once the learner has begun")
+    parser.add_argument("--ray", action=argparse.BooleanOptionalAction, default=False, help="also time 2 Ray actors")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--quick", action="store_true", help="one repeat, 20 s loops, no pixel torsos nor Ray: under 3 minutes")
 
 
-def scale_config(scale: str) -> tuple[AgentSpec, ApexSpec, int]:
-    """(agent, actors, camera resolution) of a scale, as the app composes them."""
-    base = yaml.safe_load((conf_dir() / "config.yaml").read_text())
-    apex = preset("apex", "inline")
-    override = preset("scale", scale)
-    rl = {**base["rl"], **override.get("rl", {})}
-    rl.pop("memory_multi_town")  # the app's replay size for multi-town training; the benchmark trains in one town
-    agent = AgentSpec.from_dict(rl)
-    return agent, ApexSpec.from_dict({**apex, **override.get("apex", {})}), int(override.get("camera", {}).get("resolution", 96))
+def stage_config(scale: str, town: str, encoder: Path, overrides: tuple[str, ...] = ()) -> ActorConfig:
+    """The train stage's ActorConfig at ``scale`` on ``town`` (its default traffic), reading ``encoder``."""
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        cfg = compose("config", overrides=[f"scale={scale}", f"town={town}", "encoder=all", *overrides])
+    return rl_config(cfg, encoder, "frozen")
+
+
+def save_random_encoder(path: Path, config: ActorConfig) -> None:
+    """A random frozen ResNet-18 of the config's input and grid at ``path`` (the paper's random baseline)."""
+    save_model(path, AffordanceModel(config.resolution, replace(EncoderVariant.preset("random"), state_grid=config.state_grid)))
 
 
 def released_forward(net: ConditionalIQN, state, speed, steer, command, taus) -> torch.Tensor:
@@ -81,7 +95,7 @@ def _filled_replay(config: ActorConfig, rng: np.random.Generator) -> Prioritized
     agent = config.agent
     n = min(agent.memory, 4 * agent.batch_size * 20)
     replay = PrioritizedReplay(n + 8, 1, config.state_shape, config.state_dtype, n_step=agent.n_step, gamma=agent.gamma, seed=0)
-    action = rng.integers(0, 108, n)
+    action = rng.integers(0, config.actions.n, n)
     states = rng.integers(0, 256, (n, *config.state_shape)) if config.torso in PIXEL_TORSOS else rng.normal(size=(n, *config.state_shape))
     replay.add(0, 0, {"state": states, "speed": rng.random((n, 4)), "steer": rng.random((n, 4)),
                       "command": rng.integers(0, 6, n), "action": action, "reward": rng.random(n), "terminal": np.zeros(n, bool)})
@@ -89,14 +103,14 @@ def _filled_replay(config: ActorConfig, rng: np.random.Generator) -> Prioritized
     return replay
 
 
-def learner_rate(config: ActorConfig, updates: int, released: bool) -> float:
+def learner_rate(config: ActorConfig, updates: int, released: bool = False) -> float:
     torch.manual_seed(0)
-    agent = config.agent
-    learner = Learner(make_network(config), _filled_replay(config, np.random.default_rng(0)), agent, seed=0)
+    learner = Learner(make_network(config), _filled_replay(config, np.random.default_rng(0)), config.agent, seed=0)
     if released:
         for net in (learner.online, learner.target):
             net.forward = released_forward.__get__(net)
-    learner.update(0.4)  # warm-up
+    for _ in range(2):  # warm-up
+        learner.update(0.4)
     start = time.perf_counter()
     for _ in range(updates):
         learner.update(0.4)
@@ -113,19 +127,19 @@ def encoder_seconds(encoder: FrozenEncoder, resolution: int, batch: int, calls: 
     return (time.perf_counter() - start) / calls
 
 
-def actor_config(agent: AgentSpec, apex: ApexSpec, resolution: int, town: str, encoder: str) -> ActorConfig:
-    env = {"town": town, "traffic": "default", "world": {"mode": "train"}, "camera": {"resolution": resolution}}
-    return ActorConfig(env=env, encoder=encoder, actions=ActionSet.preset("steer27"), agent=agent, apex=apex, seed=0)
-
-
-def inline_actor_rate(config: ActorConfig) -> float:
+def actor_rate(config: ActorConfig) -> float:
     """Env steps/s of one actor over one local buffer's worth of steps (one push with its
-    priorities included)."""
-    actor = build_actor(config, 0)
-    actor.run(WARM_UP)
-    start = time.perf_counter()
-    done = actor.run(config.apex.local_buffer).steps
-    return done / (time.perf_counter() - start)
+    priorities included), on the actors' torch threads."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(config.apex.actor_threads)
+    try:
+        actor = build_actor(config, 0)
+        actor.run(WARM_UP)
+        start = time.perf_counter()
+        done = actor.run(config.apex.local_buffer).steps
+        return done / (time.perf_counter() - start)
+    finally:
+        torch.set_num_threads(threads)
 
 
 def ray_actor_rate(config: ActorConfig) -> float:
@@ -143,38 +157,96 @@ def ray_actor_rate(config: ActorConfig) -> float:
         backend.close()
 
 
+class _Timed(Exception):
+    """Raised from the loop's log once its time is up."""
+
+
+def loop_rate(config: ActorConfig, seconds: float) -> tuple[float, float]:
+    """(env steps/s, learner updates/s) of the train stage's loop over ``seconds`` by the wall
+    clock, from the first round after the learner began (the replay at ``learn_start``)."""
+    marks: list[tuple[float, int, int]] = []  # (time, actor steps, learner updates) once learning has begun
+
+    def log(metrics: dict[str, float], step: int) -> None:
+        if "loss" in metrics:
+            marks.append((time.perf_counter(), step, int(metrics["learner_updates"])))
+            if marks[-1][0] - marks[0][0] >= seconds:
+                raise _Timed
+    with tempfile.TemporaryDirectory() as folder:
+        try:
+            train(replace(config, agent=replace(config.agent, steps=10**9)), folder, log, progress_bar=False)
+        except _Timed:
+            pass
+    (t0, s0, u0), (t1, s1, u1) = marks[0], marks[-1]
+    return (s1 - s0) / (t1 - t0), (u1 - u0) / (t1 - t0)
+
+
 def run(args: argparse.Namespace) -> None:
+    repeats, loop_s = (1, min(args.loop_s, 20.0)) if args.quick else (args.repeats, args.loop_s)
     for scale in args.scales:
-        agent, apex, resolution = scale_config(scale)
-        print(f"[{scale}] head {agent.hidden}/{agent.branch_hidden}, N = N' = {agent.n_taus}/{agent.n_target_taus}, K = {agent.k_taus}, "
-              f"batch {agent.batch_size}, camera {resolution}x{resolution}, {apex.envs_per_actor} env(s) per actor")
-        with tempfile.TemporaryDirectory() as tmp:
-            encoder = Path(tmp) / "encoder.pt"
-            save_model(encoder, AffordanceModel(resolution, EncoderVariant.preset("random")))
-            config = actor_config(replace(agent, encoder_precision="bf16"), apex, resolution, args.town, str(encoder))
-            ours = statistics.median(learner_rate(config, args.updates, False) for _ in range(args.repeats))
-            release = statistics.median(learner_rate(config, args.updates, True) for _ in range(args.repeats))
-            print(f"  learner updates/s: {ours:.2f} (every branch, masked: {release:.2f}; ratio {ours / release:.2f}x)")
-            if scale == args.scales[0]:  # the pixel torsos train a CNN per update: only at the first (smallest) scale
-                rates = {torso: statistics.median(learner_rate(replace(config, encoder=None, torso=torso), args.updates, False)
-                                                  for _ in range(args.repeats)) for torso in PIXEL_TORSOS}
-                print("  learner updates/s trained from pixels (Figure 7): "
-                      + ", ".join(f"{torso} {rate:.2f} ({ours / rate:.1f}x slower)" for torso, rate in rates.items()))
-            frozen = {dtype: FrozenEncoder(encoder, dtype) for dtype in (None, torch.bfloat16)}  # loaded once each
-            fp32, bf16 = (statistics.median(encoder_seconds(e, resolution, apex.envs_per_actor) for _ in range(args.repeats))
-                          for e in frozen.values())
-            print(f"  frozen encoder, a batch of {apex.envs_per_actor}: fp32 {1000 * fp32:.1f} ms, bf16 {1000 * bf16:.1f} ms "
-                  f"(ratio {fp32 / bf16:.2f}x)")
-            inline = statistics.median(inline_actor_rate(config) for _ in range(args.repeats))
-            print(f"  actor steps/s, inline, 1 actor: {inline:.1f}")
-            if args.ray:
-                rate = statistics.median(ray_actor_rate(config) for _ in range(args.repeats))
-                print(f"  actor steps/s, Ray, 2 actors together: {rate:.1f} (ratio to inline {rate / inline:.2f}x)")
+        bench_scale(scale, args, repeats, loop_s)
     print(f"replay bytes per transition at {PAPER_RESOLUTION}x{PAPER_RESOLUTION} (state + history + action/reward), by RL torso:")
     frozen = replay_bytes("frozen")
     for torso in RL_TORSOS:
         size = replay_bytes(torso)
         print(f"  {torso:>9}: {size:>9,}  ({STATE_NOTES.get(torso, f'{size / frozen:.1f}x frozen')})")
+
+
+def bench_scale(scale: str, args: argparse.Namespace, repeats: int, loop_s: float) -> None:
+    def median(measure) -> float:
+        return statistics.median(measure() for _ in range(repeats))
+
+    with tempfile.TemporaryDirectory() as tmp:
+        encoder = Path(tmp) / "encoder.pt"
+        config = stage_config(scale, args.town, encoder)
+        agent, apex, resolution = config.agent, config.apex, config.resolution
+        save_random_encoder(encoder, config)
+        runtime = FrozenEncoder(encoder, PRECISIONS[agent.encoder_precision], agent.encoder_runtime).runtime
+        print(f"[{scale}] head {agent.hidden}/{agent.branch_hidden}, N = N' = {agent.n_taus}/{agent.n_target_taus}, K = {agent.k_taus}, "
+              f"batch {agent.batch_size} every {agent.update_every} env steps, camera {resolution}x{resolution}, state {config.state_size} "
+              f"(512 x {config.state_grid} x {config.state_grid}), encoder {agent.encoder_precision} on {runtime}, {apex.actors} actor(s) "
+              f"x {apex.envs_per_actor} env(s), backend {apex.backend}, {torch.get_num_threads()} learner thread(s)")
+
+        ours = median(lambda: learner_rate(config, args.updates))
+        paper_grid = replace(config, state_grid=PAPER_GRID)
+        wide = median(lambda: learner_rate(paper_grid, args.updates)) if config.state_grid != PAPER_GRID else ours
+        release = median(lambda: learner_rate(config, args.updates, released=True))
+        print(f"learner updates/s [{scale}]: {ours:.2f} (the paper's {paper_grid.state_size} features: {wide:.2f}, {ours / wide:.2f}x; "
+              f"every branch masked, the release's: {release:.2f}, {ours / release:.2f}x)")
+        if scale == args.scales[0] and not args.quick:  # the pixel torsos train a CNN per update: only at the first scale
+            rates = {torso: median(lambda torso=torso: learner_rate(replace(config, encoder=None, torso=torso), args.updates))
+                     for torso in PIXEL_TORSOS}
+            print("  learner updates/s trained from pixels (Figure 7): "
+                  + ", ".join(f"{torso} {rate:.2f} ({ours / rate:.1f}x slower)" for torso, rate in rates.items()))
+
+        rate = median(lambda: actor_rate(config))
+        one = replace(config, apex=replace(apex, envs_per_actor=1))
+        single = median(lambda: actor_rate(one)) if apex.envs_per_actor > 1 else rate
+        print(f"actor env steps/s [{scale}]: {rate:.1f} (1 actor, {apex.envs_per_actor} envs; with 1 env: {single:.1f}, {rate / single:.2f}x)")
+        _encoder_line(encoder, resolution, apex.envs_per_actor, agent.encoder_precision, repeats, apex.actor_threads)
+        if args.ray and not args.quick:
+            ray = median(lambda: ray_actor_rate(config))
+            print(f"  actor env steps/s, Ray, 2 actors together: {ray:.1f} ({ray / rate:.2f}x one actor)")
+
+        steps, updates = loop_rate(config, loop_s)
+        inline_steps, inline_updates = loop_rate(replace(config, apex=replace(apex, backend="inline")), loop_s)
+        print(f"loop env steps/s [{scale}]: {steps:.1f} (updates/s {updates:.1f}, samples per env step {agent.batch_size * updates / steps:.2f}; "
+              f"backend {apex.backend}; inline, in turns: {inline_steps:.1f} steps/s, {inline_updates:.1f} updates/s, "
+              f"{steps / inline_steps:.2f}x)")
+
+
+def _encoder_line(encoder: Path, resolution: int, batch: int, precision: str, repeats: int, threads: int) -> None:
+    """The frozen encoder alone on an actor's batch, in each installed runtime, on the actors' threads."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        runtimes = ["torch", *(["openvino"] if openvino_installed() else [])]
+        ms = {r: 1000 * statistics.median(encoder_seconds(FrozenEncoder(encoder, PRECISIONS[precision], r), resolution, batch)
+                                          for _ in range(repeats)) / batch for r in runtimes}
+    finally:
+        torch.set_num_threads(before)
+    ratio = f" ({ms['torch'] / ms['openvino']:.2f}x)" if "openvino" in ms else " (OpenVINO not installed)"
+    print(f"  frozen encoder, a batch of {batch}, {precision}, {threads} thread(s): "
+          + ", ".join(f"{r} {v:.2f} ms a frame" for r, v in ms.items()) + ratio)
 
 
 def replay_bytes(torso: str) -> int:

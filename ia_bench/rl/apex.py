@@ -114,7 +114,8 @@ class _WallRate:
         t1, s1, u1 = self.last
         self.last = (now, steps, updates)
         self.updates_per_s = (updates - u0) / max(now - t0, 1e-9)
-        return {"loop_steps_per_s": (steps - s1) / max(now - t1, 1e-9), "loop_updates_per_s": (updates - u1) / max(now - t1, 1e-9)}
+        return {"loop_steps_per_s": (steps - s1) / max(now - t1, 1e-9), "loop_updates_per_s": (updates - u1) / max(now - t1, 1e-9),
+                "learner_updates": float(updates)}
 
 
 def _beta(agent: AgentSpec, actor_steps: int) -> float:

@@ -87,10 +87,15 @@ class ProcessBackend:
 
     so round k always plays with the weights that learned from rounds 0 .. k - 2, whatever the
     timing: one round staler than inline, which Ape-X's actors are anyway. The actors are
-    spawned (not forked: torch's thread pools do not survive a fork)."""
+    spawned (not forked: torch's thread pools do not survive a fork). While they run, the
+    learner's torch threads are the cores the actors leave (at least one): more threads than
+    cores spin against each other (measured: a smoke learner fell from 20 to 1 update/s on 2
+    cores beside a 2-thread job)."""
 
     def __init__(self, config: ActorConfig, round_seed: int, written: list[int]):
         self.apex = config.apex
+        self._learner_threads = torch.get_num_threads()
+        torch.set_num_threads(max(1, (os.cpu_count() or 1) - config.apex.actors * config.apex.actor_threads))
         context = multiprocessing.get_context("spawn")
         self.connections, self.processes = [], []
         with _passive_openmp():
@@ -143,6 +148,7 @@ class ProcessBackend:
             process.join(timeout=5)
             if process.is_alive():
                 process.terminate()
+        torch.set_num_threads(self._learner_threads)
 
 
 class _passive_openmp:
