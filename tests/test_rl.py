@@ -198,6 +198,10 @@ def test_bad_rl_configs_name_the_field():
         AgentSpec.from_dict({"learn_start": 10, "batch_size": 32})
     with pytest.raises(ConfigError, match="apex.backend"):
         ApexSpec.from_dict({"backend": "mpi"})
+    with pytest.raises(ConfigError, match="apex.synchronised: false .* needs backend ray; the process backend is synchronised"):
+        ApexSpec.from_dict({"backend": "process", "synchronised": False})
+    with pytest.raises(ConfigError, match="apex.actor_threads: must be > 0"):
+        ApexSpec.from_dict({"backend": "process", "actor_threads": 0})
     with pytest.raises(ConfigError, match="unknown field"):
         AgentSpec.from_dict({"learning_rate": 1e-3})
     with pytest.raises(ConfigError, match="rl.lr: expected a float, got 'fast'"):  # not a TypeError inside validate
@@ -253,6 +257,15 @@ def test_the_process_backend_plays_beside_the_learner_and_is_deterministic(encod
     assert "loss" in first[-1][1] and first[-1][1]["loop_updates_per_s"] > 0
     weights = [load_snapshot(folder / "snapshot-000000000400.pt")[0] for folder in (tmp_path / "a", tmp_path / "b")]
     assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
+
+
+def test_a_run_this_machines_memory_cannot_hold_is_refused_naming_the_field(encoder_path):
+    config = _config(encoder_path, steps=100, backend="process")
+    config.check_memory(physical=8 * 2**30)  # fits
+    with pytest.raises(ConfigError, match=r"apex.envs_per_actor: 2 actor\(s\) x 4096 envs need ~"):
+        dataclasses.replace(config, apex=dataclasses.replace(config.apex, envs_per_actor=4096)).check_memory(physical=8 * 2**30)
+    with pytest.raises(ConfigError, match="rl.memory: a replay of 10,000,000 transitions of 16,448 bytes needs 153.2 GiB; this machine has 8.0 GiB"):
+        dataclasses.replace(config, agent=dataclasses.replace(config.agent, memory=10_000_000)).check_memory(physical=8 * 2**30)
 
 
 def test_an_actor_process_that_fails_is_an_error_with_its_traceback(encoder_path, tmp_path):

@@ -98,15 +98,14 @@ class ProcessBackend:
         torch.set_num_threads(max(1, (os.cpu_count() or 1) - config.apex.actors * config.apex.actor_threads))
         context = multiprocessing.get_context("spawn")
         self.connections, self.processes = [], []
-        with _passive_openmp():
-            for i in range(config.apex.actors):
-                mine, theirs = context.Pipe()
-                process = context.Process(target=_worker, name=f"ia_bench-actor-{i}", daemon=True,
-                                          args=(config, i, round_seed, _starts(written, config.apex, i), config.apex.actor_threads, theirs))
-                process.start()
-                theirs.close()  # the worker's end lives in the worker alone: its death reads as EOF here
-                self.connections.append(mine)
-                self.processes.append(process)
+        for i in range(config.apex.actors):
+            mine, theirs = context.Pipe()
+            process = context.Process(target=_worker, name=f"ia_bench-actor-{i}", daemon=True,
+                                      args=(config, i, round_seed, _starts(written, config.apex, i), config.apex.actor_threads, theirs))
+            process.start()
+            theirs.close()  # the worker's end lives in the worker alone: its death reads as EOF here
+            self.connections.append(mine)
+            self.processes.append(process)
         self._in_flight = False
         try:
             for i in range(len(self.connections)):
@@ -149,22 +148,6 @@ class ProcessBackend:
             if process.is_alive():
                 process.terminate()
         torch.set_num_threads(self._learner_threads)
-
-
-class _passive_openmp:
-    """Spawned actors' OpenMP threads sleep when idle instead of spinning (OMP_WAIT_POLICY,
-    read when their torch starts): with a learner beside them, a spinning pool takes a core
-    from it."""
-
-    def __enter__(self):
-        self.before = os.environ.get("OMP_WAIT_POLICY")
-        os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
-
-    def __exit__(self, *exc):
-        if self.before is None:
-            os.environ.pop("OMP_WAIT_POLICY", None)
-        else:
-            os.environ["OMP_WAIT_POLICY"] = self.before
 
 
 class RayBackend:

@@ -122,11 +122,11 @@ class ConditionalIQN(nn.Module):
 
     def forward(self, x: torch.Tensor, speed: torch.Tensor, steer: torch.Tensor, command: torch.Tensor, taus: torch.Tensor) -> torch.Tensor:
         z = self.trunk(x, speed, steer, taus)  # (B, N, H + 80)
-        out = z.new_zeros(*z.shape[:2], self.actions)  # (B, N, A)
-        for c in torch.unique(command).tolist():
-            rows = (command == c).nonzero(as_tuple=True)[0]
-            out[rows] = self.branches[c](z[rows])
-        return out
+        order = torch.argsort(command, stable=True)  # (B,) the samples grouped by command
+        counts = torch.bincount(command, minlength=len(self.branches)).tolist()
+        groups = z[order].split(counts)  # per command c: (B_c, N, H + 80)
+        out = torch.cat([self.branches[c](group) for c, group in enumerate(groups) if counts[c]])  # (B, N, A), grouped
+        return out[torch.argsort(order)]  # (B, N, A) in the batch's order
 
     def q_values(self, x, speed, steer, command, taus: torch.Tensor) -> torch.Tensor:
         """Q(s, a) = the mean of Z over the K sampled taus (B, K): (B, A)."""

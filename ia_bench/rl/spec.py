@@ -7,8 +7,10 @@ scales (``conf/scale/``) shrink the sizes, never the algorithm.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from ia_bench.affordance.encoder import STATE_GRID
@@ -20,7 +22,18 @@ from ia_bench.sim.spec import ConfigError, check_field, spec_from_dict
 from ia_bench.vocab import ENCODER_TORSOS, RL_TORSOS
 
 OPTIMISERS = ("radam", "adam")
+ENV_BYTES = 32 * 2**20  # an env's town, traffic, camera and frames, with room (measured: ~5 MB in town05 at 64 px)
+ACTOR_PROCESS_BYTES = 2**30  # an actor's own process: Python, torch, OpenVINO, its network, with room
+REPLAY_ENTRY_EXTRA_BYTES = 64  # a replay entry beside its state: history, command, action, reward, priority
 BACKENDS = ("inline", "process", "ray")
+
+
+def _physical_memory() -> int | None:
+    """This machine's RAM in bytes (None where the OS does not say)."""
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
 
 
 @dataclass(frozen=True)
@@ -112,6 +125,8 @@ class ApexSpec:
         check_field(self.backend in BACKENDS, where, "backend", f"must be one of {list(BACKENDS)}")
         for name in ("actors", "envs_per_actor", "local_buffer", "sync_every", "lag", "actor_threads"):
             check_field(getattr(self, name) > 0, where, name, "must be > 0")
+        check_field(self.synchronised or self.backend == "ray", where, "synchronised",
+                    f"false (free-running) needs backend ray; the {self.backend} backend is synchronised")
 
     @property
     def streams(self) -> int:
@@ -162,3 +177,21 @@ class ActorConfig:
         check_field(self.torso in RL_TORSOS, where, "rl_torso", f"must be one of {list(RL_TORSOS)}")
         check_field((self.encoder is not None) == (self.torso in ENCODER_TORSOS), where, "rl_torso",
                     f"the {list(ENCODER_TORSOS)} torsos read a trained encoder; the others have none")
+        self.check_memory()
+
+    def check_memory(self, physical: int | None = None) -> None:
+        """Refuse, before any work, a run whose replay or envs this machine's memory (``physical``
+        bytes; default: its RAM) cannot hold."""
+        physical = physical or _physical_memory()
+        if physical is None:
+            return
+        bytes_per_entry = int(np.prod(self.state_shape)) * np.dtype(self.state_dtype).itemsize + REPLAY_ENTRY_EXTRA_BYTES
+        replay = self.agent.memory * bytes_per_entry
+        gib = 2**30
+        check_field(replay <= physical, "rl", "memory", f"a replay of {self.agent.memory:,} transitions of {bytes_per_entry:,} bytes needs "
+                    f"{replay / gib:.1f} GiB; this machine has {physical / gib:.1f} GiB")
+        processes = self.apex.actors if self.apex.backend != "inline" else 0
+        actors = self.apex.streams * ENV_BYTES + processes * ACTOR_PROCESS_BYTES
+        check_field(replay + actors <= physical, "apex", "envs_per_actor",
+                    f"{self.apex.actors} actor(s) x {self.apex.envs_per_actor} envs need ~{actors / gib:.1f} GiB beside the replay's "
+                    f"{replay / gib:.1f}; this machine has {physical / gib:.1f} GiB")
