@@ -1,4 +1,6 @@
 # @package _global_
+defaults:
+  - override /apex: process
 # An hour-class CPU run that must show learning: ~96k frames, each encoder variant in about an
 # hour on 2 cores. 1 epoch of 32 is ~3k updates against the paper's ~600k, so the learning rate
 # is 10x the paper's 5e-5 (measured: at 5e-5, 3 epochs of 6k frames reached a validation mIoU of
@@ -45,16 +47,17 @@ rl:
   n_target_taus: 8
   k_taus: 8
   lr: 2.0e-4
-  memory: 40000
-  memory_multi_town: 100000
+  update_every: 16
+  memory: 100000
+  memory_multi_town: 200000
   learn_start: 2000
-  target_update: 2000
-  steps: 30000
-  snapshot_every: 5000
-  checkpoint_every: 5000
+  target_update: 8000
+  steps: 300000
+  snapshot_every: 25000
+  checkpoint_every: 25000
   encoder_precision: auto
 apex:
-  actors: 2
-  envs_per_actor: 2
+  actors: 1
+  envs_per_actor: 8
   local_buffer: 200
   sync_every: 200

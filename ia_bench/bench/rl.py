@@ -21,7 +21,8 @@ its backend, once the learner has begun), and baselines measured in the same run
 * the replay's bytes per transition against the pixel replays (4 x 84 x 84 grayscale,
   4 x 288 x 288 x 3 RGB), which RL from images needs.
 
-Medians of ``--repeats``. ``--quick`` (one repeat, 20 s loops, no pixel torsos, no Ray):
+Any of the app's overrides apply to every scale (``python -m ia_bench.bench rl --scales mini
+apex.envs_per_actor=16``). Medians of ``--repeats``. ``--quick`` (one repeat, 20 s loops, no pixel torsos, no Ray):
 under 3 minutes on 2 cores.
 """
 
@@ -61,6 +62,7 @@ WARM_UP = 20  # actor steps before timing (first calls, lazy allocations)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("overrides", nargs="*", help="the app's overrides on every scale (apex.envs_per_actor=8 rl.update_every=16 ...)")
     parser.add_argument("--scales", nargs="+", default=["mini", "paper"])
     parser.add_argument("--town", default="town05")
     parser.add_argument("--updates", type=int, default=20, help="learner updates per timing")
@@ -197,7 +199,7 @@ def bench_scale(scale: str, args: argparse.Namespace, repeats: int, loop_s: floa
 
     with tempfile.TemporaryDirectory() as tmp:
         encoder = Path(tmp) / "encoder.pt"
-        config = stage_config(scale, args.town, encoder)
+        config = stage_config(scale, args.town, encoder, tuple(args.overrides))
         agent, apex, resolution = config.agent, config.apex, config.resolution
         save_random_encoder(encoder, config)
         runtime = FrozenEncoder(encoder, PRECISIONS[agent.encoder_precision], agent.encoder_runtime).runtime

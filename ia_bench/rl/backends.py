@@ -88,9 +88,9 @@ class ProcessBackend:
     so round k always plays with the weights that learned from rounds 0 .. k - 2, whatever the
     timing: one round staler than inline, which Ape-X's actors are anyway. The actors are
     spawned (not forked: torch's thread pools do not survive a fork). While they run, the
-    learner's torch threads are the cores the actors leave (at least one): more threads than
-    cores spin against each other (measured: a smoke learner fell from 20 to 1 update/s on 2
-    cores beside a 2-thread job)."""
+    learner's torch threads are the cores the actors leave (at least one): threads beyond the
+    cores wait on each other (measured on 2 AVX2 cores beside a 2-thread job: the mini learner
+    6.5 updates/s on 2 threads, 12.9 on one)."""
 
     def __init__(self, config: ActorConfig, round_seed: int, written: list[int]):
         self.apex = config.apex

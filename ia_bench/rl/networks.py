@@ -43,6 +43,7 @@ class NoisyLinear(nn.Module):
         self.bias_sigma = nn.Parameter(torch.empty(outputs))
         self.register_buffer("epsilon_in", torch.zeros(inputs))
         self.register_buffer("epsilon_out", torch.zeros(outputs))
+        self._cache_key, self._cache = None, None  # _frozen_noisy's
         bound = 1.0 / math.sqrt(inputs)
         nn.init.uniform_(self.weight_mu, -bound, bound)
         nn.init.uniform_(self.bias_mu, -bound, bound)
@@ -80,7 +81,7 @@ class NoisyLinear(nn.Module):
         56 ms update."""
         tensors = (self.weight_mu, self.weight_sigma, self.bias_mu, self.bias_sigma, self.epsilon_in, self.epsilon_out)
         key = tuple((t.data_ptr(), t._version) for t in tensors)
-        if getattr(self, "_cache_key", None) != key:
+        if self._cache_key != key:
             self._cache = (self._noisy(self.weight_mu, self.weight_sigma, self.epsilon_out, self.epsilon_in), self._noisy_bias())
             self._cache_key = key
         return self._cache
