@@ -16,9 +16,10 @@ from ia_bench.rl.actions import ActionSet
 from ia_bench.rl.apex import train
 from ia_bench.rl.check import drive
 from ia_bench.rl.check import main as check_main
+from ia_bench.rl.inputs import make_torso
 from ia_bench.rl.learner import Learner, as_tensors, make_network
 from ia_bench.rl.loss import iqn_loss, quantile_huber_loss
-from ia_bench.rl.networks import ConditionalIQN, NoisyLinear
+from ia_bench.rl.networks import ConditionalIQN, NoisyLinear, StackedIQN
 from ia_bench.rl.replay import PrioritizedReplay
 from ia_bench.rl.snapshots import load_config, load_snapshot
 from ia_bench.rl.spec import ActorConfig, AgentSpec, ApexSpec
@@ -102,6 +103,20 @@ def test_noisy_weights_formed_without_gradients_follow_new_noise_and_new_weights
     layer.load_state_dict(other.state_dict())
     with torch.no_grad():
         torch.testing.assert_close(layer(x), exact())
+
+
+def test_stacked_snapshots_give_each_snapshots_own_q_values():
+    torch.manual_seed(0)
+    networks = [ConditionalIQN(actions=5, state_size=12, hidden=8, branch_hidden=6, embedding=4).eval() for _ in range(3)]
+    stacked = StackedIQN(networks)
+    x, speed, steer = torch.randn(4, 12), torch.rand(4, 4), torch.rand(4, 4)
+    command, taus = torch.tensor([3, 0, 3, 5]), torch.rand(4, 7)
+    with torch.no_grad():
+        expected = torch.stack([net.q_values(x, speed, steer, command, taus) for net in networks])  # (3, 4, 5)
+        torch.testing.assert_close(stacked.q_values(x, speed, steer, command, taus), expected)
+    pixels = ConditionalIQN(actions=5, state_size=3136, hidden=8, branch_hidden=6, embedding=4, torso=make_torso("dqn84", 84))
+    with pytest.raises(ValueError, match="torsos have weights of their own"):
+        StackedIQN([pixels])
 
 
 def test_each_sample_uses_its_own_commands_branch():

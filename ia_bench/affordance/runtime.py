@@ -3,9 +3,9 @@
 The actors encode every frame stack they see, so the encoder's inference is most of an actor's
 time. OpenVINO compiles the frozen ResNet-18 once (batch norms folded, fused kernels) and on the
 CPUs here runs it about twice as fast as torch: the mini scale's 64 px, 2 x 2 encoder on one AVX2
-core took 4.7 ms a frame against 10.2 (a batch of 8; 2 cores: 3.6 against 6.4), its features
-within 2e-7 of torch's (measured 2026-12-19). torch stays the fallback, and the only runtime on a
-GPU. ``auto`` takes OpenVINO where it is installed and the encoder runs on the CPU.
+core took 5.5 ms a frame against 9.8 (a batch of 8, ``python -m ia_bench.bench rl``), its
+features within 2e-7 of torch's (measured 2026-12-19). torch stays the fallback, and the only
+runtime on a GPU. ``auto`` takes OpenVINO where it is installed and the encoder runs on the CPU.
 """
 
 from __future__ import annotations
@@ -70,8 +70,11 @@ class OpenVinoModule:
         example = torch.zeros(2, *shape)
         with torch.no_grad():
             model = ov.convert_model(module.eval(), example_input=example, input=[(-1, *shape)])
+        # One request at a time, on the threads this process has, left to the OS scheduler: OpenVINO
+        # pins its threads by default, and two actor processes' then share one core (measured: 2
+        # actors of 4 envs beside a learner on 2 cores ran 99 env steps/s, as 1 actor of 8 does).
         config = {"INFERENCE_NUM_THREADS": threads or torch.get_num_threads(), "INFERENCE_PRECISION_HINT": "bf16" if bf16 else "f32",
-                  "PERFORMANCE_HINT": "LATENCY"}  # one request at a time, on the threads this process has
+                  "PERFORMANCE_HINT": "LATENCY", "ENABLE_CPU_PINNING": False}
         self.compiled = ov.Core().compile_model(model, "CPU", config)
         self.request = self.compiled.create_infer_request()
         self.output = self.compiled.output(0)

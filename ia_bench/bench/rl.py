@@ -46,7 +46,7 @@ from ia_bench.affordance.train import PRECISIONS, save_model
 from ia_bench.pipeline.stages import rl_config
 from ia_bench.rl import inputs
 from ia_bench.rl.apex import train
-from ia_bench.rl.backends import RayBackend, build_actor
+from ia_bench.rl.backends import RayBackend, build_actor, learner_threads
 from ia_bench.rl.learner import Learner, make_network
 from ia_bench.rl.networks import ConditionalIQN
 from ia_bench.rl.replay import PrioritizedReplay
@@ -106,6 +106,16 @@ def _filled_replay(config: ActorConfig, rng: np.random.Generator) -> Prioritized
 
 
 def learner_rate(config: ActorConfig, updates: int, released: bool = False) -> float:
+    """Updates/s on the torch threads the train loop gives the learner (``learner_threads``)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(learner_threads(config.apex))
+    try:
+        return _learner_rate(config, updates, released)
+    finally:
+        torch.set_num_threads(before)
+
+
+def _learner_rate(config: ActorConfig, updates: int, released: bool) -> float:
     torch.manual_seed(0)
     learner = Learner(make_network(config), _filled_replay(config, np.random.default_rng(0)), config.agent, seed=0)
     if released:
@@ -206,7 +216,7 @@ def bench_scale(scale: str, args: argparse.Namespace, repeats: int, loop_s: floa
         print(f"[{scale}] head {agent.hidden}/{agent.branch_hidden}, N = N' = {agent.n_taus}/{agent.n_target_taus}, K = {agent.k_taus}, "
               f"batch {agent.batch_size} every {agent.update_every} env steps, camera {resolution}x{resolution}, state {config.state_size} "
               f"(512 x {config.state_grid} x {config.state_grid}), encoder {agent.encoder_precision} on {runtime}, {apex.actors} actor(s) "
-              f"x {apex.envs_per_actor} env(s), backend {apex.backend}, {torch.get_num_threads()} learner thread(s)")
+              f"x {apex.envs_per_actor} env(s), backend {apex.backend}, {learner_threads(apex)} learner thread(s)")
 
         ours = median(lambda: learner_rate(config, args.updates))
         paper_grid = replace(config, state_grid=PAPER_GRID)

@@ -24,6 +24,7 @@ from ia_bench.env import UrbanDrivingEnv
 from ia_bench.rl.actions import ActionSet
 from ia_bench.rl.inputs import observer
 from ia_bench.rl.learner import make_network
+from ia_bench.rl.networks import StackedIQN
 from ia_bench.rl.snapshots import (
     load_config,
     load_snapshot,
@@ -88,6 +89,8 @@ class AgentPolicy:
             network.load_state_dict(load_snapshot(snapshot_path(folder, s), config)[0])
             self.networks.append(network)
         self.members, self.bagging, self.actions = members, bagging, config.actions
+        trained_torso = any(True for _ in self.networks[0].torso.parameters())  # RL from pixels: a torso per snapshot
+        self.stacked = None if trained_torso else StackedIQN(self.networks)  # the bag's heads in one pass
         self.observe = observer(config)
         self.taus = torch.linspace(0.0, 1.0, config.agent.k_taus + 2)[1:-1][None]  # (1, K)
 
@@ -100,6 +103,8 @@ class AgentPolicy:
         state = torch.from_numpy(self.observe([observation]))
         rest = (torch.from_numpy(observation["speed"][None]), torch.from_numpy(observation["steer"][None]),
                 torch.tensor([observation["command"]]), self.taus)
+        if self.stacked is not None:
+            return self.stacked.q_values(state, *rest)[:, 0].numpy()
         return torch.cat([network.q_values(state, *rest) for network in self.networks]).numpy()
 
     def act(self, observation: dict) -> np.ndarray:

@@ -39,6 +39,14 @@ def build_actor(config: ActorConfig, index: int, round_seed: int = 0, stream_sta
                  stream_starts)
 
 
+def learner_threads(apex: ApexSpec) -> int:
+    """The learner's torch threads in its process while the actors run: the cores the process
+    backend's actors leave (at least one); the process's own elsewhere."""
+    if apex.backend != "process":
+        return torch.get_num_threads()
+    return max(1, (os.cpu_count() or 1) - apex.actors * apex.actor_threads)
+
+
 def _starts(written: list[int], apex: ApexSpec, index: int) -> list[int]:
     return written[index * apex.envs_per_actor:(index + 1) * apex.envs_per_actor]
 
@@ -95,7 +103,7 @@ class ProcessBackend:
     def __init__(self, config: ActorConfig, round_seed: int, written: list[int]):
         self.apex = config.apex
         self._learner_threads = torch.get_num_threads()
-        torch.set_num_threads(max(1, (os.cpu_count() or 1) - config.apex.actors * config.apex.actor_threads))
+        torch.set_num_threads(learner_threads(config.apex))
         context = multiprocessing.get_context("spawn")
         self.connections, self.processes = [], []
         for i in range(config.apex.actors):

@@ -132,3 +132,52 @@ class ConditionalIQN(nn.Module):
     def q_values(self, x, speed, steer, command, taus: torch.Tensor) -> torch.Tensor:
         """Q(s, a) = the mean of Z over the K sampled taus (B, K): (B, A)."""
         return self(x, speed, steer, command, taus).mean(dim=1)
+
+
+class StackedIQN(nn.Module):
+    """M trained ConditionalIQNs of one architecture, greedy (the noisy layers' mean weights),
+    evaluated together for snapshot bagging, where every snapshot reads the same state: each
+    layer is one batched matmul over the M snapshots instead of M forwards of small ops
+    (``python -m ia_bench.bench eval``). Only for torsos without weights (the frozen features,
+    the affordances): a torso trained by RL differs between snapshots."""
+
+    def __init__(self, networks: list[ConditionalIQN]):
+        super().__init__()
+        first = networks[0]
+        if any(True for _ in first.torso.parameters()):
+            raise ValueError("the snapshots' torsos have weights of their own: evaluate them one by one")
+        self.torso, self.history_tiles, self.speed_scale = first.torso, first.history_tiles, first.speed_scale
+        self.register_buffer("frequencies", first.frequencies.clone())
+
+        def stacked(name: str, get) -> None:
+            self.register_buffer(name, torch.stack([get(n).detach() for n in networks]))
+
+        stacked("tau_weight", lambda n: n.tau_embedding.weight.T)  # (M, E, S)
+        stacked("tau_bias", lambda n: n.tau_embedding.bias[None])  # (M, 1, S)
+        stacked("hidden_weight", lambda n: n.hidden.weight_mu.T)  # (M, S, H)
+        stacked("hidden_bias", lambda n: n.hidden.bias_mu[None])  # (M, 1, H)
+        for c in range(len(first.branches)):
+            stacked(f"branch{c}_w1", lambda n, c=c: n.branches[c][0].weight_mu.T)  # (M, H + 80, H_b)
+            stacked(f"branch{c}_b1", lambda n, c=c: n.branches[c][0].bias_mu[None])  # (M, 1, H_b)
+            stacked(f"branch{c}_w2", lambda n, c=c: n.branches[c][2].weight_mu.T)  # (M, H_b, A)
+            stacked(f"branch{c}_b2", lambda n, c=c: n.branches[c][2].bias_mu[None])  # (M, 1, A)
+        self.commands = len(first.branches)
+
+    def q_values(self, x: torch.Tensor, speed: torch.Tensor, steer: torch.Tensor, command: torch.Tensor, taus: torch.Tensor) -> torch.Tensor:
+        """Every snapshot's Q(s, a), the mean of its Z over the K taus (B, K): (M, B, A)."""
+        (b, k), m = taus.shape, self.tau_weight.shape[0]
+        state = self.torso(x)  # (B, S)
+        cos = torch.cos(taus[..., None] * self.frequencies).reshape(1, b * k, -1).expand(m, -1, -1)  # (M, B K, E)
+        phi = F.relu(torch.baddbmm(self.tau_bias, cos, self.tau_weight))  # (M, B K, S)
+        mixed = phi * state.repeat_interleave(k, dim=0)  # (M, B K, S): state * phi(tau)
+        h = F.relu(torch.baddbmm(self.hidden_bias, mixed, self.hidden_weight))  # (M, B K, H)
+        history = torch.cat([speed / self.speed_scale, steer], dim=1).repeat_interleave(self.history_tiles, dim=1)  # (B, 80)
+        z = torch.cat([h, history.repeat_interleave(k, dim=0).expand(m, -1, -1)], dim=2).reshape(m, b, k, -1)  # (M, B, K, H + 80)
+        q = z.new_zeros(m, b, self.branch2_b2.shape[-1])  # (M, B, A)
+        for c in torch.unique(command).tolist():
+            rows = (command == c).nonzero(as_tuple=True)[0]
+            zc = z[:, rows].reshape(m, -1, z.shape[-1])  # (M, B_c K, H + 80)
+            hidden = F.relu(torch.baddbmm(getattr(self, f"branch{c}_b1"), zc, getattr(self, f"branch{c}_w1")))  # (M, B_c K, H_b)
+            quantiles = torch.baddbmm(getattr(self, f"branch{c}_b2"), hidden, getattr(self, f"branch{c}_w2"))  # (M, B_c K, A)
+            q[:, rows] = quantiles.reshape(m, len(rows), k, -1).mean(dim=2)
+        return q
