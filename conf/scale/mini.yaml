@@ -1,4 +1,5 @@
 # @package _global_
+# Two actor processes beside the learner, 4 envs each (one of 8: 113 env steps/s, two of 4: 122).
 defaults:
   - override /apex: process
 # An hour-class CPU run that must show learning: ~96k frames, each encoder variant in about an
@@ -8,8 +9,8 @@ defaults:
 # pedestrians and lights cover ~1% of the pixels: without class weights the segmentation never
 # predicts them in so few updates (IoU 0, measured).
 # 64 px with the stem's max pool kept (a 2 x 2 state, 2048 features), for the RL loop: on 1 AVX2
-# core the encoder takes 9 ms a frame (OpenVINO: 5) against 47 at 96 px, and a learner update
-# 80 ms against 220 (measured 2026-12-19; 96 px and 8192 features were this preset's before).
+# core the encoder takes 9 ms a frame (OpenVINO: 5.5) against 47 at 96 px, and a learner update
+# 52 ms against 170 (measured 2026-12-19; 96 px and 8192 features were this preset's before).
 camera:
   resolution: 64
 # The lateral-distance loss 20x the paper's: at 1, after 5 epochs the lateral head's validation
@@ -47,17 +48,17 @@ rl:
   n_target_taus: 8
   k_taus: 8
   lr: 2.0e-4
-  update_every: 16
+  update_every: 8  # 4 samples per env step: on 2 AVX2 cores 122 env steps/s, 15 updates/s (every 16: 172 and 11; every 4: 75 and 19)
   memory: 100000
   memory_multi_town: 200000
   learn_start: 2000
-  target_update: 8000
+  target_update: 8000  # actor steps: 1,000 updates between target syncs (the paper's: 8,000)
   steps: 300000
   snapshot_every: 25000
   checkpoint_every: 25000
   encoder_precision: auto
 apex:
-  actors: 1
-  envs_per_actor: 8
+  actors: 2
+  envs_per_actor: 4
   local_buffer: 200
   sync_every: 200
