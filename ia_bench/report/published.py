@@ -1,7 +1,6 @@
 """The paper's published numbers, printed beside ours as reference columns.
 
-Quoted from ``shared/REFERENCE.md`` ("Published numbers"), itself from Toromanoff et al.,
-CVPR 2020: Tables 1-3 of the paper and the supplementary material's stability and temporal
+Quoted from Toromanoff et al., CVPR 2020: Tables 1-3 of the paper and the supplementary material's stability and temporal
 tables. Keys are the table, row and column keys of :mod:`ia_bench.report.tables`; ``None``
 is the paper's "NA". Percentages are in %, Osc. in degrees, as in the paper.
 """

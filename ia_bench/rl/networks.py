@@ -1,6 +1,6 @@
 """The RL network on the implicit affordances: a conditional IQN with noisy layers, no dueling.
 
-Following the authors' release (see ``REFERENCE.md``):
+Following the authors' released rainbow-iqn-apex code:
 
     state     = torso(x)                                             (B, S), ``ia_bench.rl.inputs``
     phi(tau)  = ReLU(Linear_64->S(cos(pi * i * tau)), i = 1..64)     the IQN quantile embedding

@@ -1,7 +1,7 @@
 """The RL phase's config: the agent (``rl``), how its actors run (``apex``), and together with
 the world and the action set, everything an actor needs (``ActorConfig``).
 
-Defaults are the paper's and its authors' Rainbow-IQN Ape-X code (``REFERENCE.md``); the
+Defaults are the paper's and its authors' Rainbow-IQN Ape-X code (their released defaults); the
 scales (``conf/scale/``) shrink the sizes, never the algorithm.
 """
 
