@@ -37,13 +37,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from hydra import compose, initialize_config_dir
 
 from ia_bench.affordance.features import FrozenEncoder
 from ia_bench.affordance.model import AffordanceModel, EncoderVariant
 from ia_bench.affordance.runtime import openvino_installed
 from ia_bench.affordance.train import PRECISIONS, save_model
-from ia_bench.pipeline.stages import rl_config
+from ia_bench.pipeline.stages import composed_rl_config
 from ia_bench.rl import inputs
 from ia_bench.rl.apex import train
 from ia_bench.rl.backends import RayBackend, build_actor, learner_threads
@@ -51,7 +50,6 @@ from ia_bench.rl.learner import Learner, make_network
 from ia_bench.rl.networks import ConditionalIQN
 from ia_bench.rl.replay import PrioritizedReplay
 from ia_bench.rl.spec import ActorConfig
-from ia_bench.sim.spec import conf_dir
 from ia_bench.vocab import PIXEL_TORSOS, RL_TORSOS
 
 STATE_NOTES = {"frozen": "the frozen encoder's features, fp16, at the paper's grid", "predicted": "its heads' affordances, fp32: CAL-like",
@@ -74,9 +72,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def stage_config(scale: str, town: str, encoder: Path, overrides: tuple[str, ...] = ()) -> ActorConfig:
     """The train stage's ActorConfig at ``scale`` on ``town`` (its default traffic), reading ``encoder``."""
-    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        cfg = compose("config", overrides=[f"scale={scale}", f"town={town}", "encoder=all", *overrides])
-    return rl_config(cfg, encoder, "frozen")
+    return composed_rl_config([f"scale={scale}", f"town={town}", "encoder=all", *overrides], encoder)
 
 
 def save_random_encoder(path: Path, config: ActorConfig) -> None:

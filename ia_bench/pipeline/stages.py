@@ -8,10 +8,11 @@ dataset (towns, camera, sizes, seed), the encoder (dataset, variant, training), 
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Callable
 
+from hydra import compose, initialize_config_dir
 from omegaconf import DictConfig, OmegaConf
 
 from ia_bench.affordance.encoder import STATE_GRID
@@ -27,7 +28,14 @@ from ia_bench.pipeline.supervised import collect_spec, collect_stage, pretrain_s
 from ia_bench.rl import inputs
 from ia_bench.rl.actions import ActionSet
 from ia_bench.rl.spec import ActorConfig, AgentSpec, ApexSpec
-from ia_bench.sim.spec import ConfigError, TownSpec, TrafficSpec, WorldSpec, town_spec
+from ia_bench.sim.spec import (
+    ConfigError,
+    TownSpec,
+    TrafficSpec,
+    WorldSpec,
+    conf_dir,
+    town_spec,
+)
 from ia_bench.sim.town import build_town
 from ia_bench.vocab import CAMERA_TORSOS
 
@@ -93,6 +101,14 @@ def _supervised_and_rl(cfg: DictConfig, camera: CameraSpec) -> list[Stage]:
         evaluation = plan_evaluation(cfg, agent_folder, actor_config.env if "train" in cfg.stages else None)
         stages.append(Stage("evaluate", lambda: evaluate_stage(evaluation)))
     return stages
+
+
+def composed_rl_config(overrides: list[str], encoder: Path | None) -> ActorConfig:
+    """The train stage's ActorConfig of the app's config composed with ``overrides``, reading
+    ``encoder`` (for benchmarks and tools outside a Hydra job)."""
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        cfg = compose("config", overrides=list(overrides))
+    return rl_config(cfg, encoder, EncoderVariant.from_dict(_container(cfg.encoder)).rl_torso)
 
 
 def _torso_key(variant: EncoderVariant) -> str:
