@@ -35,6 +35,11 @@ world:
     d_max_m: 2.0  # the position term reaches -1, and a training episode ends, at this lateral error
     angle_max_deg: 30.0  # the rotation term reaches -1 at this heading error
     termination_penalty: -1.0
+    # Not the paper's: the desired speed also capped by the arcs ahead, sqrt(a_lat R + 2 a d), as the
+    # autopilot drives (the oracle, 2 seeds: right turns 4/20 and 0/16 without it, 44/44 with it).
+    curve_speed: true
+    curve_lateral_accel_mps2: 2.0
+    curve_decel_mps2: 2.5
 
 # The drive stage: the autopilot through scenarios of the town's fixed suite (conf/scenarios/<town>.yaml).
 drive:

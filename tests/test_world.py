@@ -162,3 +162,22 @@ def test_training_episodes_are_truncated_at_the_time_limit():
             break
     assert result.truncated and not result.terminated and result.reason == "timeout"
     assert world.t == pytest.approx(3.0)
+
+
+def test_desired_speed_respects_the_turn_ahead_unless_the_option_is_off():
+    """With ``curve_speed`` the desired speed is capped by sqrt(a_lat R + 2 a d) before a right
+    turn (R the connector's radius, d the distance to it); without, the paper's maximum."""
+    for capped in (True, False):
+        world = empty_world(reward={"curve_speed": capped})
+        start_on(world, s=50.0, orders=("right",))
+        app, gap = world.light_ahead()
+        force_light(world.lights, app, green=True)
+        result = world.step(0.0, 0.0, 0.0)
+        turn = world.route.next_leg().lane
+        radius = world.town.hw_lanes[turn].radius
+        distance = world.town.table.length[world.route.leg.lane] - world.s
+        rw = world.spec.reward
+        expected = np.sqrt(rw.curve_lateral_accel_mps2 * radius + 2.0 * rw.curve_decel_mps2 * distance)
+        assert expected < world.spec.max_speed  # the case is one where the cap matters
+        assert result.desired_speed == pytest.approx(expected if capped else world.spec.max_speed, rel=1e-6)
+        assert Autopilot(world).target_speed() == pytest.approx(expected, rel=1e-6)  # the autopilot always respects it

@@ -2,7 +2,7 @@
 lanes when commanded. It sees the world's ground truth (like CARLA's autopilot).
 
 Longitudinal: the target speed is the paper's adaptive desired speed, lowered before
-curves (``v = sqrt(a_lat R)``) and before an intersection box still occupied by another
+curves (``World.curve_speed``) and before an intersection box still occupied by another
 approach's traffic; a proportional controller inverts the ego's throttle/brake model.
 Lateral: pure pursuit of the optimal trajectory, inverted through the kinematic bicycle.
 """
@@ -14,8 +14,6 @@ import numpy as np
 from ia_bench.sim.lanes import clamp
 from ia_bench.sim.world import World
 
-LATERAL_ACCEL = 2.0  # m/s^2 in curves
-COMFORT_DECEL = 2.5
 SPEED_GAIN = 1.5  # 1/s
 
 
@@ -29,14 +27,7 @@ class Autopilot:
         app, gap = w.light_ahead()
         if app >= 0 and gap > 0 and self._box_blocked(app):
             light = min(light, gap)
-        target = w.adaptive_desired_speed(w.obstacle, light)
-        lanes, base = w.path
-        table = w.town.table
-        arcs = table.is_arc[lanes]
-        if arcs.any():
-            reach = np.sqrt(LATERAL_ACCEL * table.radius[lanes[arcs]] + 2.0 * COMFORT_DECEL * np.maximum(base[arcs], 0.0))
-            target = min(target, float(reach.min()))
-        return target
+        return min(w.adaptive_desired_speed(w.obstacle, light), w.curve_speed())
 
     def _box_blocked(self, approach: int) -> bool:
         """Whether traffic from another approach of this intersection is still in its box."""

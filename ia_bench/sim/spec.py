@@ -176,6 +176,11 @@ class RewardSpec:
     d_max_m: float = 2.0  # position term -1 and episode end at this lateral error
     angle_max_deg: float = 30.0  # rotation term reaches -1 at this heading error
     termination_penalty: float = -1.0
+    # Not the paper's: the desired speed also capped by the arcs ahead (World.curve_speed), as
+    # the autopilot drives; without it the reward asks for 40 km/h through 7.75 m turns.
+    curve_speed: bool = True
+    curve_lateral_accel_mps2: float = 2.0  # the lateral acceleration of a comfortable turn
+    curve_decel_mps2: float = 2.5  # the braking before it
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], where: str = "reward") -> RewardSpec:
@@ -185,6 +190,8 @@ class RewardSpec:
         check_field(self.slow_down_distance_m > self.stop_buffer_m >= 0, where, "slow_down_distance_m", "must be > stop_buffer_m >= 0")
         check_field(self.d_max_m > 0, where, "d_max_m", "must be > 0")
         check_field(self.angle_max_deg > 0, where, "angle_max_deg", "must be > 0")
+        check_field(self.curve_lateral_accel_mps2 > 0, where, "curve_lateral_accel_mps2", "must be > 0")
+        check_field(self.curve_decel_mps2 > 0, where, "curve_decel_mps2", "must be > 0")
 
 
 WORLD_MODES = ("train", "eval")  # the world's modes (WorldSpec.mode), also a dataset's (CollectSpec.world_mode)

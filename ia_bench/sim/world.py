@@ -289,6 +289,20 @@ class World:
         d = min(obstacle, light_gap)
         return self.spec.max_speed * clamp((d - rw.stop_buffer_m) / (rw.slow_down_distance_m - rw.stop_buffer_m), 0.0, 1.0)
 
+    def curve_speed(self) -> float:
+        """The highest speed from which every arc ahead on the route (within the path's
+        horizon) is taken at the reward's comfortable lateral acceleration, braking at its
+        deceleration before it: min over arcs of sqrt(a_lat R + 2 a d), d the distance to the
+        arc (0 on it); inf with no arc ahead. The autopilot's rule, and the reward's with
+        ``curve_speed``."""
+        rw, table = self.spec.reward, self.town.table
+        lanes, base = self.path
+        arcs = table.is_arc[lanes]
+        if not arcs.any():
+            return np.inf
+        reach = rw.curve_lateral_accel_mps2 * table.radius[lanes[arcs]] + 2.0 * rw.curve_decel_mps2 * np.maximum(base[arcs], 0.0)
+        return float(np.sqrt(reach.min()))
+
     def stop_gap(self) -> float:
         """Distance to the stop line if the light there means stop for the ego, else FAR."""
         app, gap = self.light_ahead()
@@ -316,8 +330,9 @@ class World:
             command=self.route.command(self.s, spec.command_distance_m), speed=float(ego.speed),
             obstacle_distance=obstacle,
         )
-        adaptive = self.adaptive_desired_speed(obstacle, self.stop_gap())
-        desired = adaptive if rw.adaptive_speed else spec.max_speed
+        desired = self.adaptive_desired_speed(obstacle, self.stop_gap()) if rw.adaptive_speed else spec.max_speed
+        if rw.curve_speed:
+            desired = min(desired, self.curve_speed())
         terminated, truncated, reason = terminal or (False, False, None)
         terms = reward_terms(float(ego.speed), desired, spec.max_speed, lateral, rotation, rw, terminated and reason != "route_complete")
         if terminal is not None:
