@@ -21,6 +21,7 @@ from ia_bench.evaluation.suites import Suite, load_suite
 from ia_bench.pipeline import cache, termination
 from ia_bench.pipeline.evaluate import cached_evaluation
 from ia_bench.rl.actions import ActionSet
+from ia_bench.sealed import CorruptFile
 from ia_bench.sim.scenario import Scenario
 from ia_bench.sim.spec import ConfigError, town_spec
 from ia_bench.sim.town import build_town
@@ -206,3 +207,16 @@ def test_cached_records_are_not_read_back_once_the_worlds_behaviour_changes(tmp_
         cached_evaluation(policy, protocol, "random", tmp_path)
         assert "from the cache" not in capsys.readouterr().err
     assert len(list(tmp_path.glob("evaluation/*/records.csv"))) == 2
+
+
+def test_corrupt_evaluation_records_fail_instead_of_being_reported(tmp_path):
+    mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    policy, protocol = PolicySpec("random", actions=ActionSet.preset("steer9")), replace(_protocol(workers=1), runs=1)
+    with mlflow.start_run():
+        cached_evaluation(policy, protocol, "random", tmp_path)
+        [records] = tmp_path.glob("evaluation/*/records.csv")
+        table = pd.read_csv(records)
+        table.loc[0, "red_lights"] += 1  # one number changed on disk
+        table.to_csv(records, index=False)
+        with pytest.raises(CorruptFile, match=f"{records}: its bytes do not match"):
+            cached_evaluation(policy, protocol, "random", tmp_path)

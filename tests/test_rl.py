@@ -4,12 +4,16 @@ loss, the learner, an actor's chunks, and the Ape-X loop inline (deterministic, 
 from __future__ import annotations
 
 import dataclasses
+import json
+import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 from conftest import CROSS
 
+from ia_bench import sealed
 from ia_bench.affordance.model import AffordanceModel, EncoderVariant
 from ia_bench.affordance.train import save_model
 from ia_bench.rl.actions import ActionSet
@@ -316,6 +320,21 @@ def test_a_killed_run_resumes_from_its_checkpoint(encoder_path, tmp_path, capsys
     with pytest.raises(SystemExit):
         check_main([str(tmp_path), "--bagging", "q_mean"])
     assert "needs the snapshots near steps [200]" in capsys.readouterr().err
+
+
+def test_a_cache_copied_elsewhere_reads_its_own_encoder(encoder_path, tmp_path):
+    root = tmp_path / "cache"
+    encoder = root / "encoder" / "e0" / "checkpoint.pt"
+    encoder.parent.mkdir(parents=True)
+    for path in (Path(encoder_path), sealed.record(Path(encoder_path))):
+        shutil.copy(path, encoder.parent / path.name)
+    agent = root / "agent" / "a0"
+    _run(_config(str(encoder), steps=200), agent)
+    assert json.loads((agent / "config.json").read_text())["encoder"] == "encoder/e0/checkpoint.pt"  # by key, in the cache
+    moved = tmp_path / "mounted"
+    shutil.move(root, moved)  # the original is gone: only the copy's encoder can be read
+    assert load_config(moved / "agent" / "a0").encoder == str((moved / "encoder" / "e0" / "checkpoint.pt").resolve())
+    assert drive(moved / "agent" / "a0", 200, episodes=1, max_steps=10)[0].steps > 0
 
 
 def test_a_snapshot_of_another_action_set_is_refused(encoder_path, tmp_path, capsys):

@@ -22,7 +22,6 @@ times (the collection's check, the training split, the probes' stream), ~30 s of
 
 from __future__ import annotations
 
-import hashlib
 import json
 import multiprocessing
 import os
@@ -36,6 +35,7 @@ from tqdm import tqdm
 from ia_bench.camera.renderer import Camera
 from ia_bench.camera.spec import CameraSpec, camera_spec, viewpoint_affordances
 from ia_bench.camera.stack import FrameStack
+from ia_bench.sealed import sha256
 from ia_bench.sim.autopilot import Autopilot
 from ia_bench.sim.spec import ConfigError, check_field, check_world_mode
 from ia_bench.sim.world import World
@@ -70,27 +70,6 @@ class CollectSpec:
 
     def as_dict(self) -> dict:
         return json.loads(json.dumps(asdict(self)))
-
-
-_HASHED: dict[tuple, str] = {}  # a file's identity (see _file_sha256) -> its sha256, as this process hashed it
-
-
-def _file_sha256(path: Path) -> str:
-    """``path``'s sha256, hashed again only if the file was replaced or written since this
-    process last hashed it."""
-    stat = path.stat()
-    identity = (str(path.resolve()), stat.st_ino, stat.st_size, stat.st_mtime_ns, stat.st_ctime_ns)
-    if identity not in _HASHED:
-        _HASHED[identity] = _sha256(path)
-    return _HASHED[identity]
-
-
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def _episode(world: World, camera: Camera, spec: CameraSpec, rng: np.random.Generator, steps: int, warmup: int) -> dict:
@@ -142,7 +121,7 @@ def _write_shard(folder: str, index: int, spec_dict: dict) -> dict:
     tmp = path.with_suffix(".tmp.npz")
     np.savez(tmp, **arrays)
     os.replace(tmp, path)  # a killed writer leaves only a .tmp file, never a partial shard
-    return {"file": path.name, "samples": int(len(arrays["speed"])), "episodes": spec.episodes_per_shard, "sha256": _sha256(path)}
+    return {"file": path.name, "samples": len(arrays["speed"]), "episodes": spec.episodes_per_shard, "sha256": sha256(path)}
 
 
 def collect(folder: str | Path, spec: CollectSpec, workers: int = 1) -> dict:
@@ -189,7 +168,7 @@ def _shard_ok(folder: Path, entry: dict | None) -> bool:
     if entry is None:
         return False
     path = folder / entry["file"]
-    return path.is_file() and _file_sha256(path) == entry["sha256"]
+    return path.is_file() and sha256(path) == entry["sha256"]
 
 
 def load(folder: str | Path, split: str = "train", without: tuple[str, ...] = ()) -> dict[str, np.ndarray]:

@@ -60,6 +60,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ia_bench import sealed
 from ia_bench.affordance.dataset import load_splits
 from ia_bench.affordance.features import FrozenEncoder
 from ia_bench.affordance.train import (
@@ -248,7 +249,10 @@ def save_scores(path: Path, scores: dict[str, dict[str, Scored]], keys: dict[str
     ``keys`` {split: its dataset's cache key}, and the features' precision."""
     arrays = {f"{split}/{name}/{field}": getattr(s, field) for split, scored in scores.items() for name, s in scored.items()
               for field in ("predicted", "label", "episode")}
-    np.savez_compressed(path, **arrays, measured_on=np.array(json.dumps({"keys": keys, "precision": precision})))
+    def write(tmp: Path) -> None:
+        with open(tmp, "wb") as handle:  # a handle: np.savez would add ".npz" to the temporary name
+            np.savez_compressed(handle, **arrays, measured_on=np.array(json.dumps({"keys": keys, "precision": precision})))
+    sealed.write(path, write)
 
 
 def read_scores(path: Path, keys: dict[str, str | None], precision: str) -> dict[str, dict[str, Scored]] | None:
@@ -257,7 +261,7 @@ def read_scores(path: Path, keys: dict[str, str | None], precision: str) -> dict
     precision."""
     if not path.is_file():
         return None
-    with np.load(path) as saved:
+    with np.load(sealed.verify(path)) as saved:
         measured = json.loads(str(saved["measured_on"]))
         if measured["precision"] != precision or any(measured["keys"].get(split) != key for split, key in keys.items()):
             return None

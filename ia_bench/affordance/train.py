@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 from collections.abc import Callable
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
@@ -23,6 +22,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from ia_bench import sealed
 from ia_bench.affordance.model import (
     LIGHT_RANGE_M,
     ROTATION_SCALE,
@@ -196,14 +196,14 @@ def encoder_folder(text: str) -> Path:
 def read_signature(path: Path) -> dict:
     """The architecture a checkpoint was saved with (resolution and variant fields), its
     tensors memory-mapped, not read."""
-    return torch.load(path, map_location="cpu", weights_only=False, mmap=True)["signature"]
+    return sealed.load_torch(path, mmap=True)["signature"]
 
 
 def load_model(path: Path, resolution: int | None = None, variant: EncoderVariant | None = None) -> tuple[AffordanceModel, dict]:
     """A trained (or random) model from its checkpoint; refuses another architecture."""
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such encoder checkpoint")
-    state = torch.load(path, map_location="cpu", weights_only=False)
+    state = sealed.load_torch(path)
     sig = {k: v for k, v in state["signature"].items() if k != "rl_torso"}  # older checkpoints' signatures held it
     if resolution is not None and variant is not None and sig != _signature(resolution, variant):
         raise ConfigError(f"{path}: a checkpoint of another architecture ({sig}); expected {_signature(resolution, variant)}")
@@ -390,9 +390,6 @@ def save_model(path: Path, model: AffordanceModel, optimiser: torch.optim.Optimi
                position: dict | None = None) -> None:
     """A checkpoint ``load_model`` reads (and ``train`` resumes from, given the optimiser; at
     ``position``, ``{"epoch", "batches", "running"}``, where it stopped within an epoch)."""
-    path = Path(path)
-    tmp = path.with_suffix(".tmp")
     weights = {k: v.cpu().contiguous() for k, v in model.state_dict().items()}  # in the default layout, whatever training's
-    torch.save({"model": weights, "optimizer": optimiser.state_dict() if optimiser else None,
-                "history": history or [], "position": position, "signature": _signature(model.resolution, model.variant)}, tmp)
-    os.replace(tmp, path)  # a killed run keeps its previous checkpoint whole
+    sealed.save_torch({"model": weights, "optimizer": optimiser.state_dict() if optimiser else None, "history": history or [],
+                       "position": position, "signature": _signature(model.resolution, model.variant)}, Path(path))  # a killed run keeps the previous one

@@ -22,6 +22,7 @@ from omegaconf import DictConfig
 
 from ia_bench.pipeline import stages, termination, tracking
 from ia_bench.pipeline.callbacks import SWEEP_RUN
+from ia_bench.sealed import CorruptFile
 from ia_bench.sim.spec import ConfigError, conf_dir
 
 
@@ -51,7 +52,7 @@ def main(cfg: DictConfig) -> dict[str, float]:
             try:
                 metrics.update(stage.run())
                 termination.check()  # a SIGTERM whose exception was dropped: no next stage
-            except ConfigError as err:  # found only once the stage runs (e.g. more actors than Ray has CPUs)
+            except (ConfigError, CorruptFile) as err:  # found only once the stage runs (more actors than Ray has CPUs, a corrupt file)
                 _fail(f"{stage.name}: {err}", multirun)
             except (termination.Terminated, KeyboardInterrupt) as stop:
                 _killed(stage.name, stop)
@@ -73,10 +74,11 @@ def _killed(stage: str, stop: BaseException) -> None:
 
 
 def _fail(message: str, multirun: bool) -> None:
-    """End the job on a config error: a single job exits with status 2; a multirun's job, inside
-    its MLflow run, is recorded FAILED and fails alone (Hydra's sweeper goes on with the others)."""
+    """End the job on a config error or a corrupt cache file: a single job exits with status 2; a
+    multirun's job, inside its MLflow run, is recorded FAILED and fails alone (Hydra's sweeper goes on with the others)."""
     print(f"ia_bench: {message}", file=sys.stderr)
+    if mlflow.active_run() is not None:  # the run says why it FAILED
+        mlflow.set_tag("error", message)
     if not multirun:
         sys.exit(2)
-    mlflow.set_tag("error", message)
     raise JobFailed(message) from None

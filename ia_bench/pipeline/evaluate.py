@@ -12,7 +12,6 @@ another job evaluating the same agent on the same protocol, reads them instead o
 
 from __future__ import annotations
 
-import os
 import shutil
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -21,6 +20,7 @@ import mlflow
 import pandas as pd
 from omegaconf import DictConfig, OmegaConf
 
+from ia_bench import sealed
 from ia_bench.evaluation.metrics import MANOEUVRES, aggregate
 from ia_bench.evaluation.policies import POLICIES, PolicySpec, bag_members
 from ia_bench.evaluation.protocol import Protocol, evaluate
@@ -146,18 +146,18 @@ def reads_pixels(policy: PolicySpec, protocol: Protocol) -> bool:
 
 def cached_evaluation(policy: PolicySpec, protocol: Protocol, name: str, root: Path) -> tuple[pd.DataFrame, Path | None]:
     """The records (and film) of ``policy`` on ``protocol``, from the cache or evaluated into it.
-    The records file appears last, by an atomic rename: a killed evaluation leaves no entry."""
+    The records file appears last, sealed (an atomic rename, a digest checked on every read): a
+    killed evaluation leaves no entry, a corrupt one is an error naming it."""
     folder = root / "evaluation" / cache.world_key(evaluation_key(policy, protocol), rendered=reads_pixels(policy, protocol))
     records, video = folder / "records.csv", folder / f"{name}.mp4"
     with cache.locked(folder):
         cache.announce("evaluate", folder, records.is_file())
         if records.is_file():
-            return pd.read_csv(records), video if video.is_file() else None
+            return pd.read_csv(sealed.verify(records)), video if video.is_file() else None
         table, film = evaluate(policy, protocol, name, after_episode=termination.check)  # a dropped SIGTERM ends it at the next episode
         if film is not None:
             shutil.move(film, video)
-        table.to_csv(folder / "records.csv.partial", index=False)
-        os.replace(folder / "records.csv.partial", records)
+        sealed.write(records, lambda tmp: table.to_csv(tmp, index=False))
     return table, video if film is not None else None
 
 

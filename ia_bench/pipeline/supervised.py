@@ -15,6 +15,7 @@ import pandas as pd
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from ia_bench import sealed
 from ia_bench.affordance.dataset import (
     MANIFEST,
     CollectSpec,
@@ -41,6 +42,7 @@ from ia_bench.pipeline import cache, termination
 from ia_bench.sim.spec import town_spec, traffic_spec
 from ia_bench.vocab import SemanticClass
 
+SUMMARY = "summary.json"  # in an encoder entry's outputs/: its epochs and measures, logged on every hit
 TEST_SEED_OFFSET = 10_000  # the test set's seed: dataset.seed + this, so it never repeats training shards
 
 
@@ -90,7 +92,7 @@ def pretrain_stage(data_folder: Path, test_folder: Path | None, folder: Path, re
         cache.announce("pretrain", folder, outputs.is_dir() and not stale, (folder / CHECKPOINT).is_file(), stale)
         if not outputs.is_dir() or stale:
             train_and_measure(data_folder, test_folder, folder, resolution, variant, spec)
-    summary = json.loads((outputs / "summary.json").read_text())
+    summary = json.loads(sealed.verify(outputs / SUMMARY).read_text())
     mlflow.set_tags({"dataset_key": data_folder.name, "encoder_key": folder.name, "pretrain_precision": spec.precision})  # auto resolved
     if test_key is not None:
         mlflow.set_tag("test_dataset_key", test_key)
@@ -106,7 +108,7 @@ def _stale_measures(outputs: Path, test_key: str | None) -> str:
     or when there are none yet)."""
     if not outputs.is_dir():
         return ""
-    measured = json.loads((outputs / "summary.json").read_text()).get("test_dataset_key", "?")
+    measured = json.loads(sealed.verify(outputs / SUMMARY).read_text()).get("test_dataset_key", "?")
     if measured == test_key:
         return ""
     if measured == "?":  # written before the measures recorded their test set
@@ -141,7 +143,8 @@ def train_and_measure(data_folder: Path, test_folder: Path | None, folder: Path,
     cv2.imwrite(str(partial / "samples.png"), cv2.cvtColor(sample_grid(shown), cv2.COLOR_RGB2BGR))
     test_key = test_folder.name if test_folder is not None else None
     save_scores(partial / SCORES, probed, {"validation": data_folder.name, "test": test_key}, spec.precision)
-    (partial / "summary.json").write_text(json.dumps({"history": history, "metrics": metrics, "test_dataset_key": test_key}, indent=1))
+    summary = json.dumps({"history": history, "metrics": metrics, "test_dataset_key": test_key}, indent=1)
+    sealed.write(partial / SUMMARY, lambda tmp: tmp.write_text(summary))
     shutil.rmtree(folder / OUTPUTS, ignore_errors=True)  # measures of another test set (killed here: measured again next time)
     os.replace(partial, folder / OUTPUTS)
 

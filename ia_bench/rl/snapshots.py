@@ -5,20 +5,19 @@ and a checkpoint to resume from.
     snapshot-000001000000.pt   online weights at actor step 1M, with the network's signature
     checkpoint.pt              learner (networks, optimiser, generator), counters, [replay]
 
-Both are written to a temporary name and renamed, so a killed run keeps the previous file
-whole. A snapshot records the action set and the network sizes it was trained with, and
+Both are sealed (``ia_bench.sealed``): written to a temporary name and renamed, so that a
+killed run keeps the previous file whole, with a digest checked on every read, so that a
+corrupt file is an error naming it and never a result. A snapshot records the action set and the network sizes it was trained with, and
 loading it into another architecture fails naming both.
 """
 
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import asdict
 from pathlib import Path
 
-import torch
-
+from ia_bench import sealed
 from ia_bench.affordance.encoder import STATE_GRID
 from ia_bench.rl.actions import ActionSet
 from ia_bench.rl.networks import ConditionalIQN
@@ -37,7 +36,14 @@ def signature(config) -> dict:
 
 
 def save_config(folder: Path, config: ActorConfig) -> None:
-    (Path(folder) / CONFIG).write_text(json.dumps(asdict(config), indent=1, sort_keys=True))
+    """The run's config, its encoder named relative to the cache root where it lies in the same
+    cache as the agent (``encoder/<key>/checkpoint.pt``): a cache copied or mounted elsewhere reads
+    its own encoder."""
+    saved = asdict(config)
+    if config.encoder is not None and Path(config.encoder).resolve().is_relative_to(_cache_root(folder)):
+        saved["encoder"] = str(Path(config.encoder).resolve().relative_to(_cache_root(folder)))
+    text = json.dumps(saved, indent=1, sort_keys=True)
+    sealed.write(Path(folder) / CONFIG, lambda tmp: tmp.write_text(text))
 
 
 def load_config(folder: Path) -> ActorConfig:
@@ -45,10 +51,16 @@ def load_config(folder: Path) -> ActorConfig:
     path = Path(folder) / CONFIG
     if not path.is_file():
         raise FileNotFoundError(f"{path}: not an agent folder (no {CONFIG})")
-    d = json.loads(path.read_text())
-    return ActorConfig(env=d["env"], encoder=d["encoder"], actions=ActionSet.from_dict(d["actions"]), agent=AgentSpec.from_dict(d["agent"]),
+    d = json.loads(sealed.verify(path).read_text())
+    encoder = d["encoder"] if d["encoder"] is None or Path(d["encoder"]).is_absolute() else str(_cache_root(folder) / d["encoder"])
+    return ActorConfig(env=d["env"], encoder=encoder, actions=ActionSet.from_dict(d["actions"]), agent=AgentSpec.from_dict(d["agent"]),
                        apex=ApexSpec.from_dict(d["apex"]), seed=d["seed"], torso=d.get("torso", "frozen"),
                        towns=tuple(d.get("towns", ())), state_grid=d.get("state_grid", STATE_GRID))  # folders from before these fields: their defaults
+
+
+def _cache_root(folder: Path) -> Path:
+    """The cache an agent folder (``<root>/agent/<key>``) lies in."""
+    return Path(folder).resolve().parent.parent
 
 
 def snapshot_path(folder: Path, step: int) -> Path:
@@ -60,15 +72,9 @@ def snapshot_steps(folder: Path) -> list[int]:
     return sorted(int(p.stem.split("-")[1]) for p in Path(folder).glob("snapshot-*.pt"))
 
 
-def _atomic_save(obj, path: Path) -> None:
-    tmp = path.with_suffix(".tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
-
-
 def save_snapshot(folder: Path, step: int, network: ConditionalIQN, config) -> Path:
     path = snapshot_path(folder, step)
-    _atomic_save({"step": step, "signature": signature(config), "network": network.state_dict()}, path)
+    sealed.save_torch({"step": step, "signature": signature(config), "network": network.state_dict()}, path)
     return path
 
 
@@ -77,7 +83,7 @@ def load_snapshot(path: Path, config=None) -> tuple[dict, dict]:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such snapshot")
-    state = torch.load(path, map_location="cpu", weights_only=False)
+    state = sealed.load_torch(path)
     if config is not None and state["signature"] != signature(config):
         raise ConfigError(f"{path}: a snapshot of another network ({state['signature']}); this run's is {signature(config)}")
     return state["network"], state["signature"]
@@ -88,7 +94,7 @@ def trained_steps(folder: Path) -> int:
     path = Path(folder) / CHECKPOINT
     if not path.is_file():
         return 0
-    return torch.load(path, map_location="cpu", weights_only=False, mmap=True)["progress"].actor_steps  # mmap: the weights stay on disk
+    return sealed.load_torch(path, mmap=True)["progress"].actor_steps  # mmap: the weights stay on disk
 
 
 class Checkpoint:
@@ -105,14 +111,14 @@ class Checkpoint:
         state = {"signature": signature(self.config), "learner": learner.state_dict(), "progress": progress}
         if self.config.agent.checkpoint_replay:
             state["replay"] = replay.state_dict()
-        _atomic_save(state, self.path)
+        sealed.save_torch(state, self.path)
         self._last = progress.actor_steps
 
     def restore(self, learner, replay):
         """The saved progress (learner and, if saved, replay restored in place), or None."""
         if not self.path.is_file():
             return None
-        state = torch.load(self.path, map_location="cpu", weights_only=False)
+        state = sealed.load_torch(self.path)
         if state["signature"] != signature(self.config):
             raise ConfigError(f"{self.path}: a checkpoint of another network ({state['signature']}); this run's is {signature(self.config)}")
         learner.load_state_dict(state["learner"])
