@@ -13,6 +13,7 @@ stack (K, H, W).
 
 from __future__ import annotations
 
+import warnings
 from collections import deque
 from dataclasses import asdict
 
@@ -66,6 +67,7 @@ class UrbanDrivingEnv(gym.Env):
             raise ValueError("affordance_noise perturbs the affordances observation: build the env with affordance_state=True")
         self.action_space = gym.spaces.Box(np.array([-1, 0, 0], np.float32), np.array([1, 1, 1], np.float32))
         self.viewpoint = (0.0, 0.0)
+        self._ready, self._warned_clip = False, False
 
     @property
     def road(self):
@@ -73,8 +75,12 @@ class UrbanDrivingEnv(gym.Env):
         return self.world.road
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        self._ready = False  # until this reset has succeeded: no step on a half-reset episode
         super().reset(seed=seed)
-        scenario = _scenario((options or {}).get("scenario", self.scenario))
+        unknown = sorted(set(options or {}) - {"scenario"})
+        if unknown:
+            raise ValueError(f"reset(options=...): unknown option(s) {unknown}; known: ['scenario']")
+        scenario = _scenario((options or {}).get("scenario", self.scenario), "reset(options={'scenario': ...})")
         result = self.world.reset(self.np_random, scenario)
         rng = self.np_random.spawn(1)[0]
         self.camera.begin_episode(rng)
@@ -88,13 +94,27 @@ class UrbanDrivingEnv(gym.Env):
         if any(self.affordance_noise):
             self.noise_rng = self.np_random.spawn(1)[0]
         info = self._info(result)
+        self._ready = True
         return self._observation(result, info), info
 
     def step(self, action):
-        action = np.asarray(action, dtype=np.float64)
-        if action.shape != (3,) or not np.all(np.isfinite(action)):
-            raise ValueError(f"action must be 3 finite numbers [steer, throttle, brake], got {action!r}")
-        result = self.world.step(*action)
+        """``action``: [steer in [-1, 1], throttle in [0, 1], brake in [0, 1]]. Values outside the
+        box are clipped to it (as gymnasium's ClipAction does: a Gaussian policy's samples), with
+        one warning per env."""
+        if not self._ready:
+            raise RuntimeError("step() before a successful reset(): the env has no episode to go on with")
+        try:
+            action = np.asarray(action, dtype=np.float64)
+        except (TypeError, ValueError):
+            action = None
+        if action is None or action.shape != (3,) or not np.all(np.isfinite(action)):
+            raise ValueError(f"step(action): 3 finite numbers [steer, throttle, brake] are needed, got {action!r}")
+        clipped = np.clip(action, self.action_space.low, self.action_space.high)
+        if not np.array_equal(clipped, action) and not self._warned_clip:
+            warnings.warn(f"step(action): {action.tolist()} is outside [-1, 1] x [0, 1] x [0, 1]; clipped to {clipped.tolist()} "
+                          "(said once per env)", stacklevel=2)
+            self._warned_clip = True
+        result = self.world.step(*clipped)
         rgb, labels = self.camera.render(*self.viewpoint)
         self.frames.push(rgb)
         self.label_frames.push(labels)
@@ -163,7 +183,10 @@ def check_affordance_noise(noise) -> tuple[float, float]:
     return float(noise[0]), float(noise[1])
 
 
-def _scenario(scenario: Scenario | dict | None) -> Scenario | None:
+def _scenario(scenario: Scenario | dict | None, where: str = "scenario") -> Scenario | None:
     if scenario is None or isinstance(scenario, Scenario):
         return scenario
-    return Scenario.from_dict(dict(scenario))
+    if not isinstance(scenario, dict):
+        raise TypeError(f"{where}: a Scenario or a dict {{'start': 'r1c0:E', 'lane': 0, 's': 10.0, 'orders': ['left', ...]}}, "
+                        f"got {scenario!r} ({type(scenario).__name__})")
+    return Scenario.from_dict(scenario, where)

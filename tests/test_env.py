@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -84,12 +86,33 @@ def test_rgb_array_render_and_bad_camera_configs():
             gym.make(ia_bench.ENV_ID, town=CROSS, camera=camera)
 
 
-def test_bad_actions_are_refused_with_a_message(env):
+def test_bad_actions_are_refused_with_a_message_and_out_of_range_ones_clipped_with_one_warning(env):
+    with pytest.raises(RuntimeError, match="before a successful reset"):
+        env.unwrapped.step([0.0, 0.0, 0.0])
     env.reset(seed=0)
-    with pytest.raises(ValueError, match="steer, throttle, brake"):
-        env.step(np.array([0.0, 1.0]))
-    with pytest.raises(ValueError, match="finite"):
-        env.step(np.array([np.nan, 1.0, 0.0]))
+    for bad in (np.array([0.0, 1.0]), np.array([np.nan, 1.0, 0.0]), "abc", [0.0, "x", 1.0]):
+        with pytest.raises(ValueError, match=r"step\(action\): 3 finite numbers \[steer, throttle, brake\]"):
+            env.unwrapped.step(bad)
+    with pytest.warns(UserWarning, match=r"outside \[-1, 1\] x \[0, 1\] x \[0, 1\]; clipped to \[1.0, 1.0, 1.0\]"):
+        env.unwrapped.step([5, 5, 5])
+    assert env.unwrapped.world.ego.control_input.tolist() == [1.0, 1.0, 1.0]  # what the car was given
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        env.unwrapped.step([-3, 0, 2])  # said once per env
+
+
+def test_a_failed_reset_is_named_and_leaves_the_env_refusing_to_step(env):
+    env.reset(seed=0)
+    with pytest.raises(TypeError, match=r"reset\(options=\{'scenario': ...\}\): a Scenario or a dict .* got 'r1c1:N' \(str\)"):
+        env.reset(options={"scenario": "r1c1:N"})
+    with pytest.raises(RuntimeError, match="before a successful reset"):
+        env.unwrapped.step([0.0, 0.5, 0.0])
+    with pytest.raises(ValueError, match="unknown option"):
+        env.reset(options={"scenari": {}})
+    with pytest.raises(ConfigError, match="orders"):
+        env.reset(options={"scenario": {"start": "r1c1:N", "orders": ["fly"]}})
+    env.reset(seed=0)
+    env.unwrapped.step([0.0, 0.5, 0.0])
 
 
 def test_scenario_through_reset_options(env):
