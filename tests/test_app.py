@@ -47,6 +47,7 @@ def test_drive_job_logs_a_summary_and_its_video_to_the_default_store(tmp_path):
 @pytest.mark.parametrize("override, message", [  # every field's check: tests/test_stages.py
     ("traffic.vehicles=-3", "traffic.vehicles: must be >= 0"),
     ("stages=[collect,pretrain] pretrain.epochs=three", "pretrain.epochs: expected an int"),
+    ("stages=[drive] seed=abc", "seed: must be an integer >= 0, got 'abc'"),
 ])
 def test_bad_config_fails_before_work_naming_the_field(tmp_path, override, message):
     done = app(tmp_path, *override.split())

@@ -54,6 +54,8 @@ def _container(node) -> dict:
 
 def plan(cfg: DictConfig) -> list[Stage]:
     """Validate the config for the asked stages and return them, ready to run in order."""
+    if isinstance(cfg.seed, bool) or not isinstance(cfg.seed, int) or cfg.seed < 0:
+        raise ConfigError(f"seed: must be an integer >= 0, got {cfg.seed!r}")
     unknown = [s for s in cfg.stages if s not in KNOWN_STAGES]
     if unknown:
         raise ConfigError(f"stages: unknown stage(s) {unknown}; known: {list(KNOWN_STAGES)}")
