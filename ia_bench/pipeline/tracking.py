@@ -11,8 +11,11 @@ Runs are tagged ``ia_bench.run``: ``job`` for a job (a multirun's jobs are child
 
 from __future__ import annotations
 
+import fcntl
 import os
 import subprocess
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -23,28 +26,48 @@ from mlflow.exceptions import MlflowException
 from omegaconf import DictConfig, OmegaConf
 
 RUN_KIND = "ia_bench.run"
+SQLITE = "sqlite:///"
 
 
 def tracking_uri(configured: str | None) -> str:
-    return configured or os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{Path.cwd().resolve() / 'mlflow.db'}"
+    return configured or os.environ.get("MLFLOW_TRACKING_URI") or f"{SQLITE}{Path.cwd().resolve() / 'mlflow.db'}"
 
 
 def experiment_id(name: str, uri: str) -> str:
-    """The experiment's id, creating it (artifacts beside a local SQLite store) if needed."""
-    mlflow.set_tracking_uri(uri)
-    existing = mlflow.get_experiment_by_name(name)
-    if existing is not None:
-        return existing.experiment_id
-    artifacts = None
-    if uri.startswith("sqlite:///"):
-        artifacts = (Path(uri.removeprefix("sqlite:///")).parent / "mlruns").resolve().as_uri()
-    try:
-        return mlflow.create_experiment(name, artifact_location=artifacts)
-    except MlflowException:  # a parallel job created it first
+    """The experiment's id, creating it (artifacts beside a local SQLite store) if needed.
+    A local SQLite store is first touched under a file lock beside it: two jobs started at once
+    on a fresh store would otherwise race in MLflow's schema migration (measured: one died of
+    ``duplicate column name``)."""
+    with _store_lock(uri):
+        mlflow.set_tracking_uri(uri)
         existing = mlflow.get_experiment_by_name(name)
-        if existing is None:
-            raise
-        return existing.experiment_id
+        if existing is not None:
+            return existing.experiment_id
+        artifacts = None
+        if uri.startswith(SQLITE):
+            artifacts = (Path(uri.removeprefix(SQLITE)).parent / "mlruns").resolve().as_uri()
+        try:
+            return mlflow.create_experiment(name, artifact_location=artifacts)
+        except MlflowException:  # a job on another machine created it first
+            existing = mlflow.get_experiment_by_name(name)
+            if existing is None:
+                raise
+            return existing.experiment_id
+
+
+@contextmanager
+def _store_lock(uri: str) -> Iterator[None]:
+    if not uri.startswith(SQLITE):
+        yield
+        return
+    database = Path(uri.removeprefix(SQLITE))
+    database.parent.mkdir(parents=True, exist_ok=True)
+    with open(database.with_name(database.name + ".lock"), "w") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
 
 
 def flatten(tree: Any, prefix: str = "") -> dict[str, Any]:
