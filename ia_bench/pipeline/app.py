@@ -46,7 +46,7 @@ def main(cfg: DictConfig) -> dict[str, float]:
         _fail(f"config error: {err}", multirun)  # a single job: before anything is written
     metrics: dict[str, float] = {}
     termination.install()
-    with _job_run(cfg, name):
+    with _job_run(cfg, name) as run:
         tracking.log_config(cfg, choices)
         for stage in plan:
             try:
@@ -56,12 +56,14 @@ def main(cfg: DictConfig) -> dict[str, float]:
                 _fail(f"{stage.name}: {err}", multirun)
             except (termination.Terminated, KeyboardInterrupt) as stop:
                 _killed(stage.name, stop)
+        tracking.tag_served_from_cache(run.info.run_id)
     return metrics
 
 
 def _job_run(cfg: DictConfig, name: str) -> mlflow.ActiveRun:
     """The job's MLflow run: a child of the multirun's sweep run when there is one."""
     experiment = tracking.experiment_id(cfg.mlflow.experiment, tracking.tracking_uri(cfg.mlflow.tracking_uri))
+    tracking.end_stale_runs(experiment, tracking.job_key(cfg))  # this job's earlier run, killed without a word
     return mlflow.start_run(experiment_id=experiment, run_name=name, parent_run_id=os.environ.get(SWEEP_RUN))
 
 

@@ -12,7 +12,10 @@ Runs are tagged ``ia_bench.run``: ``job`` for a job (a multirun's jobs are child
 from __future__ import annotations
 
 import fcntl
+import hashlib
+import json
 import os
+import socket
 import subprocess
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -27,6 +30,8 @@ from omegaconf import DictConfig, OmegaConf
 
 RUN_KIND = "ia_bench.run"
 SQLITE = "sqlite:///"
+JOB_KEY = "ia_bench.job_key"  # the tag of what makes a job's numbers (job_key)
+SERVED_FROM_CACHE = "ia_bench.served_from_cache"  # "true" on a job whose every stage was a cache hit
 
 
 def tracking_uri(configured: str | None) -> str:
@@ -87,6 +92,45 @@ def git_commit() -> str:
         return "unknown"
 
 
+def job_key(cfg: DictConfig) -> str:
+    """What makes a job's numbers: its resolved config without where it logs (``mlflow``).
+    A job run again (a cached rerun, a resumed kill) has the same key: the report counts one."""
+    resolved = OmegaConf.to_container(cfg, resolve=True)
+    resolved.pop("mlflow", None)
+    return hashlib.sha256(json.dumps(resolved, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def end_stale_runs(experiment: str, key: str) -> list[str]:
+    """Mark KILLED the RUNNING runs of job ``key`` whose process on this host is gone (a job
+    killed with SIGKILL never ends its run); a run still alive, or on another host, is left."""
+    client, stale = mlflow.MlflowClient(), []
+    running = client.search_runs([experiment], f"tags.`{JOB_KEY}` = '{key}' and attributes.status = 'RUNNING'")
+    for run in running:
+        tags = run.data.tags
+        if tags.get("host") == socket.gethostname() and tags.get("pid", "").isdigit() and not _alive(int(tags["pid"])):
+            client.set_tag(run.info.run_id, "error", f"killed: its process {tags['pid']} died without ending the run")
+            client.set_terminated(run.info.run_id, "KILLED")
+            stale.append(run.info.run_id)
+    return stale
+
+
+def tag_served_from_cache(run_id: str) -> None:
+    """Tag whether every stage of the run found its entry in the cache (``cache_<stage>``: hit)."""
+    client = mlflow.MlflowClient()
+    stages = {k: v for k, v in client.get_run(run_id).data.tags.items() if k.startswith("cache_")}
+    client.set_tag(run_id, SERVED_FROM_CACHE, str(bool(stages) and all(v == "hit" for v in stages.values())).lower())
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process of that number
+        return True
+    return True
+
+
 def log_config(cfg: DictConfig, choices: dict[str, str]) -> None:
     """Params: the resolved config flattened. Tags: the group choices, seed, git commit, the RL
     phase's towns (sorted, comma-joined) and the urban evaluation suite: the report's axes; and
@@ -96,7 +140,8 @@ def log_config(cfg: DictConfig, choices: dict[str, str]) -> None:
     params = {k: str(v)[:6000] for k, v in flatten(resolved).items() if not k.startswith("mlflow.")}
     mlflow.log_params(params)
     tags = {k: str(v) for k, v in choices.items() if not k.startswith("hydra")}
-    tags.update({"seed": str(cfg.seed), "git_commit": git_commit(), RUN_KIND: "job",
+    tags.update({"seed": str(cfg.seed), "git_commit": git_commit(), RUN_KIND: "job", JOB_KEY: job_key(cfg),
+                 "host": socket.gethostname(), "pid": str(os.getpid()),
                  "train_towns": ",".join(sorted(cfg.get("train_towns") or [cfg.town.name])),
                  "eval_suite": str(cfg.evaluate.suite or cfg.town.name), "torch_threads": str(torch.get_num_threads())})
     mlflow.set_tags(tags)

@@ -3,7 +3,9 @@
 The report never reads MLflow elsewhere (and reads it through ``pipeline.tracking.Store``, as
 only the pipeline imports mlflow): tables and figures take :class:`Runs`. Sweep parent
 runs (tag ``ia_bench.run=sweep``) are not data; they give the report its sweep commands and
-the run its folder is logged back to. Failed jobs are skipped and counted, so a partial sweep
+the run its folder is logged back to. A job run more than once (tag ``ia_bench.job_key``: a
+cached rerun of a sweep, a killed job resumed) counts once, by its latest finished run. Failed
+jobs are skipped and counted, so a partial sweep
 reports what finished and says what did not. Older runs lack ``train_towns`` and
 ``eval_suite``: a job then trained and was evaluated on its ``town``.
 """
@@ -16,7 +18,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from ia_bench.pipeline.tracking import RUN_KIND, Store
+from ia_bench.pipeline.tracking import JOB_KEY, RUN_KIND, Store
 
 AXES = ("encoder", "reward", "actions", "town", "traffic", "camera", "apex", "scale", "train_towns", "eval_suite", "git_commit")
 
@@ -64,7 +66,9 @@ def load(uri: str, experiments: list[str] | None) -> Runs:
     raw["experiment"] = raw["experiment_id"].map({i: n for n, i in known.items()})
     sweep = _tag(raw, RUN_KIND) == "sweep"
     jobs, parents = raw[~sweep], raw[sweep]
-    finished = jobs[jobs["status"] == "FINISHED"]
+    finished = jobs[jobs["status"] == "FINISHED"].sort_values("start_time")
+    key = _tag(finished, JOB_KEY).fillna(finished["run_id"])  # runs from before the tag: each its own
+    finished = finished[~key.duplicated(keep="last")]  # a job run again (a cached rerun) counts once: its latest run
     return Runs(store, names, _tidy(finished), _parents(parents),
                 failed=int((jobs["status"] == "FAILED").sum()), unfinished=int((~jobs["status"].isin(["FINISHED", "FAILED"])).sum()))
 
