@@ -31,12 +31,16 @@ def sha256(path: Path) -> str:
     stat = path.stat()
     identity = (str(path.resolve()), stat.st_ino, stat.st_size, stat.st_mtime_ns, stat.st_ctime_ns)
     if identity not in _HASHED:
-        digest = hashlib.sha256()
-        with open(path, "rb") as handle:
-            for block in iter(lambda: handle.read(1 << 20), b""):
-                digest.update(block)
-        _HASHED[identity] = digest.hexdigest()
+        _HASHED[identity] = _digest(path)
     return _HASHED[identity]
+
+
+def _digest(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def record(path: Path) -> Path:

@@ -10,13 +10,14 @@ import numpy as np
 import pytest
 from conftest import CROSS
 
-import ia_bench.affordance.dataset as dataset_module
+from ia_bench import sealed
 from ia_bench.affordance.dataset import (
     MANIFEST,
     CollectSpec,
     collect,
     load,
     load_splits,
+    pending_shards,
     streamed_stacks,
 )
 from ia_bench.sim.idm import FAR
@@ -85,6 +86,7 @@ def test_a_corrupt_shard_is_detected_and_rewritten_identically(dataset, tmp_path
     shard.write_bytes(shard.read_bytes()[: shard.stat().st_size // 2])  # a half-written file
     with pytest.raises(ConfigError, match="shard-00001.npz: missing or corrupt"):
         load(copy)
+    assert pending_shards(copy, SPEC) == ([1], [1])  # what the collect stage announces as repaired
     again = collect(copy, SPEC)
     assert again["shards"]["1"]["sha256"] == manifest["shards"]["1"]["sha256"]  # same seed, same shard
     assert np.array_equal(load(copy)["images"], load(folder)["images"])
@@ -96,8 +98,8 @@ def test_a_shard_is_hashed_once_a_process_until_its_file_is_written(dataset, tmp
     copy.mkdir()
     for path in folder.iterdir():
         (copy / path.name).write_bytes(path.read_bytes())
-    hashed, sha256 = [], dataset_module._sha256
-    monkeypatch.setattr(dataset_module, "_sha256", lambda path: hashed.append(path.name) or sha256(path))
+    hashed, digest = [], sealed._digest
+    monkeypatch.setattr(sealed, "_digest", lambda path: hashed.append(path.name) or digest(path))
     load(copy)
     assert sorted(hashed) == sorted(entry["file"] for entry in manifest["shards"].values())
     hashed.clear()

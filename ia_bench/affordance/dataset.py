@@ -136,7 +136,7 @@ def collect(folder: str | Path, spec: CollectSpec, workers: int = 1) -> dict:
         if previous.get("config") != manifest["config"]:
             raise ConfigError(f"{manifest_path}: holds a dataset of another config; use another folder (never overwritten)")
         manifest = previous
-    todo = [k for k in range(spec.shards) if not _shard_ok(folder, manifest["shards"].get(str(k)))]
+    todo, _ = pending_shards(folder, spec)
 
     def record(k: int, entry: dict) -> None:
         manifest["shards"][str(k)] = entry
@@ -162,6 +162,15 @@ def collect(folder: str | Path, spec: CollectSpec, workers: int = 1) -> dict:
 
 def _write_shard_job(job: tuple) -> dict:
     return _write_shard(*job)
+
+
+def pending_shards(folder: str | Path, spec: CollectSpec) -> tuple[list[int], list[int]]:
+    """(the shards ``collect`` would write, those of them that are listed but missing or fail
+    their digest: damaged, to be rewritten)."""
+    manifest_path = Path(folder) / MANIFEST
+    listed = json.loads(manifest_path.read_text())["shards"] if manifest_path.is_file() else {}
+    todo = [k for k in range(spec.shards) if not _shard_ok(Path(folder), listed.get(str(k)))]
+    return todo, [k for k in todo if str(k) in listed]
 
 
 def _shard_ok(folder: Path, entry: dict | None) -> bool:

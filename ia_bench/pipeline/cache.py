@@ -5,7 +5,8 @@ folder is written under an exclusive file lock, so parallel jobs that want the s
 wait for the one that builds it; each stage's own completeness check (the dataset's
 verified manifest, the encoder's ``outputs/``, the agent's checkpoint, the evaluation's records
 file) tells a finished entry from a partial one. Whether a job found its entry finished is
-said in its log and as its MLflow tag ``cache_<stage>``: ``hit``, ``resumed`` or ``built``.
+said in its log and as its MLflow tag ``cache_<stage>``: ``hit``, ``resumed``, ``built``,
+``remeasured`` or ``repaired``.
 The entries the world makes are keyed by its behaviour version too, and those made from
 rendered pixels by the camera's rendering version (:func:`world_key`).
 """
@@ -57,12 +58,13 @@ def locked(folder: Path) -> Iterator[Path]:
             fcntl.flock(handle, fcntl.LOCK_UN)
 
 
-def announce(stage: str, folder: Path, done: bool, started: bool = False, stale: str = "") -> None:
+def announce(stage: str, folder: Path, done: bool, started: bool = False, stale: str = "", repaired: str = "") -> None:
     """Say whether ``stage`` found its entry ``done`` in the cache, or ``started`` (a killed
     job's: it resumes), or builds it; ``stale``: why an entry built before is measured again
-    (its measures are of other data)."""
-    status = "hit" if done else "remeasured" if stale else "resumed" if started else "built"
-    said = {"hit": "from the cache", "remeasured": f"measured again ({stale})", "resumed": "resumed from its last checkpoint",
-            "built": "not cached: building"}[status]
+    (its measures are of other data); ``repaired``: what of a finished entry was damaged and
+    is made again."""
+    status = "hit" if done else "remeasured" if stale else "repaired" if repaired else "resumed" if started else "built"
+    said = {"hit": "from the cache", "remeasured": f"measured again ({stale})", "repaired": f"repaired ({repaired})",
+            "resumed": "resumed from its last checkpoint", "built": "not cached: building"}[status]
     print(f"ia_bench: {stage}: {folder.parent.name} {folder.name} {said}", file=sys.stderr, flush=True)
     mlflow.set_tag(f"cache_{stage}", status)

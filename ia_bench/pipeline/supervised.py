@@ -22,6 +22,7 @@ from ia_bench.affordance.dataset import (
     collect,
     load,
     load_splits,
+    pending_shards,
     streamed_stacks,
 )
 from ia_bench.affordance.features import FrozenEncoder
@@ -69,10 +70,10 @@ def collect_stage(datasets: dict[str, tuple[CollectSpec, Path]], workers: int) -
     metrics = {}
     for name, (spec, folder) in datasets.items():
         with cache.locked(folder):
-            listed = folder / MANIFEST
-            before = json.loads(listed.read_text())["shards"] if listed.is_file() else None
-            manifest = collect(folder, spec, workers)  # verifies every listed shard: the hit is that it wrote none
-            cache.announce("collect", folder, manifest["shards"] == before, before is not None)
+            todo, damaged = pending_shards(folder, spec)  # every listed shard verified against its digest
+            cache.announce("collect", folder, not todo, (folder / MANIFEST).is_file(),
+                           repaired=f"shards {damaged} missing or failing their digest: written again" if damaged else "")
+            manifest = collect(folder, spec, workers)
         mlflow.set_tag(f"{name}_key", folder.name)
         metrics[f"{name}_samples"] = float(sum(e["samples"] for e in manifest["shards"].values()))
         metrics[f"{name}_shards"] = float(len(manifest["shards"]))
