@@ -6,12 +6,15 @@ from the report's own code.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import re
+import sqlite3
 import statistics
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import matplotlib.image
 import mlflow
@@ -256,6 +259,23 @@ def test_unknown_experiment_or_table_is_one_line_and_status_2(store, capsys):
     assert main(["--tracking-uri", store, "--tables", "1,table9"]) == 2
     err = capsys.readouterr().err
     assert "unknown table 'table9'" in err and err.count("\n") == 1
+
+
+def test_the_store_is_read_only_and_what_is_not_a_store_is_refused_untouched(store, tmp_path, capsys):
+    empty, foreign = tmp_path / "empty.db", tmp_path / "foreign.db"
+    empty.touch()
+    with contextlib.closing(sqlite3.connect(foreign)) as db:
+        db.execute("CREATE TABLE notes (text TEXT)")
+    for path, why in ((empty, "no alembic_version, experiments, runs tables"), (foreign, "no alembic_version, experiments, runs tables"),
+                      (tmp_path / "absent.db", "no MLflow store at")):
+        before = path.read_bytes() if path.exists() else None
+        assert main(["--tracking-uri", f"sqlite:///{path}", "--out", str(tmp_path / "out")]) == 2
+        assert why in capsys.readouterr().err
+        assert (path.read_bytes() if path.exists() else None) == before  # not migrated into a store
+    database = Path(store.removeprefix("sqlite:///"))
+    with pytest.raises(Exception, match="readonly database"):
+        load(store, ["table1_encoders"]).store.client.create_experiment("written")  # the report's client cannot write
+    assert "written" not in load(store, None).experiments and database.is_file()
 
 
 def test_help_from_the_command_line():

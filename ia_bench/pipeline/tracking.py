@@ -11,11 +11,13 @@ Runs are tagged ``ia_bench.run``: ``job`` for a job (a multirun's jobs are child
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import hashlib
 import json
 import os
 import socket
+import sqlite3
 import subprocess
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -148,13 +150,37 @@ def log_config(cfg: DictConfig, choices: dict[str, str]) -> None:
     mlflow.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config.yaml")
 
 
+class NotAStore(ValueError):
+    """A tracking URI that names no MLflow store (a missing, empty or foreign file)."""
+
+
+def read_only_uri(uri: str) -> str:
+    """``uri`` opened read-only where it is a local SQLite file (MLflow then cannot migrate or
+    write it), after checking that it holds an MLflow store; other URIs as they are."""
+    if not uri.startswith(SQLITE):
+        return uri
+    path = Path(uri.removeprefix(SQLITE))
+    if not path.is_file():
+        raise NotAStore(f"no MLflow store at {uri} (set --tracking-uri or MLFLOW_TRACKING_URI)")
+    try:
+        with contextlib.closing(sqlite3.connect(f"file:{path}?mode=ro", uri=True)) as db:
+            tables = {row[0] for row in db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+    except sqlite3.DatabaseError as error:
+        raise NotAStore(f"{path}: not an MLflow store ({error})") from None
+    missing = sorted({"alembic_version", "experiments", "runs"} - tables)
+    if missing:
+        raise NotAStore(f"{path}: not an MLflow store (no {', '.join(missing)} table{'s' * (len(missing) > 1)})")
+    return f"{SQLITE}file:{path}?mode=ro&uri=true"
+
+
 class Store:
     """Reading an MLflow store, for the report (which must not import mlflow itself): its
-    experiments, their runs as MLflow's DataFrame, a run's metric series and artifacts, and
-    logging a folder back as a run's artifacts."""
+    experiments, their runs as MLflow's DataFrame, a run's metric series and artifacts, read
+    only (:func:`read_only_uri`); and, when asked, logging a folder back as a run's artifacts."""
 
     def __init__(self, uri: str):
-        self.uri, self.client = uri, mlflow.MlflowClient(uri)
+        self.uri, self.read_uri = uri, read_only_uri(uri)
+        self.client = mlflow.MlflowClient(self.read_uri)
 
     def experiments(self) -> dict[str, str]:
         """{name: id} of every experiment."""
@@ -163,7 +189,7 @@ class Store:
     def runs(self, experiment_ids: list[str]) -> pd.DataFrame:
         """Every run of the experiments, one row each: ``run_id``, ``status``, ``start_time``,
         ``experiment_id``, ``tags.<name>``, ``params.<name>``, ``metrics.<name>`` (final values)."""
-        mlflow.set_tracking_uri(self.uri)  # search_runs' pandas form reads the global store
+        mlflow.set_tracking_uri(self.read_uri)  # search_runs' pandas form reads the global store
         return mlflow.search_runs(experiment_ids=experiment_ids, output_format="pandas")
 
     def metric_history(self, run_id: str, key: str) -> list[tuple[int, float, int]]:
@@ -174,7 +200,8 @@ class Store:
         """Download one root artifact of a run into ``folder``; None when the run has none of that name."""
         if path not in {a.path for a in self.client.list_artifacts(run_id)}:
             return None
-        return Path(mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=path, dst_path=str(folder), tracking_uri=self.uri))
+        return Path(mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=path, dst_path=str(folder), tracking_uri=self.read_uri))
 
     def log_artifacts(self, run_id: str, folder: Path, artifact_path: str) -> None:
-        self.client.log_artifacts(run_id, str(folder), artifact_path=artifact_path)
+        """The one write (``--log-to-mlflow``), through a client of its own."""
+        mlflow.MlflowClient(self.uri).log_artifacts(run_id, str(folder), artifact_path=artifact_path)

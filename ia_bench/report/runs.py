@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from ia_bench.pipeline.tracking import JOB_KEY, RUN_KIND, Store
+from ia_bench.pipeline.tracking import JOB_KEY, RUN_KIND, NotAStore, Store
 
 AXES = ("encoder", "reward", "actions", "town", "traffic", "camera", "apex", "scale", "train_towns", "eval_suite", "git_commit")
 
@@ -54,9 +54,10 @@ class Runs:
 
 def load(uri: str, experiments: list[str] | None) -> Runs:
     """Every run of the named experiments (all experiments of the store when None)."""
-    if uri.startswith("sqlite:///") and not Path(uri.removeprefix("sqlite:///")).is_file():
-        raise ReportError(f"no MLflow store at {uri} (set --tracking-uri or MLFLOW_TRACKING_URI)")
-    store = Store(uri)
+    try:
+        store = Store(uri)
+    except NotAStore as error:
+        raise ReportError(str(error)) from None
     known = store.experiments()
     names = sorted(known) if experiments is None else experiments
     unknown = [n for n in names if n not in known]
