@@ -30,7 +30,7 @@ world:
   lost_route_m: 8.0  # evaluation: this far from the route (a wrong turn) ends the episode
   spawn: roads  # without a scenario, start on any road; "highway": on the loop (town04), the RL learning check
   reward:  # the terms' shapes; which terms (the ablations) is the reward group's choice
-    slow_down_distance_m: 40.0  # the desired speed starts falling this far from a stop...
+    slow_down_distance_m: 40.0  # the desired speed starts falling this far from a stop (the linear profile)...
     stop_buffer_m: 3.0  # ...and reaches 0 this far before it
     d_max_m: 2.0  # the position term reaches -1, and a training episode ends, at this lateral error
     angle_max_deg: 30.0  # the rotation term reaches -1 at this heading error
@@ -39,7 +39,10 @@ world:
     # autopilot drives (the oracle, 2 seeds: right turns 4/20 and 0/16 without it, 44/44 with it).
     curve_speed: true
     curve_lateral_accel_mps2: 2.0
-    curve_decel_mps2: 2.5
+    comfort_decel_mps2: 2.5  # the braking before a turn, and before a stop on the kinematic profile
+    # How the desired speed falls before a stop: linear (the paper's) | kinematic, sqrt(2 a d): the
+    # linear ramp reaches the stop only asymptotically, and the oracle crept over 72% of red lines on it.
+    stop_profile: linear
 
 # The drive stage: the autopilot through scenarios of the town's fixed suite (conf/scenarios/<town>.yaml).
 drive:

@@ -109,6 +109,12 @@ def test_desired_speed_falls_before_a_red_light_and_is_constant_in_the_ablation(
     rw = world.spec.reward
     expected = world.spec.max_speed * (gap - rw.stop_buffer_m) / (rw.slow_down_distance_m - rw.stop_buffer_m)
     assert result.desired_speed == pytest.approx(expected, rel=1e-3)
+    kinematic = empty_world(reward={"stop_profile": "kinematic"})
+    start_on(kinematic, s=30.0)
+    force_light(kinematic.lights, app, green=False)
+    result = kinematic.step(0.0, 0.0, 0.0)
+    assert result.desired_speed == pytest.approx(min(world.spec.max_speed, np.sqrt(2 * rw.comfort_decel_mps2 * (gap - rw.stop_buffer_m))), rel=1e-3)
+    assert Autopilot(kinematic).target_speed() == pytest.approx(expected, rel=1e-3)  # the autopilot keeps its own (linear) rule
     constant = empty_world(reward={"adaptive_speed": False})
     start_on(constant, s=30.0)
     force_light(constant.lights, app, green=False)
@@ -177,7 +183,7 @@ def test_desired_speed_respects_the_turn_ahead_unless_the_option_is_off():
         radius = world.town.hw_lanes[turn].radius
         distance = world.town.table.length[world.route.leg.lane] - world.s
         rw = world.spec.reward
-        expected = np.sqrt(rw.curve_lateral_accel_mps2 * radius + 2.0 * rw.curve_decel_mps2 * distance)
+        expected = np.sqrt(rw.curve_lateral_accel_mps2 * radius + 2.0 * rw.comfort_decel_mps2 * distance)
         assert expected < world.spec.max_speed  # the case is one where the cap matters
         assert result.desired_speed == pytest.approx(expected if capped else world.spec.max_speed, rel=1e-6)
         assert Autopilot(world).target_speed() == pytest.approx(expected, rel=1e-6)  # the autopilot always respects it

@@ -165,6 +165,9 @@ class TrafficSpec:
             check_field(len(lo_hi) == 2 and 0 < lo_hi[0] <= lo_hi[1], where, name, f"must be [min, max] with 0 < min <= max, got {list(lo_hi)}")
 
 
+STOP_PROFILES = ("linear", "kinematic")  # RewardSpec.stop_profile
+
+
 @dataclass(frozen=True)
 class RewardSpec:
     """The paper's reward terms and its two ablations (``adaptive_speed``, ``angle_term``)."""
@@ -180,7 +183,10 @@ class RewardSpec:
     # the autopilot drives; without it the reward asks for 40 km/h through 7.75 m turns.
     curve_speed: bool = True
     curve_lateral_accel_mps2: float = 2.0  # the lateral acceleration of a comfortable turn
-    curve_decel_mps2: float = 2.5  # the braking before it
+    comfort_decel_mps2: float = 2.5  # the braking before a turn, and before a stop on the kinematic profile
+    # How the desired speed falls before a stop: "linear" in the distance (the paper's), or
+    # "kinematic", sqrt(2 a d), the speed from which braking at comfort_decel_mps2 stops there.
+    stop_profile: str = "linear"
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], where: str = "reward") -> RewardSpec:
@@ -191,7 +197,8 @@ class RewardSpec:
         check_field(self.d_max_m > 0, where, "d_max_m", "must be > 0")
         check_field(self.angle_max_deg > 0, where, "angle_max_deg", "must be > 0")
         check_field(self.curve_lateral_accel_mps2 > 0, where, "curve_lateral_accel_mps2", "must be > 0")
-        check_field(self.curve_decel_mps2 > 0, where, "curve_decel_mps2", "must be > 0")
+        check_field(self.comfort_decel_mps2 > 0, where, "comfort_decel_mps2", "must be > 0")
+        check_field(self.stop_profile in STOP_PROFILES, where, "stop_profile", f"must be one of {list(STOP_PROFILES)}, got {self.stop_profile!r}")
 
 
 WORLD_MODES = ("train", "eval")  # the world's modes (WorldSpec.mode), also a dataset's (CollectSpec.world_mode)

@@ -282,12 +282,18 @@ class World:
             return -1, np.inf
         return app, float(self.town.topology.stop_s[lane] - self.s - 0.5 * self.ego.LENGTH)
 
-    def adaptive_desired_speed(self, obstacle: float, light_gap: float) -> float:
-        """The paper's desired speed: the maximum, falling linearly to 0 approaching a stop
-        (red light, obstacle) between ``slow_down_distance_m`` and ``stop_buffer_m``."""
+    def adaptive_desired_speed(self, obstacle: float, light_gap: float, profile: str = "linear") -> float:
+        """The paper's desired speed: the maximum, falling to 0 approaching a stop (red light,
+        obstacle) from ``slow_down_distance_m`` to ``stop_buffer_m`` before it: ``linear`` in
+        the distance (the paper's, the autopilot's), or ``kinematic``, sqrt(2 a d) (d to the buffer),
+        from which braking at the comfortable deceleration stops at the buffer. The linear ramp reaches the
+        buffer only asymptotically (v = k d): an agent on it creeps, and standing short of the
+        buffer earns nothing."""
         rw = self.spec.reward
-        d = min(obstacle, light_gap)
-        return self.spec.max_speed * clamp((d - rw.stop_buffer_m) / (rw.slow_down_distance_m - rw.stop_buffer_m), 0.0, 1.0)
+        d = min(obstacle, light_gap) - rw.stop_buffer_m
+        if profile == "kinematic":
+            return min(self.spec.max_speed, float(np.sqrt(2.0 * rw.comfort_decel_mps2 * max(d, 0.0))))
+        return self.spec.max_speed * clamp(d / (rw.slow_down_distance_m - rw.stop_buffer_m), 0.0, 1.0)
 
     def curve_speed(self) -> float:
         """The highest speed from which every arc ahead on the route (within the path's
@@ -300,7 +306,7 @@ class World:
         arcs = table.is_arc[lanes]
         if not arcs.any():
             return np.inf
-        reach = rw.curve_lateral_accel_mps2 * table.radius[lanes[arcs]] + 2.0 * rw.curve_decel_mps2 * np.maximum(base[arcs], 0.0)
+        reach = rw.curve_lateral_accel_mps2 * table.radius[lanes[arcs]] + 2.0 * rw.comfort_decel_mps2 * np.maximum(base[arcs], 0.0)
         return float(np.sqrt(reach.min()))
 
     def stop_gap(self) -> float:
@@ -330,7 +336,7 @@ class World:
             command=self.route.command(self.s, spec.command_distance_m), speed=float(ego.speed),
             obstacle_distance=obstacle,
         )
-        desired = self.adaptive_desired_speed(obstacle, self.stop_gap()) if rw.adaptive_speed else spec.max_speed
+        desired = self.adaptive_desired_speed(obstacle, self.stop_gap(), rw.stop_profile) if rw.adaptive_speed else spec.max_speed
         if rw.curve_speed:
             desired = min(desired, self.curve_speed())
         terminated, truncated, reason = terminal or (False, False, None)
