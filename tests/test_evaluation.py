@@ -19,7 +19,7 @@ from ia_bench.evaluation.policies import PolicySpec, bag, bagged_control
 from ia_bench.evaluation.protocol import Protocol, evaluate
 from ia_bench.evaluation.suites import Suite, load_suite
 from ia_bench.pipeline import cache, termination
-from ia_bench.pipeline.evaluate import cached_evaluation
+from ia_bench.pipeline.evaluate import cached_evaluation, trained_otherwise
 from ia_bench.rl.actions import ActionSet
 from ia_bench.sealed import CorruptFile
 from ia_bench.sim.scenario import Scenario
@@ -220,3 +220,10 @@ def test_corrupt_evaluation_records_fail_instead_of_being_reported(tmp_path):
         table.to_csv(records, index=False)
         with pytest.raises(CorruptFile, match=f"{records}: its bytes do not match"):
             cached_evaluation(policy, protocol, "random", tmp_path)
+
+
+def test_an_agent_trained_under_other_world_options_says_which():
+    trained = {"mode": "train", "eval_timeout_s": 900.0, "reward": {"stop_profile": "kinematic", "angle_term": False}}
+    job = {"mode": "eval", "eval_timeout_s": 300.0, "reward": {"angle_term": False}}
+    assert trained_otherwise(trained, job) == {"world.reward.stop_profile": "kinematic"}  # not the mode, nor the time limit
+    assert trained_otherwise(job, job) == {}

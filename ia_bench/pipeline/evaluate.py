@@ -13,7 +13,8 @@ another job evaluating the same agent on the same protocol, reads them instead o
 from __future__ import annotations
 
 import shutil
-from dataclasses import asdict, dataclass, replace
+import sys
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import mlflow
@@ -25,11 +26,11 @@ from ia_bench.evaluation.metrics import MANOEUVRES, aggregate
 from ia_bench.evaluation.policies import POLICIES, PolicySpec, bag_members
 from ia_bench.evaluation.protocol import Protocol, evaluate
 from ia_bench.evaluation.suites import Suite, load_suite
-from ia_bench.pipeline import cache, termination
+from ia_bench.pipeline import cache, termination, tracking
 from ia_bench.rl import inputs
 from ia_bench.rl.actions import ActionSet
 from ia_bench.rl.snapshots import load_config, snapshot_steps
-from ia_bench.sim.spec import ConfigError, town_spec
+from ia_bench.sim.spec import ConfigError, WorldSpec, town_spec
 from ia_bench.sim.town import build_town
 from ia_bench.vocab import CAMERA_TORSOS
 
@@ -43,6 +44,7 @@ class EvaluationPlan:
     protocols: dict[str, Protocol]  # metric prefix ("" or "highway_") -> protocol
     curves: Protocol | None  # every snapshot's bag on this protocol, or None
     cache: Path  # the cache root: evaluation/<key> holds each (policy, protocol)'s records
+    agent_trained_under: dict[str, str] = field(default_factory=dict)  # world options of the agent's training unlike this job's
 
 
 def plan_evaluation(cfg: DictConfig, agent_folder: Path, trained_env: dict | None) -> EvaluationPlan:
@@ -55,11 +57,12 @@ def plan_evaluation(cfg: DictConfig, agent_folder: Path, trained_env: dict | Non
         raise ConfigError(f"evaluate.policies: {kinds}; choose among {list(POLICIES)}")
     agent = Path(e.agent) if e.agent else agent_folder
     trained_before = trained_env is None or bool(e.agent)  # the agent is on disk already, not trained by this job
-    agent_env = {"camera": OmegaConf.to_container(cfg.camera, resolve=True)}
+    agent_env, trained_under = {"camera": OmegaConf.to_container(cfg.camera, resolve=True)}, {}
     if "agent" in kinds and trained_before:
         if not (agent / "config.json").is_file():
             raise ConfigError(f"evaluate: no trained agent in {agent}; add 'train' to stages or set evaluate.agent to an agent folder")
         agent_env = load_config(agent).env
+        trained_under = trained_otherwise(agent_env["world"], OmegaConf.to_container(cfg.world, resolve=True))
     elif "agent" in kinds:
         agent_env = trained_env
     camera = agent_env["camera"]  # the agent's eyes
@@ -97,7 +100,18 @@ def plan_evaluation(cfg: DictConfig, agent_folder: Path, trained_env: dict | Non
             raise ConfigError("evaluate.curves: needs the agent among evaluate.policies")
         curves = Protocol(urban, protocols[""].env, int(e.curve_runs), scenarios, int(cfg.seed), int(e.workers), 0.0, backend,
                           cfg.apex.ray_address)
-    return EvaluationPlan(policies, protocols, curves, cache.cache_root(cfg.cache_dir))
+    return EvaluationPlan(policies, protocols, curves, cache.cache_root(cfg.cache_dir), trained_under)
+
+
+def trained_otherwise(trained: dict, job: dict) -> dict[str, str]:
+    """``world.<option>``: the agent's value, for the world options (the reward's included) an
+    agent was trained under that differ from this job's; not the mode nor the time limits,
+    which evaluation sets."""
+    def flat(world: dict) -> dict[str, object]:
+        spec = asdict(WorldSpec.from_dict(world))
+        return {k: v for k, v in tracking.flatten(spec, "world.").items() if k not in ("world.mode", "world.eval_timeout_s")}
+    ours = flat(job)
+    return {k: str(v) for k, v in flat(trained).items() if ours.get(k) != v}
 
 
 def _suite(name: str) -> Suite:
@@ -111,6 +125,10 @@ def evaluate_stage(plan: EvaluationPlan) -> dict[str, float]:
         if policy.kind == "agent":
             bag_members(Path(policy.agent), policy.step, policy.bagging)  # a missing snapshot: a clear error before any episode
     metrics: dict[str, float] = {}
+    if plan.agent_trained_under:  # said in the run and on its rows: no table mixes agents of other rewards silently
+        mlflow.set_tags({f"agent_trained.{k}": v for k, v in plan.agent_trained_under.items()})
+        said = ", ".join(f"{k}={v}" for k, v in plan.agent_trained_under.items())
+        print(f"ia_bench: evaluate: the agent was trained under {said}, unlike this job's config", file=sys.stderr, flush=True)
     for policy in plan.policies:
         for prefix, protocol in plan.protocols.items():
             name = f"{policy.kind}-{protocol.suite.name}"
@@ -120,7 +138,7 @@ def evaluate_stage(plan: EvaluationPlan) -> dict[str, float]:
                 mlflow.log_artifact(str(video), "eval")
             metrics.update({f"{prefix}{policy.kind}_{k}": v for k, v in aggregate(records, protocol.suite).items()})
             mlflow.set_tag(f"eval_suite_{protocol.suite.name}", f"v{protocol.suite.version}")
-            _print_row(name, metrics, f"{prefix}{policy.kind}_")
+            _print_row(name, metrics, f"{prefix}{policy.kind}_", plan.agent_trained_under if policy.kind == "agent" else {})
     mlflow.log_metrics(metrics)
     if plan.curves is not None:
         _curves(plan.policies[[p.kind for p in plan.policies].index("agent")], plan.curves, plan.cache)
@@ -169,10 +187,12 @@ def _curves(agent: PolicySpec, protocol: Protocol, root: Path) -> None:
         mlflow.log_metrics({f"curve_{k}": result[k] for k in REPORTED}, step=step)
 
 
-def _print_row(name: str, metrics: dict[str, float], prefix: str) -> None:
+def _print_row(name: str, metrics: dict[str, float], prefix: str, trained_under: dict[str, str]) -> None:
     row = "  ".join(f"{k} {metrics[prefix + k]:.1f}" for k in REPORTED)
     kinds = [k for k in MANOEUVRES if metrics.get(f"{prefix}inters_{k}_attempted")]
     if kinds:  # an urban suite: where the crossings fail
         row += "  (Inters. by turn: " + ", ".join(
             f"{k} {metrics[f'{prefix}inters_{k}_pct']:.1f}% of {metrics[f'{prefix}inters_{k}_attempted']:.0f}" for k in kinds) + ")"
+    if trained_under:
+        row += "  [trained under " + ", ".join(f"{k}={v}" for k, v in trained_under.items()) + "]"
     print(f"{name:>28}: {row}", flush=True)
