@@ -24,6 +24,7 @@ from ia_bench.rl.inputs import make_torso
 from ia_bench.rl.learner import Learner, as_tensors, make_network
 from ia_bench.rl.loss import iqn_loss, quantile_huber_loss
 from ia_bench.rl.networks import ConditionalIQN, NoisyLinear, StackedIQN
+from ia_bench.rl.optim import FusedRAdam
 from ia_bench.rl.replay import PrioritizedReplay
 from ia_bench.rl.snapshots import load_config, load_snapshot
 from ia_bench.rl.spec import ActorConfig, AgentSpec, ApexSpec
@@ -420,3 +421,24 @@ def test_an_actor_config_pairs_the_frozen_torso_with_an_encoder(encoder_path):
         _config(None, steps=100).validate()
     with pytest.raises(ConfigError, match="encoder.rl_torso"):
         _config(encoder_path, steps=100, torso="dqn").validate()
+
+
+def test_fused_radam_takes_torch_radams_steps_and_state():
+    """The learner's RAdam on the fused Adam kernel: the same parameters as torch's RAdam within
+    float32 rounding, through the momentum-only first steps and a parameter that skips steps
+    (a branch no sample used), and a state torch's RAdam loads."""
+    torch.manual_seed(0)
+    ours = [torch.nn.Parameter(torch.randn(50, 30)), torch.nn.Parameter(torch.randn(30)), torch.nn.Parameter(torch.randn(7, 3))]
+    theirs = [torch.nn.Parameter(p.detach().clone()) for p in ours]
+    fused, reference = FusedRAdam(ours, lr=1e-2, eps=3e-4), torch.optim.RAdam(theirs, lr=1e-2, eps=3e-4, foreach=True)
+    generator = torch.Generator().manual_seed(1)
+    for step in range(40):
+        for i, (a, b) in enumerate(zip(ours, theirs)):
+            grad = None if i == 2 and step % 3 == 0 else torch.randn(a.shape, generator=generator)
+            a.grad, b.grad = grad, None if grad is None else grad.clone()
+        fused.step()
+        reference.step()
+        for a, b in zip(ours, theirs):
+            torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+    assert fused.state[ours[2]]["step"] == reference.state[theirs[2]]["step"] == 26  # its 14 skipped steps
+    reference.load_state_dict(fused.state_dict())

@@ -15,6 +15,7 @@ import torch
 from ia_bench.rl.inputs import make_torso
 from ia_bench.rl.loss import iqn_loss
 from ia_bench.rl.networks import ConditionalIQN
+from ia_bench.rl.optim import FusedRAdam
 from ia_bench.rl.replay import PrioritizedReplay
 from ia_bench.rl.spec import ActorConfig, AgentSpec
 
@@ -29,11 +30,10 @@ def make_network(config: ActorConfig) -> ConditionalIQN:
 
 
 def make_optimiser(parameters, spec: AgentSpec) -> torch.optim.Optimizer:
-    """RAdam (the paper's) or Adam, each updating all tensors at once (foreach; Adam fused, one
-    pass over the weights). Measured on 2 CPU cores at the mini scale: per-tensor RAdam took a
-    third of a learner update; updates/s rose from 10 to 13 (RAdam) and 14 (Adam)."""
+    """RAdam (the paper's) or Adam, each in one fused pass over the weights (``FusedRAdam``:
+    torch's RAdam runs op by op over the tensors on a CPU)."""
     if spec.optimizer == "radam":
-        return torch.optim.RAdam(parameters, lr=spec.lr, eps=spec.adam_eps, foreach=True)
+        return FusedRAdam(parameters, lr=spec.lr, eps=spec.adam_eps)
     return torch.optim.Adam(parameters, lr=spec.lr, eps=spec.adam_eps, fused=True)
 
 
