@@ -1,4 +1,5 @@
-"""The frozen encoder's inference runtimes: OpenVINO gives torch's features, and ``auto`` picks it where it is installed."""
+"""The frozen encoder's inference runtimes: OpenVINO gives torch's features, ``auto`` picks it where it is installed,
+and the int8 encoder is quantized reproducibly near them."""
 
 from __future__ import annotations
 
@@ -6,9 +7,14 @@ import numpy as np
 import pytest
 import torch
 
-from ia_bench.affordance.features import FrozenEncoder
-from ia_bench.affordance.model import AffordanceModel, EncoderVariant
-from ia_bench.affordance.runtime import resolve_runtime
+from ia_bench import sealed
+from ia_bench.affordance.features import FrozenEncoder, frozen_encoder
+from ia_bench.affordance.model import AffordanceModel, EncoderVariant, frames_tensor
+from ia_bench.affordance.runtime import quantize, quantized_path, resolve_runtime
+from ia_bench.affordance.train import save_model
+from ia_bench.rl.spec import AgentSpec
+from ia_bench.sealed import CorruptFile
+from ia_bench.sim.spec import ConfigError
 
 TOLERANCE = 1e-4  # of the features' largest magnitude: fp32 kernels that sum in another order (measured: ~1e-7)
 
@@ -45,3 +51,27 @@ def test_auto_takes_openvino_where_it_is_installed_and_torch_on_a_gpu(monkeypatc
     assert resolve_runtime("auto") == "torch"
     with pytest.raises(ValueError, match="'openvino' needs OpenVINO, which is not installed"):
         resolve_runtime("openvino")
+
+
+INT8_TOLERANCE = 0.1  # relative RMS error of the int8 features (measured 0.032 on a trained mini encoder's own frames)
+
+
+def test_the_int8_encoder_is_quantized_reproducibly_sealed_and_near_fp32(model, tmp_path):
+    pytest.importorskip("nncf")
+    checkpoint = tmp_path / "encoder" / "checkpoint.pt"
+    checkpoint.parent.mkdir()
+    save_model(checkpoint, model)
+    rng = np.random.default_rng(0)
+    calibration, stacks = (rng.integers(0, 256, (n, 4, 64, 64, 3), dtype=np.uint8) for n in (32, 6))
+    xml = quantize(model.encoder, frames_tensor(calibration, 4).numpy(), quantized_path(checkpoint))
+    assert xml == checkpoint.parent / "openvino-int8" / "model.xml" and sealed.verify(xml) and sealed.verify(xml.with_suffix(".bin"))
+    int8, fp32 = frozen_encoder(checkpoint, "int8").features(stacks), frozen_encoder(checkpoint, "fp32").features(stacks)
+    assert np.sqrt(((int8 - fp32) ** 2).mean() / (fp32**2).mean()) <= INT8_TOLERANCE
+    assert not np.array_equal(int8, fp32)  # quantized indeed
+    again = quantize(model.encoder, frames_tensor(calibration, 4).numpy(), tmp_path / "again" / "model.xml")
+    assert np.array_equal(FrozenEncoder(checkpoint, runtime="openvino", quantized=again).features(stacks), int8)  # the same model
+    xml.with_suffix(".bin").write_bytes(xml.with_suffix(".bin").read_bytes()[:-64])
+    with pytest.raises(CorruptFile, match="model.bin"):
+        frozen_encoder(checkpoint, "int8")
+    with pytest.raises(ConfigError, match="rl.encoder_precision: 'int8' runs on OpenVINO"):
+        AgentSpec.from_dict({"encoder_precision": "int8", "encoder_runtime": "torch"})

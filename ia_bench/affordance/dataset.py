@@ -262,6 +262,24 @@ class StreamedStacks:
         return self.held[1]
 
 
+def calibration_stacks(folder: str | Path, count: int, per_shard: int = 32) -> np.ndarray:
+    """``count`` training frame stacks (count, K, H, W, 3), ``per_shard`` spread over each of the
+    first shards, each shard verified: a fixed sample of the dataset (the int8 encoder's calibration)."""
+    folder = Path(folder)
+    manifest = json.loads((folder / MANIFEST).read_text())
+    stacks = []
+    for k in range(manifest["config"]["shards"]):
+        entry = manifest["shards"][str(k)]
+        if not _shard_ok(folder, entry):
+            raise ConfigError(f"{folder / entry['file']}: missing or corrupt (checksum mismatch); collect again to rewrite it")
+        with np.load(folder / entry["file"]) as shard:
+            train = shard["images"][~shard["validation"]]
+        stacks.append(train[np.linspace(0, len(train) - 1, min(per_shard, len(train))).astype(int)])
+        if sum(map(len, stacks)) >= count:
+            break
+    return np.concatenate(stacks)[:count]
+
+
 def _checked_shards(folder: str | Path, splits: tuple[str, ...]) -> tuple[list[Path], list[dict[str, np.ndarray]]]:
     """The dataset's shard files, each checked against the manifest's checksum, and per shard
     {split: the mask of its samples in that split}."""

@@ -19,9 +19,22 @@ from ia_bench.affordance.model import (
     AffordanceModel,
     frames_tensor,
 )
-from ia_bench.affordance.runtime import OpenVinoModule, resolve_runtime
-from ia_bench.affordance.train import load_model
+from ia_bench.affordance.runtime import (
+    INT8,
+    OpenVinoModule,
+    quantized_path,
+    resolve_runtime,
+)
+from ia_bench.affordance.train import PRECISIONS, load_model
 from ia_bench.vocab import LightState
+
+
+def frozen_encoder(checkpoint: str | Path, precision: str, runtime: str = "torch", device: str = "cpu") -> FrozenEncoder:
+    """The frozen encoder saved at ``checkpoint`` in ``precision``: fp32 or bf16 in ``runtime``, or
+    int8, its quantized model beside it (``runtime.quantized_path``) on OpenVINO."""
+    if precision == INT8:
+        return FrozenEncoder(checkpoint, None, "openvino", device, quantized=quantized_path(checkpoint))
+    return FrozenEncoder(checkpoint, PRECISIONS[precision], runtime, device)
 
 
 class FrozenEncoder:
@@ -35,16 +48,18 @@ class FrozenEncoder:
     ``device`` (cpu or cuda), as the torch encoder does."""
 
     def __init__(self, model: AffordanceModel | str | Path, dtype: torch.dtype | None = None, runtime: str = "torch",
-                 device: str = "cpu"):
+                 device: str = "cpu", quantized: Path | None = None):
         self.model = load_model(Path(model))[0] if not isinstance(model, AffordanceModel) else model.eval()
         self.model.to(device)
         self.device = device
         encoder = self.model.encoder.eval().requires_grad_(False)
         self.runtime = resolve_runtime(runtime, device)
+        if quantized is not None and self.runtime != "openvino":
+            raise ValueError(f"a quantized encoder ({quantized}) runs on OpenVINO, not {self.runtime}")
         self._openvino = None
         if self.runtime == "openvino":
             shape = (3 * self.model.variant.frames_in, self.model.resolution, self.model.resolution)
-            self._openvino = OpenVinoModule(encoder, shape, bf16=dtype == torch.bfloat16)
+            self._openvino = OpenVinoModule(quantized or encoder, shape, bf16=dtype == torch.bfloat16)
         elif dtype is not None:  # a copy: the model (and a caller's training of it) keeps its float32 weights
             encoder = copy.deepcopy(encoder).to(dtype=dtype, memory_format=torch.channels_last)
         self.encoder, self.dtype = encoder, dtype

@@ -6,20 +6,32 @@ CPUs here runs it about twice as fast as torch: the mini scale's 64 px, 2 x 2 en
 core took 5.5 ms a frame against 9.8 (a batch of 8, ``python -m ia_bench.bench rl``), its
 features within 2e-7 of torch's (measured 2026-12-19). torch stays the fallback, and the only
 runtime on a GPU. ``auto`` takes OpenVINO where it is installed and the encoder runs on the CPU.
+
+``int8``: the encoder quantized once by NNCF's post-training quantization on frame stacks of
+its own dataset (:func:`quantize`), kept sealed in the encoder's cache folder
+(:func:`quantized_path`) and run by OpenVINO.
 """
 
 from __future__ import annotations
 
 import importlib.util
+import shutil
+import tempfile
+from pathlib import Path
 
 import numpy as np
 import torch
 from torch import nn
 
+from ia_bench import sealed
+
 RUNTIMES = ("torch", "openvino")
 DEVICES = ("cpu", "cuda")
 AUTO = "auto"
 INSTALL = "pip install -e '.[openvino]'"
+INT8 = "int8"  # an encoder precision of OpenVINO's only: the quantized model beside the checkpoint
+QUANTIZED = "openvino-int8"  # in an encoder's cache folder: its int8 model (model.xml, model.bin), sealed
+CALIBRATION_STACKS = 256  # frame stacks that calibrate the quantization (NNCF's default subset is 300)
 
 
 def check_device(device: str) -> None:
@@ -42,6 +54,10 @@ def openvino_installed() -> bool:
     return importlib.util.find_spec("openvino") is not None
 
 
+def quantization_installed() -> bool:
+    return openvino_installed() and importlib.util.find_spec("nncf") is not None
+
+
 def check_runtime(runtime: str, device: str = "cpu") -> None:
     """A ValueError naming what is wrong with ``runtime`` on ``device``, before any work."""
     if runtime not in (*RUNTIMES, AUTO):
@@ -60,16 +76,48 @@ def resolve_runtime(runtime: str, device: str = "cpu") -> str:
     return "openvino" if device == "cpu" and openvino_installed() else "torch"
 
 
-class OpenVinoModule:
-    """A frozen torch module compiled by OpenVINO for float32 inputs of shape (any batch, *shape):
-    numpy in, numpy out. ``bf16``: OpenVINO's bfloat16 inference, where the CPU computes in it."""
+def quantized_path(checkpoint: str | Path) -> Path:
+    """Where the int8 model of the encoder saved at ``checkpoint`` lies (beside it)."""
+    return Path(checkpoint).parent / QUANTIZED / "model.xml"
 
-    def __init__(self, module: nn.Module, shape: tuple[int, ...], bf16: bool = False, threads: int | None = None):
+
+def _converted(module: nn.Module, shape: tuple[int, ...]):
+    import openvino as ov
+
+    with torch.no_grad():
+        return ov.convert_model(module.eval(), example_input=torch.zeros(2, *shape), input=[(-1, *shape)])
+
+
+def quantize(module: nn.Module, calibration: np.ndarray, xml: Path) -> Path:
+    """``module`` quantized to int8 by NNCF on ``calibration`` (N, *shape) float32 inputs, saved
+    sealed at ``xml`` (with its ``.bin``): written aside, then moved in, the ``.xml`` last."""
+    import nncf
+    import openvino as ov
+
+    model = _converted(module, calibration.shape[1:])
+    batches = [calibration[i:i + 8] for i in range(0, len(calibration), 8)]
+    quantized = nncf.quantize(model, nncf.Dataset(batches), subset_size=len(calibration))
+    xml.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=xml.parent) as tmp:
+        ov.save_model(quantized, Path(tmp) / xml.name, compress_to_fp16=False)
+        for name in (xml.with_suffix(".bin").name, xml.name):
+            sealed.write(xml.parent / name, lambda dst, name=name: shutil.copyfile(Path(tmp) / name, dst))
+    return xml
+
+
+class OpenVinoModule:
+    """A frozen torch module compiled by OpenVINO for float32 inputs of shape (any batch, *shape),
+    or a saved (quantized) OpenVINO model, verified: numpy in, numpy out. ``bf16``: OpenVINO's
+    bfloat16 inference, where the CPU computes in it."""
+
+    def __init__(self, module: nn.Module | Path, shape: tuple[int, ...], bf16: bool = False, threads: int | None = None):
         import openvino as ov
 
-        example = torch.zeros(2, *shape)
-        with torch.no_grad():
-            model = ov.convert_model(module.eval(), example_input=example, input=[(-1, *shape)])
+        if isinstance(module, Path):
+            sealed.verify(module.with_suffix(".bin"))
+            model = ov.Core().read_model(sealed.verify(module))
+        else:
+            model = _converted(module, shape)
         # One request at a time, on the threads this process has, left to the OS scheduler: OpenVINO
         # pins its threads by default, and two actor processes' then share one core (measured: 2
         # actors of 4 envs beside a learner on 2 cores ran 99 env steps/s, as 1 actor of 8 does).

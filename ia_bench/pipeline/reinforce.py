@@ -2,11 +2,22 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import mlflow
 import numpy as np
 
+from ia_bench import sealed
+from ia_bench.affordance.dataset import calibration_stacks
+from ia_bench.affordance.model import frames_tensor
+from ia_bench.affordance.runtime import (
+    CALIBRATION_STACKS,
+    INT8,
+    quantize,
+    quantized_path,
+)
+from ia_bench.affordance.train import load_model
 from ia_bench.pipeline import cache, termination
 from ia_bench.rl import inputs
 from ia_bench.rl.apex import train
@@ -21,9 +32,25 @@ def _log_round(metrics: dict[str, float], step: int) -> None:
     mlflow.log_metrics(metrics, step=step)
 
 
-def train_stage(config: ActorConfig, folder: Path) -> dict[str, float]:
+def quantized_encoder(checkpoint: Path, data_folder: Path) -> Path:
+    """The int8 model of the encoder at ``checkpoint`` (``rl.encoder_precision=int8``), quantized
+    once per encoder, under its cache lock, on stacks of the dataset it was trained on."""
+    xml = quantized_path(checkpoint)
+    with cache.locked(checkpoint.parent):
+        if not sealed.is_sealed(xml):
+            print(f"ia_bench: train: quantizing the encoder {checkpoint.parent.name} to int8 (once)", file=sys.stderr, flush=True)
+            model, _ = load_model(checkpoint)
+            stacks = calibration_stacks(data_folder, CALIBRATION_STACKS)
+            quantize(model.encoder, frames_tensor(stacks, model.variant.frames_in).numpy(), xml)
+    return xml
+
+
+def train_stage(config: ActorConfig, folder: Path, data_folder: Path | None = None) -> dict[str, float]:
     """Train (or resume) the agent in its cache folder; log each round, the replay's memory
-    against a pixel replay's, and the snapshots as artifacts."""
+    against a pixel replay's, and the snapshots as artifacts. An int8 encoder is quantized first,
+    on stacks of ``data_folder`` (the encoder's dataset)."""
+    if config.agent.encoder_precision == INT8:
+        quantized_encoder(Path(config.encoder), data_folder)
     mlflow.set_tags({"agent_key": folder.name, "rl_encoder_precision": config.agent.encoder_precision})  # auto resolved
     with cache.locked(folder):  # parallel jobs wanting this agent (e.g. one per evaluation suite) wait for it
         done = trained_steps(folder)

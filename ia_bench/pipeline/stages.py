@@ -98,7 +98,7 @@ def _supervised_and_rl(cfg: DictConfig, camera: CameraSpec) -> list[Stage]:
     if "train" in cfg.stages:
         if variant.supervised and "pretrain" not in cfg.stages and not (encoder_folder / CHECKPOINT).is_file():
             raise ConfigError(f"train: the encoder {encoder_folder.name} ({variant.name}) is not trained yet; add 'pretrain' to stages")
-        stages.append(Stage("train", lambda: train_stage(actor_config, agent_folder)))
+        stages.append(Stage("train", lambda: train_stage(actor_config, agent_folder, data_folder)))
     if "evaluate" in cfg.stages:
         evaluation = plan_evaluation(cfg, agent_folder, actor_config.env if "train" in cfg.stages else None)
         stages.append(Stage("evaluate", lambda: evaluate_stage(evaluation)))

@@ -35,8 +35,7 @@ from torch import nn
 
 from ia_bench.affordance.encoder import STATE_GRID, ResNet18Encoder
 from ia_bench.affordance.encoder import state_size as encoder_state_size
-from ia_bench.affordance.features import FrozenEncoder
-from ia_bench.affordance.train import PRECISIONS
+from ia_bench.affordance.features import frozen_encoder
 from ia_bench.env import AFFORDANCE_STATE, affordance_vector, check_affordance_noise
 from ia_bench.sim.spec import WorldSpec
 from ia_bench.vocab import ENCODER_TORSOS, RL_TORSOS
@@ -179,7 +178,7 @@ def observer(config) -> Callable[[list[dict]], np.ndarray]:
     builds it."""
     agent, encoder = config.agent, None
     if config.torso in ENCODER_TORSOS:
-        encoder = FrozenEncoder(config.encoder, PRECISIONS[agent.encoder_precision], agent.encoder_runtime, agent.torch_device)
+        encoder = frozen_encoder(config.encoder, agent.encoder_precision, agent.encoder_runtime, agent.torch_device)
     return make_observer(config.torso, encoder, WorldSpec.from_dict(config.env.get("world") or {}))
 
 

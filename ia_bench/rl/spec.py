@@ -14,7 +14,14 @@ import numpy as np
 import torch
 
 from ia_bench.affordance.encoder import STATE_GRID
-from ia_bench.affordance.runtime import check_device, check_runtime, resolve_device
+from ia_bench.affordance.runtime import (
+    INSTALL,
+    INT8,
+    check_device,
+    check_runtime,
+    quantization_installed,
+    resolve_device,
+)
 from ia_bench.affordance.train import AUTO, PRECISIONS, resolve_precision
 from ia_bench.rl import inputs
 from ia_bench.rl.actions import ActionSet
@@ -67,7 +74,7 @@ class AgentSpec:
     snapshot_every: int = 1_000_000  # kept for bagging and curves
     checkpoint_every: int = 100_000  # resume point (network, optimiser, counters)
     checkpoint_replay: bool = False  # also save the replay (its size: memory x ~16 kB)
-    encoder_precision: str = "fp32"  # the frozen encoder on the actors' CPU: fp32 | bf16 | auto (held resolved)
+    encoder_precision: str = "fp32"  # the frozen encoder on the actors' CPU: fp32 | bf16 | int8 (OpenVINO) | auto (held resolved)
     # where it runs (not in an agent's key): resolved by each process that builds a network or an encoder
     device: str = "auto"  # the learner, the actors' networks and the frozen encoder: cpu | cuda | auto (the GPU where there is one)
     encoder_runtime: str = "auto"  # the frozen encoder's inference: torch | openvino | auto (OpenVINO on a CPU where installed)
@@ -91,7 +98,12 @@ class AgentSpec:
         check_field(0 <= self.beta_start <= 1, where, "beta_start", "must be in [0, 1]")
         check_field(self.batch_size <= self.learn_start <= self.memory, where, "learn_start", "must be in [batch_size, memory]")
         check_field(self.target_update % self.update_every == 0, where, "target_update", "must be a multiple of update_every")
-        check_field(self.encoder_precision in PRECISIONS, where, "encoder_precision", f"must be one of {sorted(PRECISIONS)} or {AUTO}")
+        check_field(self.encoder_precision in (*PRECISIONS, INT8), where, "encoder_precision",
+                    f"must be one of {sorted(PRECISIONS)}, {INT8!r} or {AUTO!r}")
+        if self.encoder_precision == INT8:
+            check_field(self.encoder_runtime != "torch" and resolve_device(self.device) == "cpu" and quantization_installed(), where,
+                        "encoder_precision", f"'int8' runs on OpenVINO on the CPU, quantized by NNCF ({INSTALL}); this run has "
+                        f"encoder_runtime={self.encoder_runtime!r}, device={self.device!r}")
         for name, check in (("device", lambda: check_device(self.device)),
                             ("encoder_runtime", lambda: check_runtime(self.encoder_runtime, resolve_device(self.device)))):
             try:
