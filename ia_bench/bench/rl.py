@@ -16,7 +16,8 @@ its backend, once the learner has begun), and baselines measured in the same run
 * the learner: with the paper's 8192 features (grid 4) at the same head, and with every command
   branch computed and the active one masked (the authors' release); the Figure 7 torsos
   trained from pixels (not with ``--quick``);
-* the actor: with one env, and the frozen encoder alone in each runtime (torch, OpenVINO);
+* the actor: with one env, and the frozen encoder alone in each runtime (torch, OpenVINO, and
+  OpenVINO int8 where NNCF is installed);
 * the loop: the inline backend, actors and learner in turns in one process;
 * the replay's bytes per transition against the pixel replays (4 x 84 x 84 grayscale,
   4 x 288 x 288 x 3 RGB), which RL from images needs.
@@ -38,10 +39,16 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ia_bench.affordance.features import FrozenEncoder
-from ia_bench.affordance.model import AffordanceModel, EncoderVariant
-from ia_bench.affordance.runtime import openvino_installed
-from ia_bench.affordance.train import PRECISIONS, save_model
+from ia_bench.affordance.features import FrozenEncoder, frozen_encoder
+from ia_bench.affordance.model import AffordanceModel, EncoderVariant, frames_tensor
+from ia_bench.affordance.runtime import (
+    INT8,
+    openvino_installed,
+    quantization_installed,
+    quantize,
+    quantized_path,
+)
+from ia_bench.affordance.train import load_model, save_model
 from ia_bench.pipeline.stages import composed_rl_config
 from ia_bench.rl import inputs
 from ia_bench.rl.apex import train
@@ -208,7 +215,10 @@ def bench_scale(scale: str, args: argparse.Namespace, repeats: int, loop_s: floa
         config = stage_config(scale, args.town, encoder, tuple(args.overrides))
         agent, apex, resolution = config.agent, config.apex, config.resolution
         save_random_encoder(encoder, config)
-        runtime = FrozenEncoder(encoder, PRECISIONS[agent.encoder_precision], agent.encoder_runtime).runtime
+        if quantization_installed():  # the int8 encoder, calibrated on random stacks (its speed does not depend on them)
+            stacks = np.random.default_rng(0).integers(0, 256, (64, 4, resolution, resolution, 3), dtype=np.uint8)
+            quantize(load_model(encoder)[0].encoder, frames_tensor(stacks, 4).numpy(), quantized_path(encoder))
+        runtime = frozen_encoder(encoder, agent.encoder_precision, agent.encoder_runtime).runtime
         print(f"[{scale}] head {agent.hidden}/{agent.branch_hidden}, N = N' = {agent.n_taus}/{agent.n_target_taus}, K = {agent.k_taus}, "
               f"batch {agent.batch_size} every {agent.update_every} env steps, camera {resolution}x{resolution}, state {config.state_size} "
               f"(512 x {config.state_grid} x {config.state_grid}), encoder {agent.encoder_precision} on {runtime}, {apex.actors} actor(s) "
@@ -247,14 +257,19 @@ def _encoder_line(encoder: Path, resolution: int, batch: int, precision: str, re
     before = torch.get_num_threads()
     torch.set_num_threads(threads)
     try:
-        runtimes = ["torch", *(["openvino"] if openvino_installed() else [])]
-        ms = {r: 1000 * statistics.median(encoder_seconds(FrozenEncoder(encoder, PRECISIONS[precision], r), resolution, batch)
-                                          for _ in range(repeats)) / batch for r in runtimes}
+        float_precision = "fp32" if precision == INT8 else precision
+        encoders = {"torch": lambda: frozen_encoder(encoder, float_precision, "torch")}
+        if openvino_installed():
+            encoders["openvino"] = lambda: frozen_encoder(encoder, float_precision, "openvino")
+        if quantization_installed():
+            encoders["openvino int8"] = lambda: frozen_encoder(encoder, INT8)
+        ms = {name: 1000 * statistics.median(encoder_seconds(make(), resolution, batch) for _ in range(repeats)) / batch
+              for name, make in encoders.items()}
     finally:
         torch.set_num_threads(before)
-    ratio = f" ({ms['torch'] / ms['openvino']:.2f}x)" if "openvino" in ms else " (OpenVINO not installed)"
-    print(f"  frozen encoder, a batch of {batch}, {precision}, {threads} thread(s): "
-          + ", ".join(f"{r} {v:.2f} ms a frame" for r, v in ms.items()) + ratio)
+    ratios = ", ".join(f"{name} {ms['torch'] / v:.2f}x" for name, v in ms.items() if name != "torch") or "OpenVINO not installed"
+    print(f"  frozen encoder, a batch of {batch}, {float_precision}, {threads} thread(s): "
+          + ", ".join(f"{r} {v:.2f} ms a frame" for r, v in ms.items()) + f" (against torch: {ratios})")
 
 
 def replay_bytes(torso: str) -> int:

@@ -22,8 +22,8 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from ia_bench.affordance.features import FrozenEncoder
-from ia_bench.affordance.train import PRECISIONS, resolve_precision
+from ia_bench.affordance.features import FrozenEncoder, frozen_encoder
+from ia_bench.affordance.train import resolve_precision
 from ia_bench.env import UrbanDrivingEnv
 from ia_bench.evaluation.episode import Policy, run_episode
 from ia_bench.evaluation.policies import AgentPolicy, AutopilotPolicy
@@ -83,7 +83,7 @@ def measure(protocol: Protocol, agent: AgentPolicy, augmentation: Augmentation, 
     encoder = encoder or (Path(config.encoder) if config.encoder else None)
     if encoder is None:
         raise ConfigError(f"the agent's {config.torso!r} torso reads no encoder; name one with --encoder")
-    heads = FrozenEncoder(encoder, PRECISIONS[resolve_precision(precision or config.agent.encoder_precision)])
+    heads = frozen_encoder(encoder, resolve_precision(precision or config.agent.encoder_precision), config.agent.encoder_runtime)
     augmented = {**protocol.env["camera"], "lateral_augment_m": augmentation.lateral_m, "yaw_augment_deg": augmentation.yaw_deg}
     frames = pd.concat([drive(UrbanDrivingEnv(**protocol.env), agent, heads, protocol, "agent"),
                         drive(UrbanDrivingEnv(**{**protocol.env, "camera": augmented}), AutopilotPolicy(), heads, protocol, "autopilot")])
