@@ -171,3 +171,11 @@ def test_a_sigterm_whose_exception_python_drops_is_raised_again_at_the_next_chec
     Finalised()  # finalised at once: its Terminated is dropped
     with pytest.raises(termination.Terminated):
         termination.check()
+
+
+def test_a_run_is_named_by_its_overridden_choices_and_seed():
+    from ia_bench.pipeline.app import run_name
+
+    choices = {"encoder": "notl", "scale": "smoke", "town": "town05"}
+    assert run_name(["encoder=notl", "seed=2", "dataset.shards=1", "scale=smoke"], choices) == "encoder=notl seed=2 scale=smoke"
+    assert run_name(["rl.steps=400"], choices) == "defaults"

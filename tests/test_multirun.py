@@ -41,6 +41,10 @@ def test_the_sweep_in_parallel_then_again_from_the_cache(tmp_path):
     assert set(zip(jobs["tags.encoder"], jobs["tags.seed"])) == {(e, s) for e in ("notl", "noseg", "all") for s in ("1", "2")}
     assert (jobs["tags.mlflow.parentRunId"] == parent["run_id"]).all() and parent["status"] == "FINISHED"
     assert "encoder=notl,noseg,all" in parent["tags.sweep_command"] and "hydra/launcher=joblib" in parent["tags.sweep_command"]
+    assert parent["tags.mlflow.runName"].startswith("sweep ") and "encoder=notl,noseg,all" in parent["tags.mlflow.runName"]
+    assert all(f"encoder={e}" in name and f"seed={s}" in name and "dataset." not in name  # by their overridden choices
+               for name, e, s in zip(jobs["tags.mlflow.runName"], jobs["tags.encoder"], jobs["tags.seed"]))
+    assert (jobs["tags.ia_bench.served_from_cache"] == "false").all()
     assert set(METRICS) <= set(jobs.columns)  # TL and Ped. are NaN ("NA" in the paper) for an episode that met no light or pedestrian
     assert jobs[["metrics.agent_inters_pct", "metrics.agent_osc_deg", "metrics.agent_distance_m"]].notna().all().all()
     # the dataset was collected once, each encoder trained once (whatever the RL seed), each agent once
@@ -55,6 +59,7 @@ def test_the_sweep_in_parallel_then_again_from_the_cache(tmp_path):
     repeat, _ = runs_of(tmp_path / "mlflow.db", "repeat")
     for stage in ("collect", "pretrain", "train", "evaluate"):
         assert (repeat[f"tags.cache_{stage}"] == "hit").all(), stage
+    assert (repeat["tags.ia_bench.served_from_cache"] == "true").all() and repeat["tags.ia_bench.job_key"].tolist() == jobs["tags.ia_bench.job_key"].tolist()
     assert not any(unit in again.stderr for unit in ("batch/s", "s/batch", "step/s", "s/step", "episode/s", "s/episode"))  # no bar: nothing ran
     pd.testing.assert_frame_equal(repeat[METRICS], jobs[METRICS])  # the same numbers, read from the cache
 

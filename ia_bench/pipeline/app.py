@@ -34,7 +34,7 @@ class JobFailed(Exception):
 def main(cfg: DictConfig) -> dict[str, float]:
     hydra_cfg = HydraConfig.get()
     choices = dict(hydra_cfg.runtime.choices)
-    name = "-".join(f"{k}={choices[k]}" for k in ("town", "traffic") if k in choices) + f"-seed={cfg.seed}"
+    name = run_name(list(hydra_cfg.overrides.task), choices)
     multirun = hydra_cfg.mode == RunMode.MULTIRUN
     try:
         plan = stages.plan(cfg)  # every check before any work
@@ -58,6 +58,13 @@ def main(cfg: DictConfig) -> dict[str, float]:
                 _killed(stage.name, stop)
         tracking.tag_served_from_cache(run.info.run_id)
     return metrics
+
+
+def run_name(overrides: list[str], choices: dict[str, str]) -> str:
+    """What tells a job from the others: its overridden group choices and seed (``encoder=notl
+    seed=2``), in the order given; ``defaults`` for none."""
+    chosen = [o for o in overrides if o.split("=", 1)[0].lstrip("+~") in {*choices, "seed"}]
+    return " ".join(chosen) or "defaults"
 
 
 def _job_run(cfg: DictConfig, name: str) -> mlflow.ActiveRun:

@@ -38,7 +38,8 @@ class MlflowSweep(Callback):
         experiment = tracking.experiment_id(config.mlflow.experiment, uri)
         self.client = MlflowClient(uri)
         name = kwargs.get("config_name") or "config"
-        run = self.client.create_run(experiment, run_name=f"sweep-{name}",
+        swept = " ".join(config.hydra.overrides.task)  # a sweep from the command line: its overrides name it
+        run = self.client.create_run(experiment, run_name=f"sweep {swept}" if name == "config" and swept else f"sweep {name}",
                                      tags={tracking.RUN_KIND: "sweep", "sweep_name": name, "sweep_command": sweep_command(),
                                            "git_commit": tracking.git_commit()})
         self.run_id = run.info.run_id
