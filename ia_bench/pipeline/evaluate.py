@@ -12,6 +12,7 @@ another job evaluating the same agent on the same protocol, reads them instead o
 
 from __future__ import annotations
 
+import math
 import shutil
 import sys
 from dataclasses import asdict, dataclass, field, replace
@@ -188,7 +189,7 @@ def _curves(agent: PolicySpec, protocol: Protocol, root: Path) -> None:
 
 
 def _print_row(name: str, metrics: dict[str, float], prefix: str, trained_under: dict[str, str]) -> None:
-    row = "  ".join(f"{k} {metrics[prefix + k]:.1f}" for k in REPORTED)
+    row = "  ".join(f"{k} {metrics[prefix + k]:.1f}" if not math.isnan(metrics[prefix + k]) else f"{k} none met" for k in REPORTED)
     kinds = [k for k in MANOEUVRES if metrics.get(f"{prefix}inters_{k}_attempted")]
     if kinds:  # an urban suite: where the crossings fail
         row += "  (Inters. by turn: " + ", ".join(
