@@ -12,6 +12,7 @@ import time
 
 import mlflow
 import pandas as pd
+import pytest
 from test_app import app
 
 from ia_bench.rl.snapshots import trained_steps
@@ -64,9 +65,10 @@ def test_the_sweep_in_parallel_then_again_from_the_cache(tmp_path):
     pd.testing.assert_frame_equal(repeat[METRICS], jobs[METRICS])  # the same numbers, read from the cache
 
 
-def sigterm_once(tmp_path, appears: str, overrides: list[str], wait: float, settle: float, exit_within: float):
-    """Start the app, SIGTERM it ``settle`` s after the cache holds a path matching ``appears``,
-    and wait at most ``exit_within`` s for it to end: (the process, its stderr)."""
+def sigterm_once(tmp_path, appears: str, overrides: list[str], wait: float, settle: float, exit_within: float,
+                 signum: int = signal.SIGTERM):
+    """Start the app, send it ``signum`` ``settle`` s after the cache holds a path matching
+    ``appears``, and wait at most ``exit_within`` s for it to end: (the process, its stderr)."""
     environment = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
     process = subprocess.Popen([sys.executable, "-m", "ia_bench", *overrides], cwd=tmp_path, env=environment,
                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -75,17 +77,23 @@ def sigterm_once(tmp_path, appears: str, overrides: list[str], wait: float, sett
         assert process.poll() is None, process.stderr.read()
         time.sleep(0.2)
     time.sleep(settle)
-    process.send_signal(signal.SIGTERM)
+    process.send_signal(signum)
     _, stderr = process.communicate(timeout=exit_within)
     return process, stderr
 
 
-def test_a_job_killed_in_the_train_stage_resumes_from_its_checkpoint(tmp_path):
-    """SIGTERM once the agent's first checkpoint is written: the run ends KILLED; the same
-    command then finds the dataset and encoder done, resumes the agent and finishes it."""
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGKILL])
+def test_a_job_killed_in_the_train_stage_resumes_from_its_checkpoint(tmp_path, signum):
+    """SIGTERM (or SIGKILL) once the agent's first checkpoint is written: the run ends KILLED
+    (SIGKILL: the job cannot say so; its rerun marks it); the same command then finds the
+    dataset and encoder done, resumes the agent and finishes it."""
     process, stderr = sigterm_once(tmp_path, "agent/*/checkpoint.pt", ["stages=[collect,pretrain,train]", *TINY, "rl.steps=600",
-                                                                       "rl.checkpoint_every=100"], wait=240, settle=0.0, exit_within=60)
-    assert process.returncode == 143 and "train: SIGTERM" in stderr and "Traceback" not in stderr, stderr[-3000:]
+                                                                       "rl.checkpoint_every=100"], wait=240, settle=0.0, exit_within=60,
+                                   signum=signum)
+    if signum == signal.SIGTERM:
+        assert process.returncode == 143 and "train: SIGTERM" in stderr and "Traceback" not in stderr, stderr[-3000:]
+    else:
+        assert process.returncode == -signal.SIGKILL
     killed_at = trained_steps(next((tmp_path / ".ia_bench_cache").glob("agent/*")))
     assert 0 < killed_at < 600
 
@@ -93,7 +101,8 @@ def test_a_job_killed_in_the_train_stage_resumes_from_its_checkpoint(tmp_path):
     assert resumed.returncode == 0, resumed.stderr
     mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
     first, second = mlflow.search_runs(experiment_names=["ia_bench"], order_by=["start_time ASC"]).to_dict("records")
-    assert first["status"] == "KILLED" and first["tags.error"] == "train: SIGTERM"
+    assert first["status"] == "KILLED"
+    assert first["tags.error"] == "train: SIGTERM" if signum == signal.SIGTERM else "died without ending the run" in first["tags.error"]
     assert second["status"] == "FINISHED" and second["metrics.train_actor_steps"] == 600
     assert (second["tags.cache_collect"], second["tags.cache_pretrain"], second["tags.cache_train"]) == ("hit", "hit", "resumed")
     logged = [m.step for m in mlflow.MlflowClient().get_metric_history(second["run_id"], "replay_size")]
