@@ -273,9 +273,11 @@ def test_the_store_is_read_only_and_what_is_not_a_store_is_refused_untouched(sto
         assert why in capsys.readouterr().err
         assert (path.read_bytes() if path.exists() else None) == before  # not migrated into a store
     database = Path(store.removeprefix("sqlite:///"))
-    with pytest.raises(Exception, match="readonly database"):
-        load(store, ["table1_encoders"]).store.client.create_experiment("written")  # the report's client cannot write
-    assert "written" not in load(store, None).experiments and database.is_file()
+    before = database.read_bytes()
+    assert main(["--tracking-uri", store, "--out", str(tmp_path / "report")]) == 0
+    load(store, ["table1_encoders"]).store.client.create_experiment("written")  # even a write goes to the report's copy
+    assert database.read_bytes() == before and "written" not in load(store, None).experiments
+    assert not list(Path.cwd().glob("file:*"))  # no stray folders of a read-only URI taken for a path
 
 
 def test_help_from_the_command_line():

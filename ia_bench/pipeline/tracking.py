@@ -11,14 +11,17 @@ Runs are tagged ``ia_bench.run``: ``job`` for a job (a multirun's jobs are child
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import fcntl
 import hashlib
 import json
 import os
+import shutil
 import socket
 import sqlite3
 import subprocess
+import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -154,11 +157,11 @@ class NotAStore(ValueError):
     """A tracking URI that names no MLflow store (a missing, empty or foreign file)."""
 
 
-def read_only_uri(uri: str) -> str:
-    """``uri`` opened read-only where it is a local SQLite file (MLflow then cannot migrate or
-    write it), after checking that it holds an MLflow store; other URIs as they are."""
+def check_store(uri: str) -> None:
+    """A :class:`NotAStore` unless ``uri`` names an MLflow store: for a local SQLite file, one
+    with MLflow's tables (read without writing: MLflow would migrate an empty file into a store)."""
     if not uri.startswith(SQLITE):
-        return uri
+        return
     path = Path(uri.removeprefix(SQLITE))
     if not path.is_file():
         raise NotAStore(f"no MLflow store at {uri} (set --tracking-uri or MLFLOW_TRACKING_URI)")
@@ -170,16 +173,25 @@ def read_only_uri(uri: str) -> str:
     missing = sorted({"alembic_version", "experiments", "runs"} - tables)
     if missing:
         raise NotAStore(f"{path}: not an MLflow store (no {', '.join(missing)} table{'s' * (len(missing) > 1)})")
-    return f"{SQLITE}file:{path}?mode=ro&uri=true"
 
 
 class Store:
     """Reading an MLflow store, for the report (which must not import mlflow itself): its
     experiments, their runs as MLflow's DataFrame, a run's metric series and artifacts, read
-    only (:func:`read_only_uri`); and, when asked, logging a folder back as a run's artifacts."""
+    from a copy of a local SQLite store (never written); and, when asked, logging a folder back
+    as a run's artifacts."""
 
     def __init__(self, uri: str):
-        self.uri, self.read_uri = uri, read_only_uri(uri)
+        check_store(uri)
+        self.uri, self.read_uri = uri, uri
+        if uri.startswith(SQLITE):  # read from a consistent copy (SQLite's backup): MLflow never writes the store itself
+            folder = tempfile.mkdtemp(prefix="ia_bench-store-")
+            atexit.register(shutil.rmtree, folder, ignore_errors=True)  # at exit: MLflow's clients outlive this object
+            copy = Path(folder) / "mlflow.db"
+            with contextlib.closing(sqlite3.connect(f"file:{uri.removeprefix(SQLITE)}?mode=ro", uri=True)) as source, \
+                    contextlib.closing(sqlite3.connect(copy)) as target:
+                source.backup(target)
+            self.read_uri = f"{SQLITE}{copy}"
         self.client = mlflow.MlflowClient(self.read_uri)
 
     def experiments(self) -> dict[str, str]:
