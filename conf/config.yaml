@@ -40,8 +40,8 @@ world:
     curve_speed: true
     curve_lateral_accel_mps2: 2.0
     comfort_decel_mps2: 2.5  # the braking before a turn, and before a stop on the kinematic profile
-    # How the desired speed falls before a stop: linear (the paper's) | kinematic, sqrt(2 a d): the
-    # linear ramp reaches the stop only asymptotically, and the oracle crept over 72% of red lines on it.
+    # How the desired speed falls before a stop: linear (the paper's) | kinematic, sqrt(2 a d), which
+    # stops in finite time; the paper's, as kinematic did not help the oracle stop (docs/experiments).
     stop_profile: linear
 
 # The drive stage: the autopilot through scenarios of the town's fixed suite (conf/scenarios/<town>.yaml).

@@ -115,3 +115,13 @@ def test_the_oracles_noise_perturbs_its_two_errors_alone_and_repeats_with_the_se
     assert first[0] != exact[0] and first[1] != exact[1] and np.array_equal(first[2:], exact[2:])
     with pytest.raises(ValueError, match="affordance_state=True"):  # noise on no affordances is a mistake, not a no-op
         UrbanDrivingEnv("town05", traffic="empty", camera={"resolution": 64}, affordance_noise=(0.5, 3.0))
+
+
+def test_the_affordance_torsos_widen_the_nine_affordances_with_weights_rl_trains():
+    """The replay keeps the (9,) vector; the network sees ReLU(Linear_9->512) of it, so that no
+    quantile of the IQN is blind to a single affordance (see AffordanceTorso)."""
+    for torso in inputs.AFFORDANCE_TORSOS:
+        assert inputs.state_shape(torso, 64) == (len(AFFORDANCE_STATE),) and inputs.state_size(torso) == inputs.AFFORDANCE_WIDTH
+        module = inputs.make_torso(torso, 64)
+        state = module(torch.randn(3, len(AFFORDANCE_STATE)))
+        assert state.shape == (3, inputs.AFFORDANCE_WIDTH) and (state >= 0).all() and sum(p.numel() for p in module.parameters()) > 0

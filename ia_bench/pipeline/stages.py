@@ -173,4 +173,6 @@ def agent_key(config: ActorConfig, encoder_key: str) -> dict:
     env = {**config.env, "world": {k: v for k, v in config.env["world"].items() if k != "eval_timeout_s"}}
     key = {"encoder": encoder_key, "env": env, "actions": asdict(config.actions), "agent": agent,
            "apex": apex, "seed": config.seed}
+    if config.torso in inputs.AFFORDANCE_TORSOS:  # their torso widened by RL (AffordanceTorso): not the casts of earlier agents
+        key["affordance_width"] = inputs.AFFORDANCE_WIDTH
     return {**key, "towns": list(config.towns)} if config.towns else key  # single-town keys as before multi-town training

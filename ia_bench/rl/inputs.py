@@ -10,7 +10,8 @@
 * ``explicit`` (an oracle control, not in the paper): the env's ground-truth affordances
   (``ia_bench.env.AFFORDANCE_STATE``: lateral distance, rotation, light, obstacle), what a
   perfect perception of the encoder's affordance heads would give; it tells the RL phase's
-  limits apart from the features'.
+  limits apart from the features'. Both store the (9,) affordance vector, which a small torso
+  trained by RL widens (``AffordanceTorso``).
 * The paper's Figure 7 baselines have no supervised phase: actors store pixels (uint8) and RL
   trains the torso with the rest of the network, which is why their replay holds images:
   - ``dqn84``: DQN's network (Mnih et al. 2015: conv 32 8x8/4, 64 4x4/2, 64 3x3/1) on the 4
@@ -41,6 +42,7 @@ from ia_bench.sim.spec import WorldSpec
 from ia_bench.vocab import ENCODER_TORSOS, RL_TORSOS
 
 AFFORDANCE_TORSOS = ("predicted", "explicit")  # the state is the (9,) AFFORDANCE_STATE vector
+AFFORDANCE_WIDTH = 512  # the affordance torso's features: what the quantile embedding multiplies
 FRAMES = 4  # the stack's frames, oldest first
 DQN_SIZE = 84
 DQN_GRID = 7  # DQN's last grid at 84x84: 64 x 7 x 7 = 3136 features
@@ -74,7 +76,7 @@ def state_size(torso: str, grid: int = STATE_GRID) -> int:
     ResNet-18's state grid, frozen or trained by RL)."""
     _check(torso)
     if torso in AFFORDANCE_TORSOS:
-        return len(AFFORDANCE_STATE)
+        return AFFORDANCE_WIDTH
     return DQN_GRID**2 * 64 if torso in ("dqn84", "dqn") else encoder_state_size(grid)
 
 
@@ -84,6 +86,22 @@ class FeatureTorso(nn.Module):
 
     def forward(self, state: torch.Tensor) -> torch.Tensor:
         return state.float()
+
+
+class AffordanceTorso(nn.Module):
+    """The (B, 9) affordance vector -> ReLU(Linear_9->512): (B, 512), trained by RL. The IQN gates
+    each state feature by the quantile embedding (``state * phi(tau)``); on the 9 affordances
+    themselves a quantile whose embedding is 0 on a feature cannot see it (measured on an oracle
+    after 300k steps: the 3 lowest of 8 quantiles blind to the red light, Q within 1 of the
+    same value on either side of the stop line), as a CNN's or the frozen encoder's wide features
+    never are."""
+
+    def __init__(self):
+        super().__init__()
+        self.embed = nn.Linear(len(AFFORDANCE_STATE), AFFORDANCE_WIDTH)
+
+    def forward(self, state: torch.Tensor) -> torch.Tensor:
+        return torch.relu(self.embed(state.float()))
 
 
 class NatureCNN(nn.Module):
@@ -112,8 +130,10 @@ class ResNetTorso(nn.Module):
 
 def make_torso(torso: str, resolution: int, grid: int = STATE_GRID) -> nn.Module:
     _check(torso)
-    if torso == "frozen" or torso in AFFORDANCE_TORSOS:
+    if torso == "frozen":
         return FeatureTorso()
+    if torso in AFFORDANCE_TORSOS:
+        return AffordanceTorso()
     if torso == "resnet18":
         return ResNetTorso(resolution, grid)
     return NatureCNN(FRAMES if torso == "dqn84" else 3 * FRAMES)
