@@ -54,10 +54,8 @@ drive:
 dataset:
   towns: [town05, town02]  # the paper trains its encoder on a US and an EU town
   traffic: default
-  # Viewpoint augmentation, mandatory for good RL (the paper). The agents' states reach further
-  # (python -m ia_bench.pipeline.perception): at 2 m and 20 deg the mini heads' control crossed
-  # 11.5% and 4.5% of the intersections (two seeds) against 4.0% at these defaults (one seed; the
-  # README, "A wider augmentation"): not yet a reason to change them.
+  # Viewpoint augmentation, mandatory for good RL (the paper); 2 m / 20 deg were no clear gain
+  # (docs/experiments/2026-12-15-evaluation-protocol.md).
   lateral_augment_m: 1.0
   yaw_augment_deg: 10.0
   warmup_steps: 20

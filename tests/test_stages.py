@@ -63,6 +63,14 @@ def test_multi_town_training_deals_the_towns_over_the_actors_envs():
     assert agent_key(just_town05, "k") == agent_key(single, "k") != agent_key(multi, "k")
 
 
+def test_an_agents_key_holds_what_changes_its_training_and_not_where_it_runs():
+    def key(*overrides):
+        return agent_key(rl_config(composed("encoder=explicit", *overrides), None, "explicit"), "k")
+    assert key("apex=inline") != key("apex=process")  # the process backend's actors play one round staler
+    assert key("apex=process") == key("apex=process", "apex.actor_threads=2") == key("apex=process", "rl.encoder_runtime=torch")
+    assert key("world.reward.stop_profile=kinematic") != key()
+
+
 @pytest.mark.parametrize("towns", ["[atlantis]", "[town02,town02]", "[]"])
 def test_bad_training_towns_name_the_field(towns):
     with pytest.raises(ConfigError, match="train_towns"):

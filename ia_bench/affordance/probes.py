@@ -26,7 +26,7 @@ therefore also scores the ``situation`` baseline, a table of each probe's label 
 frame's speed, light distance, light state (not for ``light_state``) and in-intersection, on
 the ground truth. Data with obstacles away from lights can be collected in the evaluation
 world, with pedestrians crossing ahead often (``dataset.world_mode=eval
-dataset.traffic=crossings``, see the README).
+dataset.traffic=crossings``, see docs/experiments/2026-12-14-supervised-phase.md).
 
 The pretrain stage logs the probes as ``<split>probe_<name>`` and keeps their every prediction
 beside the checkpoint (``outputs/probes.npz``). This command gives each probe a 95% interval,

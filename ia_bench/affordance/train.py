@@ -162,7 +162,8 @@ def light_state_class_weights(light_present: np.ndarray, light_green: np.ndarray
     Why try it: the autopilot waits at red, so ~87% of the frames with a light hold a red one,
     and the mini encoder reads green poorly (recall 0.59 on the unseen towns, red 0.94). At the
     mini scale it did not help (88.8% -> 89.3%, green recall unchanged: the errors come from
-    memorised training frames, see the README), so it is off there too.
+    memorised training frames, see docs/experiments/2026-12-14-supervised-phase.md), so it is
+    off there too.
     """
     if weighting == "none":
         return None

@@ -196,6 +196,8 @@ def loop_rate(config: ActorConfig, seconds: float) -> tuple[float, float]:
 
 
 def run(args: argparse.Namespace) -> None:
+    overrides = [s for s in args.scales if "=" in s]  # argparse gives --scales what follows it: overrides after the scales
+    args.scales, args.overrides = [s for s in args.scales if "=" not in s], [*args.overrides, *overrides]
     repeats, loop_s = (1, min(args.loop_s, 20.0)) if args.quick else (args.repeats, args.loop_s)
     for scale in args.scales:
         bench_scale(scale, args, repeats, loop_s)

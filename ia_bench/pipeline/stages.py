@@ -165,10 +165,11 @@ def train_towns(cfg: DictConfig, town: TownSpec) -> list[TownSpec]:
 
 
 def agent_key(config: ActorConfig, encoder_key: str) -> dict:
-    """What determines a trained agent; where its actors and learner run (backend, cluster,
-    device, the encoder's runtime) and the evaluation's time limit (training episodes have
-    their own) do not."""
-    apex = {k: v for k, v in asdict(config.apex).items() if k not in ("backend", "ray_address", "actor_threads")}
+    """What determines a trained agent; where its actors and learner run (cluster, device, the
+    encoder's runtime, threads) and the evaluation's time limit (training episodes have their
+    own) do not. The backend does: the process backend's actors play one round staler than the
+    inline one's, so the two train different agents from one seed."""
+    apex = {k: v for k, v in asdict(config.apex).items() if k not in ("ray_address", "actor_threads")}
     agent = {k: v for k, v in asdict(config.agent).items() if k not in ("device", "encoder_runtime")}
     env = {**config.env, "world": {k: v for k, v in config.env["world"].items() if k != "eval_timeout_s"}}
     key = {"encoder": encoder_key, "env": env, "actions": asdict(config.actions), "agent": agent,
