@@ -7,15 +7,20 @@ import argparse
 from ia_bench.bench import eval as evaluation
 from ia_bench.bench import render, rl, sim
 
+BENCHES = {"sim": sim, "render": render, "rl": rl, "eval": evaluation}
+
+
+def parser() -> argparse.ArgumentParser:
+    bench = argparse.ArgumentParser(prog="python -m ia_bench.bench", description=__doc__)
+    sub = bench.add_subparsers(dest="bench", required=True)
+    for name, module in BENCHES.items():
+        module.add_arguments(sub.add_parser(name, help=module.__doc__.splitlines()[0]))
+    return bench
+
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m ia_bench.bench", description=__doc__)
-    sub = parser.add_subparsers(dest="bench", required=True)
-    benches = {"sim": sim, "render": render, "rl": rl, "eval": evaluation}
-    for name, module in benches.items():
-        module.add_arguments(sub.add_parser(name, help=module.__doc__.splitlines()[0]))
-    args = parser.parse_args(argv)
-    benches[args.bench].run(args)
+    args = parser().parse_args(argv)
+    BENCHES[args.bench].run(args)
 
 
 if __name__ == "__main__":
