@@ -69,3 +69,4 @@ def test_each_report_command_parses(args):
 @pytest.mark.parametrize("args", commands("python -m ia_bench.bench"), ids=" ".join)
 def test_each_benchmark_command_parses(args):
     bench_parser().parse_args(args)
+

@@ -18,8 +18,8 @@ from ia_bench.affordance.model import AffordanceModel, EncoderVariant
 from ia_bench.affordance.train import save_model
 from ia_bench.rl.actions import ActionSet
 from ia_bench.rl.apex import train
-from ia_bench.rl.check import drive
-from ia_bench.rl.check import main as check_main
+from ia_bench.evaluation.check import drive
+from ia_bench.evaluation.check import main as check_main
 from ia_bench.rl.inputs import make_torso
 from ia_bench.rl.learner import Learner, as_tensors, make_network
 from ia_bench.rl.loss import iqn_loss, quantile_huber_loss

@@ -1,4 +1,4 @@
-"""``python -m ia_bench.rl.check AGENT_FOLDER``: how far an agent drives before an episode ends.
+"""``python -m ia_bench.evaluation.check AGENT_FOLDER``: how far an agent drives before an episode ends.
 
 The RL phase's learning check: each snapshot of a trained agent (greedy: the noisy layers'
 mean weights) and a uniformly random policy drive ``--episodes`` episodes of the agent's own
@@ -34,7 +34,7 @@ def drive(folder: Path, step: int | None, episodes: int, max_steps: int, seed: i
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m ia_bench.rl.check", description=__doc__)
+    parser = argparse.ArgumentParser(prog="python -m ia_bench.evaluation.check", description=__doc__)
     parser.add_argument("agent", type=Path, help="an agent's folder (.ia_bench_cache/agent/<key>)")
     parser.add_argument("--episodes", type=int, default=5)
     parser.add_argument("--max-steps", type=int, default=900, help="per episode (10 per simulated second)")
