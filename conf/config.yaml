@@ -2,6 +2,7 @@
 #   python -m ia_bench encoder=notl reward=no_angle seed=2
 #   python -m ia_bench stages=[drive] town=town02 traffic.vehicles=30 drive.scenarios=all
 defaults:
+  - specs  # the world's and the RL phase's defaults, from their specs (ia_bench.pipeline.schema)
   - town: town05
   - traffic: default
   - camera: default
@@ -16,33 +17,10 @@ seed: 1
 stages: [collect, pretrain, train, evaluate]  # the whole pipeline; also: drive (the autopilot through the town's suite)
 cache_dir: null  # stage outputs, keyed by the config that makes them; null: <launch dir>/.ia_bench_cache
 
-# World settings (ia_bench.sim.spec.WorldSpec); the reward ablations live in world.reward.
+# World settings: their defaults are ia_bench.sim.spec.WorldSpec's (the reward's: RewardSpec's, its
+# ablations the reward group's); the app changes only this one.
 world:
   mode: eval  # the drive stage runs the evaluation protocol's rules (count infractions)
-  dt: 0.1
-  max_speed_kmh: 40.0
-  max_steer_deg: 70.0  # steer = 1 turns the front wheels this far
-  episode_s: 300.0  # a training episode's time limit (truncated, not failed)
-  eval_timeout_s: 900.0  # an evaluation episode's time limit (simulated seconds)
-  stuck_s: 10.0  # standing this long with nothing to stop for ends a training episode
-  command_distance_m: 30.0  # turn commands are issued this far before the intersection
-  light_range_m: 45.0  # the traffic-light affordance sees lights this far ahead
-  lost_route_m: 8.0  # evaluation: this far from the route (a wrong turn) ends the episode
-  spawn: roads  # without a scenario, start on any road; "highway": on the loop (town04), the RL learning check
-  reward:  # the terms' shapes; which terms (the ablations) is the reward group's choice
-    slow_down_distance_m: 40.0  # the desired speed starts falling this far from a stop (the linear profile)...
-    stop_buffer_m: 3.0  # ...and reaches 0 this far before it
-    d_max_m: 2.0  # the position term reaches -1, and a training episode ends, at this lateral error
-    angle_max_deg: 30.0  # the rotation term reaches -1 at this heading error
-    termination_penalty: -1.0
-    # Not the paper's: the desired speed also capped by the arcs ahead, sqrt(a_lat R + 2 a d), as the
-    # autopilot drives (the oracle, 2 seeds: right turns 4/20 and 0/16 without it, 44/44 with it).
-    curve_speed: true
-    curve_lateral_accel_mps2: 2.0
-    comfort_decel_mps2: 2.5  # the braking before a turn, and before a stop on the kinematic profile
-    # How the desired speed falls before a stop: linear (the paper's) | kinematic, sqrt(2 a d), which
-    # stops in finite time; the paper's, as kinematic did not help the oracle stop (docs/experiments).
-    stop_profile: linear
 
 # The drive stage: the autopilot through scenarios of the town's fixed suite (conf/scenarios/<town>.yaml).
 drive:
@@ -96,38 +74,8 @@ train_towns: null
 # scale's `all` heads (MAE 0.42 m and 2.5 degrees).
 oracle_noise: [0.0, 0.0]
 
-# The RL phase (ia_bench.rl.spec.AgentSpec): Rainbow-IQN on the frozen encoder's features. The
-# defaults are the paper's; conf/scale/ shrinks the sizes. Ape-X actors: the apex group.
-rl:
-  hidden: 1024
-  branch_hidden: 512
-  embedding: 64
-  noisy_std: 0.1
-  n_taus: 64
-  n_target_taus: 64
-  k_taus: 32
-  kappa: 1.0
-  n_step: 3
-  gamma: 0.99
-  optimizer: radam  # radam (the paper) | adam
-  lr: 5.0e-5
-  adam_eps: 3.0e-4
-  batch_size: 32
-  grad_clip: 10.0
-  memory: 90000  # the replay's transitions, training in one town
-  memory_multi_town: 450000  # ...in several (train_towns), the paper's Table 3
-  priority_exponent: 0.2
-  beta_start: 0.4
-  learn_start: 80000
-  update_every: 4
-  target_update: 32000
-  steps: 20000000
-  snapshot_every: 1000000
-  checkpoint_every: 100000
-  checkpoint_replay: false
-  encoder_precision: fp32  # the actors' frozen encoder: fp32 | bf16 | auto (as pretrain.precision)
-  device: auto  # the learner, the actors' networks and the frozen encoder: cpu | cuda | auto (the GPU where torch sees one)
-  encoder_runtime: auto  # the frozen encoder's inference: torch | openvino | auto (OpenVINO on the CPU where installed: ~2x torch)
+# The RL phase (rl.*): Rainbow-IQN on the frozen encoder's features, its defaults the paper's, in
+# ia_bench.rl.spec.AgentSpec; conf/scale/ shrinks the sizes. Ape-X actors: the apex group.
 
 # The test protocol (ia_bench.evaluation): suites in conf/scenarios/, test weathers, the world in
 # eval mode (only going off-road ends an episode; world.eval_timeout_s its time limit).

@@ -1,4 +1,3 @@
 # @package world.reward
 # Table 2's "no angle reward": no rotation term.
-adaptive_speed: true
 angle_term: false

@@ -130,9 +130,8 @@ def rl_config(cfg: DictConfig, encoder: Path | None, torso: str = "frozen") -> A
     town = TownSpec.from_dict(_container(cfg.town))
     towns = train_towns(cfg, town)
     rl, apex = _container(cfg.rl), _container(cfg.apex)
-    memory_multi_town = rl.pop("memory_multi_town")
     if len(towns) > 1:
-        rl["memory"], apex["actors"] = memory_multi_town, apex["actors"] * len(towns)
+        rl["memory"], apex["actors"] = rl["memory_multi_town"], apex["actors"] * len(towns)
     env = {"town": asdict(towns[0]), "traffic": asdict(TrafficSpec.from_dict(_container(cfg.traffic))),
            "world": {**asdict(world), "reward": asdict(world.reward)}, "camera": _container(cfg.camera), **_torso_env(cfg, torso)}
     config = ActorConfig(env=env, encoder=None if encoder is None else str(encoder), actions=ActionSet.from_dict(_container(cfg.actions)),
@@ -170,7 +169,7 @@ def agent_key(config: ActorConfig, encoder_key: str) -> dict:
     own) do not. The backend does: the process backend's actors play one round staler than the
     inline one's, so the two train different agents from one seed."""
     apex = {k: v for k, v in asdict(config.apex).items() if k not in ("ray_address", "actor_threads")}
-    agent = {k: v for k, v in asdict(config.agent).items() if k not in ("device", "encoder_runtime")}
+    agent = {k: v for k, v in asdict(config.agent).items() if k not in ("device", "encoder_runtime", "memory_multi_town")}
     env = {**config.env, "world": {k: v for k, v in config.env["world"].items() if k != "eval_timeout_s"}}
     key = {"encoder": encoder_key, "env": env, "actions": asdict(config.actions), "agent": agent,
            "apex": apex, "seed": config.seed}

@@ -64,7 +64,8 @@ class AgentSpec:
     batch_size: int = 32
     grad_clip: float = 10.0  # max gradient norm (the authors' Rainbow code)
     # replay and schedule, in actor steps (all actors together)
-    memory: int = 90_000  # 90k single town, 450k multi-town
+    memory: int = 90_000  # the replay's transitions, training in one town
+    memory_multi_town: int = 450_000  # ...in several (train_towns: the paper's Table 3), in place of memory
     priority_exponent: float = 0.2  # priority = loss ** 0.2
     beta_start: float = 0.4  # importance-sampling exponent, annealed linearly to 1 over the run
     learn_start: int = 80_000  # transitions in the replay before the first update
