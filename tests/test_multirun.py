@@ -103,6 +103,8 @@ def test_a_job_killed_in_the_train_stage_resumes_from_its_checkpoint(tmp_path, s
     first, second = mlflow.search_runs(experiment_names=["ia_bench"], order_by=["start_time ASC"]).to_dict("records")
     assert first["status"] == "KILLED"
     assert first["tags.error"] == "train: SIGTERM" if signum == signal.SIGTERM else "died without ending the run" in first["tags.error"]
+    if signum == signal.SIGTERM:  # the cache tags say what that run did: the agent it was building is not finished
+        assert (first["tags.cache_collect"], first["tags.cache_train"]) == ("built", "built, killed")
     assert second["status"] == "FINISHED" and second["metrics.train_actor_steps"] == 600
     assert (second["tags.cache_collect"], second["tags.cache_pretrain"], second["tags.cache_train"]) == ("hit", "hit", "resumed")
     logged = [m.step for m in mlflow.MlflowClient().get_metric_history(second["run_id"], "replay_size")]

@@ -53,7 +53,7 @@ def main(cfg: DictConfig) -> dict[str, float]:
                 metrics.update(stage.run())
                 termination.check()  # a SIGTERM whose exception was dropped: no next stage
             except (ConfigError, CorruptFile) as err:  # found only once the stage runs (more actors than Ray has CPUs, a corrupt file)
-                _fail(f"{stage.name}: {err}", multirun)
+                _fail(f"{stage.name}: {err}", multirun, stage.name)
             except (termination.Terminated, KeyboardInterrupt) as stop:
                 _killed(stage.name, stop)
         tracking.tag_served_from_cache(run.info.run_id)
@@ -78,16 +78,26 @@ def _killed(stage: str, stop: BaseException) -> None:
     how = "SIGTERM" if isinstance(stop, termination.Terminated) else "interrupted"
     print(f"ia_bench: {stage}: {how}; its last checkpoint is in the cache, the same command resumes", file=sys.stderr, flush=True)
     mlflow.set_tag("error", f"{stage}: {how}")
+    _unfinished(stage, "killed")
     mlflow.end_run("KILLED")
     sys.exit(143 if isinstance(stop, termination.Terminated) else 130)
 
 
-def _fail(message: str, multirun: bool) -> None:
+def _unfinished(stage: str, how: str) -> None:
+    """The stage's cache tag says what happened: an entry it was building or resuming, not finished."""
+    tags = mlflow.get_run(mlflow.active_run().info.run_id).data.tags
+    if tags.get(f"cache_{stage}") in ("built", "resumed", "repaired", "remeasured"):
+        mlflow.set_tag(f"cache_{stage}", f"{tags[f'cache_{stage}']}, {how}")
+
+
+def _fail(message: str, multirun: bool, stage: str | None = None) -> None:
     """End the job on a config error or a corrupt cache file: a single job exits with status 2; a
     multirun's job, inside its MLflow run, is recorded FAILED and fails alone (Hydra's sweeper goes on with the others)."""
     print(f"ia_bench: {message}", file=sys.stderr)
     if mlflow.active_run() is not None:  # the run says why it FAILED
         mlflow.set_tag("error", message)
+        if stage is not None:
+            _unfinished(stage, "failed")
     if not multirun:
         sys.exit(2)
     raise JobFailed(message) from None
