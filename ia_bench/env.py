@@ -16,6 +16,7 @@ from __future__ import annotations
 import warnings
 from collections import deque
 from dataclasses import asdict
+from typing import ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -38,7 +39,7 @@ AFFORDANCE_STATE = ("lateral_distance", "rotation", "light_present", "light_red"
 
 
 class UrbanDrivingEnv(gym.Env):
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+    metadata: ClassVar[dict] = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, town="town05", traffic="default", world: dict | None = None, camera: dict | None = None,
                  scenario: Scenario | dict | None = None, render_mode: str | None = None, affordance_state: bool = False,

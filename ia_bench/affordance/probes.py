@@ -278,7 +278,7 @@ def linear_scores(encoder: FrozenEncoder, train: dict, splits: dict[str, dict], 
     scores = {}
     for name, split in splits.items():
         features = encoder.features(split["images"], progress=f"{label}: {name.rstrip('_') or 'validation'} split")
-        scores[name] = score(fitted, lambda _: features, split)
+        scores[name] = score(fitted, lambda _, features=features: features, split)
     return scores
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 from typing import Any
 
@@ -70,7 +71,7 @@ class CameraSpec:
         check_field(5.0 <= self.view_m <= 200.0, where, "view_m", "must be in [5, 200] m")
         check_field(0.0 <= self.ego_row < 1.0, where, "ego_row", "must be in [0, 1)")
         offsets = self.frame_offsets
-        check_field(len(offsets) >= 1 and offsets[-1] == 0 and all(a < b for a, b in zip(offsets, offsets[1:])), where, "frame_offsets",
+        check_field(len(offsets) >= 1 and offsets[-1] == 0 and all(a < b for a, b in itertools.pairwise(offsets)), where, "frame_offsets",
                f"must be increasing and end with 0 (the current frame), got {list(offsets)}")
         check_field(offsets[0] >= -50, where, "frame_offsets", f"reaches {offsets[0]} steps back; at most -50 (5 s)")
         if isinstance(self.weathers, str):

@@ -10,6 +10,8 @@ has to be learned rather than read off a colour.
 
 from __future__ import annotations
 
+import itertools
+
 import cv2
 import numpy as np
 
@@ -63,7 +65,7 @@ class StaticMap:
 
     def _line(self, a_b: np.ndarray, rgb, width_m: float) -> None:
         p = np.round(self.pixels(a_b)).astype(np.int32)
-        thickness = max(self.samples, int(round(width_m * self.px_per_m)))
+        thickness = max(self.samples, round(width_m * self.px_per_m))
         cv2.line(self.rgb, tuple(p[0]), tuple(p[1]), rgb, thickness, cv2.LINE_8)
         cv2.line(self.labels, tuple(p[0]), tuple(p[1]), int(C.ROAD_MARKING), thickness, cv2.LINE_8)
 
@@ -78,7 +80,7 @@ class StaticMap:
     def _texture(self, rng: np.random.Generator) -> None:
         grain = rng.normal(0.0, GRAIN_STD * self.samples, self.labels.shape).astype(np.int16)
         self.rgb[:] = np.clip(self.rgb.astype(np.int16) + grain[..., None], 0, 255).astype(np.uint8)
-        step = max(2, int(round(1.0 * self.px_per_m)))  # 1 m sidewalk tiles
+        step = max(2, round(1.0 * self.px_per_m))  # 1 m sidewalk tiles
         tiles = np.zeros(self.labels.shape, bool)
         tiles[::step, :] = tiles[:, ::step] = True
         self.rgb[tiles & (self.labels == C.SIDEWALK)] -= 25
@@ -93,7 +95,7 @@ class StaticMap:
             s = np.arange(0.0, lane.length, 1.5)
             if info.number == 0:  # the centre line, solid
                 pts = np.array([lane.position(si, 0.5 * lane.width) for si in np.append(s, lane.length)])
-                for a, b in zip(pts, pts[1:]):
+                for a, b in itertools.pairwise(pts):
                     self._line(np.array([a, b]), centre, 0.15)
             if info.right >= 0:  # between two lanes of one direction, dashed 3 m / 3 m
                 for start in np.arange(0.0, lane.length - 3.0, 6.0):

@@ -64,7 +64,7 @@ def _start_worker(policy: PolicySpec, env: dict, filming: bool) -> None:
 def _episode(protocol: Protocol, index: int, run: int, seed: int, video: str | None) -> dict:
     env, suite = _worker["env"], protocol.suite
     dt = env.world.spec.dt
-    max_steps = None if suite.duration_s is None else int(round(suite.duration_s / dt))
+    max_steps = None if suite.duration_s is None else round(suite.duration_s / dt)
     frames = [] if video else None
     record = run_episode(env, _worker["policy"], suite.scenarios[index], seed, index, run, max_steps, frames,
                          int(protocol.video_s / dt))

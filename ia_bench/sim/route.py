@@ -91,7 +91,7 @@ class Route:
                 done = self.n_orders - len(self.orders) - 1
                 possible = ", ".join(m.name.lower() for m in sorted(app.connectors))
                 raise RouteError(f"scenario.orders[{done}]: {manoeuvre.name.lower()} is impossible at {inter.name} "
-                                 f"arriving from the {'east north west south'.split()[app.arm]} (possible: {possible})")
+                                 f"arriving from the {['east', 'north', 'west', 'south'][app.arm]} (possible: {possible})")
         departures = {int(topo.departs_from[c]): c for c in app.connectors[manoeuvre]}
         depart = lane if lane in departures else min(departures, key=lambda d: abs(topo.number[d] - info.number))
         if depart == lane:

@@ -20,6 +20,7 @@ and ``"{I}.{arm}o"`` where they leave it. The highway loop (``hw+``/``hw-``) has
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 from enum import IntEnum
 from functools import cached_property
@@ -497,7 +498,7 @@ def _walk_graph(town: Town, arms: dict[tuple[int, int], set[int]]) -> WalkGraph:
                 a = (arm + step) % 4
                 chain.append(add(inter.center + (town.half_size + 0.5 * spec.sidewalk_width) * (ARM_UNIT[a] + ARM_UNIT[(a + 1) % 4])))
             chain.append(node_of[(inter.index, nxt, -1)])
-            edges.extend((p, q, WalkKind.CORNER, -1) for p, q in zip(chain, chain[1:]))
+            edges.extend((p, q, WalkKind.CORNER, -1) for p, q in itertools.pairwise(chain))
     by_rc = {(i.row, i.col): i for i in town.intersections}
     twin = {}
     for (r, c), arm in sorted(_links(spec)):
