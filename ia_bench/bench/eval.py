@@ -76,8 +76,8 @@ def run(args: argparse.Namespace) -> None:
             random_agent(folder, scale, args.town)
             single, bagged = AgentPolicy(folder, bagging="none"), AgentPolicy(folder, bagging="q_mean")
             seen = observations(single.config.env, args.decisions)
-            one = statistics.median(decision_seconds(single, seen) for _ in range(args.repeats))
-            three = statistics.median(decision_seconds(bagged, seen) for _ in range(args.repeats))
+            timed = [(decision_seconds(single, seen), decision_seconds(bagged, seen)) for _ in range(args.repeats)]  # interleaved: no drift between them
+            one, three = (statistics.median(t) for t in zip(*timed))
             agent = single.config.agent
             print(f"[{scale}] camera {single.config.resolution}x{single.config.resolution}, head {agent.hidden}/{agent.branch_hidden}, "
                   f"K = {agent.k_taus}")

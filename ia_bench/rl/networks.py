@@ -162,14 +162,23 @@ class StackedIQN(nn.Module):
             stacked(f"branch{c}_w2", lambda n, c=c: n.branches[c][2].weight_mu.T)  # (M, H_b, A)
             stacked(f"branch{c}_b2", lambda n, c=c: n.branches[c][2].bias_mu[None])  # (M, 1, A)
         self.commands = len(first.branches)
+        self._phi_key, self._phi = None, None  # phi(tau) of the last taus: evaluation's are fixed
+
+    def _embedding(self, taus: torch.Tensor) -> torch.Tensor:
+        """phi(tau) (M, B K, S) of every snapshot, computed again only for other taus (the
+        protocol's are the same K evenly spread taus at every decision)."""
+        key = (taus.shape, taus.data_ptr(), taus._version)
+        if self._phi_key != key:
+            (b, k), m = taus.shape, self.tau_weight.shape[0]
+            cos = torch.cos(taus[..., None] * self.frequencies).reshape(1, b * k, -1).expand(m, -1, -1)  # (M, B K, E)
+            self._phi, self._phi_key = F.relu(torch.baddbmm(self.tau_bias, cos, self.tau_weight)), key  # (M, B K, S)
+        return self._phi
 
     def q_values(self, x: torch.Tensor, speed: torch.Tensor, steer: torch.Tensor, command: torch.Tensor, taus: torch.Tensor) -> torch.Tensor:
         """Every snapshot's Q(s, a), the mean of its Z over the K taus (B, K): (M, B, A)."""
         (b, k), m = taus.shape, self.tau_weight.shape[0]
         state = self.torso(x)  # (B, S)
-        cos = torch.cos(taus[..., None] * self.frequencies).reshape(1, b * k, -1).expand(m, -1, -1)  # (M, B K, E)
-        phi = F.relu(torch.baddbmm(self.tau_bias, cos, self.tau_weight))  # (M, B K, S)
-        mixed = phi * state.repeat_interleave(k, dim=0)  # (M, B K, S): state * phi(tau)
+        mixed = self._embedding(taus) * state.repeat_interleave(k, dim=0)  # (M, B K, S): state * phi(tau)
         h = F.relu(torch.baddbmm(self.hidden_bias, mixed, self.hidden_weight))  # (M, B K, H)
         history = torch.cat([speed / self.speed_scale, steer], dim=1).repeat_interleave(self.history_tiles, dim=1)  # (B, 80)
         z = torch.cat([h, history.repeat_interleave(k, dim=0).expand(m, -1, -1)], dim=2).reshape(m, b, k, -1)  # (M, B, K, H + 80)
