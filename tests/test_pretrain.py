@@ -14,6 +14,7 @@ import torch
 from conftest import CROSS
 
 import ia_bench.affordance.train as training
+from ia_bench import sealed
 from ia_bench.affordance.dataset import CollectSpec, collect, load
 from ia_bench.affordance.features import FrozenEncoder
 from ia_bench.affordance.measure import main as measure_main
@@ -443,7 +444,8 @@ def test_the_probes_command_reads_the_pretrain_stage_predictions_of_the_same_dat
                                                             scored["light_state"].episode)} for split, scored in probed.items()}
     encoder = tmp_path / "encoder"
     (encoder / OUTPUTS).mkdir(parents=True)
-    (encoder / CHECKPOINT).symlink_to(trained / CHECKPOINT)
+    for name in (CHECKPOINT, sealed.record(trained / CHECKPOINT).name):  # the checkpoint and its digest
+        (encoder / name).symlink_to(trained / name)
     save_scores(encoder / OUTPUTS / SCORES, always_green, keys, "fp32")
     assert read_scores(encoder / OUTPUTS / SCORES, keys, "bf16") is None
     assert read_scores(encoder / OUTPUTS / SCORES, {**keys, "test": "another"}, "fp32") is None
@@ -478,7 +480,8 @@ def test_the_probes_command_pools_the_trainings_of_a_variant(data_folder, traine
     folders = {name: tmp_path / name for name in ("yes", "right", "noseg")}
     for name, answer in (("yes", np.ones_like), ("right", np.copy)):
         (folders[name] / OUTPUTS).mkdir(parents=True)
-        (folders[name] / CHECKPOINT).symlink_to(trained / CHECKPOINT)
+        for file in (CHECKPOINT, sealed.record(trained / CHECKPOINT).name):  # the checkpoint and its digest
+            (folders[name] / file).symlink_to(trained / file)
         save_scores(folders[name] / OUTPUTS / SCORES, predicting(answer), keys, "fp32")
     folders["noseg"].mkdir()
     training.save_model(folders["noseg"] / CHECKPOINT, AffordanceModel(64, EncoderVariant.preset("noseg")))
