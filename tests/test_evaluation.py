@@ -186,13 +186,22 @@ def test_the_first_episode_is_filmed_on_request():
     assert video is not None and video.name == "filmed.mp4" and video.stat().st_size > 1000
 
 
-def test_a_dropped_sigterm_ends_an_evaluation_at_its_next_episode_and_leaves_no_records(tmp_path, monkeypatch, sigterm_dropped):
+def test_a_dropped_sigterm_ends_an_evaluation_at_its_next_episode_which_then_resumes(tmp_path, monkeypatch, sigterm_dropped):
     episodes, episode = [], protocol_module._episode
     monkeypatch.setattr(protocol_module, "_episode", lambda *job: episodes.append(job) or episode(*job))
     mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    policy = PolicySpec("random", actions=ActionSet.preset("steer9"))
     with mlflow.start_run(), pytest.raises(termination.Terminated):
-        cached_evaluation(PolicySpec("random", actions=ActionSet.preset("steer9")), _protocol(workers=1), "random", tmp_path)
-    assert len(episodes) == 1 and not list(tmp_path.glob("evaluation/*/records.csv"))  # of the protocol's 2
+        cached_evaluation(policy, _protocol(workers=1), "random", tmp_path / "killed")
+    assert len(episodes) == 1 and not list(tmp_path.glob("killed/evaluation/*/records.csv"))  # of the protocol's 2
+    termination.install()  # the SIGTERM handled: the same command again
+    with mlflow.start_run():
+        resumed, _ = cached_evaluation(policy, _protocol(workers=1), "random", tmp_path / "killed")
+        assert len(episodes) == 2  # only the episode the kill left
+        whole, _ = cached_evaluation(policy, _protocol(workers=1), "random", tmp_path / "whole")
+    timing = ["wall_s", "steps_per_s"]
+    pd.testing.assert_frame_equal(resumed.drop(columns=timing), whole.drop(columns=timing))  # as one uninterrupted evaluation
+    assert not list(tmp_path.glob("killed/evaluation/*/records.partial"))
 
 
 def test_cached_records_are_not_read_back_once_the_worlds_behaviour_changes(tmp_path, monkeypatch, capsys):

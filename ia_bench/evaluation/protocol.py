@@ -77,25 +77,31 @@ def _episode_job(job: tuple) -> dict:
     return _episode(*job)
 
 
-def evaluate(policy: PolicySpec, protocol: Protocol, name: str = "evaluate",
-             after_episode: Callable[[], None] = lambda: None) -> tuple[pd.DataFrame, Path | None]:
+def evaluate(policy: PolicySpec, protocol: Protocol, name: str = "evaluate", after_episode: Callable[[dict], None] = lambda record: None,
+             done: list[dict] = ()) -> tuple[pd.DataFrame, Path | None]:
     """The episode records (one row each, in episode order) and the first episode's video (or
-    None). ``after_episode`` is called as each record comes in: where a caller that must stop
-    (the pipeline, on a SIGTERM) raises, and the workers are ended."""
+    None). ``after_episode`` is given each record as it comes in: where a caller keeps it, or,
+    if it must stop (the pipeline, on a SIGTERM), raises, and the workers are ended. ``done``:
+    records of episodes already driven (a killed evaluation's), not driven again: each episode
+    is seeded on its own, so the records are those of one uninterrupted evaluation."""
     episodes = protocol.episodes()
     filming = protocol.video_s > 0
     video = Path(tempfile.mkdtemp()) / f"{name}.mp4" if filming else None
-    jobs = [(i, run, seed, str(video) if filming and k == 0 else None) for k, (i, run, seed) in enumerate(episodes)]
-    bar = tqdm(total=len(jobs), desc=name, unit="episode")
-    records = []
+    driven = {(r["scenario"], r["run"]) for r in done}
+    jobs = [(i, run, seed, str(video) if filming and k == 0 else None) for k, (i, run, seed) in enumerate(episodes)
+            if (i, run) not in driven]
+    bar = tqdm(total=len(episodes), initial=len(episodes) - len(jobs), desc=name, unit="episode")
+    records = list(done)
 
     def received(record: dict) -> None:
         records.append(record)
         bar.update()
-        after_episode()
+        after_episode(record)
 
     if protocol.backend == "ray":
         _on_ray(policy, protocol, jobs, filming, received)
+    elif not jobs:
+        pass
     elif protocol.workers <= 1:
         _start_worker(policy, protocol.env, filming)
         for job in jobs:
@@ -110,6 +116,8 @@ def evaluate(policy: PolicySpec, protocol: Protocol, name: str = "evaluate",
             for record in pool.imap(_episode_job, [(protocol, *job) for job in jobs]):
                 received(record)
     bar.close()
+    order = {(i, run): k for k, (i, run, _) in enumerate(episodes)}
+    records.sort(key=lambda r: order[r["scenario"], r["run"]])
     return pd.DataFrame(records), video if video is not None and video.is_file() else None
 
 

@@ -12,6 +12,8 @@ another job evaluating the same agent on the same protocol, reads them instead o
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 import shutil
 import sys
@@ -36,6 +38,7 @@ from ia_bench.sim.town import build_town
 from ia_bench.vocab import CAMERA_TORSOS
 
 HIGHWAY_SUITE = "town04_highway"
+PARTIAL = "records.partial"  # a killed evaluation's records so far, one JSON line each with its sha256
 REPORTED = ("inters_pct", "tl_pct", "ped_pct", "osc_deg", "distance_m")
 
 
@@ -165,19 +168,41 @@ def reads_pixels(policy: PolicySpec, protocol: Protocol) -> bool:
 
 def cached_evaluation(policy: PolicySpec, protocol: Protocol, name: str, root: Path) -> tuple[pd.DataFrame, Path | None]:
     """The records (and film) of ``policy`` on ``protocol``, from the cache or evaluated into it.
-    The records file appears last, sealed (an atomic rename, a digest checked on every read): a
-    killed evaluation leaves no entry, a corrupt one is an error naming it."""
+    Each episode's record is kept as it comes in (``records.partial``): a killed evaluation
+    resumes at the episodes it had not driven. The records file appears last, sealed (an atomic
+    rename, a digest checked on every read): a corrupt one is an error naming it."""
     folder = root / "evaluation" / cache.world_key(evaluation_key(policy, protocol), rendered=reads_pixels(policy, protocol))
-    records, video = folder / "records.csv", folder / f"{name}.mp4"
+    records, video, partial = folder / "records.csv", folder / f"{name}.mp4", folder / PARTIAL
     with cache.locked(folder):
-        cache.announce("evaluate", folder, records.is_file())
+        done = _driven(partial) if protocol.video_s == 0 else []  # a film is of the first episode: filmed again
+        cache.announce("evaluate", folder, records.is_file(), bool(done))
         if records.is_file():
             return pd.read_csv(sealed.verify(records)), video if video.is_file() else None
-        table, film = evaluate(policy, protocol, name, after_episode=termination.check)  # a dropped SIGTERM ends it at the next episode
+        with open(partial, "w" if not done else "a") as kept:
+            def keep(record: dict) -> None:
+                line = json.dumps(record)  # the record's field order: the table's columns
+                kept.write(f"{hashlib.sha256(line.encode()).hexdigest()}\t{line}\n")
+                kept.flush()
+                termination.check()  # a dropped SIGTERM ends it at the next episode, its records kept
+            table, film = evaluate(policy, protocol, name, after_episode=keep, done=done)
         if film is not None:
             shutil.move(film, video)
         sealed.write(records, lambda tmp: table.to_csv(tmp, index=False))
+        partial.unlink()
     return table, video if film is not None else None
+
+
+def _driven(partial: Path) -> list[dict]:
+    """The records a killed evaluation kept, one per line with its sha256: a line cut short by
+    the kill, or changed since, fails its digest and is driven again."""
+    if not partial.is_file():
+        return []
+    kept = []
+    for line in partial.read_text().splitlines():
+        digest, _, record = line.partition("\t")
+        if hashlib.sha256(record.encode()).hexdigest() == digest:
+            kept.append(json.loads(record))
+    return kept
 
 
 def _curves(agent: PolicySpec, protocol: Protocol, root: Path) -> None:
