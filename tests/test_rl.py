@@ -16,10 +16,10 @@ from conftest import CROSS
 from ia_bench import sealed
 from ia_bench.affordance.model import AffordanceModel, EncoderVariant
 from ia_bench.affordance.train import save_model
-from ia_bench.rl.actions import ActionSet
-from ia_bench.rl.apex import train
 from ia_bench.evaluation.check import drive
 from ia_bench.evaluation.check import main as check_main
+from ia_bench.rl.actions import ActionSet
+from ia_bench.rl.apex import train
 from ia_bench.rl.inputs import make_torso
 from ia_bench.rl.learner import Learner, as_tensors, make_network
 from ia_bench.rl.loss import iqn_loss, quantile_huber_loss
@@ -118,6 +118,9 @@ def test_stacked_snapshots_give_each_snapshots_own_q_values():
     command, taus = torch.tensor([3, 0, 3, 5]), torch.rand(4, 7)
     with torch.no_grad():
         expected = torch.stack([net.q_values(x, speed, steer, command, taus) for net in networks])  # (3, 4, 5)
+        torch.testing.assert_close(stacked.q_values(x, speed, steer, command, taus), expected)
+        taus.copy_(torch.rand(4, 7))  # other taus in the same tensor: phi(tau) is not the cached one
+        expected = torch.stack([net.q_values(x, speed, steer, command, taus) for net in networks])
         torch.testing.assert_close(stacked.q_values(x, speed, steer, command, taus), expected)
     pixels = ConditionalIQN(actions=5, state_size=3136, hidden=8, branch_hidden=6, embedding=4, torso=make_torso("dqn84", 84))
     with pytest.raises(ValueError, match="torsos have weights of their own"):

@@ -167,11 +167,10 @@ class StackedIQN(nn.Module):
     def _embedding(self, taus: torch.Tensor) -> torch.Tensor:
         """phi(tau) (M, B K, S) of every snapshot, computed again only for other taus (the
         protocol's are the same K evenly spread taus at every decision)."""
-        key = (taus.shape, taus.data_ptr(), taus._version)
-        if self._phi_key != key:
+        if self._phi_key is None or self._phi_key.shape != taus.shape or not torch.equal(self._phi_key, taus):  # by value
             (b, k), m = taus.shape, self.tau_weight.shape[0]
             cos = torch.cos(taus[..., None] * self.frequencies).reshape(1, b * k, -1).expand(m, -1, -1)  # (M, B K, E)
-            self._phi, self._phi_key = F.relu(torch.baddbmm(self.tau_bias, cos, self.tau_weight)), key  # (M, B K, S)
+            self._phi, self._phi_key = F.relu(torch.baddbmm(self.tau_bias, cos, self.tau_weight)), taus.clone()  # (M, B K, S)
         return self._phi
 
     def q_values(self, x: torch.Tensor, speed: torch.Tensor, steer: torch.Tensor, command: torch.Tensor, taus: torch.Tensor) -> torch.Tensor:
