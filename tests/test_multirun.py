@@ -126,3 +126,26 @@ def test_a_job_killed_in_the_evaluate_stage_stops_its_episode_workers(tmp_path):
     assert not list((tmp_path / ".ia_bench_cache").glob("evaluation/*/records.csv"))
     mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
     assert mlflow.search_runs(experiment_names=["ia_bench"])["status"].tolist() == ["KILLED"]
+
+
+def test_a_job_killed_with_sigkill_in_the_evaluate_stage_resumes_at_its_next_episode(tmp_path):
+    """SIGKILL once the evaluation has kept an episode's record: the same command drives only the
+    episodes left, the killed run is marked KILLED, and the records are the whole protocol's."""
+    command = ["stages=[evaluate]", "town=town02", "evaluate.policies=[autopilot]", "evaluate.highway=false", "evaluate.runs=4",
+               "evaluate.workers=1", "evaluate.timeout_s=30"]
+    environment = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
+    process = subprocess.Popen([sys.executable, "-m", "ia_bench", *command], cwd=tmp_path, env=environment,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 180
+    while not any(p.stat().st_size for p in (tmp_path / ".ia_bench_cache").glob("evaluation/*/records.partial")):
+        assert process.poll() is None and time.monotonic() < deadline
+        time.sleep(0.1)
+    process.kill()
+    process.wait(timeout=30)
+    resumed = app(tmp_path, *command)
+    assert resumed.returncode == 0 and "resumed from its last checkpoint" in resumed.stderr, resumed.stderr[-2000:]
+    mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    first, second = mlflow.search_runs(experiment_names=["ia_bench"], order_by=["start_time ASC"]).to_dict("records")
+    assert first["status"] == "KILLED" and second["status"] == "FINISHED" and second["tags.cache_evaluate"] == "resumed"
+    [records] = (tmp_path / ".ia_bench_cache").glob("evaluation/*/records.csv")
+    assert sorted(pd.read_csv(records)["run"]) == [0, 1, 2, 3]
