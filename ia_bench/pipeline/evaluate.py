@@ -178,12 +178,15 @@ def cached_evaluation(policy: PolicySpec, protocol: Protocol, name: str, root: P
         cache.announce("evaluate", folder, records.is_file(), bool(done))
         if records.is_file():
             return pd.read_csv(sealed.verify(records)), video if video.is_file() else None
-        with open(partial, "w" if not done else "a") as kept:
-            def keep(record: dict) -> None:
+        with open(partial, "w") as kept:  # the verified records again, without a line the kill cut short
+            def keep(record: dict, check: bool = True) -> None:
                 line = json.dumps(record)  # the record's field order: the table's columns
                 kept.write(f"{hashlib.sha256(line.encode()).hexdigest()}\t{line}\n")
                 kept.flush()
-                termination.check()  # a dropped SIGTERM ends it at the next episode, its records kept
+                if check:
+                    termination.check()  # a dropped SIGTERM ends it at the next episode, its records kept
+            for record in done:
+                keep(record, check=False)
             table, film = evaluate(policy, protocol, name, after_episode=keep, done=done)
         if film is not None:
             shutil.move(film, video)
