@@ -5,7 +5,9 @@ Observation, the paper's network input: ``image`` the frame stack (K, H, W, 3) u
 ``speed`` and ``steer`` the last 4 speeds (m/s) and steering commands, ``command`` the
 navigation command; with ``affordance_state`` also ``affordances``, the ground-truth
 affordances as a vector (``AFFORDANCE_STATE``), which only the oracle ``explicit`` RL torso
-reads (the ``predicted`` torso builds the same vector from an encoder's heads). ``info``
+reads (the ``predicted`` torso builds the same vector from an encoder's heads); with
+``pixels=False`` no ``image`` (the camera draws its weather and viewpoint, renders nothing:
+a third of an oracle actor's step). ``info``
 carries the affordance ground truth (for the camera's viewpoint), the command, the reward
 terms, the events of the step, why an episode ended, and with ``camera.labels`` the label
 stack (K, H, W).
@@ -43,7 +45,7 @@ class UrbanDrivingEnv(gym.Env):
 
     def __init__(self, town="town05", traffic="default", world: dict | None = None, camera: dict | None = None,
                  scenario: Scenario | dict | None = None, render_mode: str | None = None, affordance_state: bool = False,
-                 affordance_noise: tuple[float, float] = (0.0, 0.0)):
+                 affordance_noise: tuple[float, float] = (0.0, 0.0), pixels: bool = True):
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode={render_mode!r}: only 'rgb_array' (or None) is supported")
         self.render_mode = render_mode
@@ -54,9 +56,12 @@ class UrbanDrivingEnv(gym.Env):
         self.label_frames = FrameStack(self.camera_spec.frame_offsets)
         self.human_view = HumanView(self.camera) if render_mode == "rgb_array" else None
         self.scenario = _scenario(scenario)
+        if not pixels and not affordance_state:
+            raise ValueError("pixels=False leaves an observation of speeds and steering alone: build the env with affordance_state=True")
+        self.pixels = pixels
         n, k = self.camera_spec.resolution, len(self.camera_spec.frame_offsets)
         self.observation_space = gym.spaces.Dict({
-            "image": gym.spaces.Box(0, 255, (k, n, n, 3), np.uint8),
+            **({"image": gym.spaces.Box(0, 255, (k, n, n, 3), np.uint8)} if pixels else {}),
             "speed": gym.spaces.Box(0.0, MAX_SPEED, (HISTORY,), np.float32),
             "steer": gym.spaces.Box(-1.0, 1.0, (HISTORY,), np.float32),
             "command": gym.spaces.Discrete(len(Command)),
@@ -88,9 +93,10 @@ class UrbanDrivingEnv(gym.Env):
         spec = self.camera_spec
         # Viewpoint augmentation: the camera moved around the car for the whole episode.
         self.viewpoint = spec.draw_viewpoint(rng)
-        rgb, labels = self.camera.render(*self.viewpoint)
-        self.frames.reset(rgb)
-        self.label_frames.reset(labels)
+        if self.pixels:
+            rgb, labels = self.camera.render(*self.viewpoint)
+            self.frames.reset(rgb)
+            self.label_frames.reset(labels)
         self.speeds, self.steers = deque([0.0] * HISTORY, maxlen=HISTORY), deque([0.0] * HISTORY, maxlen=HISTORY)
         if any(self.affordance_noise):
             self.noise_rng = self.np_random.spawn(1)[0]
@@ -116,9 +122,10 @@ class UrbanDrivingEnv(gym.Env):
                           "(said once per env)", stacklevel=2)
             self._warned_clip = True
         result = self.world.step(*clipped)
-        rgb, labels = self.camera.render(*self.viewpoint)
-        self.frames.push(rgb)
-        self.label_frames.push(labels)
+        if self.pixels:
+            rgb, labels = self.camera.render(*self.viewpoint)
+            self.frames.push(rgb)
+            self.label_frames.push(labels)
         self.speeds.append(self.world.ego.speed)
         self.steers.append(float(self.world.ego.control_input[0]))
         info = self._info(result)
@@ -131,7 +138,7 @@ class UrbanDrivingEnv(gym.Env):
 
     def _observation(self, result: StepResult, info: dict) -> dict:
         observation = {
-            "image": self.frames.stack(),
+            **({"image": self.frames.stack()} if self.pixels else {}),
             "speed": np.clip(np.array(self.speeds, np.float32), 0.0, MAX_SPEED),
             "steer": np.array(self.steers, np.float32),
             "command": int(result.affordances.command),
@@ -159,7 +166,7 @@ class UrbanDrivingEnv(gym.Env):
         info = {"affordances": affordances, "command": affordances["command"], "reward_terms": dict(result.reward_terms),
                 "desired_speed": result.desired_speed, "events": dict(result.events), "reason": result.reason,
                 "weather": self.camera.weather.name, "viewpoint": self.viewpoint}
-        if self.camera_spec.labels:
+        if self.camera_spec.labels and self.pixels:
             info["labels"] = self.label_frames.stack()
         return info
 

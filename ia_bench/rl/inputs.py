@@ -153,12 +153,13 @@ def channels_first(stacks: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(stacks.transpose(0, 1, 4, 2, 3)).reshape(b, 3 * k, h, w)
 
 
-ENV_ARGUMENTS = ("affordance_state", "affordance_noise")  # the UrbanDrivingEnv arguments env_arguments sets
+ENV_ARGUMENTS = ("affordance_state", "affordance_noise", "pixels")  # the UrbanDrivingEnv arguments env_arguments sets
 
 
 def env_arguments(torso: str, noise=(0.0, 0.0)) -> dict:
     """The env arguments a torso needs: ``explicit`` the ground-truth affordances in the
-    observations, with ``noise`` where it is not 0 (``UrbanDrivingEnv``'s ``affordance_noise``);
+    observations, with ``noise`` where it is not 0 (``UrbanDrivingEnv``'s ``affordance_noise``),
+    and no camera frames, which it never reads;
     the others none, so that their agents' keys do not change (and noise for them is an error,
     not silently dropped)."""
     _check(torso)
@@ -168,7 +169,7 @@ def env_arguments(torso: str, noise=(0.0, 0.0)) -> dict:
             raise ValueError(f"the noise perturbs the explicit oracle's ground-truth affordances; the {torso!r} torso reads "
                              "none (use encoder=explicit, or leave the noise at [0, 0])")
         return {}
-    return {"affordance_state": True, **({"affordance_noise": noise} if any(noise) else {})}
+    return {"affordance_state": True, "pixels": False, **({"affordance_noise": noise} if any(noise) else {})}
 
 
 def make_observer(torso: str, encoder=None, world: WorldSpec | None = None) -> Callable[[list[dict]], np.ndarray]:
