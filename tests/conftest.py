@@ -29,9 +29,9 @@ def pytest_configure(config):
 
 
 # Two lanes per direction, US lights, 2x3 grid: every intersection is a T or a corner.
-SMALL = dict(name="small", rows=2, cols=3, block_length=80.0, lanes_per_direction=2, light_placement="us")
+SMALL = {"name": "small", "rows": 2, "cols": 3, "block_length": 80.0, "lanes_per_direction": 2, "light_placement": "us"}
 # 3x3 single-lane EU town: the centre intersection has four arms.
-CROSS = dict(name="cross", rows=3, cols=3, block_length=80.0, lanes_per_direction=1, light_placement="eu")
+CROSS = {"name": "cross", "rows": 3, "cols": 3, "block_length": 80.0, "lanes_per_direction": 1, "light_placement": "eu"}
 
 
 @pytest.fixture

@@ -20,7 +20,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def app(cwd: Path, *overrides: str, env: dict | None = None, timeout: int = 300) -> subprocess.CompletedProcess:
     environment = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"} | (env or {})
     return subprocess.run([sys.executable, "-m", "ia_bench", *overrides], cwd=cwd, env=environment,
-                          capture_output=True, text=True, timeout=timeout)
+                          check=False, capture_output=True, text=True, timeout=timeout)
 
 
 def test_drive_job_logs_a_summary_and_its_video_to_the_default_store(tmp_path):

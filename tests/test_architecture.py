@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import re
-from dataclasses import asdict
 
 from omegaconf import OmegaConf
 from test_app import ROOT

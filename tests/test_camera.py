@@ -75,19 +75,19 @@ def test_a_known_pose_gives_a_known_pixel(scene):
     ppm = camera.px_per_m
     assert np.allclose(camera.world_to_pixel(position + 10 * forward, position, heading), (cx, cy - 10 * ppm))
     assert np.allclose(camera.world_to_pixel(position + 5 * left, position, heading), (cx - 5 * ppm, cy))
-    rgb, labels = camera.render()  # and the image agrees: the car is drawn where it projects
+    _rgb, labels = camera.render()  # and the image agrees: the car is drawn where it projects
     col, row = np.round(camera.world_to_pixel(world.traffic.position[0], position, heading)).astype(int)
     assert labels[row, col] == C.MOVING_OBSTACLE
 
 
 def test_viewpoint_augmentation_moves_image_and_labels_together(scene):
-    world, camera = scene
+    _world, camera = scene
     rgb, labels = camera.render()
     moved_rgb, moved_labels = camera.render(lateral=1.0)
     shift = camera.px_per_m  # the camera 1 m to the left: the scene 1 m to the right
-    label_before, colour_before = vehicle_mask(camera, rgb, labels)
+    label_before, _colour_before = vehicle_mask(camera, rgb, labels)
     label_after, colour_after = vehicle_mask(camera, moved_rgb, moved_labels)
-    centroid = lambda mask: np.argwhere(mask).mean(axis=0)  # noqa: E731  (row, col)
+    centroid = lambda mask: np.argwhere(mask).mean(axis=0)
     assert centroid(label_after)[1] - centroid(label_before)[1] == pytest.approx(shift, abs=1.0)
     assert np.allclose(centroid(label_after), centroid(colour_after)) and np.array_equal(label_after, colour_after)
     _, turned_labels = camera.render(yaw=np.deg2rad(10))
@@ -95,7 +95,7 @@ def test_viewpoint_augmentation_moves_image_and_labels_together(scene):
 
 
 def test_weather_changes_rgb_never_labels(scene):
-    world, camera = scene
+    _world, camera = scene
     camera.weather.name = "clear"
     clear_rgb, clear_labels = camera.render()
     for weather in WEATHERS[1:]:
@@ -128,7 +128,7 @@ def test_supersampling_resolves_lateral_offsets_under_a_pixel(scene):
 def test_supersampled_frames_keep_the_geometry_labels_and_texture(scene):
     world, _ = scene
     (rgb_1, labels_1), (rgb_3, labels_3) = mini_camera(world, 1).render(), mini_camera(world, 3).render()
-    car = lambda labels: np.argwhere(labels == C.MOVING_OBSTACLE).mean(axis=0)  # noqa: E731  (row, col)
+    car = lambda labels: np.argwhere(labels == C.MOVING_OBSTACLE).mean(axis=0)
     assert np.allclose(car(labels_3), car(labels_1), atol=0.35)  # the same pose, in image pixels
     assert 0.9 < (labels_3 == labels_1).mean()  # the rest differ by under a pixel, at class edges
     markings = [np.count_nonzero(labels == C.ROAD_MARKING) for labels in (labels_1, labels_3)]

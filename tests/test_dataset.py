@@ -136,13 +136,13 @@ collect({str(tmp_path)!r}, spec, workers=2)
 collect({str(tmp_path)!r}, spec, workers=2)  # nothing to do: idle workers, ended at once
 print("collected", flush=True)
 """
-    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    done = subprocess.run([sys.executable, "-c", script], check=False, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0 and "collected" in done.stdout, done.stderr
     assert "Traceback" not in done.stderr and "Terminated" not in done.stderr
 
 
 def test_an_interrupted_collection_resumes_where_it_stopped(dataset, tmp_path):
-    folder, manifest = dataset
+    _folder, manifest = dataset
     partial = tmp_path / "partial"
     small = CollectSpec(**{**SPEC.as_dict(), "towns": SPEC.towns})
     collect(partial, small)

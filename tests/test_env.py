@@ -31,7 +31,7 @@ def test_observation_and_info_contract(env):
     obs, info = env.reset(seed=0)
     assert env.observation_space.contains(obs)
     assert {"affordances", "command", "reward_terms", "events", "reason", "desired_speed"} <= set(info)
-    obs, reward, terminated, truncated, info = env.step(np.array([0.0, 0.5, 0.0], np.float32))
+    obs, reward, _terminated, _truncated, info = env.step(np.array([0.0, 0.5, 0.0], np.float32))
     assert env.observation_space.contains(obs)
     assert reward == pytest.approx(sum(info["reward_terms"].values()))
     assert set(info["reward_terms"]) == {"speed", "position", "rotation", "terminal"}
@@ -116,6 +116,6 @@ def test_a_failed_reset_is_named_and_leaves_the_env_refusing_to_step(env):
 
 
 def test_scenario_through_reset_options(env):
-    _, info = env.reset(seed=0, options={"scenario": {"start": "r1c1:N", "lane": 0, "s": 12.0, "orders": ["left"]}})
+    _, _info = env.reset(seed=0, options={"scenario": {"start": "r1c1:N", "lane": 0, "s": 12.0, "orders": ["left"]}})
     world = env.unwrapped.world
     assert world.route.n_orders == 1 and world.town.lanes[world.route.leg.lane].key[0] == "r1c1.No"

@@ -474,7 +474,7 @@ def test_the_probes_command_pools_the_trainings_of_a_variant(data_folder, traine
     keys = {"validation": data_folder.name, "test": data_folder.name}
 
     def predicting(answer):  # {split: {probe: Scored}}, answer(label) the prediction
-        return {split: {name: Scored(answer(label), label, arrays[split]["episode"][frames]) for name, (frames, label) in scorable(a).items()}
+        return {split: {name: Scored(answer(label), label, a["episode"][frames]) for name, (frames, label) in scorable(a).items()}
                 for split, a in arrays.items()}
 
     folders = {name: tmp_path / name for name in ("yes", "right", "noseg")}

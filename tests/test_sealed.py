@@ -6,15 +6,29 @@ from __future__ import annotations
 import os
 from types import SimpleNamespace
 
+import numpy as np
 import pytest
 import torch
 
 from ia_bench import sealed
 from ia_bench.affordance.model import AffordanceModel, EncoderVariant
+from ia_bench.affordance.probes import Scored, read_scores, save_scores
 from ia_bench.affordance.train import load_model, save_model
+from ia_bench.pipeline.stages import composed_rl_config
 from ia_bench.rl.actions import ActionSet
+from ia_bench.rl.apex import Progress
+from ia_bench.rl.learner import Learner, make_network
 from ia_bench.rl.networks import ConditionalIQN
-from ia_bench.rl.snapshots import load_snapshot, save_snapshot, signature
+from ia_bench.rl.replay import PrioritizedReplay
+from ia_bench.rl.snapshots import (
+    CONFIG,
+    Checkpoint,
+    load_config,
+    load_snapshot,
+    save_config,
+    save_snapshot,
+    signature,
+)
 from ia_bench.rl.spec import AgentSpec
 from ia_bench.sealed import CorruptFile
 
@@ -76,3 +90,32 @@ def test_corrupt_snapshots_and_encoder_checkpoints_are_refused_naming_the_file(t
     with pytest.raises(CorruptFile, match="checkpoint.pt"):
         load_model(encoder)
 
+
+
+def test_an_agents_config_and_checkpoint_and_an_encoders_probe_scores_refuse_corrupt_bytes(tmp_path):
+    """The other files the cache serves, through the functions the stages read them with."""
+    config = composed_rl_config(["scale=smoke", "encoder=explicit"], None)
+    folder = tmp_path / "agent" / "0123456789abcdef"
+    folder.mkdir(parents=True)
+    save_config(folder, config)
+    assert (load_config(folder).agent, load_config(folder).torso) == (config.agent, config.torso)
+    corrupt(folder / CONFIG, at=20, length=4)
+    with pytest.raises(CorruptFile, match="config.json"):
+        load_config(folder)
+
+    replay = PrioritizedReplay(64, 1, config.state_shape, config.state_dtype, seed=0)
+    learner = Learner(make_network(config), replay, config.agent, seed=0)
+    checkpoint = Checkpoint(folder, config)
+    checkpoint.save(learner, replay, Progress(actor_steps=600))
+    assert checkpoint.restore(learner, replay).actor_steps == 600
+    corrupt(folder / "checkpoint.pt", at=(folder / "checkpoint.pt").stat().st_size // 2)
+    with pytest.raises(CorruptFile, match="checkpoint.pt"):
+        checkpoint.restore(learner, replay)
+
+    scores = {"test": {"light_state": Scored(np.array([True, True]), np.array([True, False]), np.array([0, 1]))}}
+    probes = tmp_path / "probes.npz"
+    save_scores(probes, scores, {"test": "k"}, "fp32")
+    assert read_scores(probes, {"test": "k"}, "fp32")["test"]["light_state"].balanced_accuracy() == 0.5
+    corrupt(probes, at=probes.stat().st_size // 2, length=16)
+    with pytest.raises(CorruptFile, match="probes.npz"):
+        read_scores(probes, {"test": "k"}, "fp32")

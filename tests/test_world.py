@@ -176,7 +176,7 @@ def test_desired_speed_respects_the_turn_ahead_unless_the_option_is_off():
     for capped in (True, False):
         world = empty_world(reward={"curve_speed": capped})
         start_on(world, s=50.0, orders=("right",))
-        app, gap = world.light_ahead()
+        app, _gap = world.light_ahead()
         force_light(world.lights, app, green=True)
         result = world.step(0.0, 0.0, 0.0)
         turn = world.route.next_leg().lane
