@@ -24,6 +24,7 @@ import pytest
 
 from ia_bench.pipeline.tracking import experiment_id
 from ia_bench.report.__main__ import main
+from ia_bench.report.figures import figure7
 from ia_bench.report.runs import load, metadata
 from ia_bench.report.stats import bootstrap_ci
 
@@ -80,7 +81,9 @@ def store(tmp_path_factory):
     time.sleep(0.01)
     osc = {1: {"highway_agent_osc_deg": 0.9, "agent_osc_deg": 5.0}, 2: {"agent_osc_deg": 1.2}, 3: {"highway_agent_osc_deg": 0.6}}
     for seed, inters in ALL_INTERS.items():
-        series = {"curve_inters_pct": CURVES[seed], "episode_return": {100: 1.0, 600: 2.0}, "loss": {100: 0.5, 600: 0.2}} if seed in CURVES else None
+        series = {"curve_inters_pct": CURVES[seed], "curve_tl_pct": {s: 100.0 - v for s, v in CURVES.get(seed, {}).items()},
+                  "curve_ped_pct": {s: v / 2 for s, v in CURVES.get(seed, {}).items()},
+                  "episode_return": {100: 1.0, 600: 2.0}, "loss": {100: 0.5, 600: 0.2}} if seed in CURVES else None
         _job(table1, pid, _tags("all", seed), {**_urban("agent", inters), **_urban("autopilot", 100.0 - seed),
                                                **_urban("random", float(seed)), **osc[seed], "val_miou": 0.5 + seed / 100},
              series, samples=grid if seed == 1 else None)
@@ -201,6 +204,19 @@ def test_stability_reads_the_curve_at_or_before_each_checkpoint(report):
     assert half["seeds"] == "1:20.0;2:15.0"
     assert full["seeds"] == "1:40.0;2:35.0"
     assert (half["published"], half["published_std"], half["published_n"]) == (24.9, 8.2, 6)
+
+
+def test_figure7_draws_inters_tl_and_ped_of_every_snapshot_over_the_seeds(store):
+    fig = figure7(load(store, ["table1_encoders"]))
+    smoke = {ax.get_ylabel(): ax for ax in fig.axes if ax.get_title() == "scale=smoke"}
+    assert list(smoke) == ["Inters. (%)", "TL (%)", "Ped. (%)"]
+    for label, of in (("Inters. (%)", lambda v: v), ("TL (%)", lambda v: 100.0 - v), ("Ped. (%)", lambda v: v / 2)):
+        (line,) = [line for line in smoke[label].lines if line.get_label().startswith("all ")]
+        assert line.get_label() == "all (n=2)"
+        steps, values = line.get_data()
+        assert (steps[0], steps[-1]) == (0, 1000)
+        assert values[0] == pytest.approx((of(CURVES[1][0]) + of(CURVES[2][0])) / 2)  # both seeds at step 0
+        assert values[-1] == pytest.approx(of(CURVES[1][1000]))  # seed 2 ends at 900: seed 1 alone
 
 
 def test_generalisation_rows_by_training_towns_and_eval_suite(report):

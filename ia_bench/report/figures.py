@@ -1,4 +1,4 @@
-"""The report's figures: Figure 7 (Inters. over training), the training curves, the supervised sample grid.
+"""The report's figures: Figure 7 (Inters., TL and Ped. over training), the training curves, the supervised sample grid.
 
 Figures are ``matplotlib.figure.Figure`` objects, never pyplot's global ones, so they render
 headless (PNG through Agg) and a report's figures cannot leak into each other. Seeds of one
@@ -22,6 +22,8 @@ from ia_bench.report.tables import DEFAULTS, scales, select
 
 FROZEN = ("random", "notl", "noseg", "all", "one_in_one_out", "four_in_one_out", "unet_skip")
 RL_ONLY = ("dqn84", "dqn", "resnet_scratch")  # Figure 7's encoders trained by RL alone (dashed)
+CONTROLS = ("explicit", "predicted", "predicted_conditional")  # not in the paper's figure: dotted, where they logged curves
+CURVES = (("inters_pct", "Inters. (%)"), ("tl_pct", "TL (%)"), ("ped_pct", "Ped. (%)"))  # the paper's figure: Inters. alone
 TRAINING = ("episode_return", "loss")
 VARIANT_AXES = ("encoder", "reward", "actions", "train_towns", "traffic")
 BINS = 50  # training curves are logged at irregular steps: averaged in this many bins of the run's length
@@ -62,18 +64,22 @@ def _having(jobs: pd.DataFrame, metric: str) -> pd.DataFrame:
 
 
 def figure7(runs: Runs) -> Figure:
-    """Inters. of every snapshot against actor steps, per encoder (the paper's Figure 7), one panel per scale."""
+    """Inters., TL and Ped. of every snapshot's bag against actor steps, per encoder (the
+    paper's Figure 7 has the Inters. row), a row per metric and a column per scale."""
     shown = scales(runs)
-    fig = Figure(figsize=(max(5.5 * len(shown), 9.0), 4.2), layout="constrained")
-    jobs = _having(select(runs.jobs, {**DEFAULTS, "encoder": lambda j: j["encoder"].isin(FROZEN + RL_ONLY)}), "curve_inters_pct")
-    for ax, scale in zip(fig.subplots(1, len(shown), squeeze=False)[0], shown, strict=True):
-        for encoder in FROZEN + RL_ONLY:
-            chosen = _latest_per_seed(jobs[(jobs["scale"] == scale) & (jobs["encoder"] == encoder)])
-            if len(chosen):
-                _band(ax, [_series(runs, r, "curve_inters_pct") for r in chosen["run_id"]], encoder,
-                      linestyle="--" if encoder in RL_ONLY else "-", marker=".")
-        _finish(ax, f"scale={scale}", "Inters. (%)")
-    fig.suptitle("Figure 7: Inters. over training (mean, min-max band over seeds; dashed: RL from pixels)")
+    fig = Figure(figsize=(max(5.5 * len(shown), 9.0), 3.4 * len(CURVES)), layout="constrained")
+    encoders = FROZEN + RL_ONLY + CONTROLS
+    jobs = _having(select(runs.jobs, {**DEFAULTS, "encoder": lambda j: j["encoder"].isin(encoders)}), "curve_inters_pct")
+    axes = fig.subplots(len(CURVES), len(shown), squeeze=False)
+    for i, (metric, label) in enumerate(CURVES):
+        for j, scale in enumerate(shown):
+            for encoder in encoders:
+                chosen = _latest_per_seed(jobs[(jobs["scale"] == scale) & (jobs["encoder"] == encoder)])
+                if len(chosen):
+                    style = "--" if encoder in RL_ONLY else ":" if encoder in CONTROLS else "-"
+                    _band(axes[i, j], [_series(runs, r, f"curve_{metric}") for r in chosen["run_id"]], encoder, linestyle=style, marker=".")
+            _finish(axes[i, j], f"scale={scale}", label)
+    fig.suptitle("Figure 7: the protocol over training (mean, min-max band over seeds; dashed: RL from pixels; dotted: controls)")
     return fig
 
 
