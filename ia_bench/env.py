@@ -36,16 +36,34 @@ HISTORY = 4  # the last 4 speeds and steering values, as the paper's network tak
 MAX_SPEED = 30.0  # m/s, observation bound
 # The ``affordances`` vector: the paper's affordances (CAL's, Sauer et al. 2018) as a
 # perfect perception would give them, each scaled to about [-1, 1]; the speed is in ``speed``.
-AFFORDANCE_STATE = ("lateral_distance", "rotation", "light_present", "light_red", "light_yellow", "light_green",
-                    "light_distance", "in_intersection", "obstacle_distance")
+AFFORDANCE_STATE = (
+    "lateral_distance",
+    "rotation",
+    "light_present",
+    "light_red",
+    "light_yellow",
+    "light_green",
+    "light_distance",
+    "in_intersection",
+    "obstacle_distance",
+)
 
 
 class UrbanDrivingEnv(gym.Env):
     metadata: ClassVar[dict] = {"render_modes": ["rgb_array"], "render_fps": 10}
 
-    def __init__(self, town="town05", traffic="default", world: dict | None = None, camera: dict | None = None,
-                 scenario: Scenario | dict | None = None, render_mode: str | None = None, affordance_state: bool = False,
-                 affordance_noise: tuple[float, float] = (0.0, 0.0), pixels: bool = True):
+    def __init__(
+        self,
+        town="town05",
+        traffic="default",
+        world: dict | None = None,
+        camera: dict | None = None,
+        scenario: Scenario | dict | None = None,
+        render_mode: str | None = None,
+        affordance_state: bool = False,
+        affordance_noise: tuple[float, float] = (0.0, 0.0),
+        pixels: bool = True,
+    ):
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode={render_mode!r}: only 'rgb_array' (or None) is supported")
         self.render_mode = render_mode
@@ -57,20 +75,31 @@ class UrbanDrivingEnv(gym.Env):
         self.human_view = HumanView(self.camera) if render_mode == "rgb_array" else None
         self.scenario = _scenario(scenario)
         if not pixels and not affordance_state:
-            raise ValueError("pixels=False leaves an observation of speeds and steering alone: build the env with affordance_state=True")
+            raise ValueError(
+                "pixels=False leaves an observation of speeds and steering alone: "
+                "build the env with affordance_state=True"
+            )
         self.pixels = pixels
         n, k = self.camera_spec.resolution, len(self.camera_spec.frame_offsets)
-        self.observation_space = gym.spaces.Dict({
-            **({"image": gym.spaces.Box(0, 255, (k, n, n, 3), np.uint8)} if pixels else {}),
-            "speed": gym.spaces.Box(0.0, MAX_SPEED, (HISTORY,), np.float32),
-            "steer": gym.spaces.Box(-1.0, 1.0, (HISTORY,), np.float32),
-            "command": gym.spaces.Discrete(len(Command)),
-            **({"affordances": gym.spaces.Box(-1.0, 1.0, (len(AFFORDANCE_STATE),), np.float32)} if affordance_state else {}),
-        })
+        self.observation_space = gym.spaces.Dict(
+            {
+                **({"image": gym.spaces.Box(0, 255, (k, n, n, 3), np.uint8)} if pixels else {}),
+                "speed": gym.spaces.Box(0.0, MAX_SPEED, (HISTORY,), np.float32),
+                "steer": gym.spaces.Box(-1.0, 1.0, (HISTORY,), np.float32),
+                "command": gym.spaces.Discrete(len(Command)),
+                **(
+                    {"affordances": gym.spaces.Box(-1.0, 1.0, (len(AFFORDANCE_STATE),), np.float32)}
+                    if affordance_state
+                    else {}
+                ),
+            }
+        )
         self.affordance_state = affordance_state
         self.affordance_noise = check_affordance_noise(affordance_noise)
         if any(self.affordance_noise) and not affordance_state:
-            raise ValueError("affordance_noise perturbs the affordances observation: build the env with affordance_state=True")
+            raise ValueError(
+                "affordance_noise perturbs the affordances observation: build the env with affordance_state=True"
+            )
         self.action_space = gym.spaces.Box(np.array([-1, 0, 0], np.float32), np.array([1, 1, 1], np.float32))
         self.viewpoint = (0.0, 0.0)
         self._ready, self._warned_clip = False, False
@@ -118,8 +147,11 @@ class UrbanDrivingEnv(gym.Env):
             raise ValueError(f"step(action): 3 finite numbers [steer, throttle, brake] are needed, got {action!r}")
         clipped = np.clip(action, self.action_space.low, self.action_space.high)
         if not np.array_equal(clipped, action) and not self._warned_clip:
-            warnings.warn(f"step(action): {action.tolist()} is outside [-1, 1] x [0, 1] x [0, 1]; clipped to {clipped.tolist()} "
-                          "(said once per env)", stacklevel=2)
+            warnings.warn(
+                f"step(action): {action.tolist()} is outside [-1, 1] x [0, 1] x [0, 1]; clipped to {clipped.tolist()} "
+                "(said once per env)",
+                stacklevel=2,
+            )
             self._warned_clip = True
         result = self.world.step(*clipped)
         if self.pixels:
@@ -154,18 +186,29 @@ class UrbanDrivingEnv(gym.Env):
         encoder's heads."""
         if any(self.affordance_noise):
             lateral_m, rotation_deg = self.affordance_noise
-            affordances = {**affordances, "lateral_distance": affordances["lateral_distance"] + lateral_m * self.noise_rng.normal(),
-                           "rotation": affordances["rotation"] + np.deg2rad(rotation_deg) * self.noise_rng.normal()}
+            affordances = {
+                **affordances,
+                "lateral_distance": affordances["lateral_distance"] + lateral_m * self.noise_rng.normal(),
+                "rotation": affordances["rotation"] + np.deg2rad(rotation_deg) * self.noise_rng.normal(),
+            }
         return affordance_vector(affordances, self.world.spec)
 
     def _info(self, result: StepResult) -> dict:
         affordances = asdict(result.affordances)
         affordances["command"] = int(result.affordances.command)
         affordances["lateral_distance"], affordances["rotation"] = viewpoint_affordances(
-            affordances["lateral_distance"], affordances["rotation"], self.viewpoint)
-        info = {"affordances": affordances, "command": affordances["command"], "reward_terms": dict(result.reward_terms),
-                "desired_speed": result.desired_speed, "events": dict(result.events), "reason": result.reason,
-                "weather": self.camera.weather.name, "viewpoint": self.viewpoint}
+            affordances["lateral_distance"], affordances["rotation"], self.viewpoint
+        )
+        info = {
+            "affordances": affordances,
+            "command": affordances["command"],
+            "reward_terms": dict(result.reward_terms),
+            "desired_speed": result.desired_speed,
+            "events": dict(result.events),
+            "reason": result.reason,
+            "weather": self.camera.weather.name,
+            "viewpoint": self.viewpoint,
+        }
         if self.camera_spec.labels and self.pixels:
             info["labels"] = self.label_frames.stack()
         return info
@@ -177,16 +220,27 @@ def affordance_vector(affordances: dict, world: WorldSpec) -> np.ndarray:
     the reward's D_max and angle_max, distances over the light's range and the obstacle
     horizon, the light's state one-hot (all 0 without a light)."""
     state, reward = affordances["light_state"], world.reward
-    vector = (affordances["lateral_distance"] / reward.d_max_m, affordances["rotation"] / np.deg2rad(reward.angle_max_deg),
-              affordances["light_present"], state == LightState.RED, state == LightState.YELLOW, state == LightState.GREEN,
-              affordances["light_distance"] / world.light_range_m, affordances["in_intersection"],
-              min(affordances["obstacle_distance"], PATH_HORIZON_M) / PATH_HORIZON_M)
+    vector = (
+        affordances["lateral_distance"] / reward.d_max_m,
+        affordances["rotation"] / np.deg2rad(reward.angle_max_deg),
+        affordances["light_present"],
+        state == LightState.RED,
+        state == LightState.YELLOW,
+        state == LightState.GREEN,
+        affordances["light_distance"] / world.light_range_m,
+        affordances["in_intersection"],
+        min(affordances["obstacle_distance"], PATH_HORIZON_M) / PATH_HORIZON_M,
+    )
     return np.clip(np.array(vector, np.float32), -1.0, 1.0)
 
 
 def check_affordance_noise(noise) -> tuple[float, float]:
     """(lateral m, rotation deg) standard deviations, or a ValueError saying what is wrong."""
-    if not isinstance(noise, (list, tuple)) or len(noise) != 2 or not all(isinstance(x, (int, float)) and x >= 0 for x in noise):
+    if (
+        not isinstance(noise, (list, tuple))
+        or len(noise) != 2
+        or not all(isinstance(x, (int, float)) and x >= 0 for x in noise)
+    ):
         raise ValueError(f"the affordance noise is [lateral m, rotation deg], two numbers >= 0; got {noise!r}")
     return float(noise[0]), float(noise[1])
 
@@ -195,6 +249,8 @@ def _scenario(scenario: Scenario | dict | None, where: str = "scenario") -> Scen
     if scenario is None or isinstance(scenario, Scenario):
         return scenario
     if not isinstance(scenario, dict):
-        raise TypeError(f"{where}: a Scenario or a dict {{'start': 'r1c0:E', 'lane': 0, 's': 10.0, 'orders': ['left', ...]}}, "
-                        f"got {scenario!r} ({type(scenario).__name__})")
+        raise TypeError(
+            f"{where}: a Scenario or a dict {{'start': 'r1c0:E', 'lane': 0, 's': 10.0, 'orders': ['left', ...]}}, "
+            f"got {scenario!r} ({type(scenario).__name__})"
+        )
     return Scenario.from_dict(scenario, where)

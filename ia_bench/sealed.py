@@ -64,7 +64,7 @@ def write(path: Path, writer: Callable[[Path], Any]) -> Path:
     writer(tmp)
     new = sha256(tmp)
     previous = [sha256(path)] if path.is_file() and sha256(path) in _recorded(path) else []
-    _write_record(path, previous + [new])  # either file verifies until the rename...
+    _write_record(path, [*previous, new])  # either file verifies until the rename...
     os.replace(tmp, path)
     _write_record(path, [new])  # ...then only the new one
     return path
@@ -88,11 +88,15 @@ def verify(path: Path) -> Path:
         raise FileNotFoundError(f"{path}: no such file")
     digests = _recorded(path)
     if not digests:
-        raise CorruptFile(f"{path}: no digest ({record(path).name}): written before ia_bench sealed its cache files, or "
-                          f"by something else; delete {path.parent} to rebuild it")
+        raise CorruptFile(
+            f"{path}: no digest ({record(path).name}): written before ia_bench sealed its cache files, or "
+            f"by something else; delete {path.parent} to rebuild it"
+        )
     if sha256(path) not in digests:
-        raise CorruptFile(f"{path}: its bytes do not match the digest written with it (corrupt, truncated or replaced); "
-                          f"delete {path.parent} to rebuild it")
+        raise CorruptFile(
+            f"{path}: its bytes do not match the digest written with it (corrupt, truncated or replaced); "
+            f"delete {path.parent} to rebuild it"
+        )
     return path
 
 

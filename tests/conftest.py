@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 
@@ -49,10 +50,8 @@ def sigterm_handler():
 def sigterm_dropped(sigterm_handler):
     """A SIGTERM received whose exception went nowhere (as when Python drops it in a
     finaliser): only ``termination.check`` still knows."""
-    try:
+    with contextlib.suppress(termination.Terminated):
         os.kill(os.getpid(), signal.SIGTERM)
-    except termination.Terminated:
-        pass
 
 
 @pytest.fixture(scope="session")
@@ -71,7 +70,9 @@ def empty_world(town=CROSS, mode="train", **world) -> World:
 
 
 def start_on(world: World, start: str = "r1c0:E", lane: int = 0, s: float = 10.0, orders=("straight",), seed: int = 0):
-    return world.reset(np.random.default_rng(seed), Scenario.from_dict({"start": start, "lane": lane, "s": s, "orders": list(orders)}))
+    return world.reset(
+        np.random.default_rng(seed), Scenario.from_dict({"start": start, "lane": lane, "s": s, "orders": list(orders)})
+    )
 
 
 def force_light(lights, approach: int, green: bool) -> None:
@@ -84,5 +85,13 @@ def force_light(lights, approach: int, green: bool) -> None:
 def far_ego(town) -> Occupant:
     """An ego parked far from everything, for traffic-only tests."""
     lane = int(town.road_lanes()[-1])
-    return Occupant(np.array([lane]), np.array([0.0]), 4.6, 0.0, np.full(4, lane), np.array([0.0, 1e6, 1e6, 1e6]),
-                    np.array([1e5, 1e5]), 80.0)
+    return Occupant(
+        np.array([lane]),
+        np.array([0.0]),
+        4.6,
+        0.0,
+        np.full(4, lane),
+        np.array([0.0, 1e6, 1e6, 1e6]),
+        np.array([1e5, 1e5]),
+        80.0,
+    )

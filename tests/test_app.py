@@ -19,13 +19,28 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def app(cwd: Path, *overrides: str, env: dict | None = None, timeout: int = 300) -> subprocess.CompletedProcess:
     environment = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"} | (env or {})
-    return subprocess.run([sys.executable, "-m", "ia_bench", *overrides], cwd=cwd, env=environment,
-                          check=False, capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "ia_bench", *overrides],
+        cwd=cwd,
+        env=environment,
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 def test_drive_job_logs_a_summary_and_its_video_to_the_default_store(tmp_path):
-    done = app(tmp_path, "stages=[drive]", "town=town02", "traffic.vehicles=20", "seed=3", "drive.video=true", "drive.video_s=5",
-               env={"OMP_NUM_THREADS": "1"})
+    done = app(
+        tmp_path,
+        "stages=[drive]",
+        "town=town02",
+        "traffic.vehicles=20",
+        "seed=3",
+        "drive.video=true",
+        "drive.video_s=5",
+        env={"OMP_NUM_THREADS": "1"},
+    )
     assert done.returncode == 0, done.stderr
     assert (tmp_path / "mlflow.db").is_file() and (tmp_path / "mlruns").is_dir()
     mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
@@ -44,11 +59,14 @@ def test_drive_job_logs_a_summary_and_its_video_to_the_default_store(tmp_path):
     assert len(videos) == 1 and videos[0].stat().st_size > 10_000
 
 
-@pytest.mark.parametrize("override, message", [  # every field's check: tests/test_stages.py
-    ("traffic.vehicles=-3", "traffic.vehicles: must be >= 0"),
-    ("stages=[collect,pretrain] pretrain.epochs=three", "pretrain.epochs: expected an int"),
-    ("stages=[drive] seed=abc", "seed: must be an integer >= 0, got 'abc'"),
-])
+@pytest.mark.parametrize(
+    "override, message",
+    [  # every field's check: tests/test_stages.py
+        ("traffic.vehicles=-3", "traffic.vehicles: must be >= 0"),
+        ("stages=[collect,pretrain] pretrain.epochs=three", "pretrain.epochs: expected an int"),
+        ("stages=[drive] seed=abc", "seed: must be an integer >= 0, got 'abc'"),
+    ],
+)
 def test_bad_config_fails_before_work_naming_the_field(tmp_path, override, message):
     done = app(tmp_path, *override.split())
     assert done.returncode != 0
@@ -59,8 +77,15 @@ def test_bad_config_fails_before_work_naming_the_field(tmp_path, override, messa
 def test_a_failing_job_of_a_multirun_is_recorded_and_the_others_go_on(tmp_path):
     """...in the store that MLFLOW_TRACKING_URI names, as on a cluster."""
     store = tmp_path / "elsewhere.db"
-    done = app(tmp_path, "-m", "stages=[drive]", "traffic.vehicles=-3,5", "town=town02", "drive.scenarios=[1]",
-               env={"MLFLOW_TRACKING_URI": f"sqlite:///{store}"})
+    done = app(
+        tmp_path,
+        "-m",
+        "stages=[drive]",
+        "traffic.vehicles=-3,5",
+        "town=town02",
+        "drive.scenarios=[1]",
+        env={"MLFLOW_TRACKING_URI": f"sqlite:///{store}"},
+    )
     assert done.returncode != 0 and "traffic.vehicles: must be >= 0" in done.stderr
     assert store.is_file() and not (tmp_path / "mlflow.db").exists()
     mlflow.set_tracking_uri(f"sqlite:///{store}")
@@ -78,8 +103,16 @@ def test_supervised_phase_collects_once_and_trains_each_encoder(tmp_path):
     """stages=[collect,pretrain] at the smoke scale: one MLflow run per variant; the second
     variant (the random encoder: measured, never trained) finds the dataset and the unseen
     towns' test set in the cache (same keys)."""
-    small = ("dataset.towns=[town02]", "dataset.shards=2", "dataset.episodes_per_shard=1", "dataset.episode_steps=20",
-             "dataset.warmup_steps=5", "dataset.validation_every=2", "dataset.workers=1", "pretrain.epochs=1")
+    small = (
+        "dataset.towns=[town02]",
+        "dataset.shards=2",
+        "dataset.episodes_per_shard=1",
+        "dataset.episode_steps=20",
+        "dataset.warmup_steps=5",
+        "dataset.validation_every=2",
+        "dataset.workers=1",
+        "pretrain.epochs=1",
+    )
     for variant in ("all", "random"):
         done = app(tmp_path, "stages=[collect,pretrain]", f"encoder={variant}", *small)
         assert done.returncode == 0, done.stderr
@@ -92,17 +125,29 @@ def test_supervised_phase_collects_once_and_trains_each_encoder(tmp_path):
     assert runs["tags.test_dataset_key"].nunique() == 1 and runs["metrics.test_miou_static"].notna().all()
     assert runs["tags.encoder_key"].nunique() == 2 and runs["tags.pretrain_precision"].eq("fp32").all()
     for run_id in runs["run_id"]:
-        assert {"encoder.pt", "samples.png", "confusion.csv", "probes.npz"} <= {a.path for a in mlflow.MlflowClient().list_artifacts(run_id)}
-    assert runs["metrics.val_miou"].notna().all()  # (these few frames give no probe two classes to score: tests/test_pretrain.py)
+        assert {"encoder.pt", "samples.png", "confusion.csv", "probes.npz"} <= {
+            a.path for a in mlflow.MlflowClient().list_artifacts(run_id)
+        }
+    assert (
+        runs["metrics.val_miou"].notna().all()
+    )  # (these few frames give no probe two classes to score: tests/test_pretrain.py)
     # another test set: the trained encoder is measured again on it, not retrained
-    checkpoint = next(p for p in (tmp_path / ".ia_bench_cache" / "encoder").glob("*/checkpoint.pt")
-                      if p.parent.name == runs.set_index("tags.encoder").loc["all", "tags.encoder_key"])
+    checkpoint = next(
+        p
+        for p in (tmp_path / ".ia_bench_cache" / "encoder").glob("*/checkpoint.pt")
+        if p.parent.name == runs.set_index("tags.encoder").loc["all", "tags.encoder_key"]
+    )
     trained = checkpoint.stat().st_mtime_ns
     again = app(tmp_path, "stages=[collect,pretrain]", "encoder=all", *small, "dataset.test_shards=2")
     assert again.returncode == 0, again.stderr
-    assert "measured again (its test_* measures are of the test set" in again.stderr and checkpoint.stat().st_mtime_ns == trained
+    assert (
+        "measured again (its test_* measures are of the test set" in again.stderr
+        and checkpoint.stat().st_mtime_ns == trained
+    )
     last = mlflow.search_runs(experiment_names=["ia_bench"], order_by=["start_time DESC"]).iloc[0]
-    assert last["tags.cache_pretrain"] == "remeasured" and last["tags.test_dataset_key"] not in set(runs["tags.test_dataset_key"])
+    assert last["tags.cache_pretrain"] == "remeasured" and last["tags.test_dataset_key"] not in set(
+        runs["tags.test_dataset_key"]
+    )
     assert last["metrics.test_miou_static"] != runs.set_index("tags.encoder").loc["all", "metrics.test_miou_static"]
 
 
@@ -115,17 +160,40 @@ def test_the_whole_pipeline_trains_evaluates_and_logs_to_mlflow(tmp_path):
     """stages=[collect,pretrain,train,evaluate] at the smoke scale with the random encoder (never
     trained): the agent's rounds, its snapshots as artifacts, the protocol's rows, and a rerun
     that finds the agent finished."""
-    small = ("encoder=random", "town=town02", "dataset.towns=[town02]", "dataset.test_towns=[]", "dataset.shards=1",
-             "dataset.episodes_per_shard=2", "dataset.episode_steps=10", "dataset.warmup_steps=5", "dataset.validation_every=2",
-             "dataset.workers=1", "rl.steps=400", "rl.encoder_precision=auto")
-    done = app(tmp_path, "stages=[collect,pretrain,train,evaluate]", "actions=steer9", "reward=no_angle", "world.eval_timeout_s=15",
-               *small)
+    small = (
+        "encoder=random",
+        "town=town02",
+        "dataset.towns=[town02]",
+        "dataset.test_towns=[]",
+        "dataset.shards=1",
+        "dataset.episodes_per_shard=2",
+        "dataset.episode_steps=10",
+        "dataset.warmup_steps=5",
+        "dataset.validation_every=2",
+        "dataset.workers=1",
+        "rl.steps=400",
+        "rl.encoder_precision=auto",
+    )
+    done = app(
+        tmp_path,
+        "stages=[collect,pretrain,train,evaluate]",
+        "actions=steer9",
+        "reward=no_angle",
+        "world.eval_timeout_s=15",
+        *small,
+    )
     assert done.returncode == 0, done.stderr
     mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
     run = mlflow.search_runs(experiment_names=["ia_bench"]).iloc[0]
-    assert run["tags.actions"] == "steer9" and run["tags.reward"] == "no_angle" and run["params.world.reward.angle_term"] == "False"
+    assert (
+        run["tags.actions"] == "steer9"
+        and run["tags.reward"] == "no_angle"
+        and run["params.world.reward.angle_term"] == "False"
+    )
     assert run["metrics.train_actor_steps"] == 400 and run["metrics.replay_size"] > 200
-    assert run["params.rl.encoder_precision"] == "auto" and run["tags.rl_encoder_precision"] == resolve_precision("auto")
+    assert run["params.rl.encoder_precision"] == "auto" and run["tags.rl_encoder_precision"] == resolve_precision(
+        "auto"
+    )
     history = mlflow.MlflowClient().get_metric_history(run["run_id"], "replay_size")
     assert [m.step for m in history] == list(range(100, 401, 100))
     snapshots = {a.path for a in mlflow.MlflowClient().list_artifacts(run["run_id"], "snapshots")}
@@ -177,5 +245,8 @@ def test_a_run_is_named_by_its_overridden_choices_and_seed():
     from ia_bench.pipeline.app import run_name
 
     choices = {"encoder": "notl", "scale": "smoke", "town": "town05"}
-    assert run_name(["encoder=notl", "seed=2", "dataset.shards=1", "scale=smoke"], choices) == "encoder=notl seed=2 scale=smoke"
+    assert (
+        run_name(["encoder=notl", "seed=2", "dataset.shards=1", "scale=smoke"], choices)
+        == "encoder=notl seed=2 scale=smoke"
+    )
     assert run_name(["rl.steps=400"], choices) == "defaults"

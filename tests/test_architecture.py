@@ -12,8 +12,11 @@ from ia_bench.pipeline import schema
 
 def test_imports_only_go_downward_from_rl():
     """No module of the RL phase imports the evaluation (docs/architecture.md's rule)."""
-    offenders = [p.name for p in (ROOT / "ia_bench" / "rl").glob("*.py") if re.search(r"^from ia_bench\.evaluation|^import ia_bench\.evaluation",
-                                                                                      p.read_text(), flags=re.MULTILINE)]
+    offenders = [
+        p.name
+        for p in (ROOT / "ia_bench" / "rl").glob("*.py")
+        if re.search(r"^from ia_bench\.evaluation|^import ia_bench\.evaluation", p.read_text(), flags=re.MULTILINE)
+    ]
     assert offenders == []
 
 
@@ -43,7 +46,13 @@ def test_one_source_of_each_default():
         if path.parent.name == "conf" or package == "_global_":  # rooted at the config's top
             nodes = {node: raw.get(node) or {} for node in defaults}
         else:  # a group's file, rooted at its package (world.reward for the reward group)
-            nodes = {package: raw} if package in defaults else {"world": {"reward": raw}} if package == "world.reward" else {}
+            nodes = (
+                {package: raw}
+                if package in defaults
+                else {"world": {"reward": raw}}
+                if package == "world.reward"
+                else {}
+            )
         for node, values in nodes.items():
             wrong += _overrides(values, defaults[node], f"{where}: {node}")
     assert wrong == []

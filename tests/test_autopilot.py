@@ -19,7 +19,9 @@ def test_autopilot_crosses_intersections_without_infractions(town, index):
     record = run_episode(env, AutopilotPolicy(), scenario, seed=index)
     assert record.reason == "route_complete"
     assert record.intersections_crossed == 4 and record.lights_passed == 4
-    assert record.red_lights == record.collisions_vehicle == record.collisions_pedestrian == record.collisions_static == 0
+    assert (
+        record.red_lights == record.collisions_vehicle == record.collisions_pedestrian == record.collisions_static == 0
+    )
     assert record.mean_abs_rotation_deg < 5.0
 
 

@@ -8,31 +8,98 @@ import sys
 
 
 def test_bench_sim_prints_rates_and_ratio():
-    done = subprocess.run([sys.executable, "-m", "ia_bench.bench", "sim", "--town", "town02", "--steps", "60",
-                           "--baseline-steps", "3", "--repeats", "1"], check=False, capture_output=True, text=True, timeout=300)
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "ia_bench.bench",
+            "sim",
+            "--town",
+            "town02",
+            "--steps",
+            "60",
+            "--baseline-steps",
+            "3",
+            "--repeats",
+            "1",
+        ],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert done.returncode == 0, done.stderr
     assert "policy steps/s" in done.stdout and "ratio (World.step / highway-env)" in done.stdout
 
 
 def test_bench_rl_prints_the_learner_actor_and_loop_lines_and_replay_memory():
-    done = subprocess.run([sys.executable, "-m", "ia_bench.bench", "rl", "--scales", "smoke", "--quick", "--updates", "2",
-                           "--loop-s", "2", "--town", "town02", "apex.backend=process"], check=False, capture_output=True, text=True, timeout=300)
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "ia_bench.bench",
+            "rl",
+            "--scales",
+            "smoke",
+            "--quick",
+            "--updates",
+            "2",
+            "--loop-s",
+            "2",
+            "--town",
+            "town02",
+            "apex.backend=process",
+        ],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert done.returncode == 0, done.stderr
     number = r"[\d.]+"
-    assert re.search(rf"^learner updates/s \[smoke\]: {number} \(the paper's 8192 features: {number}, {number}x", done.stdout, re.MULTILINE)
+    assert re.search(
+        rf"^learner updates/s \[smoke\]: {number} \(the paper's 8192 features: {number}, {number}x",
+        done.stdout,
+        re.MULTILINE,
+    )
     assert re.search(rf"^actor env steps/s \[smoke\]: {number} \(1 actor, 1 envs", done.stdout, re.MULTILINE)
-    assert re.search(rf"^loop env steps/s \[smoke\]: {number} \(updates/s {number}, samples per env step {number}; backend process; "
-                     rf"inline, in turns: {number} steps/s", done.stdout, re.MULTILINE)
+    assert re.search(
+        rf"^loop env steps/s \[smoke\]: {number} \(updates/s {number}, samples per env step {number}; backend process; "
+        rf"inline, in turns: {number} steps/s",
+        done.stdout,
+        re.MULTILINE,
+    )
     assert re.search(rf"frozen encoder, a batch of 1, fp32, 1 thread\(s\): torch {number} ms a frame", done.stdout)
     per_entry = 2 * 4 * 4 + 1 + 2 + 4 + 1  # speed and steer histories (float32), command, action, reward, terminal
     assert f"frozen: {8192 * 2 + per_entry:>9,}" in done.stdout  # fp16 features at the paper's grid
     assert f"explicit: {9 * 4 + per_entry:>9,}" in done.stdout  # the 9 affordances, fp32
-    assert f"dqn84: {4 * 84 * 84 + per_entry:>9,}" in done.stdout and f"dqn: {4 * 288 * 288 * 3 + per_entry:>9,}  (60.6x frozen)" in done.stdout
+    assert (
+        f"dqn84: {4 * 84 * 84 + per_entry:>9,}" in done.stdout
+        and f"dqn: {4 * 288 * 288 * 3 + per_entry:>9,}  (60.6x frozen)" in done.stdout
+    )
 
 
 def test_bench_eval_prints_the_bagging_overhead():
-    done = subprocess.run([sys.executable, "-m", "ia_bench.bench", "eval", "--scales", "smoke", "--decisions", "5", "--repeats", "1",
-                           "--town", "town02"], check=False, capture_output=True, text=True, timeout=300)
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "ia_bench.bench",
+            "eval",
+            "--scales",
+            "smoke",
+            "--decisions",
+            "5",
+            "--repeats",
+            "1",
+            "--town",
+            "town02",
+        ],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert done.returncode == 0, done.stderr
     overhead = [line for line in done.stdout.splitlines() if line.strip().startswith("bagging overhead:")]
     assert len(overhead) == 1 and overhead[0].strip().endswith("%")

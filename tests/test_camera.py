@@ -87,7 +87,10 @@ def test_viewpoint_augmentation_moves_image_and_labels_together(scene):
     shift = camera.px_per_m  # the camera 1 m to the left: the scene 1 m to the right
     label_before, _colour_before = vehicle_mask(camera, rgb, labels)
     label_after, colour_after = vehicle_mask(camera, moved_rgb, moved_labels)
-    centroid = lambda mask: np.argwhere(mask).mean(axis=0)
+
+    def centroid(mask):
+        return np.argwhere(mask).mean(axis=0)
+
     assert centroid(label_after)[1] - centroid(label_before)[1] == pytest.approx(shift, abs=1.0)
     assert np.allclose(centroid(label_after), centroid(colour_after)) and np.array_equal(label_after, colour_after)
     _, turned_labels = camera.render(yaw=np.deg2rad(10))
@@ -107,7 +110,9 @@ def test_weather_changes_rgb_never_labels(scene):
 
 def mini_camera(world, supersample: int) -> Camera:
     """The mini scale's geometry (96 px for 64 m: 0.67 m per pixel), no noise."""
-    camera = Camera(world, CameraSpec(resolution=96, view_m=64.0, noise=0.0, weathers=("clear",), supersample=supersample))
+    camera = Camera(
+        world, CameraSpec(resolution=96, view_m=64.0, noise=0.0, weathers=("clear",), supersample=supersample)
+    )
     camera.begin_episode(np.random.default_rng(0))
     return camera
 
@@ -128,9 +133,12 @@ def test_supersampling_resolves_lateral_offsets_under_a_pixel(scene):
 def test_supersampled_frames_keep_the_geometry_labels_and_texture(scene):
     world, _ = scene
     (rgb_1, labels_1), (rgb_3, labels_3) = mini_camera(world, 1).render(), mini_camera(world, 3).render()
-    car = lambda labels: np.argwhere(labels == C.MOVING_OBSTACLE).mean(axis=0)
+
+    def car(labels):
+        return np.argwhere(labels == C.MOVING_OBSTACLE).mean(axis=0)
+
     assert np.allclose(car(labels_3), car(labels_1), atol=0.35)  # the same pose, in image pixels
-    assert 0.9 < (labels_3 == labels_1).mean()  # the rest differ by under a pixel, at class edges
+    assert (labels_3 == labels_1).mean() > 0.9  # the rest differ by under a pixel, at class edges
     markings = [np.count_nonzero(labels == C.ROAD_MARKING) for labels in (labels_1, labels_3)]
     assert 0.8 < markings[1] / markings[0] < 1.25  # still one output pixel wide, so still labelled
     road = (labels_1 == C.ROAD) & (labels_3 == C.ROAD)

@@ -24,8 +24,15 @@ from ia_bench.sim.idm import FAR
 from ia_bench.sim.spec import ConfigError
 from ia_bench.vocab import SemanticClass
 
-SPEC = CollectSpec(towns=(CROSS,), shards=3, episodes_per_shard=2, episode_steps=15, warmup_steps=4, validation_every=3,
-                   camera={"resolution": 64, "lateral_augment_m": 1.0, "yaw_augment_deg": 10.0})
+SPEC = CollectSpec(
+    towns=(CROSS,),
+    shards=3,
+    episodes_per_shard=2,
+    episode_steps=15,
+    warmup_steps=4,
+    validation_every=3,
+    camera={"resolution": 64, "lateral_augment_m": 1.0, "yaw_augment_deg": 10.0},
+)
 
 
 @pytest.fixture(scope="module")
@@ -40,7 +47,9 @@ def test_samples_hold_stacks_masks_and_affordances(dataset):
     assert train["images"].shape[1:] == (4, 64, 64, 3) and train["images"].dtype == np.uint8
     assert train["labels"].shape[1:] == (4, 64, 64) and train["labels"].max() < len(SemanticClass)
     assert len(train["speed"]) == len(train["images"]) == len(train["command"])
-    assert sum(e["samples"] for e in manifest["shards"].values()) == len(train["speed"]) + len(load(folder, "validation")["speed"])
+    assert sum(e["samples"] for e in manifest["shards"].values()) == len(train["speed"]) + len(
+        load(folder, "validation")["speed"]
+    )
 
 
 def test_split_is_by_episode(dataset):
@@ -56,8 +65,12 @@ def test_a_split_holds_its_shards_samples_in_shard_order(dataset):
     splits = load_splits(folder, ("all", "validation", "train"))  # one pass over the shards
     for name in ("images", "labels", "speed", "episode"):
         assert np.array_equal(splits["all"][name], np.concatenate([shard[name] for shard in shards]))
-        assert np.array_equal(splits["validation"][name], np.concatenate([shard[name][shard["validation"]] for shard in shards]))
-        assert np.array_equal(splits["train"][name], np.concatenate([shard[name][~shard["validation"]] for shard in shards]))
+        assert np.array_equal(
+            splits["validation"][name], np.concatenate([shard[name][shard["validation"]] for shard in shards])
+        )
+        assert np.array_equal(
+            splits["train"][name], np.concatenate([shard[name][~shard["validation"]] for shard in shards])
+        )
         assert np.array_equal(load(folder, "validation")[name], splits["validation"][name])
     assert set(load(folder, without=("images", "labels"))) == set(splits["train"]) - {"images", "labels"}
 
@@ -67,7 +80,9 @@ def test_streamed_stacks_read_as_the_loaded_split(dataset):
     loaded, streamed = load(folder, "all")["images"], streamed_stacks(folder, "all")
     per_shard = [len(np.load(folder / manifest["shards"][str(k)]["file"])["validation"]) for k in range(SPEC.shards)]
     assert len(streamed) == len(loaded) == sum(per_shard)
-    across = slice(per_shard[0] - 1, per_shard[0] + per_shard[1] + 1)  # the end of shard 0, all of shard 1, the start of shard 2
+    across = slice(
+        per_shard[0] - 1, per_shard[0] + per_shard[1] + 1
+    )  # the end of shard 0, all of shard 1, the start of shard 2
     for part in (slice(0, 2), across, slice(len(loaded) - 1, None), slice(None), slice(1, 1)):
         assert np.array_equal(streamed[part], loaded[part])
     with pytest.raises(IndexError, match="contiguous"):
@@ -103,7 +118,11 @@ def test_a_shard_is_hashed_once_a_process_until_its_file_is_written(dataset, tmp
     load(copy)
     assert sorted(hashed) == sorted(entry["file"] for entry in manifest["shards"].values())
     hashed.clear()
-    load(copy, "validation"), streamed_stacks(copy), collect(copy, SPEC)  # the pretrain stage's reads, and a finished collection's check
+    (
+        load(copy, "validation"),
+        streamed_stacks(copy),
+        collect(copy, SPEC),
+    )  # the pretrain stage's reads, and a finished collection's check
     assert hashed == []
     shard = copy / manifest["shards"]["1"]["file"]
     content = bytearray(shard.read_bytes())
@@ -130,8 +149,8 @@ from ia_bench.affordance.dataset import CollectSpec, collect
 from ia_bench.pipeline import termination
 from ia_bench.sim.spec import town_spec
 termination.install()
-spec = CollectSpec(towns=(asdict(town_spec("town02")),), shards=2, episodes_per_shard=1, episode_steps=3, warmup_steps=1,
-                   validation_every=2, camera={{"resolution": 64}})
+spec = CollectSpec(towns=(asdict(town_spec("town02")),), shards=2, episodes_per_shard=1, episode_steps=3,
+                   warmup_steps=1, validation_every=2, camera={{"resolution": 64}})
 collect({str(tmp_path)!r}, spec, workers=2)
 collect({str(tmp_path)!r}, spec, workers=2)  # nothing to do: idle workers, ended at once
 print("collected", flush=True)
@@ -168,8 +187,20 @@ def test_another_config_never_overwrites_a_dataset(dataset):
 def test_the_evaluation_world_adds_its_pedestrians_crossing_ahead(tmp_path):
     """The obstacle probe's data: with no background agents, only the protocol's crossers can
     be ahead, and only the evaluation world spawns them."""
-    crossers_only = {"vehicles": 0, "pedestrians": 0, "eval_pedestrian_interval_s": [1.0, 2.0], "eval_pedestrian_ahead_m": [22.0, 32.0]}
-    spec = {**SPEC.as_dict(), "towns": SPEC.towns, "traffic": crossers_only, "shards": 1, "episodes_per_shard": 1, "episode_steps": 100}
+    crossers_only = {
+        "vehicles": 0,
+        "pedestrians": 0,
+        "eval_pedestrian_interval_s": [1.0, 2.0],
+        "eval_pedestrian_ahead_m": [22.0, 32.0],
+    }
+    spec = {
+        **SPEC.as_dict(),
+        "towns": SPEC.towns,
+        "traffic": crossers_only,
+        "shards": 1,
+        "episodes_per_shard": 1,
+        "episode_steps": 100,
+    }
     del spec["world_mode"]
     obstacle = {}
     for mode in ("train", "eval"):

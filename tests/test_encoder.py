@@ -1,4 +1,5 @@
-"""The ResNet-18 encoder keeps its 512 x g x g state (the paper's g = 4, the mini scale's 2) at every supported resolution."""
+"""The ResNet-18 encoder keeps its 512 x g x g state (the paper's g = 4, the mini scale's 2) at
+every supported resolution."""
 
 from __future__ import annotations
 

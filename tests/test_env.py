@@ -45,6 +45,7 @@ def test_same_seed_same_episode(env):
         for _ in range(30):
             out.append(env.step(np.array([0.05, 0.6, 0.0], np.float32))[0]["image"])
         return np.array(out)
+
     assert np.array_equal(rollout(3), rollout(3))
     assert not np.array_equal(rollout(3), rollout(4))
 
@@ -79,9 +80,14 @@ def test_rgb_array_render_and_bad_camera_configs():
     env.reset(seed=0)
     frame = env.render()
     assert frame.shape == (384, 384, 3) and frame.dtype == np.uint8
-    for camera, field in (({"resolution": 100}, "camera.resolution"), ({"weathers": ["snow"]}, "camera.weathers"),
-                          ({"frame_offsets": [-2, -1]}, "camera.frame_offsets"), ({"lateral_augment_m": 9}, "camera.lateral_augment_m"),
-                          ({"supersample": 0}, "camera.supersample"), ({"supersample": 2.5}, "camera.supersample")):
+    for camera, field in (
+        ({"resolution": 100}, "camera.resolution"),
+        ({"weathers": ["snow"]}, "camera.weathers"),
+        ({"frame_offsets": [-2, -1]}, "camera.frame_offsets"),
+        ({"lateral_augment_m": 9}, "camera.lateral_augment_m"),
+        ({"supersample": 0}, "camera.supersample"),
+        ({"supersample": 2.5}, "camera.supersample"),
+    ):
         with pytest.raises(ConfigError, match=field):
             gym.make(ia_bench.ENV_ID, town=CROSS, camera=camera)
 
@@ -103,7 +109,9 @@ def test_bad_actions_are_refused_with_a_message_and_out_of_range_ones_clipped_wi
 
 def test_a_failed_reset_is_named_and_leaves_the_env_refusing_to_step(env):
     env.reset(seed=0)
-    with pytest.raises(TypeError, match=r"reset\(options=\{'scenario': ...\}\): a Scenario or a dict .* got 'r1c1:N' \(str\)"):
+    with pytest.raises(
+        TypeError, match=r"reset\(options=\{'scenario': ...\}\): a Scenario or a dict .* got 'r1c1:N' \(str\)"
+    ):
         env.reset(options={"scenario": "r1c1:N"})
     with pytest.raises(RuntimeError, match="before a successful reset"):
         env.unwrapped.step([0.0, 0.5, 0.0])

@@ -29,19 +29,40 @@ from ia_bench.vocab import Manoeuvre
 
 
 def record(**fields) -> dict:
-    base = {"intersections_crossed": 10, "intersections_total": 10, "lights_passed": 10, "red_lights": 0, "collisions_vehicle": 0,
-            "collisions_pedestrian": 0, "collisions_static": 0, "pedestrians_encountered": 0, "pedestrians_passed": 0,
-            "mean_abs_rotation_deg": 1.0, "distance_m": 1000.0, "reason": "route_complete"}
+    base = {
+        "intersections_crossed": 10,
+        "intersections_total": 10,
+        "lights_passed": 10,
+        "red_lights": 0,
+        "collisions_vehicle": 0,
+        "collisions_pedestrian": 0,
+        "collisions_static": 0,
+        "pedestrians_encountered": 0,
+        "pedestrians_passed": 0,
+        "mean_abs_rotation_deg": 1.0,
+        "distance_m": 1000.0,
+        "reason": "route_complete",
+    }
     return base | fields
 
 
 def test_metrics_on_hand_made_episodes():
-    table = pd.DataFrame([
-        record(),  # a perfect episode
-        record(intersections_crossed=3, red_lights=1, lights_passed=4, reason="collision_static", distance_m=300.0),  # ran a red
-        record(intersections_crossed=5, lights_passed=6, pedestrians_encountered=3, pedestrians_passed=2, collisions_pedestrian=1,
-               mean_abs_rotation_deg=4.0),  # hit one of the three pedestrians it met
-    ])
+    table = pd.DataFrame(
+        [
+            record(),  # a perfect episode
+            record(
+                intersections_crossed=3, red_lights=1, lights_passed=4, reason="collision_static", distance_m=300.0
+            ),  # ran a red
+            record(
+                intersections_crossed=5,
+                lights_passed=6,
+                pedestrians_encountered=3,
+                pedestrians_passed=2,
+                collisions_pedestrian=1,
+                mean_abs_rotation_deg=4.0,
+            ),  # hit one of the three pedestrians it met
+        ]
+    )
     m = aggregate(table)
     assert m["inters_pct"] == pytest.approx((100 + 30 + 50) / 3)  # mean over episodes, not pooled
     assert m["tl_pct"] == pytest.approx(100 * (20 - 1) / 20)
@@ -53,13 +74,25 @@ def test_metrics_on_hand_made_episodes():
 
 def test_inters_by_manoeuvre_counts_the_crossed_and_the_one_an_episode_failed_before():
     L, R, S = Manoeuvre.LEFT, Manoeuvre.RIGHT, Manoeuvre.STRAIGHT
-    suite = Suite("hand_made", "town05", 1, (Scenario("r0c0:E", orders=(L, R, S)), Scenario("r1c1:N", orders=(R, L, L))))
-    table = pd.DataFrame([
-        record(scenario=0, intersections_crossed=3, intersections_total=3),  # the route complete: L, R and S crossed
-        record(scenario=0, intersections_crossed=1, intersections_total=3, reason="collision_static"),  # L crossed, ended before R
-        record(scenario=1, intersections_crossed=0, intersections_total=3, reason="lost_route"),  # failed its first R
-        record(scenario=1, intersections_crossed=2, intersections_total=3, reason="timeout"),  # R, L crossed; the time limit is no failure
-    ])
+    suite = Suite(
+        "hand_made", "town05", 1, (Scenario("r0c0:E", orders=(L, R, S)), Scenario("r1c1:N", orders=(R, L, L)))
+    )
+    table = pd.DataFrame(
+        [
+            record(
+                scenario=0, intersections_crossed=3, intersections_total=3
+            ),  # the route complete: L, R and S crossed
+            record(
+                scenario=0, intersections_crossed=1, intersections_total=3, reason="collision_static"
+            ),  # L crossed, ended before R
+            record(
+                scenario=1, intersections_crossed=0, intersections_total=3, reason="lost_route"
+            ),  # failed its first R
+            record(
+                scenario=1, intersections_crossed=2, intersections_total=3, reason="timeout"
+            ),  # R, L crossed; the time limit is no failure
+        ]
+    )
     m = aggregate(table, suite)
     assert (m["inters_left_attempted"], m["inters_right_attempted"], m["inters_straight_attempted"]) == (3, 4, 1)
     assert m["inters_left_pct"] == 100 and m["inters_right_pct"] == 50 and m["inters_straight_pct"] == 100
@@ -89,6 +122,7 @@ def test_oscillation_is_the_mean_absolute_rotation_to_the_road_of_a_weaving_driv
         out = original(action)
         rotations.append(abs(out[4]["affordances"]["rotation"]))
         return out
+
     env.step = step
     result = run_episode(env, policy, Scenario("r1c0:E", orders=()), seed=0, max_steps=150)
     assert result.reason == "duration" and result.steps == 150
@@ -99,7 +133,11 @@ def test_oscillation_is_the_mean_absolute_rotation_to_the_road_of_a_weaving_driv
 def test_bagging_modes_and_the_release_brake_rule():
     actions = ActionSet.preset("steer9")  # 9 steering values x {0, 0.5, 1 throttle, brake}
     q = np.zeros((3, actions.n))
-    q[0, 9 * 2 + 8], q[1, 9 * 3 + 0], q[2, 9 * 3 + 4] = 1.0, 1.0, 1.0  # full left at throttle 1; brake + right; brake straight
+    q[0, 9 * 2 + 8], q[1, 9 * 3 + 0], q[2, 9 * 3 + 4] = (
+        1.0,
+        1.0,
+        1.0,
+    )  # full left at throttle 1; brake + right; brake straight
     steer = actions.steering_grid()
     release = bagged_control(q, actions, 0.0, "release")
     assert release == pytest.approx([(steer[8] + steer[0] + steer[4]) / 3, 1.0 / 3, 2 / 3])  # 2 of 3 brake: brake 2/3
@@ -108,8 +146,12 @@ def test_bagging_modes_and_the_release_brake_rule():
     assert bagged_control(q, actions, 0.0, "release")[2] == 0.0
     q_mean = np.array([[0.0, 3.0, 0.0], [2.0, 0.0, 0.0], [2.0, 0.0, 0.0]])  # argmax of the mean: 0; of each: 1, 0, 0
     three = ActionSet(steer_values=3)
-    assert bagged_control(np.pad(q_mean, ((0, 0), (0, 9))), three, 0.0, "q_mean") == pytest.approx(three.control(np.array([0]), np.zeros(1))[0])
-    assert bagged_control(np.pad(q_mean, ((0, 0), (0, 9))), three, 0.0, "none") == pytest.approx(three.control(np.array([0]), np.zeros(1))[0])
+    assert bagged_control(np.pad(q_mean, ((0, 0), (0, 9))), three, 0.0, "q_mean") == pytest.approx(
+        three.control(np.array([0]), np.zeros(1))[0]
+    )
+    assert bagged_control(np.pad(q_mean, ((0, 0), (0, 9))), three, 0.0, "none") == pytest.approx(
+        three.control(np.array([0]), np.zeros(1))[0]
+    )
 
 
 def test_a_bag_is_the_last_three_snapshots_and_a_gap_is_an_error():
@@ -133,7 +175,9 @@ def test_suites_are_validated_against_their_town(tmp_path):
     with pytest.raises(ConfigError, match="nowhere.yaml: scenario 0: .*r9c9"):
         load_suite("nowhere", town, folder=tmp_path)
     (tmp_path / "impossible.yaml").write_text("town: town02\nscenarios:\n- {start: 'r0c0:E', orders: [right]}\n")
-    with pytest.raises(ConfigError, match="impossible.yaml: scenario 0: scenario.orders\\[0\\]: right is impossible at r0c1"):
+    with pytest.raises(
+        ConfigError, match="impossible.yaml: scenario 0: scenario.orders\\[0\\]: right is impossible at r0c1"
+    ):
         load_suite("impossible", town, folder=tmp_path)
     (tmp_path / "typo.yaml").write_text("town: town02\nscenarios:\n- {start: 'r0c0:E', orders: [left, fly]}\n")
     with pytest.raises(ConfigError, match="typo.yaml: scenario 0.orders: unknown manoeuvre 'fly'"):
@@ -144,8 +188,12 @@ def test_suites_are_validated_against_their_town(tmp_path):
 
 def _protocol(workers: int) -> Protocol:
     suite = load_suite("town02")
-    env = {"town": "town02", "traffic": {"vehicles": 5, "pedestrians": 5}, "world": {"mode": "eval", "eval_timeout_s": 8.0},
-           "camera": {"resolution": 64, "weathers": "test"}}
+    env = {
+        "town": "town02",
+        "traffic": {"vehicles": 5, "pedestrians": 5},
+        "world": {"mode": "eval", "eval_timeout_s": 8.0},
+        "camera": {"resolution": 64, "weathers": "test"},
+    }
     return Protocol(suite, env, runs=2, scenarios=(0,), seed=4, workers=workers)
 
 
@@ -173,7 +221,9 @@ def test_bad_protocol_inputs_name_the_field():
 def test_the_protocol_on_ray_gives_the_same_records():
     ray = pytest.importorskip("ray")
     try:
-        on_ray, _ = evaluate(PolicySpec("random", actions=ActionSet.preset("steer9")), replace(_protocol(workers=2), backend="ray"))
+        on_ray, _ = evaluate(
+            PolicySpec("random", actions=ActionSet.preset("steer9")), replace(_protocol(workers=2), backend="ray")
+        )
     finally:
         ray.shutdown()
     inline, _ = evaluate(PolicySpec("random", actions=ActionSet.preset("steer9")), _protocol(workers=1))
@@ -186,7 +236,9 @@ def test_the_first_episode_is_filmed_on_request():
     assert video is not None and video.name == "filmed.mp4" and video.stat().st_size > 1000
 
 
-def test_a_dropped_sigterm_ends_an_evaluation_at_its_next_episode_which_then_resumes(tmp_path, monkeypatch, sigterm_dropped):
+def test_a_dropped_sigterm_ends_an_evaluation_at_its_next_episode_which_then_resumes(
+    tmp_path, monkeypatch, sigterm_dropped
+):
     episodes, episode = [], protocol_module._episode
     monkeypatch.setattr(protocol_module, "_episode", lambda *job: episodes.append(job) or episode(*job))
     mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
@@ -200,7 +252,9 @@ def test_a_dropped_sigterm_ends_an_evaluation_at_its_next_episode_which_then_res
         assert len(episodes) == 2  # only the episode the kill left
         whole, _ = cached_evaluation(policy, _protocol(workers=1), "random", tmp_path / "whole")
     timing = ["wall_s", "steps_per_s"]
-    pd.testing.assert_frame_equal(resumed.drop(columns=timing), whole.drop(columns=timing))  # as one uninterrupted evaluation
+    pd.testing.assert_frame_equal(
+        resumed.drop(columns=timing), whole.drop(columns=timing)
+    )  # as one uninterrupted evaluation
     assert not list(tmp_path.glob("killed/evaluation/*/records.partial"))
 
 
@@ -234,5 +288,7 @@ def test_corrupt_evaluation_records_fail_instead_of_being_reported(tmp_path):
 def test_an_agent_trained_under_other_world_options_says_which():
     trained = {"mode": "train", "eval_timeout_s": 900.0, "reward": {"stop_profile": "kinematic", "angle_term": False}}
     job = {"mode": "eval", "eval_timeout_s": 300.0, "reward": {"angle_term": False}}
-    assert trained_otherwise(trained, job) == {"world.reward.stop_profile": "kinematic"}  # not the mode, nor the time limit
+    assert trained_otherwise(trained, job) == {
+        "world.reward.stop_profile": "kinematic"
+    }  # not the mode, nor the time limit
     assert trained_otherwise(job, job) == {}

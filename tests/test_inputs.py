@@ -26,8 +26,14 @@ from ia_bench.vocab import RL_TORSOS, Command
 @pytest.mark.parametrize("torso", RL_TORSOS)
 def test_each_torso_reads_its_stored_state_into_the_iqn_state(torso):
     resolution, rng = 64, np.random.default_rng(0)
-    observations = [{"image": rng.integers(0, 256, (4, resolution, resolution, 3), dtype=np.uint8), "command": int(Command.FOLLOW_LANE),
-                     "affordances": rng.uniform(-1, 1, len(AFFORDANCE_STATE)).astype(np.float32)} for _ in range(2)]
+    observations = [
+        {
+            "image": rng.integers(0, 256, (4, resolution, resolution, 3), dtype=np.uint8),
+            "command": int(Command.FOLLOW_LANE),
+            "affordances": rng.uniform(-1, 1, len(AFFORDANCE_STATE)).astype(np.float32),
+        }
+        for _ in range(2)
+    ]
     encoder = FrozenEncoder(AffordanceModel(resolution, EncoderVariant.preset("all")))
     stored = inputs.make_observer(torso, encoder, WorldSpec())(observations)
     assert stored.shape == (2, *inputs.state_shape(torso, resolution)) and stored.dtype == inputs.state_dtype(torso)
@@ -44,12 +50,16 @@ def test_the_explicit_torso_reads_the_envs_ground_truth_affordances():
     assert env.observation_space["affordances"].contains(state)
     named = dict(zip(AFFORDANCE_STATE, state.tolist()))
     truth = info["affordances"]
-    assert named["lateral_distance"] == pytest.approx(truth["lateral_distance"] / env.world.spec.reward.d_max_m, abs=1e-6)
+    assert named["lateral_distance"] == pytest.approx(
+        truth["lateral_distance"] / env.world.spec.reward.d_max_m, abs=1e-6
+    )
     assert named["lateral_distance"] > 0.01 and named["rotation"] > 0.01  # steered left: left of the route, turned left
     assert named["light_present"] == float(truth["light_present"])
     assert named["light_red"] + named["light_yellow"] + named["light_green"] == float(truth["light_present"])
     with pytest.raises(ValueError, match="affordance_state=True"):
-        inputs.make_observer("explicit")([UrbanDrivingEnv("town05", traffic="empty", camera={"resolution": 64}).reset(seed=4)[0]])
+        inputs.make_observer("explicit")(
+            [UrbanDrivingEnv("town05", traffic="empty", camera={"resolution": 64}).reset(seed=4)[0]]
+        )
 
 
 def test_dqn84_frames_are_luminance_at_84x84():
@@ -67,18 +77,32 @@ def test_full_size_pixels_keep_the_encoders_channel_order():
 
 def test_the_predicted_torso_reads_the_encoders_heads_as_the_oracles_vector():
     model = AffordanceModel(64, EncoderVariant.preset("all"))
-    heads = {"light_presence": [-5.0, 5.0], "light_state": [-5.0, 5.0], "intersection": [5.0, -5.0], "regression": [0.5, 0.7, 0.1]}
-    with torch.no_grad():  # heads that ignore the image: a green light 22.5 m ahead, 0.7 m left, turned 0.05 rad, outside a box
+    heads = {
+        "light_presence": [-5.0, 5.0],
+        "light_state": [-5.0, 5.0],
+        "intersection": [5.0, -5.0],
+        "regression": [0.5, 0.7, 0.1],
+    }
+    with (
+        torch.no_grad()
+    ):  # heads that ignore the image: a green light 22.5 m ahead, 0.7 m left, turned 0.05 rad, outside a box
         for name, bias in heads.items():
             last = getattr(model, name)[-1]
             last.weight.zero_()
             last.bias.copy_(torch.tensor(bias))
     world = WorldSpec()
     stacks = [{"image": np.zeros((4, 64, 64, 3), np.uint8), "command": int(Command.LEFT)}] * 2
-    state = dict(zip(AFFORDANCE_STATE, inputs.make_observer("predicted", FrozenEncoder(model), world)(stacks)[1].tolist()))
+    state = dict(
+        zip(AFFORDANCE_STATE, inputs.make_observer("predicted", FrozenEncoder(model), world)(stacks)[1].tolist())
+    )
     assert state["lateral_distance"] == pytest.approx(0.7 / world.reward.d_max_m)
     assert state["rotation"] == pytest.approx(0.1 * ROTATION_SCALE / np.deg2rad(world.reward.angle_max_deg))
-    assert (state["light_present"], state["light_red"], state["light_yellow"], state["light_green"]) == (1.0, 0.0, 0.0, 1.0)
+    assert (state["light_present"], state["light_red"], state["light_yellow"], state["light_green"]) == (
+        1.0,
+        0.0,
+        0.0,
+        1.0,
+    )
     assert state["light_distance"] == pytest.approx(0.5 * LIGHT_RANGE_M / world.light_range_m)
     assert state["in_intersection"] == 0.0 and state["obstacle_distance"] == 1.0  # no obstacle head: none ahead
     with pytest.raises(ValueError, match="world's spec"):
@@ -92,11 +116,15 @@ def test_the_predicted_torso_reads_each_observations_command_pair_from_condition
         last.weight.zero_()
         last.bias.copy_(torch.tensor([0.0, *(v for c in Command for v in (0.1 * c, -0.1 * c))]))
     world = WorldSpec()
-    observations = [{"image": np.zeros((4, 64, 64, 3), np.uint8), "command": int(c)} for c in (Command.LEFT, Command.RIGHT, Command.STRAIGHT)]
+    observations = [
+        {"image": np.zeros((4, 64, 64, 3), np.uint8), "command": int(c)}
+        for c in (Command.LEFT, Command.RIGHT, Command.STRAIGHT)
+    ]
     state = inputs.make_observer("predicted", FrozenEncoder(model), world)(observations)
     assert state[:, AFFORDANCE_STATE.index("lateral_distance")] * world.reward.d_max_m == pytest.approx([0.1, 0.2, 0.3])
     assert state[:, AFFORDANCE_STATE.index("rotation")] == pytest.approx(
-        -np.array([0.1, 0.2, 0.3]) * ROTATION_SCALE / np.deg2rad(world.reward.angle_max_deg))
+        -np.array([0.1, 0.2, 0.3]) * ROTATION_SCALE / np.deg2rad(world.reward.angle_max_deg)
+    )
 
 
 @pytest.mark.parametrize("torso", ["frozen", "predicted"])
@@ -109,8 +137,13 @@ def test_the_encoder_torsos_need_an_encoder_and_unknown_torsos_are_named(torso):
 
 def test_the_oracles_noise_perturbs_its_two_errors_alone_and_repeats_with_the_seed():
     def env(noise):
-        return UrbanDrivingEnv("town05", traffic="empty", camera={"resolution": 64}, affordance_state=True, affordance_noise=noise)
-    first, again, exact = (e.reset(seed=4)[0]["affordances"] for e in (env((0.5, 3.0)), env((0.5, 3.0)), env((0.0, 0.0))))
+        return UrbanDrivingEnv(
+            "town05", traffic="empty", camera={"resolution": 64}, affordance_state=True, affordance_noise=noise
+        )
+
+    first, again, exact = (
+        e.reset(seed=4)[0]["affordances"] for e in (env((0.5, 3.0)), env((0.5, 3.0)), env((0.0, 0.0)))
+    )
     assert np.array_equal(first, again)
     assert first[0] != exact[0] and first[1] != exact[1] and np.array_equal(first[2:], exact[2:])
     with pytest.raises(ValueError, match="affordance_state=True"):  # noise on no affordances is a mistake, not a no-op
@@ -121,7 +154,14 @@ def test_the_affordance_torsos_widen_the_nine_affordances_with_weights_rl_trains
     """The replay keeps the (9,) vector; the network sees ReLU(Linear_9->512) of it, so that no
     quantile of the IQN is blind to a single affordance (see AffordanceTorso)."""
     for torso in inputs.AFFORDANCE_TORSOS:
-        assert inputs.state_shape(torso, 64) == (len(AFFORDANCE_STATE),) and inputs.state_size(torso) == inputs.AFFORDANCE_WIDTH
+        assert (
+            inputs.state_shape(torso, 64) == (len(AFFORDANCE_STATE),)
+            and inputs.state_size(torso) == inputs.AFFORDANCE_WIDTH
+        )
         module = inputs.make_torso(torso, 64)
         state = module(torch.randn(3, len(AFFORDANCE_STATE)))
-        assert state.shape == (3, inputs.AFFORDANCE_WIDTH) and (state >= 0).all() and sum(p.numel() for p in module.parameters()) > 0
+        assert (
+            state.shape == (3, inputs.AFFORDANCE_WIDTH)
+            and (state >= 0).all()
+            and sum(p.numel() for p in module.parameters()) > 0
+        )

@@ -18,7 +18,9 @@ def test_each_approach_green_its_share_and_one_at_a_time(cross_town):
         green += lights.state == GREEN
         for i in np.unique(inter):
             assert np.sum(lights.state[inter == i] != RED) <= 1  # never two approaches at once
-    expected = cross_town.spec.green_s / (4 * (cross_town.spec.green_s + cross_town.spec.yellow_s + cross_town.spec.all_red_s))
+    expected = cross_town.spec.green_s / (
+        4 * (cross_town.spec.green_s + cross_town.spec.yellow_s + cross_town.spec.all_red_s)
+    )
     assert np.allclose(green / len(times), expected, atol=0.002)
     assert abs(lights.green_fraction - expected) < 1e-12
 

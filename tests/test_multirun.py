@@ -17,9 +17,22 @@ from test_app import app
 
 from ia_bench.rl.snapshots import trained_steps
 
-TINY = ("town=town02", "dataset.towns=[town02]", "dataset.test_towns=[]", "dataset.shards=1", "dataset.episodes_per_shard=2",
-        "dataset.episode_steps=10", "dataset.warmup_steps=5", "dataset.validation_every=2", "dataset.workers=1", "pretrain.epochs=1",
-        "rl.steps=300", "rl.snapshot_every=100", "evaluate.timeout_s=10", "evaluate.policies=[agent]")
+TINY = (
+    "town=town02",
+    "dataset.towns=[town02]",
+    "dataset.test_towns=[]",
+    "dataset.shards=1",
+    "dataset.episodes_per_shard=2",
+    "dataset.episode_steps=10",
+    "dataset.warmup_steps=5",
+    "dataset.validation_every=2",
+    "dataset.workers=1",
+    "pretrain.epochs=1",
+    "rl.steps=300",
+    "rl.snapshot_every=100",
+    "evaluate.timeout_s=10",
+    "evaluate.policies=[agent]",
+)
 SWEEP = ("-m", "encoder=notl,noseg,all", "seed=1,2", *TINY)
 METRICS = [f"metrics.agent_{m}" for m in ("inters_pct", "tl_pct", "ped_pct", "osc_deg", "distance_m")]
 
@@ -28,29 +41,47 @@ def runs_of(store, experiment: str) -> tuple[pd.DataFrame, pd.Series]:
     mlflow.set_tracking_uri(f"sqlite:///{store}")
     runs = mlflow.search_runs(experiment_names=[experiment])
     kind = runs["tags.ia_bench.run"]
-    (_, parent), = runs[kind == "sweep"].iterrows()
+    ((_, parent),) = runs[kind == "sweep"].iterrows()
     return runs[kind == "job"].sort_values(["tags.encoder", "tags.seed"]).reset_index(drop=True), parent
 
 
 def test_the_sweep_in_parallel_then_again_from_the_cache(tmp_path):
-    built = app(tmp_path, *SWEEP, "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", "mlflow.experiment=parallel", timeout=600)
+    built = app(
+        tmp_path, *SWEEP, "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", "mlflow.experiment=parallel", timeout=600
+    )
     assert built.returncode == 0, built.stderr
     assert "database is locked" not in built.stderr + built.stdout
     jobs, parent = runs_of(tmp_path / "mlflow.db", "parallel")
     # six finished jobs, children of the sweep's run, each with the protocol's metrics
     assert len(jobs) == 6 and (jobs["status"] == "FINISHED").all()
-    assert set(zip(jobs["tags.encoder"], jobs["tags.seed"])) == {(e, s) for e in ("notl", "noseg", "all") for s in ("1", "2")}
+    assert set(zip(jobs["tags.encoder"], jobs["tags.seed"])) == {
+        (e, s) for e in ("notl", "noseg", "all") for s in ("1", "2")
+    }
     assert (jobs["tags.mlflow.parentRunId"] == parent["run_id"]).all() and parent["status"] == "FINISHED"
-    assert "encoder=notl,noseg,all" in parent["tags.sweep_command"] and "hydra/launcher=joblib" in parent["tags.sweep_command"]
-    assert parent["tags.mlflow.runName"].startswith("sweep ") and "encoder=notl,noseg,all" in parent["tags.mlflow.runName"]
-    assert all(f"encoder={e}" in name and f"seed={s}" in name and "dataset." not in name  # by their overridden choices
-               for name, e, s in zip(jobs["tags.mlflow.runName"], jobs["tags.encoder"], jobs["tags.seed"]))
+    assert (
+        "encoder=notl,noseg,all" in parent["tags.sweep_command"]
+        and "hydra/launcher=joblib" in parent["tags.sweep_command"]
+    )
+    assert (
+        parent["tags.mlflow.runName"].startswith("sweep ") and "encoder=notl,noseg,all" in parent["tags.mlflow.runName"]
+    )
+    assert all(
+        f"encoder={e}" in name and f"seed={s}" in name and "dataset." not in name  # by their overridden choices
+        for name, e, s in zip(jobs["tags.mlflow.runName"], jobs["tags.encoder"], jobs["tags.seed"])
+    )
     assert (jobs["tags.ia_bench.served_from_cache"] == "false").all()
-    assert set(METRICS) <= set(jobs.columns)  # TL and Ped. are NaN ("NA" in the paper) for an episode that met no light or pedestrian
+    assert set(METRICS) <= set(
+        jobs.columns
+    )  # TL and Ped. are NaN ("NA" in the paper) for an episode that met no light or pedestrian
     assert jobs[["metrics.agent_inters_pct", "metrics.agent_osc_deg", "metrics.agent_distance_m"]].notna().all().all()
     # the dataset was collected once, each encoder trained once (whatever the RL seed), each agent once
     cache = tmp_path / ".ia_bench_cache"
-    assert [len(list((cache / stage).iterdir())) for stage in ("dataset", "encoder", "agent", "evaluation")] == [1, 3, 6, 6]
+    assert [len(list((cache / stage).iterdir())) for stage in ("dataset", "encoder", "agent", "evaluation")] == [
+        1,
+        3,
+        6,
+        6,
+    ]
     assert jobs["tags.dataset_key"].nunique() == 1 and jobs["tags.encoder_key"].nunique() == 3
     assert (jobs["tags.cache_collect"] == "hit").sum() == 5 and (jobs["tags.cache_pretrain"] == "hit").sum() == 3
     assert (jobs["tags.cache_train"] == "built").all()
@@ -60,18 +91,35 @@ def test_the_sweep_in_parallel_then_again_from_the_cache(tmp_path):
     repeat, _ = runs_of(tmp_path / "mlflow.db", "repeat")
     for stage in ("collect", "pretrain", "train", "evaluate"):
         assert (repeat[f"tags.cache_{stage}"] == "hit").all(), stage
-    assert (repeat["tags.ia_bench.served_from_cache"] == "true").all() and repeat["tags.ia_bench.job_key"].tolist() == jobs["tags.ia_bench.job_key"].tolist()
-    assert not any(unit in again.stderr for unit in ("batch/s", "s/batch", "step/s", "s/step", "episode/s", "s/episode"))  # no bar: nothing ran
+    assert (repeat["tags.ia_bench.served_from_cache"] == "true").all() and repeat[
+        "tags.ia_bench.job_key"
+    ].tolist() == jobs["tags.ia_bench.job_key"].tolist()
+    assert not any(
+        unit in again.stderr for unit in ("batch/s", "s/batch", "step/s", "s/step", "episode/s", "s/episode")
+    )  # no bar: nothing ran
     pd.testing.assert_frame_equal(repeat[METRICS], jobs[METRICS])  # the same numbers, read from the cache
 
 
-def sigterm_once(tmp_path, appears: str, overrides: list[str], wait: float, settle: float, exit_within: float,
-                 signum: int = signal.SIGTERM):
+def sigterm_once(
+    tmp_path,
+    appears: str,
+    overrides: list[str],
+    wait: float,
+    settle: float,
+    exit_within: float,
+    signum: int = signal.SIGTERM,
+):
     """Start the app, send it ``signum`` ``settle`` s after the cache holds a path matching
     ``appears``, and wait at most ``exit_within`` s for it to end: (the process, its stderr)."""
     environment = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
-    process = subprocess.Popen([sys.executable, "-m", "ia_bench", *overrides], cwd=tmp_path, env=environment,
-                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    process = subprocess.Popen(
+        [sys.executable, "-m", "ia_bench", *overrides],
+        cwd=tmp_path,
+        env=environment,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     deadline = time.monotonic() + wait
     while not list((tmp_path / ".ia_bench_cache").glob(appears)) and time.monotonic() < deadline:
         assert process.poll() is None, process.stderr.read()
@@ -87,9 +135,15 @@ def test_a_job_killed_in_the_train_stage_resumes_from_its_checkpoint(tmp_path, s
     """SIGTERM (or SIGKILL) once the agent's first checkpoint is written: the run ends KILLED
     (SIGKILL: the job cannot say so; its rerun marks it); the same command then finds the
     dataset and encoder done, resumes the agent and finishes it."""
-    process, stderr = sigterm_once(tmp_path, "agent/*/checkpoint.pt", ["stages=[collect,pretrain,train]", *TINY, "rl.steps=600",
-                                                                       "rl.checkpoint_every=100"], wait=240, settle=0.0, exit_within=60,
-                                   signum=signum)
+    process, stderr = sigterm_once(
+        tmp_path,
+        "agent/*/checkpoint.pt",
+        ["stages=[collect,pretrain,train]", *TINY, "rl.steps=600", "rl.checkpoint_every=100"],
+        wait=240,
+        settle=0.0,
+        exit_within=60,
+        signum=signum,
+    )
     if signum == signal.SIGTERM:
         assert process.returncode == 143 and "train: SIGTERM" in stderr and "Traceback" not in stderr, stderr[-3000:]
     else:
@@ -102,11 +156,19 @@ def test_a_job_killed_in_the_train_stage_resumes_from_its_checkpoint(tmp_path, s
     mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
     first, second = mlflow.search_runs(experiment_names=["ia_bench"], order_by=["start_time ASC"]).to_dict("records")
     assert first["status"] == "KILLED"
-    assert first["tags.error"] == "train: SIGTERM" if signum == signal.SIGTERM else "died without ending the run" in first["tags.error"]
+    assert (
+        first["tags.error"] == "train: SIGTERM"
+        if signum == signal.SIGTERM
+        else "died without ending the run" in first["tags.error"]
+    )
     if signum == signal.SIGTERM:  # the cache tags say what that run did: the agent it was building is not finished
         assert (first["tags.cache_collect"], first["tags.cache_train"]) == ("built", "built, killed")
     assert second["status"] == "FINISHED" and second["metrics.train_actor_steps"] == 600
-    assert (second["tags.cache_collect"], second["tags.cache_pretrain"], second["tags.cache_train"]) == ("hit", "hit", "resumed")
+    assert (second["tags.cache_collect"], second["tags.cache_pretrain"], second["tags.cache_train"]) == (
+        "hit",
+        "hit",
+        "resumed",
+    )
     logged = [m.step for m in mlflow.MlflowClient().get_metric_history(second["run_id"], "replay_size")]
     assert logged[0] > killed_at and logged[-1] == 600  # the second run's rounds start where the checkpoint left off
 
@@ -118,10 +180,22 @@ def test_a_job_killed_in_the_evaluate_stage_stops_its_episode_workers(tmp_path):
     # SIGTERM, 5 s after the evaluation's cache entry appears, finds the first episodes running
     # and a job that waited for the queued ones would overrun exit_within (the smoke scale's
     # 60 s episodes would all be over before the SIGTERM comes)
-    process, stderr = sigterm_once(tmp_path, "evaluation/*/.lock", ["stages=[evaluate]", "town=town02", "evaluate.policies=[autopilot]",
-                                                                    "evaluate.highway=false", "evaluate.runs=30", "evaluate.workers=2",
-                                                                    "evaluate.timeout_s=900"],
-                                   wait=120, settle=5.0, exit_within=20)
+    process, stderr = sigterm_once(
+        tmp_path,
+        "evaluation/*/.lock",
+        [
+            "stages=[evaluate]",
+            "town=town02",
+            "evaluate.policies=[autopilot]",
+            "evaluate.highway=false",
+            "evaluate.runs=30",
+            "evaluate.workers=2",
+            "evaluate.timeout_s=900",
+        ],
+        wait=120,
+        settle=5.0,
+        exit_within=20,
+    )
     assert process.returncode == 143 and "evaluate: SIGTERM" in stderr and "Traceback" not in stderr
     assert not list((tmp_path / ".ia_bench_cache").glob("evaluation/*/records.csv"))
     mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
@@ -131,11 +205,23 @@ def test_a_job_killed_in_the_evaluate_stage_stops_its_episode_workers(tmp_path):
 def test_a_job_killed_with_sigkill_in_the_evaluate_stage_resumes_at_its_next_episode(tmp_path):
     """SIGKILL once the evaluation has kept an episode's record: the same command drives only the
     episodes left, the killed run is marked KILLED, and the records are the whole protocol's."""
-    command = ["stages=[evaluate]", "town=town02", "evaluate.policies=[autopilot]", "evaluate.highway=false", "evaluate.runs=4",
-               "evaluate.workers=1", "evaluate.timeout_s=30"]
+    command = [
+        "stages=[evaluate]",
+        "town=town02",
+        "evaluate.policies=[autopilot]",
+        "evaluate.highway=false",
+        "evaluate.runs=4",
+        "evaluate.workers=1",
+        "evaluate.timeout_s=30",
+    ]
     environment = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
-    process = subprocess.Popen([sys.executable, "-m", "ia_bench", *command], cwd=tmp_path, env=environment,
-                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    process = subprocess.Popen(
+        [sys.executable, "-m", "ia_bench", *command],
+        cwd=tmp_path,
+        env=environment,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     deadline = time.monotonic() + 180
     while not any(p.stat().st_size for p in (tmp_path / ".ia_bench_cache").glob("evaluation/*/records.partial")):
         assert process.poll() is None and time.monotonic() < deadline

@@ -12,9 +12,21 @@ from test_app import app
 
 @pytest.mark.slow
 def test_the_oracle_learns_to_cross_intersections_far_beyond_random(tmp_path):
-    done = app(tmp_path, "stages=[train,evaluate]", "scale=mini", "encoder=explicit", "rl.steps=51000", "rl.snapshot_every=17000",
-               "rl.checkpoint_every=17000", "evaluate.scenarios=[0,1,2]", "evaluate.runs=1", "evaluate.timeout_s=300",
-               "evaluate.highway=false", "evaluate.policies=[agent,random]", timeout=1800)
+    done = app(
+        tmp_path,
+        "stages=[train,evaluate]",
+        "scale=mini",
+        "encoder=explicit",
+        "rl.steps=51000",
+        "rl.snapshot_every=17000",
+        "rl.checkpoint_every=17000",
+        "evaluate.scenarios=[0,1,2]",
+        "evaluate.runs=1",
+        "evaluate.timeout_s=300",
+        "evaluate.highway=false",
+        "evaluate.policies=[agent,random]",
+        timeout=1800,
+    )
     assert done.returncode == 0, done.stderr[-3000:]
     mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
     run = mlflow.search_runs(experiment_names=["ia_bench"]).iloc[0]

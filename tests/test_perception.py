@@ -1,5 +1,6 @@
-"""The heads where the agent drives (``ia_bench.evaluation.perception``, ``python -m ia_bench.pipeline.perception``): on hand-made frames,
-and end to end on a real agent of the heads' control at the smoke scale."""
+"""The heads where the agent drives (``ia_bench.evaluation.perception``,
+``python -m ia_bench.pipeline.perception``): on hand-made frames, and end to end on a real agent
+of the heads' control at the smoke scale."""
 
 from __future__ import annotations
 
@@ -25,21 +26,34 @@ HEADS_LATERAL_M = 0.7  # what the test encoder's heads read in every frame
 
 
 def frames(lateral_true, lateral_heads, rotation_true, rotation_heads) -> pd.DataFrame:
-    return pd.DataFrame({"lateral_true_m": lateral_true, "lateral_heads_m": lateral_heads,
-                         "rotation_true_deg": rotation_true, "rotation_heads_deg": rotation_heads})
+    return pd.DataFrame(
+        {
+            "lateral_true_m": lateral_true,
+            "lateral_heads_m": lateral_heads,
+            "rotation_true_deg": rotation_true,
+            "rotation_heads_deg": rotation_heads,
+        }
+    )
 
 
 def test_the_errors_count_the_frames_in_the_rewards_range_and_say_how_many_lie_beyond_the_augmentation():
     world = WorldSpec()  # d_max 2 m, angle_max 30 deg
-    table = summarise(frames([0.0, 0.5, -1.5, 3.0], [0.1, 0.5, -0.5, 0.0], [0.0, 5.0, -15.0, 0.0], [2.0, 5.0, -5.0, 0.0]),
-                      world, Augmentation(1.0, 10.0))
+    table = summarise(
+        frames([0.0, 0.5, -1.5, 3.0], [0.1, 0.5, -0.5, 0.0], [0.0, 5.0, -15.0, 0.0], [2.0, 5.0, -5.0, 0.0]),
+        world,
+        Augmentation(1.0, 10.0),
+    )
     assert table["frames"] == 4 and table["in_range_pct"] == 75.0  # 3 m is past d_max: off the road, not counted
     assert table["lateral_mae_m"] == pytest.approx((0.1 + 0.0 + 1.0) / 3)
     assert table["rotation_mae_deg"] == pytest.approx((2.0 + 0.0 + 10.0) / 3)
-    assert table["lateral_beyond_augment_pct"] == pytest.approx(100 / 3) and table["rotation_beyond_augment_pct"] == pytest.approx(100 / 3)
+    assert table["lateral_beyond_augment_pct"] == pytest.approx(100 / 3) and table[
+        "rotation_beyond_augment_pct"
+    ] == pytest.approx(100 / 3)
     assert table["lateral_corr"] == pytest.approx(np.corrcoef([0.1, 0.5, -0.5], [0.0, 0.5, -1.5])[0, 1])
     blind = summarise(frames([0.0, 0.5, -1.5], [0.2] * 3, [1.0, 2.0, 3.0], [0.0] * 3), world, Augmentation(1.0, 10.0))
-    assert np.isnan(blind["lateral_corr"]) and blind["lateral_mae_m"] == pytest.approx((0.2 + 0.3 + 1.7) / 3)  # a constant reading
+    assert np.isnan(blind["lateral_corr"]) and blind["lateral_mae_m"] == pytest.approx(
+        (0.2 + 0.3 + 1.7) / 3
+    )  # a constant reading
 
 
 @pytest.fixture(scope="module")
@@ -54,7 +68,9 @@ def agent(tmp_path_factory):
     (root / "encoder").mkdir()
     save_model(root / "encoder" / CHECKPOINT, model)
     with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        config = rl_config(compose("config", overrides=["encoder=predicted"]), root / "encoder" / CHECKPOINT, "predicted")
+        config = rl_config(
+            compose("config", overrides=["encoder=predicted"]), root / "encoder" / CHECKPOINT, "predicted"
+        )
     folder = root / "agent"
     folder.mkdir()
     save_config(folder, config)
@@ -69,21 +85,31 @@ def measured(agent, tmp_path, *overrides: str) -> pd.DataFrame:
     return pd.read_csv(csv)
 
 
-def test_the_agent_and_the_augmented_autopilot_are_read_by_the_heads_against_the_viewpoints_ground_truth(agent, tmp_path, capsys):
+def test_the_agent_and_the_augmented_autopilot_are_read_by_the_heads_against_the_viewpoints_ground_truth(
+    agent, tmp_path, capsys
+):
     still = measured(agent, tmp_path, "dataset.lateral_augment_m=0", "dataset.yaw_augment_deg=0")
     table = capsys.readouterr().out
     assert "agent" in table and "autopilot" in table and "lateral_mae_m" in table
-    assert set(still["driver"]) == {"agent", "autopilot"} and np.allclose(still["lateral_heads_m"], HEADS_LATERAL_M, atol=1e-2)
+    assert set(still["driver"]) == {"agent", "autopilot"} and np.allclose(
+        still["lateral_heads_m"], HEADS_LATERAL_M, atol=1e-2
+    )
     autopilot = still[still["driver"] == "autopilot"]
     assert autopilot["lateral_true_m"].abs().max() < 0.5  # the expert keeps its lane, the camera on it
     moved = measured(agent, tmp_path, "dataset.lateral_augment_m=1.5", "dataset.yaw_augment_deg=15")
     shift = moved[moved["driver"] == "autopilot"]["lateral_true_m"].to_numpy() - autopilot["lateral_true_m"].to_numpy()
-    assert abs(shift[0]) > 0.05 and shift == pytest.approx(shift[0], abs=1e-6)  # the episode's one viewpoint, the same drive
-    agent_frames = [f[f["driver"] == "agent"].drop(columns="lateral_heads_m").reset_index(drop=True) for f in (still, moved)]
+    assert abs(shift[0]) > 0.05 and shift == pytest.approx(
+        shift[0], abs=1e-6
+    )  # the episode's one viewpoint, the same drive
+    agent_frames = [
+        f[f["driver"] == "agent"].drop(columns="lateral_heads_m").reset_index(drop=True) for f in (still, moved)
+    ]
     pd.testing.assert_frame_equal(*agent_frames)  # the agent's camera is its own: never augmented
     capsys.readouterr()
     by_command = measured(agent, tmp_path, "dataset.lateral_augment_m=0", "dataset.yaw_augment_deg=0", "--by-command")
-    rows = pd.read_csv(io.StringIO(capsys.readouterr().out), sep=r"\s+", skiprows=1)  # the table under its one-line header
+    rows = pd.read_csv(
+        io.StringIO(capsys.readouterr().out), sep=r"\s+", skiprows=1
+    )  # the table under its one-line header
     assert set(rows["command"]) == {Command(c).name.lower() for c in by_command["command"]}
     assert rows.groupby("driver")["frames"].sum().to_dict() == by_command["driver"].value_counts().to_dict()
 

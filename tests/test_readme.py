@@ -28,10 +28,10 @@ def blocks(language: str) -> list[str]:
 def commands(prefix: str) -> list[list[str]]:
     """The README's shell commands that start with ``prefix`` (continuations joined, comments dropped)."""
     found = []
-    for line in "\n".join(blocks("bash")).replace("\\\n", " ").splitlines():
-        line = line.split("  #")[0].strip()
+    for raw in "\n".join(blocks("bash")).replace("\\\n", " ").splitlines():
+        line = raw.split("  #")[0].strip()
         if line.startswith(prefix + " ") or line == prefix:
-            found.append(shlex.split(line)[len(prefix.split()):])
+            found.append(shlex.split(line)[len(prefix.split()) :])
     assert found, f"no {prefix!r} command in the README"
     return found
 
@@ -45,7 +45,7 @@ def first_of_each_sweep(override: str) -> str:
 def test_the_readmes_python_runs(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     for code in blocks("python"):
-        exec(compile(code, "README.md", "exec"), {})  # noqa: S102 - running the README's code is the test
+        exec(compile(code, "README.md", "exec"), {})
 
 
 @pytest.mark.parametrize("args", commands("python -m ia_bench"), ids=" ".join)
@@ -69,4 +69,3 @@ def test_each_report_command_parses(args):
 @pytest.mark.parametrize("args", commands("python -m ia_bench.bench"), ids=" ".join)
 def test_each_benchmark_command_parses(args):
     bench_parser().parse_args(args)
-

@@ -1,4 +1,5 @@
-"""The feature replay: sum tree, n-step transitions across episode ends, Ape-X streams and their ring, IS weights, resume."""
+"""The feature replay: sum tree, n-step transitions across episode ends, Ape-X streams and their
+ring, IS weights, resume."""
 
 from __future__ import annotations
 
@@ -14,16 +15,29 @@ ACTIONS = np.array([1, 2, -1, 0, 0, -1, 1, 1, 0, 0])
 REWARDS = np.array([1, 2, 0, 4, 8, 0, 16, 32, 64, 128], np.float32)
 TERMINALS = np.array([0, 0, 1, 0, 0, 0, 0, 0, 0, 0], bool)
 # By hand: (return, discount, offset) of each complete transition.
-EXPECTED = {0: (1 + 0.5 * 2, 0.0, 2), 1: (2, 0.0, 1), 3: (4 + 0.5 * 8, 0.25, 2), 4: (8, 0.5, 1), 6: (16 + 0.5 * 32 + 0.25 * 64, 0.125, 3)}
+EXPECTED = {
+    0: (1 + 0.5 * 2, 0.0, 2),
+    1: (2, 0.0, 1),
+    3: (4 + 0.5 * 8, 0.25, 2),
+    4: (8, 0.5, 1),
+    6: (16 + 0.5 * 32 + 0.25 * 64, 0.125, 3),
+}
 
 
-def entries(actions, rewards=None, terminals=None, first_id: int = 0, state_shape: int = 3, history: int = 4) -> dict[str, np.ndarray]:
+def entries(
+    actions, rewards=None, terminals=None, first_id: int = 0, state_shape: int = 3, history: int = 4
+) -> dict[str, np.ndarray]:
     """A chunk whose every field encodes the entry's id, so a sampled entry can be told apart."""
     ids = first_id + np.arange(len(actions))  # (L,)
-    return {"state": np.repeat(ids[:, None], state_shape, 1).astype(np.float32), "speed": np.tile(ids[:, None], (1, history)) + 0.5,
-            "steer": -np.tile(ids[:, None], (1, history)), "command": ids % 6, "action": np.asarray(actions),
-            "reward": np.zeros(len(actions)) if rewards is None else rewards,
-            "terminal": np.zeros(len(actions), bool) if terminals is None else terminals}
+    return {
+        "state": np.repeat(ids[:, None], state_shape, 1).astype(np.float32),
+        "speed": np.tile(ids[:, None], (1, history)) + 0.5,
+        "steer": -np.tile(ids[:, None], (1, history)),
+        "command": ids % 6,
+        "action": np.asarray(actions),
+        "reward": np.zeros(len(actions)) if rewards is None else rewards,
+        "terminal": np.zeros(len(actions), bool) if terminals is None else terminals,
+    }
 
 
 def test_sum_tree_total_and_last_write_wins():
@@ -70,9 +84,13 @@ def test_sampled_transitions_are_the_hand_computed_ones_and_never_incomplete():
     assert np.array_equal(batch["discounts"], [EXPECTED[t][1] for t in ids])
     following = ids + np.array([EXPECTED[t][2] for t in ids])  # (B,)
     assert np.array_equal(batch["next_state"], np.repeat(following[:, None], 3, 1))
-    assert np.array_equal(batch["next_speed"][:, 0], following + 0.5) and np.array_equal(batch["next_steer"][:, 0], -following)
+    assert np.array_equal(batch["next_speed"][:, 0], following + 0.5) and np.array_equal(
+        batch["next_steer"][:, 0], -following
+    )
     assert np.array_equal(batch["next_command"], following % 6) and np.array_equal(batch["action"], ACTIONS[ids])
-    assert batch["state"].dtype == np.float16 and batch["returns"].dtype == batch["weights"].dtype == np.float32  # the state as stored
+    assert (
+        batch["state"].dtype == np.float16 and batch["returns"].dtype == batch["weights"].dtype == np.float32
+    )  # the state as stored
     assert batch["command"].dtype == batch["action"].dtype == batch["slots"].dtype == np.int64
 
 
@@ -108,7 +126,9 @@ def test_importance_weights_and_priority_exponent():
     replay.set_priorities(0, [2], [0])  # a zero loss stays sampleable
     batch = replay.sample(50, beta=0.5)
     assert replay.tree.leaves[2] == LOSS_EPSILON and set(batch["slots"]) == {0, 1}
-    assert np.allclose(batch["weights"][batch["slots"] == 0], 1.0) and np.allclose(batch["weights"][batch["slots"] == 1], 4 ** -0.5)
+    assert np.allclose(batch["weights"][batch["slots"] == 0], 1.0) and np.allclose(
+        batch["weights"][batch["slots"] == 1], 4**-0.5
+    )
     paper = PrioritizedReplay(10, streams=1, state_shape=3, n_step=1)
     paper.add(0, 0, entries([0, -1]))
     paper.set_priorities(0, [0], [32.0])
@@ -122,7 +142,11 @@ def test_learner_updates_priorities_but_never_revives_an_overwritten_slot():
     batch = replay.sample(10, beta=0.4)
     replay.add(0, 6, entries([0, 0], first_id=6))  # an actor overwrites slots 0 and 1 while the learner trains
     replay.update_priorities(batch["slots"], np.full(10, 32.0))
-    assert replay.tree.leaves[0] == replay.tree.leaves[1] == 0 and np.allclose(replay.tree.leaves[2:5], 2.0) and len(replay) == 3
+    assert (
+        replay.tree.leaves[0] == replay.tree.leaves[1] == 0
+        and np.allclose(replay.tree.leaves[2:5], 2.0)
+        and len(replay) == 3
+    )
 
 
 def test_features_are_stored_in_half_precision():
@@ -133,7 +157,11 @@ def test_features_are_stored_in_half_precision():
     replay.set_priorities(0, [0, 1, 2], [1, 1, 1])
     assert replay.storage["state"].dtype == np.float16
     assert np.all(replay.sample(4, beta=0.4)["state"] == np.float32(np.float16(0.1)))
-    assert replay.nbytes_per_transition == 8192 * 2 + 2 * 4 * 4 + 1 + 2 + 4 + 1 == sum(a.nbytes for a in replay.storage.values()) // 10
+    assert (
+        replay.nbytes_per_transition
+        == 8192 * 2 + 2 * 4 * 4 + 1 + 2 + 4 + 1
+        == sum(a.nbytes for a in replay.storage.values()) // 10
+    )
     assert replay.nbytes_per_transition * 60 < 4 * 288 * 288 * 3  # the pixel replay it replaces
 
 

@@ -33,14 +33,29 @@ ALL_INTERS = {1: 61.9, 2: 58.0, 3: 70.0}  # encoder=all, Table 1's baseline
 NOSEG_INTERS = {1: 58.0, 2: 40.0, 3: 75.0}
 NOTL_INTERS = {1: 10.0, 2: 20.0, 3: 30.0, 4: 100.0}  # an outlier seed: IQM 25 != mean 40
 STEPS = 1000
-CURVES = {1: {0: 5.0, 300: 10.0, 500: 20.0, 700: 30.0, 1000: 40.0},  # half: the point at 500; all: at 1000
-          2: {0: 1.0, 400: 15.0, 600: 25.0, 900: 35.0}}  # half: the last point before 500 (400); all: 900
+CURVES = {
+    1: {0: 5.0, 300: 10.0, 500: 20.0, 700: 30.0, 1000: 40.0},  # half: the point at 500; all: at 1000
+    2: {0: 1.0, 400: 15.0, 600: 25.0, 900: 35.0},
+}  # half: the last point before 500 (400); all: 900
 
 
 def _tags(encoder="all", seed=1, scale="smoke", reward="full", actions="steer27", **extra):
-    tags = {"encoder": encoder, "reward": reward, "actions": actions, "town": "town05", "traffic": "default",
-            "camera": "default", "apex": "inline", "scale": scale, "seed": str(seed), "git_commit": "abc123",
-            "train_towns": "town05", "eval_suite": "town05", "ia_bench.run": "job", **extra}
+    tags = {
+        "encoder": encoder,
+        "reward": reward,
+        "actions": actions,
+        "town": "town05",
+        "traffic": "default",
+        "camera": "default",
+        "apex": "inline",
+        "scale": scale,
+        "seed": str(seed),
+        "git_commit": "abc123",
+        "train_towns": "town05",
+        "eval_suite": "town05",
+        "ia_bench.run": "job",
+        **extra,
+    }
     return {k: v for k, v in tags.items() if v is not None}
 
 
@@ -71,22 +86,47 @@ def store(tmp_path_factory):
     uri = f"sqlite:///{root / 'mlflow.db'}"
     mlflow.set_tracking_uri(uri)
     table1 = experiment_id("table1_encoders", uri)
-    with mlflow.start_run(experiment_id=table1, tags={"ia_bench.run": "sweep", "sweep_name": "table1_encoders",
-                                                       "sweep_command": SWEEP_COMMAND}) as parent:
+    with mlflow.start_run(
+        experiment_id=table1,
+        tags={"ia_bench.run": "sweep", "sweep_name": "table1_encoders", "sweep_command": SWEEP_COMMAND},
+    ) as parent:
         pass
     pid = parent.info.run_id
     grid = root / "samples.png"
     matplotlib.image.imsave(grid, np.linspace(0, 1, 48).reshape(6, 8))
     _job(table1, pid, _tags("all", 1), _urban("agent", 0.0))  # an earlier run of the same job: the rerun replaces it
     time.sleep(0.01)
-    osc = {1: {"highway_agent_osc_deg": 0.9, "agent_osc_deg": 5.0}, 2: {"agent_osc_deg": 1.2}, 3: {"highway_agent_osc_deg": 0.6}}
+    osc = {
+        1: {"highway_agent_osc_deg": 0.9, "agent_osc_deg": 5.0},
+        2: {"agent_osc_deg": 1.2},
+        3: {"highway_agent_osc_deg": 0.6},
+    }
     for seed, inters in ALL_INTERS.items():
-        series = {"curve_inters_pct": CURVES[seed], "curve_tl_pct": {s: 100.0 - v for s, v in CURVES.get(seed, {}).items()},
-                  "curve_ped_pct": {s: v / 2 for s, v in CURVES.get(seed, {}).items()},
-                  "episode_return": {100: 1.0, 600: 2.0}, "loss": {100: 0.5, 600: 0.2}} if seed in CURVES else None
-        _job(table1, pid, _tags("all", seed), {**_urban("agent", inters), **_urban("autopilot", 100.0 - seed),
-                                               **_urban("random", float(seed)), **osc[seed], "val_miou": 0.5 + seed / 100},
-             series, samples=grid if seed == 1 else None)
+        series = (
+            {
+                "curve_inters_pct": CURVES[seed],
+                "curve_tl_pct": {s: 100.0 - v for s, v in CURVES.get(seed, {}).items()},
+                "curve_ped_pct": {s: v / 2 for s, v in CURVES.get(seed, {}).items()},
+                "episode_return": {100: 1.0, 600: 2.0},
+                "loss": {100: 0.5, 600: 0.2},
+            }
+            if seed in CURVES
+            else None
+        )
+        _job(
+            table1,
+            pid,
+            _tags("all", seed),
+            {
+                **_urban("agent", inters),
+                **_urban("autopilot", 100.0 - seed),
+                **_urban("random", float(seed)),
+                **osc[seed],
+                "val_miou": 0.5 + seed / 100,
+            },
+            series,
+            samples=grid if seed == 1 else None,
+        )
     for seed, inters in NOSEG_INTERS.items():  # older runs: no train_towns / eval_suite tags (their town's)
         _job(table1, pid, _tags("noseg", seed, train_towns=None, eval_suite=None), _urban("agent", inters))
     for seed, inters in NOTL_INTERS.items():
@@ -95,8 +135,12 @@ def store(tmp_path_factory):
     _job(table1, pid, _tags("all", 4, reward="no_angle"), _urban("agent", 99.0))  # Table 2's, never Table 1's
     _job(table1, pid, _tags("all", 1, scale="mini"), _urban("agent", 80.0))
     table3 = experiment_id("table3_generalisation", uri)
-    _job(table3, None, _tags("all", 1, train_towns="town02,town04,town05", eval_suite="unseen_eu"), _urban("agent", 44.0))
-    _job(table3, None, _tags("all", 1, eval_suite="unseen_us", train_towns=None), _urban("agent", 33.0))  # trained on its town
+    _job(
+        table3, None, _tags("all", 1, train_towns="town02,town04,town05", eval_suite="unseen_eu"), _urban("agent", 44.0)
+    )
+    _job(
+        table3, None, _tags("all", 1, eval_suite="unseen_us", train_towns=None), _urban("agent", 33.0)
+    )  # trained on its town
     return uri
 
 
@@ -105,8 +149,22 @@ def report(store, tmp_path_factory):
     """The report of every experiment, and a second one of the two named experiments (logged back)."""
     first, second = tmp_path_factory.mktemp("first"), tmp_path_factory.mktemp("second")
     assert main(["--tracking-uri", store, "--out", str(first)]) == 0
-    assert main(["--tracking-uri", store, "--out", str(second), "--experiment", "table1_encoders",
-                 "--experiment", "table3_generalisation", "--log-to-mlflow"]) == 0
+    assert (
+        main(
+            [
+                "--tracking-uri",
+                store,
+                "--out",
+                str(second),
+                "--experiment",
+                "table1_encoders",
+                "--experiment",
+                "table3_generalisation",
+                "--log-to-mlflow",
+            ]
+        )
+        == 0
+    )
     return first, second
 
 
@@ -191,7 +249,9 @@ def test_iqm_is_the_mean_of_the_middle_half(report):
 
 def test_probability_of_improvement_over_seed_pairs(report):
     improvements = pd.read_csv(report[0] / "table1_improvement.csv")
-    row = improvements[(improvements["scale"] == "smoke") & (improvements["versus"] == "noseg") & (improvements["column"] == "inters")]
+    row = improvements[
+        (improvements["scale"] == "smoke") & (improvements["versus"] == "noseg") & (improvements["column"] == "inters")
+    ]
     # all = 61.9, 58.0, 70.0 against noseg = 58.0, 40.0, 75.0: wins 2, 1 + a tie, 2 of 9 pairs
     assert row["p_improvement"].item() == pytest.approx(5.5 / 9)
     against_no_runs = improvements[(improvements["scale"] == "smoke") & (improvements["versus"] == "random")]
@@ -246,7 +306,12 @@ def test_table_subset_default_folder_and_metadata(store, tmp_path, monkeypatch, 
     monkeypatch.chdir(tmp_path)
     assert main(["--tracking-uri", store, "--experiment", "table1_encoders", "--tables", "1,stability"]) == 0
     folder = tmp_path / "reports" / "table1_encoders"
-    assert sorted(p.name for p in folder.glob("*.csv")) == ["stability.csv", "stability_improvement.csv", "table1.csv", "table1_improvement.csv"]
+    assert sorted(p.name for p in folder.glob("*.csv")) == [
+        "stability.csv",
+        "stability_improvement.csv",
+        "table1.csv",
+        "table1_improvement.csv",
+    ]
     assert _pdf_pages(folder / "report.pdf") == 1 + 2 + 3
     out = capsys.readouterr().out
     assert str(folder) in out and "table1" in out and "stability" in out
@@ -262,8 +327,9 @@ def test_metadata_counts_runs_and_quotes_the_sweep(store):
 
 def test_report_logged_to_the_sweep_parent_run(store, report):
     client = mlflow.MlflowClient(store)
-    parent = client.search_runs([mlflow.get_experiment_by_name("table1_encoders").experiment_id],
-                                filter_string="tags.`ia_bench.run` = 'sweep'")[0]
+    parent = client.search_runs(
+        [mlflow.get_experiment_by_name("table1_encoders").experiment_id], filter_string="tags.`ia_bench.run` = 'sweep'"
+    )[0]
     assert "report/report.pdf" in {a.path for a in client.list_artifacts(parent.info.run_id, "report")}
     assert parent.data.tags["sweep_command"] == SWEEP_COMMAND
 
@@ -282,8 +348,11 @@ def test_the_store_is_read_only_and_what_is_not_a_store_is_refused_untouched(sto
     empty.touch()
     with contextlib.closing(sqlite3.connect(foreign)) as db:
         db.execute("CREATE TABLE notes (text TEXT)")
-    for path, why in ((empty, "no alembic_version, experiments, runs tables"), (foreign, "no alembic_version, experiments, runs tables"),
-                      (tmp_path / "absent.db", "no MLflow store at")):
+    for path, why in (
+        (empty, "no alembic_version, experiments, runs tables"),
+        (foreign, "no alembic_version, experiments, runs tables"),
+        (tmp_path / "absent.db", "no MLflow store at"),
+    ):
         before = path.read_bytes() if path.exists() else None
         assert main(["--tracking-uri", f"sqlite:///{path}", "--out", str(tmp_path / "out")]) == 2
         assert why in capsys.readouterr().err
@@ -297,7 +366,9 @@ def test_the_store_is_read_only_and_what_is_not_a_store_is_refused_untouched(sto
 
 
 def test_help_from_the_command_line():
-    done = subprocess.run([sys.executable, "-m", "ia_bench.report", "--help"], check=False, capture_output=True, text=True, timeout=60)
+    done = subprocess.run(
+        [sys.executable, "-m", "ia_bench.report", "--help"], check=False, capture_output=True, text=True, timeout=60
+    )
     assert done.returncode == 0
     for option in ("--experiment", "--tables", "--out", "--tracking-uri", "--log-to-mlflow"):
         assert option in done.stdout

@@ -31,8 +31,22 @@ from ia_bench.rl.spec import ActorConfig, AgentSpec, ApexSpec
 from ia_bench.sim.spec import ConfigError
 from ia_bench.vocab import Command
 
-TINY = AgentSpec(hidden=32, branch_hidden=16, embedding=8, n_taus=8, n_target_taus=8, k_taus=4, memory=600, learn_start=64,
-                 target_update=64, steps=400, snapshot_every=200, checkpoint_every=200, batch_size=16, lr=1e-3)
+TINY = AgentSpec(
+    hidden=32,
+    branch_hidden=16,
+    embedding=8,
+    n_taus=8,
+    n_target_taus=8,
+    k_taus=4,
+    memory=600,
+    learn_start=64,
+    target_update=64,
+    steps=400,
+    snapshot_every=200,
+    checkpoint_every=200,
+    batch_size=16,
+    lr=1e-3,
+)
 
 
 def test_the_released_action_layout():
@@ -112,7 +126,9 @@ def test_noisy_weights_formed_without_gradients_follow_new_noise_and_new_weights
 
 def test_stacked_snapshots_give_each_snapshots_own_q_values():
     torch.manual_seed(0)
-    networks = [ConditionalIQN(actions=5, state_size=12, hidden=8, branch_hidden=6, embedding=4).eval() for _ in range(3)]
+    networks = [
+        ConditionalIQN(actions=5, state_size=12, hidden=8, branch_hidden=6, embedding=4).eval() for _ in range(3)
+    ]
     stacked = StackedIQN(networks)
     x, speed, steer = torch.randn(4, 12), torch.rand(4, 4), torch.rand(4, 4)
     command, taus = torch.tensor([3, 0, 3, 5]), torch.rand(4, 7)
@@ -122,7 +138,9 @@ def test_stacked_snapshots_give_each_snapshots_own_q_values():
         taus.copy_(torch.rand(4, 7))  # other taus in the same tensor: phi(tau) is not the cached one
         expected = torch.stack([net.q_values(x, speed, steer, command, taus) for net in networks])
         torch.testing.assert_close(stacked.q_values(x, speed, steer, command, taus), expected)
-    pixels = ConditionalIQN(actions=5, state_size=3136, hidden=8, branch_hidden=6, embedding=4, torso=make_torso("dqn84", 84))
+    pixels = ConditionalIQN(
+        actions=5, state_size=3136, hidden=8, branch_hidden=6, embedding=4, torso=make_torso("dqn84", 84)
+    )
     with pytest.raises(ValueError, match="torsos have weights of their own"):
         StackedIQN([pixels])
 
@@ -158,10 +176,19 @@ def test_the_iqn_loss_of_a_fixed_batch_by_hand():
     online, target = (ConditionalIQN(3, 4, hidden=5, branch_hidden=4, embedding=3) for _ in range(2))
     for net, seed in ((online, 1), (target, 2)):
         net.reset_noise(torch.Generator().manual_seed(seed))
-    batch = {"state": torch.randn(2, 4), "speed": torch.rand(2, 4), "steer": torch.rand(2, 4) - 0.5, "command": torch.tensor([0, 2]),
-             "action": torch.tensor([2, 0]), "returns": torch.tensor([0.5, -1.0]), "discounts": torch.tensor([0.99**3, 0.0]),
-             "next_state": torch.randn(2, 4), "next_speed": torch.rand(2, 4), "next_steer": torch.rand(2, 4) - 0.5,
-             "next_command": torch.tensor([1, 2])}
+    batch = {
+        "state": torch.randn(2, 4),
+        "speed": torch.rand(2, 4),
+        "steer": torch.rand(2, 4) - 0.5,
+        "command": torch.tensor([0, 2]),
+        "action": torch.tensor([2, 0]),
+        "returns": torch.tensor([0.5, -1.0]),
+        "discounts": torch.tensor([0.99**3, 0.0]),
+        "next_state": torch.randn(2, 4),
+        "next_speed": torch.rand(2, 4),
+        "next_steer": torch.rand(2, 4) - 0.5,
+        "next_command": torch.tensor([1, 2]),
+    }
     n, n_target, k, kappa = 3, 2, 4, 1.0
     losses = iqn_loss(online, target, batch, n, n_target, k, kappa, torch.Generator().manual_seed(7))  # (2,)
 
@@ -175,7 +202,10 @@ def test_the_iqn_loss_of_a_fixed_batch_by_hand():
     for b in range(2):
         q = [sum(z_select[b, i, a].item() for i in range(k)) / k for a in range(3)]
         best = max(range(3), key=q.__getitem__)
-        t = [batch["returns"][b].item() + batch["discounts"][b].item() * z_target[b, j, best].item() for j in range(n_target)]
+        t = [
+            batch["returns"][b].item() + batch["discounts"][b].item() * z_target[b, j, best].item()
+            for j in range(n_target)
+        ]
         total = 0.0
         for j in range(n_target):
             for i in range(n):
@@ -190,9 +220,19 @@ def _filled_replay(spec: AgentSpec, rng: np.random.Generator, state_size: int = 
     n = 200
     action = rng.integers(0, 36, n)
     action[[60, 140]] = -1  # two episode ends
-    replay.add(0, 0, {"state": rng.normal(size=(n, state_size)), "speed": rng.random((n, 4)), "steer": rng.random((n, 4)),
-                      "command": rng.integers(0, 6, n), "action": action, "reward": (action % 2).astype(float),
-                      "terminal": np.isin(np.arange(n), [60])})
+    replay.add(
+        0,
+        0,
+        {
+            "state": rng.normal(size=(n, state_size)),
+            "speed": rng.random((n, 4)),
+            "steer": rng.random((n, 4)),
+            "command": rng.integers(0, 6, n),
+            "action": action,
+            "reward": (action % 2).astype(float),
+            "terminal": np.isin(np.arange(n), [60]),
+        },
+    )
     replay.set_priorities(0, np.arange(n - spec.n_step), np.ones(n - spec.n_step))
     return replay
 
@@ -221,7 +261,9 @@ def test_bad_rl_configs_name_the_field():
         AgentSpec.from_dict({"learn_start": 10, "batch_size": 32})
     with pytest.raises(ConfigError, match="apex.backend"):
         ApexSpec.from_dict({"backend": "mpi"})
-    with pytest.raises(ConfigError, match="apex.synchronised: false .* needs backend ray; the process backend is synchronised"):
+    with pytest.raises(
+        ConfigError, match="apex.synchronised: false .* needs backend ray; the process backend is synchronised"
+    ):
         ApexSpec.from_dict({"backend": "process", "synchronised": False})
     with pytest.raises(ConfigError, match="apex.actor_threads: must be > 0"):
         ApexSpec.from_dict({"backend": "process", "actor_threads": 0})
@@ -247,8 +289,15 @@ def encoder_path(tmp_path_factory):
 def _config(encoder_path: str | None, steps: int, torso: str = "frozen", **apex) -> ActorConfig:
     env = {"town": CROSS, "traffic": {"vehicles": 0, "pedestrians": 0}, "camera": {"resolution": 64}}
     apex = ApexSpec(**{"actors": 2, "local_buffer": 50, "sync_every": 50, **apex})
-    return ActorConfig(env=env, encoder=encoder_path, actions=ActionSet.preset("steer9"), agent=dataclasses.replace(TINY, steps=steps),
-                       apex=apex, seed=3, torso=torso)
+    return ActorConfig(
+        env=env,
+        encoder=encoder_path,
+        actions=ActionSet.preset("steer9"),
+        agent=dataclasses.replace(TINY, steps=steps),
+        apex=apex,
+        seed=3,
+        torso=torso,
+    )
 
 
 def _run(config: ActorConfig, folder) -> list:
@@ -260,13 +309,19 @@ def _run(config: ActorConfig, folder) -> list:
 def test_apex_inline_learns_from_what_its_actors_push_and_is_deterministic(encoder_path, tmp_path):
     config = _config(encoder_path, steps=400)
     first, second = _run(config, tmp_path / "a"), _run(config, tmp_path / "b")
-    untimed = [[(step, {k: v for k, v in m.items() if not k.endswith("_per_s")}) for step, m in logs] for logs in (first, second)]
+    untimed = [
+        [(step, {k: v for k, v in m.items() if not k.endswith("_per_s")}) for step, m in logs]
+        for logs in (first, second)
+    ]
     assert untimed[0] == untimed[1]  # same seed, same numbers
     steps = [s for s, _ in first]
     assert steps == list(range(50, 401, 50))
     last = first[-1][1]
     assert last["replay_size"] > 300 and "loss" in last and last["replay_bytes_per_transition"] > 8192 * 2
-    assert sorted(p.name for p in (tmp_path / "a").glob("snapshot-*.pt")) == ["snapshot-000000000200.pt", "snapshot-000000000400.pt"]
+    assert sorted(p.name for p in (tmp_path / "a").glob("snapshot-*.pt")) == [
+        "snapshot-000000000200.pt",
+        "snapshot-000000000400.pt",
+    ]
 
 
 def test_the_process_backend_plays_beside_the_learner_and_is_deterministic(encoder_path, tmp_path):
@@ -274,7 +329,10 @@ def test_the_process_backend_plays_beside_the_learner_and_is_deterministic(encod
     before: the same numbers for the same seed, whatever the timing."""
     config = _config(encoder_path, steps=400, backend="process")
     first, second = _run(config, tmp_path / "a"), _run(config, tmp_path / "b")
-    untimed = [[(step, {k: v for k, v in m.items() if not k.endswith("_per_s")}) for step, m in logs] for logs in (first, second)]
+    untimed = [
+        [(step, {k: v for k, v in m.items() if not k.endswith("_per_s")}) for step, m in logs]
+        for logs in (first, second)
+    ]
     assert untimed[0] == untimed[1]
     assert [s for s, _ in first] == list(range(50, 401, 50))  # both actors' reports, 50 steps each
     assert "loss" in first[-1][1] and first[-1][1]["loop_updates_per_s"] > 0
@@ -286,9 +344,16 @@ def test_a_run_this_machines_memory_cannot_hold_is_refused_naming_the_field(enco
     config = _config(encoder_path, steps=100, backend="process")
     config.check_memory(physical=8 * 2**30)  # fits
     with pytest.raises(ConfigError, match=r"apex.envs_per_actor: 2 actor\(s\) x 4096 envs need ~"):
-        dataclasses.replace(config, apex=dataclasses.replace(config.apex, envs_per_actor=4096)).check_memory(physical=8 * 2**30)
-    with pytest.raises(ConfigError, match="rl.memory: a replay of 10,000,000 transitions of 16,448 bytes needs 153.2 GiB; this machine has 8.0 GiB"):
-        dataclasses.replace(config, agent=dataclasses.replace(config.agent, memory=10_000_000)).check_memory(physical=8 * 2**30)
+        dataclasses.replace(config, apex=dataclasses.replace(config.apex, envs_per_actor=4096)).check_memory(
+            physical=8 * 2**30
+        )
+    with pytest.raises(
+        ConfigError,
+        match="rl.memory: a replay of 10,000,000 transitions of 16,448 bytes needs 153.2 GiB; this machine has 8.0 GiB",
+    ):
+        dataclasses.replace(config, agent=dataclasses.replace(config.agent, memory=10_000_000)).check_memory(
+            physical=8 * 2**30
+        )
 
 
 def test_an_actor_process_that_fails_is_an_error_with_its_traceback(encoder_path, tmp_path):
@@ -306,9 +371,13 @@ def test_a_device_or_runtime_this_machine_lacks_is_a_config_error(monkeypatch):
     with pytest.raises(ConfigError, match="rl.encoder_runtime: must be one of"):
         AgentSpec.from_dict({"encoder_runtime": "tensorrt"})
     monkeypatch.setattr("ia_bench.affordance.runtime.openvino_installed", lambda: False)
-    with pytest.raises(ConfigError, match=r"rl.encoder_runtime: 'openvino' needs OpenVINO, which is not installed: pip install"):
+    with pytest.raises(
+        ConfigError, match=r"rl.encoder_runtime: 'openvino' needs OpenVINO, which is not installed: pip install"
+    ):
         AgentSpec.from_dict({"encoder_runtime": "openvino"})
-    assert AgentSpec.from_dict({"encoder_runtime": "auto"}).encoder_runtime == "auto"  # resolved where it runs: torch here
+    assert (
+        AgentSpec.from_dict({"encoder_runtime": "auto"}).encoder_runtime == "auto"
+    )  # resolved where it runs: torch here
 
 
 def test_a_killed_run_resumes_from_its_checkpoint(encoder_path, tmp_path, capsys):
@@ -319,7 +388,9 @@ def test_a_killed_run_resumes_from_its_checkpoint(encoder_path, tmp_path, capsys
     resumed = torch.load(tmp_path / "checkpoint.pt", weights_only=False)["progress"]
     assert resumed.resumes == 1 and resumed.actor_steps == 400 and resumed.snapshots == [200, 400]
     assert resumed.learning_began > 200  # the replay was not saved: it refilled before learning again
-    assert torch.load(tmp_path / "checkpoint.pt", weights_only=False)["learner"]["updates"] > state["learner"]["updates"]
+    assert (
+        torch.load(tmp_path / "checkpoint.pt", weights_only=False)["learner"]["updates"] > state["learner"]["updates"]
+    )
     (tmp_path / "snapshot-000000000200.pt").unlink()  # a gap: the learning check's bag at 400 refuses before driving
     with pytest.raises(SystemExit):
         check_main([str(tmp_path), "--bagging", "q_mean"])
@@ -334,7 +405,9 @@ def test_a_cache_copied_elsewhere_reads_its_own_encoder(encoder_path, tmp_path):
         shutil.copy(path, encoder.parent / path.name)
     agent = root / "agent" / "a0"
     _run(_config(str(encoder), steps=200), agent)
-    assert json.loads((agent / "config.json").read_text())["encoder"] == "encoder/e0/checkpoint.pt"  # by key, in the cache
+    assert (
+        json.loads((agent / "config.json").read_text())["encoder"] == "encoder/e0/checkpoint.pt"
+    )  # by key, in the cache
     moved = tmp_path / "mounted"
     shutil.move(root, moved)  # the original is gone: only the copy's encoder can be read
     assert load_config(moved / "agent" / "a0").encoder == str((moved / "encoder" / "e0" / "checkpoint.pt").resolve())
@@ -347,7 +420,11 @@ def test_a_snapshot_of_another_action_set_is_refused(encoder_path, tmp_path, cap
     assert load_config(tmp_path) == config  # the learning check reads the run's config back
     greedy = drive(tmp_path, 200, episodes=2, max_steps=30)
     metres = [r.distance_m for r in greedy]
-    assert len(metres) == 2 and all(d >= 0 for d in metres) and metres == [r.distance_m for r in drive(tmp_path, 200, 2, 30)]
+    assert (
+        len(metres) == 2
+        and all(d >= 0 for d in metres)
+        and metres == [r.distance_m for r in drive(tmp_path, 200, 2, 30)]
+    )
     assert all(r.steps <= 30 and r.reason for r in greedy)  # each ends by a termination or at max_steps ("duration")
     other = dataclasses.replace(config, actions=ActionSet.preset("steer27"))
     with pytest.raises(ConfigError, match="snapshot of another network"):
@@ -357,11 +434,29 @@ def test_a_snapshot_of_another_action_set_is_refused(encoder_path, tmp_path, cap
     assert "no snapshot at step(s) [300] (it has [200])" in capsys.readouterr().err
     check_main([str(tmp_path), "--episodes", "2", "--max-steps", "30", "--seed", "0"])  # the episodes above
     rows = [line.split() for line in capsys.readouterr().out.splitlines()[1:]]
-    assert [row[0] for row in rows] == ["random", "200"] and float(rows[1][1]) == pytest.approx(np.mean(metres), abs=0.05)
+    assert [row[0] for row in rows] == ["random", "200"] and float(rows[1][1]) == pytest.approx(
+        np.mean(metres), abs=0.05
+    )
     assert all("ended:" in row for row in rows)  # each row says how its episodes ended
-    check_main([str(tmp_path), "--episodes", "2", "--max-steps", "30", "--seed", "0", "--snapshots", "200", "--bagging", "q_mean"])
+    check_main(
+        [
+            str(tmp_path),
+            "--episodes",
+            "2",
+            "--max-steps",
+            "30",
+            "--seed",
+            "0",
+            "--snapshots",
+            "200",
+            "--bagging",
+            "q_mean",
+        ]
+    )
     header, _, bagged = capsys.readouterr().out.splitlines()
-    assert header.endswith("bagging q_mean") and bagged.split()[1] == rows[1][1]  # the first bag holds one snapshot: itself
+    assert (
+        header.endswith("bagging q_mean") and bagged.split()[1] == rows[1][1]
+    )  # the first bag holds one snapshot: itself
     with pytest.raises(ConfigError, match="checkpoint of another network"):
         _run(other, tmp_path)
 
@@ -431,7 +526,11 @@ def test_fused_radam_takes_torch_radams_steps_and_state():
     float32 rounding, through the momentum-only first steps and a parameter that skips steps
     (a branch no sample used), and a state torch's RAdam loads."""
     torch.manual_seed(0)
-    ours = [torch.nn.Parameter(torch.randn(50, 30)), torch.nn.Parameter(torch.randn(30)), torch.nn.Parameter(torch.randn(7, 3))]
+    ours = [
+        torch.nn.Parameter(torch.randn(50, 30)),
+        torch.nn.Parameter(torch.randn(30)),
+        torch.nn.Parameter(torch.randn(7, 3)),
+    ]
     theirs = [torch.nn.Parameter(p.detach().clone()) for p in ours]
     fused, reference = FusedRAdam(ours, lr=1e-2, eps=3e-4), torch.optim.RAdam(theirs, lr=1e-2, eps=3e-4, foreach=True)
     generator = torch.Generator().manual_seed(1)

@@ -67,14 +67,17 @@ def test_impossible_order_names_the_order(small_town):
         scenario.validate(small_town)
 
 
-@pytest.mark.parametrize("data, field", [
-    ({"start": "r9c9:E"}, "no intersection"),
-    ({"start": "r0c0:Q"}, "arm"),
-    ({"start": "r1c1:E", "lane": 3}, "scenario.lane"),
-    ({"start": "r1c1:E", "s": 500.0}, "scenario.s"),
-    ({"start": "r1c1:E", "orders": ["backwards"]}, "scenario.orders"),
-    ({"begin": "r1c1:E"}, "unknown field"),
-])
+@pytest.mark.parametrize(
+    "data, field",
+    [
+        ({"start": "r9c9:E"}, "no intersection"),
+        ({"start": "r0c0:Q"}, "arm"),
+        ({"start": "r1c1:E", "lane": 3}, "scenario.lane"),
+        ({"start": "r1c1:E", "s": 500.0}, "scenario.s"),
+        ({"start": "r1c1:E", "orders": ["backwards"]}, "scenario.orders"),
+        ({"begin": "r1c1:E"}, "unknown field"),
+    ],
+)
 def test_bad_scenarios_name_the_field(cross_town, data, field):
     with pytest.raises(ConfigError, match=field):
         Scenario.from_dict(data).validate(cross_town)

@@ -64,12 +64,21 @@ def test_the_int8_encoder_is_quantized_reproducibly_sealed_and_near_fp32(model, 
     rng = np.random.default_rng(0)
     calibration, stacks = (rng.integers(0, 256, (n, 4, 64, 64, 3), dtype=np.uint8) for n in (32, 6))
     xml = quantize(model.encoder, frames_tensor(calibration, 4).numpy(), quantized_path(checkpoint))
-    assert xml == checkpoint.parent / "openvino-int8" / "model.xml" and sealed.verify(xml) and sealed.verify(xml.with_suffix(".bin"))
-    int8, fp32 = frozen_encoder(checkpoint, "int8").features(stacks), frozen_encoder(checkpoint, "fp32").features(stacks)
+    assert (
+        xml == checkpoint.parent / "openvino-int8" / "model.xml"
+        and sealed.verify(xml)
+        and sealed.verify(xml.with_suffix(".bin"))
+    )
+    int8, fp32 = (
+        frozen_encoder(checkpoint, "int8").features(stacks),
+        frozen_encoder(checkpoint, "fp32").features(stacks),
+    )
     assert np.sqrt(((int8 - fp32) ** 2).mean() / (fp32**2).mean()) <= INT8_TOLERANCE
     assert not np.array_equal(int8, fp32)  # quantized indeed
     again = quantize(model.encoder, frames_tensor(calibration, 4).numpy(), tmp_path / "again" / "model.xml")
-    assert np.array_equal(FrozenEncoder(checkpoint, runtime="openvino", quantized=again).features(stacks), int8)  # the same model
+    assert np.array_equal(
+        FrozenEncoder(checkpoint, runtime="openvino", quantized=again).features(stacks), int8
+    )  # the same model
     xml.with_suffix(".bin").write_bytes(xml.with_suffix(".bin").read_bytes()[:-64])
     with pytest.raises(CorruptFile, match="model.bin"):
         frozen_encoder(checkpoint, "int8")

@@ -73,8 +73,9 @@ def test_a_replacement_killed_between_its_renames_leaves_either_file_verifying(t
 
 
 def test_corrupt_snapshots_and_encoder_checkpoints_are_refused_naming_the_file(tmp_path):
-    config = SimpleNamespace(actions=ActionSet.preset("steer9"), agent=AgentSpec(hidden=16, branch_hidden=8), torso="explicit",
-                             state_size=9)  # what a snapshot's signature reads of a run's config
+    config = SimpleNamespace(
+        actions=ActionSet.preset("steer9"), agent=AgentSpec(hidden=16, branch_hidden=8), torso="explicit", state_size=9
+    )  # what a snapshot's signature reads of a run's config
     network = ConditionalIQN(config.actions.n, 9, 16, 8)
     path = save_snapshot(tmp_path, 600, network, config)
     weights, sig = load_snapshot(path, config)
@@ -89,7 +90,6 @@ def test_corrupt_snapshots_and_encoder_checkpoints_are_refused_naming_the_file(t
     corrupt(encoder, at=encoder.stat().st_size // 2, length=200_000)
     with pytest.raises(CorruptFile, match="checkpoint.pt"):
         load_model(encoder)
-
 
 
 def test_an_agents_config_and_checkpoint_and_an_encoders_probe_scores_refuse_corrupt_bytes(tmp_path):

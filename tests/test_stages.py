@@ -28,19 +28,22 @@ def composed(*overrides: str):
         return compose("config", overrides=list(overrides))
 
 
-@pytest.mark.parametrize("override, message", [
-    ("traffic.vehicles=-3", "traffic.vehicles: must be >= 0"),
-    ("stages=[drive] drive.scenarios=[12]", "drive.scenarios"),
-    ("+town.colour=red", "unknown field"),
-    ("world.mode=race", "world.mode"),
-    ("stages=[fly]", "unknown stage"),
-    ("camera.resolution=100", "camera.resolution"),
-    ("stages=[train] rl.learn_start=1", "rl.learn_start"),
-    ("stages=[train] apex.actors=0", "apex.actors: must be > 0"),
-    ("stages=[train] actions.steer_values=8", "actions.steer_values"),
-    ("stages=[train] world.spawn=sky", "world.spawn"),
-    ("stages=[collect,pretrain] pretrain.epochs=three", "pretrain.epochs: expected an int"),
-])
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("traffic.vehicles=-3", "traffic.vehicles: must be >= 0"),
+        ("stages=[drive] drive.scenarios=[12]", "drive.scenarios"),
+        ("+town.colour=red", "unknown field"),
+        ("world.mode=race", "world.mode"),
+        ("stages=[fly]", "unknown stage"),
+        ("camera.resolution=100", "camera.resolution"),
+        ("stages=[train] rl.learn_start=1", "rl.learn_start"),
+        ("stages=[train] apex.actors=0", "apex.actors: must be > 0"),
+        ("stages=[train] actions.steer_values=8", "actions.steer_values"),
+        ("stages=[train] world.spawn=sky", "world.spawn"),
+        ("stages=[collect,pretrain] pretrain.epochs=three", "pretrain.epochs: expected an int"),
+    ],
+)
 def test_a_bad_field_is_named_when_the_stages_are_planned(override, message):
     """The app plans its stages before any work (tests/test_app.py: the exit status and
     message on the command line, and nothing written)."""
@@ -53,7 +56,10 @@ def test_multi_town_training_deals_the_towns_over_the_actors_envs():
     multi = rl_config(composed("encoder=dqn84", "train_towns=[town02,town04,town05]"), None, "dqn84")
     assert single.towns == () and single.env["town"]["name"] == "town05"
     # apex.actors per town and the multi-town replay (the smoke scale's sizes)
-    assert (single.apex.actors, single.agent.memory) == (2, 2000) and (multi.apex.actors, multi.agent.memory) == (6, 4000)
+    assert (single.apex.actors, single.agent.memory) == (2, 2000) and (multi.apex.actors, multi.agent.memory) == (
+        6,
+        4000,
+    )
     dealt = [multi.env_of(stream)["town"]["name"] for stream in range(multi.apex.streams)]
     assert dealt == ["town02", "town04", "town05"] * 2
     actor = build_actor(multi, 4)
@@ -66,8 +72,13 @@ def test_multi_town_training_deals_the_towns_over_the_actors_envs():
 def test_an_agents_key_holds_what_changes_its_training_and_not_where_it_runs():
     def key(*overrides):
         return agent_key(rl_config(composed("encoder=explicit", *overrides), None, "explicit"), "k")
+
     assert key("apex=inline") != key("apex=process")  # the process backend's actors play one round staler
-    assert key("apex=process") == key("apex=process", "apex.actor_threads=2") == key("apex=process", "rl.encoder_runtime=torch")
+    assert (
+        key("apex=process")
+        == key("apex=process", "apex.actor_threads=2")
+        == key("apex=process", "rl.encoder_runtime=torch")
+    )
     assert key("world.reward.stop_profile=kinematic") != key()
 
 
@@ -81,7 +92,9 @@ def planned_keys(monkeypatch, *overrides: str) -> list[str]:
     """The cache keys of the world's entries that planning these stages names: the dataset, its
     test set, then the agent."""
     keys, world_key = [], cache.world_key
-    monkeypatch.setattr(cache, "world_key", lambda config, rendered=False: keys.append(world_key(config, rendered)) or keys[-1])
+    monkeypatch.setattr(
+        cache, "world_key", lambda config, rendered=False: keys.append(world_key(config, rendered)) or keys[-1]
+    )
     plan(composed(*overrides))
     monkeypatch.setattr(cache, "world_key", world_key)
     return keys
@@ -89,7 +102,11 @@ def planned_keys(monkeypatch, *overrides: str) -> list[str]:
 
 def test_a_camera_change_rekeys_what_is_made_from_pixels_and_not_the_oracle(monkeypatch, tmp_path):
     monkeypatch.chdir(tmp_path)
-    jobs = [("stages=[collect,pretrain,train]", "encoder=all"), ("stages=[train]", "encoder=dqn84"), ("stages=[train]", "encoder=explicit")]
+    jobs = [
+        ("stages=[collect,pretrain,train]", "encoder=all"),
+        ("stages=[train]", "encoder=dqn84"),
+        ("stages=[train]", "encoder=explicit"),
+    ]
     before = [planned_keys(monkeypatch, *job) for job in jobs]
     monkeypatch.setattr(cache, "RENDERING_VERSION", cache.RENDERING_VERSION + 1)
     pixels_all, pixels_dqn, oracle = [planned_keys(monkeypatch, *job) for job in jobs]
@@ -98,10 +115,15 @@ def test_a_camera_change_rekeys_what_is_made_from_pixels_and_not_the_oracle(monk
 
 
 def test_an_agents_evaluation_is_keyed_by_the_camera_unless_the_agent_is_the_oracle(tmp_path):
-    protocol = plan_evaluation(composed("evaluate.policies=[autopilot]", "evaluate.video_s=0"), tmp_path, None).protocols[""]
+    protocol = plan_evaluation(
+        composed("evaluate.policies=[autopilot]", "evaluate.video_s=0"), tmp_path, None
+    ).protocols[""]
     for encoder, torso, sees in (("explicit", "explicit", False), ("dqn84", "dqn84", True), ("all", "frozen", True)):
         (tmp_path / encoder).mkdir()
-        save_config(tmp_path / encoder, rl_config(composed(f"encoder={encoder}"), tmp_path / "encoder.pt" if torso == "frozen" else None, torso))
+        save_config(
+            tmp_path / encoder,
+            rl_config(composed(f"encoder={encoder}"), tmp_path / "encoder.pt" if torso == "frozen" else None, torso),
+        )
         assert reads_pixels(PolicySpec("agent", agent=str(tmp_path / encoder)), protocol) == sees
     assert not reads_pixels(PolicySpec("autopilot"), protocol)
     assert reads_pixels(PolicySpec("autopilot"), replace(protocol, video_s=5.0))  # its film is drawn
@@ -109,13 +131,19 @@ def test_an_agents_evaluation_is_keyed_by_the_camera_unless_the_agent_is_the_ora
 
 def test_the_explicit_oracles_envs_observe_the_ground_truth_and_only_theirs():
     oracle = rl_config(composed("encoder=explicit"), None, "explicit")
-    assert oracle.env["affordance_state"] and "affordance_state" not in rl_config(composed("encoder=dqn84"), None, "dqn84").env
+    assert (
+        oracle.env["affordance_state"]
+        and "affordance_state" not in rl_config(composed("encoder=dqn84"), None, "dqn84").env
+    )
     observation = build_actor(oracle, 0).obs[0]
     assert observation["affordances"].shape == oracle.state_shape
 
 
 def test_the_predicted_torso_reads_the_all_encoder_trained_once_for_both():
-    predicted, all_losses = (EncoderVariant.from_dict(OmegaConf.to_container(composed(f"encoder={name}").encoder)) for name in ("predicted", "all"))
+    predicted, all_losses = (
+        EncoderVariant.from_dict(OmegaConf.to_container(composed(f"encoder={name}").encoder))
+        for name in ("predicted", "all")
+    )
     assert predicted.supervised and predicted.rl_torso == "predicted"
     assert predicted.trained_by() == all_losses.trained_by()  # the same cache entry: one pretraining
 
@@ -154,23 +182,32 @@ def test_evaluate_step_picks_the_bag_an_existing_agent_is_evaluated_at(tmp_path)
         save_snapshot(folder, step, make_network(config), config)
 
     def planned(*overrides: str):
-        cfg = composed("encoder=explicit", "stages=[evaluate]", "evaluate.policies=[agent]", f"evaluate.agent={folder}", *overrides)
+        cfg = composed(
+            "encoder=explicit", "stages=[evaluate]", "evaluate.policies=[agent]", f"evaluate.agent={folder}", *overrides
+        )
         return plan_evaluation(cfg, tmp_path / "unused", None)
 
     at_20, last = (planned(*o) for o in (["evaluate.step=20"], []))
     assert at_20.policies[0].step == 20 and last.policies[0].step is None
     observation = build_actor(config, 0).obs[0]
     q_20, q_last = (policy.build().q_values(observation) for policy in (at_20.policies[0], last.policies[0]))
-    assert q_20.shape == (2, config.actions.n) and q_last.shape == (3, config.actions.n)  # the bag at 20: snapshots 10 and 20
+    assert q_20.shape == (2, config.actions.n) and q_last.shape == (
+        3,
+        config.actions.n,
+    )  # the bag at 20: snapshots 10 and 20
     assert not np.allclose(q_20[-1], q_last[-1])
     protocol = last.protocols[""]
     assert evaluation_key(at_20.policies[0], protocol) != evaluation_key(last.policies[0], protocol)
     assert evaluation_key(replace(at_20.policies[0], step=30), protocol) == evaluation_key(last.policies[0], protocol)
     assert AgentPolicy(folder, 20, "none").members == [20]
 
-    with pytest.raises(ConfigError, match=re.escape("evaluate.step: no snapshot at step 25; the agent has [10, 20, 30]")):
+    with pytest.raises(
+        ConfigError, match=re.escape("evaluate.step: no snapshot at step 25; the agent has [10, 20, 30]")
+    ):
         planned("evaluate.step=25")
     with pytest.raises(ConfigError, match="evaluate.step: an actor step"):
         planned("evaluate.step=late")
     with pytest.raises(ConfigError, match=re.escape("evaluate.step: 2000000 is past the training's end (rl.steps=")):
-        plan_evaluation(composed("encoder=explicit", "stages=[train,evaluate]", "evaluate.step=2000000"), folder, config.env)
+        plan_evaluation(
+            composed("encoder=explicit", "stages=[train,evaluate]", "evaluate.step=2000000"), folder, config.env
+        )

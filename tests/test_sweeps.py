@@ -9,10 +9,15 @@ from test_app import ROOT, app
 
 SWEEPS = {
     "table1_encoders": {("encoder", e) for e in ("random", "noseg", "notl", "all")},
-    "table2_reward_actions": {("reward+actions", r) for r in ("full+steer27", "constant_speed+steer27", "no_angle+steer27",
-                                                             "full+derivative27", "full+steer9")},
-    "table3_generalisation": {("train_towns+eval_suite", f"{t}+{s}") for t in ("town05", "town02,town04,town05")
-                              for s in ("unseen_eu", "unseen_us")},
+    "table2_reward_actions": {
+        ("reward+actions", r)
+        for r in ("full+steer27", "constant_speed+steer27", "no_angle+steer27", "full+derivative27", "full+steer9")
+    },
+    "table3_generalisation": {
+        ("train_towns+eval_suite", f"{t}+{s}")
+        for t in ("town05", "town02,town04,town05")
+        for s in ("unseen_eu", "unseen_us")
+    },
     "stability_seeds": {("encoder+seed", f"{e}+{s}") for e in ("notl", "noseg", "all") for s in range(1, 7)},
     "supplementary_temporal": {("encoder", e) for e in ("one_in_one_out", "four_in_one_out", "unet_skip", "all")},
     "figure7_curves": {("encoder", e) for e in ("all", "notl", "noseg", "random", "dqn84", "dqn", "resnet_scratch")},
@@ -29,7 +34,7 @@ def test_each_sweep_file_launches_its_tables_jobs(tmp_path, sweep):
     (parent,) = runs.loc[runs["tags.ia_bench.run"] == "sweep", "run_id"]  # the sweep's own run, parent of its jobs
     runs = runs[runs["tags.ia_bench.run"] == "job"]
     assert (runs["tags.mlflow.parentRunId"] == parent).all()
-    (axis, expected), = {(k, frozenset(v for _, v in SWEEPS[sweep])) for k, _ in SWEEPS[sweep]}
+    ((axis, expected),) = {(k, frozenset(v for _, v in SWEEPS[sweep])) for k, _ in SWEEPS[sweep]}
     got = runs[[f"tags.{name}" for name in axis.split("+")]].agg("+".join, axis=1)
     assert len(runs) == len(expected) and set(got) == expected
     if sweep in ("stability_seeds", "figure7_curves"):

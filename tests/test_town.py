@@ -86,20 +86,25 @@ def test_surface_raster(cross_town):
 
 def test_highway_loop_has_no_junctions():
     town = build_town(town_spec("town04"))
-    highway = [l for l in town.lanes if l.kind == LaneKind.HIGHWAY]
+    highway = [lane for lane in town.lanes if lane.kind == LaneKind.HIGHWAY]
     assert len(highway) == 2 * 8 * town.spec.highway_lanes  # two directions, 4 sides + 4 arcs
-    assert all(len(l.successors) == 1 and town.lanes[l.successors[0]].kind == LaneKind.HIGHWAY for l in highway)
+    assert all(
+        len(lane.successors) == 1 and town.lanes[lane.successors[0]].kind == LaneKind.HIGHWAY for lane in highway
+    )
 
 
-@pytest.mark.parametrize("change, message", [
-    ({"rows": 1}, "rows/cols"),
-    ({"lanes_per_direction": 3}, "lanes_per_direction"),
-    ({"light_placement": "uk"}, "light_placement"),
-    ({"block_length": 40.0}, "block_length"),
-    ({"removed_links": [[[0, 0], [1, 1]]]}, "not grid neighbours"),
-    ({"removed_links": [[[0, 0], [0, 1]], [[0, 0], [1, 0]]]}, "removed_links"),
-    ({"colour": "red"}, "unknown field"),
-])
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"rows": 1}, "rows/cols"),
+        ({"lanes_per_direction": 3}, "lanes_per_direction"),
+        ({"light_placement": "uk"}, "light_placement"),
+        ({"block_length": 40.0}, "block_length"),
+        ({"removed_links": [[[0, 0], [1, 1]]]}, "not grid neighbours"),
+        ({"removed_links": [[[0, 0], [0, 1]], [[0, 0], [1, 0]]]}, "removed_links"),
+        ({"colour": "red"}, "unknown field"),
+    ],
+)
 def test_bad_town_specs_name_the_field(change, message):
     data = {**preset("town", "town02"), **change}
     with pytest.raises(ConfigError, match=message):

@@ -18,7 +18,7 @@ def _first_touch(uri: str, barrier, results) -> None:
     barrier.wait()  # every job at once, on a store none has created
     try:
         results.put(tracking.experiment_id("ia_bench", uri))
-    except Exception as error:  # noqa: BLE001 - the parent reports what any job died of
+    except Exception as error:
         results.put(repr(error))
 
 
@@ -46,12 +46,21 @@ def _dead_pid() -> int:
 def test_a_killed_jobs_run_left_running_is_marked_killed_when_the_job_runs_again(tmp_path):
     experiment = tracking.experiment_id("ia_bench", f"sqlite:///{tmp_path / 'mlflow.db'}")
     client, host = mlflow.MlflowClient(), socket.gethostname()
-    killed = client.create_run(experiment, tags={tracking.JOB_KEY: "k1", "host": host, "pid": str(_dead_pid())}).info.run_id
-    alive = client.create_run(experiment, tags={tracking.JOB_KEY: "k1", "host": host, "pid": str(os.getpid())}).info.run_id
+    killed = client.create_run(
+        experiment, tags={tracking.JOB_KEY: "k1", "host": host, "pid": str(_dead_pid())}
+    ).info.run_id
+    alive = client.create_run(
+        experiment, tags={tracking.JOB_KEY: "k1", "host": host, "pid": str(os.getpid())}
+    ).info.run_id
     elsewhere = client.create_run(experiment, tags={tracking.JOB_KEY: "k1", "host": "another", "pid": "1"}).info.run_id
-    other_job = client.create_run(experiment, tags={tracking.JOB_KEY: "k2", "host": host, "pid": str(_dead_pid())}).info.run_id
+    other_job = client.create_run(
+        experiment, tags={tracking.JOB_KEY: "k2", "host": host, "pid": str(_dead_pid())}
+    ).info.run_id
     assert tracking.end_stale_runs(experiment, "k1") == [killed]
-    assert client.get_run(killed).info.status == "KILLED" and "died without ending the run" in client.get_run(killed).data.tags["error"]
+    assert (
+        client.get_run(killed).info.status == "KILLED"
+        and "died without ending the run" in client.get_run(killed).data.tags["error"]
+    )
     assert [client.get_run(r).info.status for r in (alive, elsewhere, other_job)] == ["RUNNING"] * 3
 
 
@@ -59,11 +68,19 @@ def test_a_rerun_served_from_the_cache_is_tagged_and_counted_once_by_the_report(
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     experiment = tracking.experiment_id("ia_bench", uri)
     client = mlflow.MlflowClient()
-    for stages in ({"cache_collect": "built", "cache_pretrain": "built"}, {"cache_collect": "hit", "cache_pretrain": "hit"}):
-        run = client.create_run(experiment, tags={tracking.JOB_KEY: "k1", tracking.RUN_KIND: "job", "seed": "1", **stages}).info.run_id
+    for stages in (
+        {"cache_collect": "built", "cache_pretrain": "built"},
+        {"cache_collect": "hit", "cache_pretrain": "hit"},
+    ):
+        run = client.create_run(
+            experiment, tags={tracking.JOB_KEY: "k1", tracking.RUN_KIND: "job", "seed": "1", **stages}
+        ).info.run_id
         client.log_metric(run, "agent_inters_pct", 50.0)
         tracking.tag_served_from_cache(run)
         client.set_terminated(run, "FINISHED")
-    served = [r.data.tags[tracking.SERVED_FROM_CACHE] for r in client.search_runs([experiment], order_by=["attributes.start_time"])]
+    served = [
+        r.data.tags[tracking.SERVED_FROM_CACHE]
+        for r in client.search_runs([experiment], order_by=["attributes.start_time"])
+    ]
     assert served == ["false", "true"]
     assert len(runs.load(uri, ["ia_bench"]).jobs) == 1  # one job, run twice

@@ -24,13 +24,17 @@ def setup(town, count, lane, s_list, speed):
     for i, s in enumerate(s_list):
         traffic.route[i] = [lane, connector, town.lanes[connector].successors[0]]
         traffic.s[i], traffic.speed[i] = s, speed
-    lights = TrafficLights(town.spec, np.array([a.intersection for a in town.approaches]),
-                           np.array([a.arm for a in town.approaches]), np.random.default_rng(0))
+    lights = TrafficLights(
+        town.spec,
+        np.array([a.intersection for a in town.approaches]),
+        np.array([a.arm for a in town.approaches]),
+        np.random.default_rng(0),
+    )
     return traffic, lights, app
 
 
 def approach_lane(town):
-    return next(l.index for l in town.lanes if l.kind == LaneKind.ROAD and l.approach >= 0)
+    return next(lane.index for lane in town.lanes if lane.kind == LaneKind.ROAD and lane.approach >= 0)
 
 
 def test_idm_stops_at_a_red_stop_line(cross_town):
@@ -83,8 +87,16 @@ def test_a_car_just_inside_one_connector_blocks_the_others_leaving_its_lane(cros
         traffic.route[0] = [lane, other, topo.successor[other]]
         position, _ = table.pose(np.array([turn]), np.array([ego_s]), 0.0)
         base = np.array([-ego_s, table.length[turn] - ego_s, 1e6, 1e6])
-        ego = Occupant(np.array([turn]), np.array([ego_s]), 4.6, 0.0, np.array([turn, topo.successor[turn], -1, -1]), base,
-                       position[0], 60.0)
+        ego = Occupant(
+            np.array([turn]),
+            np.array([ego_s]),
+            4.6,
+            0.0,
+            np.array([turn, topo.successor[turn], -1, -1]),
+            base,
+            position[0],
+            60.0,
+        )
         furthest = -np.inf
         for _ in range(200):
             force_light(lights, app, green=True)
@@ -110,25 +122,43 @@ def test_drivers_keep_a_band_clear_of_pedestrians_wider_off_centre_and_for_those
         centre, _ = table.pose(np.array([lane]), np.array([ego_s]), 0.0)
         pedestrian, heading = table.pose(np.array([lane]), np.array([pedestrian_s]), pedestrian_r)
         inward = -np.sign(pedestrian_r) * np.column_stack([-np.sin(heading), np.cos(heading)])  # towards the centre
-        ego = Occupant(np.array([lane]), np.array([ego_s]), 4.6, 6.0, np.full(4, lane), np.array([-ego_s, 1e6, 1e6, 1e6]),
-                       centre[0], 60.0, lateral)
+        ego = Occupant(
+            np.array([lane]),
+            np.array([ego_s]),
+            4.6,
+            6.0,
+            np.full(4, lane),
+            np.array([-ego_s, 1e6, 1e6, 1e6]),
+            centre[0],
+            60.0,
+            lateral,
+        )
         perception = traffic.step(0.1, lights, (pedestrian, inward if walking_in else -inward), ego)
         return perception.pedestrian_gap, bool(perception.hold[0])
 
     bumper_gap = 20.0 - 10.0 - 2.3
     assert seen(10.0, 20.0, 1.7, lateral=0.0, walking_in=False) == (FAR, False)  # walking away: passed
-    assert seen(10.0, 20.0, 1.7, lateral=0.0) == (pytest.approx(bumper_gap), False)  # walking in: an obstacle, it walks on
+    assert seen(10.0, 20.0, 1.7, lateral=0.0) == (
+        pytest.approx(bumper_gap),
+        False,
+    )  # walking in: an obstacle, it walks on
     assert seen(10.0, 20.0, 2.5, lateral=0.0) == (FAR, True)  # further out: it waits, 0.9 m clear of the band
-    assert seen(10.0, 20.0, 2.5, lateral=0.8) == (pytest.approx(bumper_gap), False)  # 0.8 m off centre: the band is wider
-    assert seen(10.0, 20.0, 2.5, lateral=0.0)[1] and not seen(10.0, 40.0, 2.5, lateral=0.0)[1]  # it holds only within the stopping zone
+    assert seen(10.0, 20.0, 2.5, lateral=0.8) == (
+        pytest.approx(bumper_gap),
+        False,
+    )  # 0.8 m off centre: the band is wider
+    assert (
+        seen(10.0, 20.0, 2.5, lateral=0.0)[1] and not seen(10.0, 40.0, 2.5, lateral=0.0)[1]
+    )  # it holds only within the stopping zone
     assert seen(10.0, 9.0, 0.5, lateral=0.0)[0] == 0.0  # at the car's flank: it does not move off
     assert seen(10.0, 7.0, 0.5, lateral=0.0)[0] == FAR  # behind its rear bumper: no obstacle
 
 
 def test_vehicles_change_lanes_where_their_route_needs_it(small_town):
     topo = small_town.topology
-    left_turns = [c for app in small_town.approaches for c in app.connectors.get(Manoeuvre.LEFT, [])
-                  if len(app.connectors) > 1]
+    left_turns = [
+        c for app in small_town.approaches for c in app.connectors.get(Manoeuvre.LEFT, []) if len(app.connectors) > 1
+    ]
     connector = left_turns[0]
     lane0 = int(topo.departs_from[connector])
     lane1 = int(topo.right[lane0])
@@ -145,8 +175,12 @@ def test_vehicles_change_lanes_where_their_route_needs_it(small_town):
 def test_no_two_vehicles_overlap_in_a_busy_town():
     town = build_town(town_spec("town05"))
     traffic = BackgroundTraffic(town, TrafficSpec(vehicles=50), np.random.default_rng(4), 50)
-    lights = TrafficLights(town.spec, np.array([a.intersection for a in town.approaches]),
-                           np.array([a.arm for a in town.approaches]), np.random.default_rng(4))
+    lights = TrafficLights(
+        town.spec,
+        np.array([a.intersection for a in town.approaches]),
+        np.array([a.arm for a in town.approaches]),
+        np.random.default_rng(4),
+    )
     for k in range(600):
         lights.update(0.1 * k)
         traffic.step(0.1, lights, NO_CROSSERS, far_ego(town))

@@ -113,8 +113,12 @@ def test_desired_speed_falls_before_a_red_light_and_is_constant_in_the_ablation(
     start_on(kinematic, s=30.0)
     force_light(kinematic.lights, app, green=False)
     result = kinematic.step(0.0, 0.0, 0.0)
-    assert result.desired_speed == pytest.approx(min(world.spec.max_speed, np.sqrt(2 * rw.comfort_decel_mps2 * (gap - rw.stop_buffer_m))), rel=1e-3)
-    assert Autopilot(kinematic).target_speed() == pytest.approx(expected, rel=1e-3)  # the autopilot keeps its own (linear) rule
+    assert result.desired_speed == pytest.approx(
+        min(world.spec.max_speed, np.sqrt(2 * rw.comfort_decel_mps2 * (gap - rw.stop_buffer_m))), rel=1e-3
+    )
+    assert Autopilot(kinematic).target_speed() == pytest.approx(
+        expected, rel=1e-3
+    )  # the autopilot keeps its own (linear) rule
     constant = empty_world(reward={"adaptive_speed": False})
     start_on(constant, s=30.0)
     force_light(constant.lights, app, green=False)
@@ -132,7 +136,9 @@ def test_affordances_at_a_known_pose():
     a = world.step(0.0, 0.0, 0.0).affordances
     assert a.light_present and not a.light_green and a.light_state == LightState.RED
     assert a.light_type == LIGHT_TYPES["eu"]
-    assert a.light_distance == pytest.approx(world.town.topology.stop_s[world.route.leg.lane] - 20.0 - world.ego.LENGTH / 2, abs=1e-6)
+    assert a.light_distance == pytest.approx(
+        world.town.topology.stop_s[world.route.leg.lane] - 20.0 - world.ego.LENGTH / 2, abs=1e-6
+    )
     assert a.lateral_distance == pytest.approx(0.5, abs=1e-6) and a.rotation == pytest.approx(0.1, abs=1e-6)
     assert not a.in_intersection and a.command == Command.FOLLOW_LANE
 
@@ -145,6 +151,7 @@ def test_same_seed_same_world():
         for _ in range(200):
             world.step(*pilot())
         return np.concatenate([world.ego.position, world.traffic.position.ravel(), world.pedestrians.position.ravel()])
+
     assert np.array_equal(trajectory(5), trajectory(5))
     assert not np.array_equal(trajectory(5), trajectory(6))
 

@@ -41,8 +41,18 @@ from ia_bench.sim.spec import ConfigError, check_field, check_world_mode
 from ia_bench.sim.world import World
 
 MANIFEST = "manifest.json"
-AFFORDANCES = ("light_present", "light_green", "light_distance", "light_type", "in_intersection",
-               "lateral_distance", "rotation", "command", "speed", "obstacle_distance")
+AFFORDANCES = (
+    "light_present",
+    "light_green",
+    "light_distance",
+    "light_type",
+    "in_intersection",
+    "lateral_distance",
+    "rotation",
+    "command",
+    "speed",
+    "obstacle_distance",
+)
 
 
 @dataclass(frozen=True)
@@ -96,7 +106,9 @@ def _episode(world: World, camera: Camera, spec: CameraSpec, rng: np.random.Gene
         out["labels"].append(masks.stack())
         a = result.affordances
         values = {k: getattr(a, k) for k in AFFORDANCES}
-        values["lateral_distance"], values["rotation"] = viewpoint_affordances(values["lateral_distance"], values["rotation"], viewpoint)
+        values["lateral_distance"], values["rotation"] = viewpoint_affordances(
+            values["lateral_distance"], values["rotation"], viewpoint
+        )
         for k, v in values.items():
             out[k].append(float(v) if k not in ("light_type", "command") else int(v))
     return {k: np.asarray(v) for k, v in out.items()}
@@ -121,7 +133,12 @@ def _write_shard(folder: str, index: int, spec_dict: dict) -> dict:
     tmp = path.with_suffix(".tmp.npz")
     np.savez(tmp, **arrays)
     os.replace(tmp, path)  # a killed writer leaves only a .tmp file, never a partial shard
-    return {"file": path.name, "samples": len(arrays["speed"]), "episodes": spec.episodes_per_shard, "sha256": sha256(path)}
+    return {
+        "file": path.name,
+        "samples": len(arrays["speed"]),
+        "episodes": spec.episodes_per_shard,
+        "sha256": sha256(path),
+    }
 
 
 def collect(folder: str | Path, spec: CollectSpec, workers: int = 1) -> dict:
@@ -134,7 +151,9 @@ def collect(folder: str | Path, spec: CollectSpec, workers: int = 1) -> dict:
     if manifest_path.exists():
         previous = json.loads(manifest_path.read_text())
         if previous.get("config") != manifest["config"]:
-            raise ConfigError(f"{manifest_path}: holds a dataset of another config; use another folder (never overwritten)")
+            raise ConfigError(
+                f"{manifest_path}: holds a dataset of another config; use another folder (never overwritten)"
+            )
         manifest = previous
     todo, _ = pending_shards(folder, spec)
 
@@ -152,7 +171,9 @@ def collect(folder: str | Path, spec: CollectSpec, workers: int = 1) -> dict:
     elif todo:
         # Leaving the block (done, or on a kill) terminates the workers with SIGTERM: they take
         # its default action, not the app's handler they were forked with (a traceback each).
-        with multiprocessing.Pool(workers, initializer=signal.signal, initargs=(signal.SIGTERM, signal.SIG_DFL)) as pool:
+        with multiprocessing.Pool(
+            workers, initializer=signal.signal, initargs=(signal.SIGTERM, signal.SIG_DFL)
+        ) as pool:
             for k, entry in zip(todo, pool.imap(_write_shard_job, [(str(folder), k, spec.as_dict()) for k in todo])):
                 record(k, entry)
                 bar.update()
@@ -187,8 +208,9 @@ def load(folder: str | Path, split: str = "train", without: tuple[str, ...] = ()
     return load_splits(folder, (split,), without)[split]
 
 
-def load_splits(folder: str | Path, splits: tuple[str, ...], without: tuple[str, ...] = (),
-                stream_images: bool = False) -> dict[str, dict[str, np.ndarray]]:
+def load_splits(
+    folder: str | Path, splits: tuple[str, ...], without: tuple[str, ...] = (), stream_images: bool = False
+) -> dict[str, dict[str, np.ndarray]]:
     """{split: its arrays} as :func:`load` gives them, from one pass over the shards: each
     checksummed and decompressed once for all the splits (the mini preset's 14 GB, not twice);
     with ``stream_images``, each split's "images" are :class:`StreamedStacks`, read from disk
@@ -208,7 +230,7 @@ def load_splits(folder: str | Path, splits: tuple[str, ...], without: tuple[str,
                 for split in splits:
                     if name not in out[split]:
                         out[split][name] = np.empty((totals[split], *values.shape[1:]), values.dtype)
-                    out[split][name][starts[split]:starts[split] + int(keep[split].sum())] = values[keep[split]]
+                    out[split][name][starts[split] : starts[split] + int(keep[split].sum())] = values[keep[split]]
             for split in splits:
                 starts[split] += int(keep[split].sum())
     for split in splits if stream_images else ():
@@ -250,7 +272,7 @@ class StreamedStacks:
         while start < stop:
             shard = int(np.searchsorted(self.starts, start, side="right")) - 1
             end = min(stop, int(self.starts[shard + 1]))
-            pieces.append(self._stacks(shard)[start - self.starts[shard]:end - self.starts[shard]])
+            pieces.append(self._stacks(shard)[start - self.starts[shard] : end - self.starts[shard]])
             start = end
         return np.concatenate(pieces) if len(pieces) > 1 else pieces[0] if pieces else self._stacks(0)[:0]
 
@@ -271,7 +293,9 @@ def calibration_stacks(folder: str | Path, count: int, per_shard: int = 32) -> n
     for k in range(manifest["config"]["shards"]):
         entry = manifest["shards"][str(k)]
         if not _shard_ok(folder, entry):
-            raise ConfigError(f"{folder / entry['file']}: missing or corrupt (checksum mismatch); collect again to rewrite it")
+            raise ConfigError(
+                f"{folder / entry['file']}: missing or corrupt (checksum mismatch); collect again to rewrite it"
+            )
         with np.load(folder / entry["file"]) as shard:
             train = shard["images"][~shard["validation"]]
         stacks.append(train[np.linspace(0, len(train) - 1, min(per_shard, len(train))).astype(int)])
@@ -293,15 +317,23 @@ def _checked_shards(folder: str | Path, splits: tuple[str, ...]) -> tuple[list[P
     manifest = json.loads(manifest_path.read_text())
     expected = manifest["config"]["shards"]
     if len(manifest["shards"]) != expected:
-        raise ConfigError(f"{manifest_path}: {len(manifest['shards'])} of {expected} shards collected; resume the collection")
+        raise ConfigError(
+            f"{manifest_path}: {len(manifest['shards'])} of {expected} shards collected; resume the collection"
+        )
     paths, keeps = [], []
     for k in range(expected):
         entry = manifest["shards"][str(k)]
         if not _shard_ok(folder, entry):
-            raise ConfigError(f"{folder / entry['file']}: missing or corrupt (checksum mismatch); collect again to rewrite it")
+            raise ConfigError(
+                f"{folder / entry['file']}: missing or corrupt (checksum mismatch); collect again to rewrite it"
+            )
         paths.append(folder / entry["file"])
         with np.load(paths[-1]) as shard:
             validation = shard["validation"]
-            keeps.append({split: np.full(len(validation), True) if split == "all" else validation == (split == "validation")
-                          for split in splits})
+            keeps.append(
+                {
+                    split: np.full(len(validation), True) if split == "all" else validation == (split == "validation")
+                    for split in splits
+                }
+            )
     return paths, keeps

@@ -40,7 +40,9 @@ class BasicBlock(nn.Module):
         self.bn2 = nn.BatchNorm2d(outputs)
         self.shortcut = None
         if stride != 1 or inputs != outputs:
-            self.shortcut = nn.Sequential(nn.Conv2d(inputs, outputs, shortcut_kernel, stride, bias=False), nn.BatchNorm2d(outputs))
+            self.shortcut = nn.Sequential(
+                nn.Conv2d(inputs, outputs, shortcut_kernel, stride, bias=False), nn.BatchNorm2d(outputs)
+            )
         self.shortcut_kernel = shortcut_kernel
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -76,13 +78,20 @@ class ResNet18Encoder(nn.Module):
         if shortcut_kernel not in (1, 2):
             raise ValueError(f"shortcut_kernel must be 1 (the release) or 2 (the paper), got {shortcut_kernel}")
         keep_pool, kernel, stride = final_layer_plan(resolution, grid)
-        self.stem = nn.Sequential(nn.Conv2d(3 * frames, 64, 7, 2, 3, bias=False), nn.BatchNorm2d(64), nn.ReLU(inplace=True),
-                                  *([nn.MaxPool2d(3, 2, 1)] if keep_pool else []))
+        self.stem = nn.Sequential(
+            nn.Conv2d(3 * frames, 64, 7, 2, 3, bias=False),
+            nn.BatchNorm2d(64),
+            nn.ReLU(inplace=True),
+            *([nn.MaxPool2d(3, 2, 1)] if keep_pool else []),
+        )
         widths = (64, 128, 256, 512)
         layers, inputs = [], 64
         for i, width in enumerate(widths):
             stride_i = 1 if i == 0 else 2
-            layers += [BasicBlock(inputs, width, stride_i, shortcut_kernel), BasicBlock(width, width, 1, shortcut_kernel)]
+            layers += [
+                BasicBlock(inputs, width, stride_i, shortcut_kernel),
+                BasicBlock(width, width, 1, shortcut_kernel),
+            ]
             inputs = width
         self.trunk = nn.Sequential(*layers)
         self.to_state = nn.Sequential(nn.Conv2d(512, STATE_CHANNELS, kernel, stride), nn.BatchNorm2d(STATE_CHANNELS))

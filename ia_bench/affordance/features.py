@@ -29,7 +29,9 @@ from ia_bench.affordance.train import PRECISIONS, load_model
 from ia_bench.vocab import LightState
 
 
-def frozen_encoder(checkpoint: str | Path, precision: str, runtime: str = "torch", device: str = "cpu") -> FrozenEncoder:
+def frozen_encoder(
+    checkpoint: str | Path, precision: str, runtime: str = "torch", device: str = "cpu"
+) -> FrozenEncoder:
     """The frozen encoder saved at ``checkpoint`` in ``precision``: fp32 or bf16 in ``runtime``, or
     int8, its quantized model beside it (``runtime.quantized_path``) on OpenVINO."""
     if precision == INT8:
@@ -47,8 +49,14 @@ class FrozenEncoder:
     ``auto``: OpenVINO where installed); the heads and the decoder always run in torch, on
     ``device`` (cpu or cuda), as the torch encoder does."""
 
-    def __init__(self, model: AffordanceModel | str | Path, dtype: torch.dtype | None = None, runtime: str = "torch",
-                 device: str = "cpu", quantized: Path | None = None):
+    def __init__(
+        self,
+        model: AffordanceModel | str | Path,
+        dtype: torch.dtype | None = None,
+        runtime: str = "torch",
+        device: str = "cpu",
+        quantized: Path | None = None,
+    ):
         self.model = load_model(Path(model))[0] if not isinstance(model, AffordanceModel) else model.eval()
         self.model.to(device)
         self.device = device
@@ -80,9 +88,15 @@ class FrozenEncoder:
     def features(self, stacks: np.ndarray, batch_size: int = 64, progress: str | None = None) -> np.ndarray:
         """stacks (B, K, H, W, 3) uint8, oldest frame first -> features (B, S) float32;
         with ``progress``, a progress bar of that name (a whole dataset split takes minutes)."""
-        out = np.empty((len(stacks), self.state_size), np.float32)  # filled in place: in memory once (86k frames: 2.8 GB)
-        for start in tqdm(range(0, len(stacks), batch_size), desc=progress, unit="batch", leave=False, disable=progress is None):
-            out[start:start + batch_size] = self._encode(stacks[start:start + batch_size]).flatten(1).float().cpu().numpy()  # flatten: (C, H, W) whatever the layout
+        out = np.empty(
+            (len(stacks), self.state_size), np.float32
+        )  # filled in place: in memory once (86k frames: 2.8 GB)
+        for start in tqdm(
+            range(0, len(stacks), batch_size), desc=progress, unit="batch", leave=False, disable=progress is None
+        ):
+            out[start : start + batch_size] = (
+                self._encode(stacks[start : start + batch_size]).flatten(1).float().cpu().numpy()
+            )  # flatten: (C, H, W) whatever the layout
         return out
 
     @torch.no_grad()
@@ -94,11 +108,13 @@ class FrozenEncoder:
         if not self.model.variant.segmentation:
             raise ValueError(f"the {self.model.variant.name!r} encoder has no segmentation decoder")
         out = np.empty((len(stacks), self.model.resolution, self.model.resolution), np.uint8)
-        for start in tqdm(range(0, len(stacks), batch_size), desc=progress, unit="batch", leave=False, disable=progress is None):
-            frames = frames_tensor(stacks[start:start + batch_size], self.frames_in).to(self.device)
+        for start in tqdm(
+            range(0, len(stacks), batch_size), desc=progress, unit="batch", leave=False, disable=progress is None
+        ):
+            frames = frames_tensor(stacks[start : start + batch_size], self.frames_in).to(self.device)
             with torch.autocast(self.device, dtype=self.dtype, enabled=self.dtype is not None):
                 masks = self.model.segment(frames)  # (b, masks, 6, H, W) logits, oldest first: the current frame's last
-            out[start:start + batch_size] = masks[:, -1].argmax(1).cpu().numpy()
+            out[start : start + batch_size] = masks[:, -1].argmax(1).cpu().numpy()
         return out
 
     @torch.no_grad()
@@ -114,7 +130,15 @@ class FrozenEncoder:
             out = {k: v.float().cpu() for k, v in self.model.fc_heads(state, command).items()}
         present, green, inside = (out[k].argmax(1).numpy() for k in ("light_presence", "light_state", "intersection"))
         regression = out["regression"].numpy()
-        return [{"light_present": float(present[i]), "light_state": (LightState.GREEN if green[i] else LightState.RED) if present[i] else -1,
-                 "light_distance": float(regression[i, 0] if present[i] else 1.0) * LIGHT_RANGE_M, "in_intersection": float(inside[i]),
-                 "lateral_distance": float(regression[i, 1]), "rotation": float(regression[i, 2]) * ROTATION_SCALE,
-                 "obstacle_distance": np.inf} for i in range(len(stacks))]
+        return [
+            {
+                "light_present": float(present[i]),
+                "light_state": (LightState.GREEN if green[i] else LightState.RED) if present[i] else -1,
+                "light_distance": float(regression[i, 0] if present[i] else 1.0) * LIGHT_RANGE_M,
+                "in_intersection": float(inside[i]),
+                "lateral_distance": float(regression[i, 1]),
+                "rotation": float(regression[i, 2]) * ROTATION_SCALE,
+                "obstacle_distance": np.inf,
+            }
+            for i in range(len(stacks))
+        ]

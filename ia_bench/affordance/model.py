@@ -32,7 +32,11 @@ from ia_bench.vocab import ENCODER_TORSOS, RL_TORSOS, Command, SemanticClass
 CLASSES = len(SemanticClass)
 LIGHT_RANGE_M = 45.0  # distances are regressed as a fraction of the light range
 ROTATION_SCALE = 0.5  # rad: rotations are regressed in these units
-LATER_FIELDS = ("lateral_weight", "conditional_lane", "state_grid")  # EncoderVariant's fields added after the first encoders were trained
+LATER_FIELDS = (
+    "lateral_weight",
+    "conditional_lane",
+    "state_grid",
+)  # EncoderVariant's fields added after the first encoders were trained
 
 
 @dataclass(frozen=True)
@@ -89,7 +93,9 @@ class EncoderVariant:
 
     def validate(self, where: str = "encoder") -> None:
         check_field(self.frames_in in (1, 4), where, "frames_in", "must be 1 or 4")
-        check_field(self.masks_out in (1, self.frames_in), where, "masks_out", f"must be 1 or frames_in ({self.frames_in})")
+        check_field(
+            self.masks_out in (1, self.frames_in), where, "masks_out", f"must be 1 or frames_in ({self.frames_in})"
+        )
         check_field(self.shortcut_kernel in (1, 2), where, "shortcut_kernel", "must be 1 (release) or 2 (paper)")
         check_field(self.light_weight > 0, where, "light_weight", "must be > 0")
         check_field(self.lateral_weight > 0, where, "lateral_weight", "must be > 0")
@@ -118,9 +124,16 @@ class Decoder(nn.Module):
         self.sizes, self.masks = sizes, masks
         skips = (skips or []) + [0] * (len(sizes) - len(skips or []))
         self.steps = nn.ModuleList(
-            nn.Sequential(nn.Conv2d(widths[i] + skips[i], widths[i + 1], 3, padding=1, bias=False), nn.BatchNorm2d(widths[i + 1]), nn.ReLU(inplace=True),
-                          nn.Conv2d(widths[i + 1], widths[i + 1], 3, padding=1, bias=False), nn.BatchNorm2d(widths[i + 1]), nn.ReLU(inplace=True))
-            for i in range(len(sizes)))
+            nn.Sequential(
+                nn.Conv2d(widths[i] + skips[i], widths[i + 1], 3, padding=1, bias=False),
+                nn.BatchNorm2d(widths[i + 1]),
+                nn.ReLU(inplace=True),
+                nn.Conv2d(widths[i + 1], widths[i + 1], 3, padding=1, bias=False),
+                nn.BatchNorm2d(widths[i + 1]),
+                nn.ReLU(inplace=True),
+            )
+            for i in range(len(sizes))
+        )
         self.out = nn.Conv2d(widths[len(sizes)], masks * CLASSES, 1)
 
     def forward(self, state: torch.Tensor, skips: list[torch.Tensor] | None = None) -> torch.Tensor:
@@ -144,7 +157,11 @@ class AffordanceModel(nn.Module):
         skip_channels = [512, 256, 128, 64] if variant.skip else None
         self.decoder = Decoder(sizes, skip_channels, variant.masks_out)
         features = self.encoder.state_size
-        self.light_presence, self.light_state, self.intersection = _mlp(features, 2), _mlp(features, 2), _mlp(features, 2)
+        self.light_presence, self.light_state, self.intersection = (
+            _mlp(features, 2),
+            _mlp(features, 2),
+            _mlp(features, 2),
+        )
         # light distance, then lateral distance and rotation (a pair per command where conditional)
         self.regression = _mlp(features, 1 + 2 * (len(Command) if variant.conditional_lane else 1))
 
@@ -192,15 +209,28 @@ class AffordanceModel(nn.Module):
         regression = self.regression(flat)  # (B, 3), or (B, 1 + 2C) conditional
         if self.variant.conditional_lane:
             if command is None:
-                raise ValueError(f"the {self.variant.name!r} encoder's lane heads are conditional: they need the frames' commands")
+                raise ValueError(
+                    f"the {self.variant.name!r} encoder's lane heads are conditional: they need the frames' commands"
+                )
             pairs = regression[:, 1:].unflatten(1, (len(Command), 2))  # (B, C, 2): each command's lateral, rotation
-            regression = torch.cat([regression[:, :1], pairs[torch.arange(len(flat), device=flat.device), command]], dim=1)  # (B, 3)
-        return {"light_presence": self.light_presence(flat), "light_state": self.light_state(flat),
-                "intersection": self.intersection(flat), "regression": regression}
+            regression = torch.cat(
+                [regression[:, :1], pairs[torch.arange(len(flat), device=flat.device), command]], dim=1
+            )  # (B, 3)
+        return {
+            "light_presence": self.light_presence(flat),
+            "light_state": self.light_state(flat),
+            "intersection": self.intersection(flat),
+            "regression": regression,
+        }
 
 
-def affordance_loss(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], variant: EncoderVariant,
-                    class_weights: torch.Tensor | None = None, light_state_weights: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+def affordance_loss(
+    out: dict[str, torch.Tensor],
+    batch: dict[str, torch.Tensor],
+    variant: EncoderVariant,
+    class_weights: torch.Tensor | None = None,
+    light_state_weights: torch.Tensor | None = None,
+) -> dict[str, torch.Tensor]:
     """Each term of the supervised loss, and their weighted sum under ``"total"``.
 
     batch: labels (B, masks, H, W) long, light_present / light_green / in_intersection (B,)
@@ -216,11 +246,14 @@ def affordance_loss(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor]
         terms["segmentation"] = F.cross_entropy(logits, batch["labels"].flatten(0, 1), weight=class_weights)
     terms["light_presence"] = variant.light_weight * F.cross_entropy(out["light_presence"], batch["light_present"])
     if variant.light_state and present.any():
-        terms["light_state"] = variant.light_weight * F.cross_entropy(out["light_state"][present], batch["light_green"][present],
-                                                                     weight=light_state_weights)
+        terms["light_state"] = variant.light_weight * F.cross_entropy(
+            out["light_state"][present], batch["light_green"][present], weight=light_state_weights
+        )
     if present.any():
         distance = out["regression"][present, 0]
-        terms["light_distance"] = variant.light_weight * F.smooth_l1_loss(distance, batch["light_distance"][present] / LIGHT_RANGE_M)
+        terms["light_distance"] = variant.light_weight * F.smooth_l1_loss(
+            distance, batch["light_distance"][present] / LIGHT_RANGE_M
+        )
     terms["intersection"] = F.cross_entropy(out["intersection"], batch["in_intersection"])
     terms["lateral"] = variant.lateral_weight * F.smooth_l1_loss(out["regression"][:, 1], batch["lateral_distance"])
     terms["rotation"] = F.smooth_l1_loss(out["regression"][:, 2], batch["rotation"] / ROTATION_SCALE)

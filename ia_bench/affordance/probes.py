@@ -99,7 +99,7 @@ def obstacle_in_view(labels: np.ndarray) -> np.ndarray:
     """Label images (F, H, W) -> (F,) bool: moving obstacles cover at least
     OBSTACLE_IN_VIEW_FRACTION of the road ahead (the lower half's middle columns)."""
     height, width = labels.shape[1:]
-    road_ahead = labels[:, height // 2:, width // 4: 3 * width // 4] == SemanticClass.MOVING_OBSTACLE
+    road_ahead = labels[:, height // 2 :, width // 4 : 3 * width // 4] == SemanticClass.MOVING_OBSTACLE
     return road_ahead.mean(axis=(1, 2)) >= OBSTACLE_IN_VIEW_FRACTION
 
 
@@ -108,8 +108,12 @@ def _obstacle_in_view(arrays):
 
 
 # name -> arrays -> (the frames it is fit and scored on, the binary label of every frame)
-PROBES = {"light_state": _light_state, "obstacle_ahead": _obstacle_ahead, "obstacle_ahead_no_light": _obstacle_ahead_no_light,
-          "obstacle_in_view": _obstacle_in_view}
+PROBES = {
+    "light_state": _light_state,
+    "obstacle_ahead": _obstacle_ahead,
+    "obstacle_ahead_no_light": _obstacle_ahead_no_light,
+    "obstacle_in_view": _obstacle_in_view,
+}
 
 
 @dataclass
@@ -123,7 +127,9 @@ class Scored:
     def balanced_accuracy(self, frames: np.ndarray | None = None) -> float:
         """The mean of the two classes' recalls (over ``frames``, indices with repeats, if
         given); NaN where a class is missing."""
-        predicted, label = (self.predicted, self.label) if frames is None else (self.predicted[frames], self.label[frames])
+        predicted, label = (
+            (self.predicted, self.label) if frames is None else (self.predicted[frames], self.label[frames])
+        )
         if label.all() or not label.any():
             return float("nan")
         return float(np.mean([np.mean(predicted[label == c] == c) for c in (False, True)]))
@@ -148,11 +154,19 @@ class Pooled:
 def pool(trainings: list[dict[str, dict[str, Scored]]]) -> dict[str, dict[str, Pooled]]:
     """{split: {probe: Pooled}} of several trainings' {split: {probe: Scored}}, for the probes
     each of them was scored on."""
-    return {split: {name: Pooled([t[split][name] for t in trainings]) for name in scored if all(name in t[split] for t in trainings)}
-            for split, scored in trainings[0].items()}
+    return {
+        split: {
+            name: Pooled([t[split][name] for t in trainings])
+            for name in scored
+            if all(name in t[split] for t in trainings)
+        }
+        for split, scored in trainings[0].items()
+    }
 
 
-def linear_probe(train_x: np.ndarray, train_y: np.ndarray, seed: int = 0, epochs: int = 300) -> Callable[[np.ndarray], np.ndarray]:
+def linear_probe(
+    train_x: np.ndarray, train_y: np.ndarray, seed: int = 0, epochs: int = 300
+) -> Callable[[np.ndarray], np.ndarray]:
     """A logistic regression (standardised features, class-balanced loss, Adam, L2) fit on
     (train_x, train_y): features (F, D) -> predicted labels (F,) bool."""
     mean, std = train_x.mean(0), train_x.std(0)
@@ -183,7 +197,9 @@ def situation(arrays: dict, light_state: bool = True) -> np.ndarray:
     state with ``light_state``) x in-intersection, from the ground truth."""
     speed = np.digitize(arrays["speed"], SPEED_BINS_MPS)
     states = 2 if light_state else 1
-    light = 1 + np.digitize(arrays["light_distance"], LIGHT_BINS_M) * states + (arrays["light_green"] > 0.5) * (states - 1)
+    light = (
+        1 + np.digitize(arrays["light_distance"], LIGHT_BINS_M) * states + (arrays["light_green"] > 0.5) * (states - 1)
+    )
     light = np.where(arrays["light_present"] > 0.5, light, 0)
     cells_per_speed = 1 + (len(LIGHT_BINS_M) + 1) * states
     return (((speed * cells_per_speed + light) * 2 + (arrays["in_intersection"] > 0.5)).astype(np.int64))[:, None]
@@ -221,7 +237,9 @@ def fit(inputs: Inputs, train: dict, learner: Learner = linear_probe) -> dict[st
         frames, label = select(train)
         if frames.any():
             x = inputs(name)
-            fitted[name] = learner(x if frames.all() else x[frames], label[frames])  # every frame: no copy of the features
+            fitted[name] = learner(
+                x if frames.all() else x[frames], label[frames]
+            )  # every frame: no copy of the features
     return fitted
 
 
@@ -229,29 +247,47 @@ def scorable(split: dict, names=PROBES) -> dict[str, tuple[np.ndarray, np.ndarra
     """{probe: (its frames, their labels)} for the probes of ``names`` that the split has
     frames of both classes for."""
     selected = {name: PROBES[name](split) for name in names}
-    return {name: (frames, label[frames]) for name, (frames, label) in selected.items() if label[frames].any() and not label[frames].all()}
+    return {
+        name: (frames, label[frames])
+        for name, (frames, label) in selected.items()
+        if label[frames].any() and not label[frames].all()
+    }
 
 
 def score(fitted: dict, inputs: Inputs, split: dict) -> dict[str, Scored]:
     """The fitted probes on their ``inputs`` of a split, where it has frames of both classes for them."""
-    return {name: Scored(fitted[name](inputs(name)[frames]), label, split["episode"][frames])
-            for name, (frames, label) in scorable(split, fitted).items()}
+    return {
+        name: Scored(fitted[name](inputs(name)[frames]), label, split["episode"][frames])
+        for name, (frames, label) in scorable(split, fitted).items()
+    }
 
 
 def as_metrics(scores: dict[str, dict[str, Scored]]) -> dict[str, float]:
     """The pretrain stage's metrics ``<prefix>probe_<name>`` of {split: {probe: Scored}}
     (split "validation" or "test"): balanced accuracies."""
-    return {f"{METRIC_PREFIX[split]}probe_{name}": s.balanced_accuracy() for split, scored in scores.items() for name, s in scored.items()}
+    return {
+        f"{METRIC_PREFIX[split]}probe_{name}": s.balanced_accuracy()
+        for split, scored in scores.items()
+        for name, s in scored.items()
+    }
 
 
 def save_scores(path: Path, scores: dict[str, dict[str, Scored]], keys: dict[str, str | None], precision: str) -> None:
     """Write {split: {probe: Scored}} to ``path`` (.npz) with what they were measured on:
     ``keys`` {split: its dataset's cache key}, and the features' precision."""
-    arrays = {f"{split}/{name}/{field}": getattr(s, field) for split, scored in scores.items() for name, s in scored.items()
-              for field in ("predicted", "label", "episode")}
+    arrays = {
+        f"{split}/{name}/{field}": getattr(s, field)
+        for split, scored in scores.items()
+        for name, s in scored.items()
+        for field in ("predicted", "label", "episode")
+    }
+
     def write(tmp: Path) -> None:
         with open(tmp, "wb") as handle:  # a handle: np.savez would add ".npz" to the temporary name
-            np.savez_compressed(handle, **arrays, measured_on=np.array(json.dumps({"keys": keys, "precision": precision})))
+            np.savez_compressed(
+                handle, **arrays, measured_on=np.array(json.dumps({"keys": keys, "precision": precision}))
+            )
+
     sealed.write(path, write)
 
 
@@ -266,11 +302,19 @@ def read_scores(path: Path, keys: dict[str, str | None], precision: str) -> dict
         if measured["precision"] != precision or any(measured["keys"].get(split) != key for split, key in keys.items()):
             return None
         fields = {tuple(name.split("/")): saved[name] for name in saved.files if name != "measured_on"}
-    return {split: {name: Scored(*(fields[split, name, f] for f in ("predicted", "label", "episode")))
-                    for name in PROBES if (split, name, "label") in fields} for split in keys}
+    return {
+        split: {
+            name: Scored(*(fields[split, name, f] for f in ("predicted", "label", "episode")))
+            for name in PROBES
+            if (split, name, "label") in fields
+        }
+        for split in keys
+    }
 
 
-def linear_scores(encoder: FrozenEncoder, train: dict, splits: dict[str, dict], label: str) -> dict[str, dict[str, Scored]]:
+def linear_scores(
+    encoder: FrozenEncoder, train: dict, splits: dict[str, dict], label: str
+) -> dict[str, dict[str, Scored]]:
     """{split: {probe: Scored}}: linear probes of the encoder's features, fit on ``train`` and
     scored on each split (``label`` names the progress bars)."""
     train_features = encoder.features(train["images"], progress=f"{label}: training split")
@@ -291,7 +335,9 @@ def decoder_scores(encoder: FrozenEncoder, splits: dict[str, dict], label: str) 
     for name, split in splits.items():
         scores[name] = {}
         for probe, (frames, truth) in scorable(split, ("obstacle_in_view",)).items():
-            seen = encoder.current_labels(split["images"], progress=f"{label}: {name.rstrip('_') or 'validation'} split, decoder")
+            seen = encoder.current_labels(
+                split["images"], progress=f"{label}: {name.rstrip('_') or 'validation'} split, decoder"
+            )
             scores[name][probe] = Scored(obstacle_in_view(seen)[frames], truth, split["episode"][frames])
     return scores
 
@@ -310,17 +356,39 @@ def interval(values: list[float]) -> tuple[float, float]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m ia_bench.affordance.probes", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("dataset", type=Path, help="a dataset (.ia_bench_cache/dataset/<key>): the probes fit on its training "
-                        "split and are scored on its validation split (the encoders' own, or the obstacle probe's data)")
-    parser.add_argument("encoders", type=encoder_folder, nargs="+", help="encoder folders (.ia_bench_cache/encoder/<key>); the first is the reference")
-    parser.add_argument("--test", type=Path, help="a test dataset (the unseen towns': the run's test_dataset_key) to score on too")
-    parser.add_argument("--precision", choices=[*sorted(PRECISIONS), AUTO], default="fp32",
-                        help="the features' (the mini scale trains and probes in auto's: bf16 where the CPU computes in it)")
+    parser = argparse.ArgumentParser(
+        prog="python -m ia_bench.affordance.probes",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument(
+        "dataset",
+        type=Path,
+        help="a dataset (.ia_bench_cache/dataset/<key>): the probes fit on its training "
+        "split and are scored on its validation split (the encoders' own, or the obstacle probe's data)",
+    )
+    parser.add_argument(
+        "encoders",
+        type=encoder_folder,
+        nargs="+",
+        help="encoder folders (.ia_bench_cache/encoder/<key>); the first is the reference",
+    )
+    parser.add_argument(
+        "--test", type=Path, help="a test dataset (the unseen towns': the run's test_dataset_key) to score on too"
+    )
+    parser.add_argument(
+        "--precision",
+        choices=[*sorted(PRECISIONS), AUTO],
+        default="fp32",
+        help="the features' (the mini scale trains and probes in auto's: bf16 where the CPU computes in it)",
+    )
     parser.add_argument("--samples", type=int, default=BOOTSTRAP_SAMPLES, help="bootstrap draws")
-    parser.add_argument("--decoder", action="store_true", help="also score obstacle_in_view as each encoder's segmentation decoder "
-                        "sees it, against its linear probe (encoders with a decoder; ~1.5 min a split at the mini scale)")
+    parser.add_argument(
+        "--decoder",
+        action="store_true",
+        help="also score obstacle_in_view as each encoder's segmentation decoder "
+        "sees it, against its linear probe (encoders with a decoder; ~1.5 min a split at the mini scale)",
+    )
     args = parser.parse_args(argv)
     args.precision = resolve_precision(args.precision)
     try:  # the frame stacks (most of a split) streamed from disk, read only for the encoders probed again
@@ -334,26 +402,40 @@ def main(argv: list[str] | None = None) -> None:
     saved = {folder: read_scores(folder / OUTPUTS / SCORES, keys, args.precision) for folder in args.encoders}
     saved = {folder: s if s is not None and _labelled_as(s, splits) else None for folder, s in saved.items()}
     resamples = {name: episode_resamples(split["episode"], args.samples) for name, split in splits.items()}
-    draws = {(split_name, name): _draws(split, select, resamples[split_name]) for split_name, split in splits.items()
-             for name, select in PROBES.items()}  # the same draws score every encoder: paired
-    print(f"balanced accuracy [95% interval over resampled episodes]; the encoders' paired differences to the situation "
-          f"baseline (speed, light, in-intersection: the ground truth, no pixels) and to {args.encoders[0].name}")
+    draws = {
+        (split_name, name): _draws(split, select, resamples[split_name])
+        for split_name, split in splits.items()
+        for name, select in PROBES.items()
+    }  # the same draws score every encoder: paired
+    print(
+        f"balanced accuracy [95% interval over resampled episodes]; the encoders' paired differences to the situation "
+        f"baseline (speed, light, in-intersection: the ground truth, no pixels) and to {args.encoders[0].name}"
+    )
     baseline = _situation_scores(train, splits)
     _print("situation", baseline, draws, {})
     measured = {}  # folder -> its linear probes' {split: {probe: Scored}}
     for folder in args.encoders:
         scores = saved[folder]
-        print(f"{folder.name}: {'probed again' if scores is None else 'the pretrain stage predictions'}", file=sys.stderr)
+        print(
+            f"{folder.name}: {'probed again' if scores is None else 'the pretrain stage predictions'}", file=sys.stderr
+        )
         # none saved, or of other data, precision or probe definitions: probed again; loaded once for both
-        encoder = FrozenEncoder(folder / CHECKPOINT, PRECISIONS[args.precision]) if scores is None or args.decoder else None
+        encoder = (
+            FrozenEncoder(folder / CHECKPOINT, PRECISIONS[args.precision]) if scores is None or args.decoder else None
+        )
         if scores is None:
             scores = linear_scores(encoder, train, splits, folder.name)
         first = measured.get(args.encoders[0])
         _print(folder.name, scores, draws, {"situation": baseline, **({args.encoders[0].name: first} if first else {})})
         measured[folder] = scores
         if args.decoder and encoder.model.variant.segmentation:
-            _print(f"{folder.name} decoder", decoder_scores(encoder, splits, folder.name), draws, {"situation": baseline, folder.name: scores},
-                   ("obstacle_in_view",))
+            _print(
+                f"{folder.name} decoder",
+                decoder_scores(encoder, splits, folder.name),
+                draws,
+                {"situation": baseline, folder.name: scores},
+                ("obstacle_in_view",),
+            )
     _print_variants(measured, draws, reference=args.encoders[0])
 
 
@@ -366,19 +448,29 @@ def _print_variants(measured: dict[Path, dict], draws: dict, reference: Path) ->
         trainings.setdefault(name, []).append(folder)
     if all(len(folders) == 1 for folders in trainings.values()):
         return
-    print("by variant: the mean of its trainings' scores, paired on the same resampled episodes; then the range of its trainings' scores "
-          f"({'; '.join(f'{name}: ' + ', '.join(f.name for f in folders) for name, folders in trainings.items())})")
+    print(
+        "by variant: the mean of its trainings' scores, paired on the same resampled episodes; "
+        "then the range of its trainings' scores "
+        f"({'; '.join(f'{name}: ' + ', '.join(f.name for f in folders) for name, folders in trainings.items())})"
+    )
     pooled = {name: pool([measured[f] for f in folders]) for name, folders in trainings.items()}
     first = names[reference]
     for name, scores in pooled.items():
-        _print(f"{name} x{len(trainings[name])}", scores, draws, {} if name == first else {f"{first} x{len(trainings[first])}": pooled[first]})
+        _print(
+            f"{name} x{len(trainings[name])}",
+            scores,
+            draws,
+            {} if name == first else {f"{first} x{len(trainings[first])}": pooled[first]},
+        )
 
 
 def _labelled_as(scores: dict[str, dict[str, Scored]], splits: dict[str, dict]) -> bool:
     """Whether saved scores hold the probes this version scores on the splits, with its labels."""
     for split_name, split in splits.items():
         expected, held = scorable(split), scores.get(split_name, {})
-        if held.keys() != expected.keys() or any(not np.array_equal(held[n].label, label) for n, (_, label) in expected.items()):
+        if held.keys() != expected.keys() or any(
+            not np.array_equal(held[n].label, label) for n, (_, label) in expected.items()
+        ):
             return False
     return True
 
@@ -389,7 +481,9 @@ def _situation_scores(train: dict, splits: dict) -> dict[str, dict[str, Scored]]
     return {name: score(fitted, situations_of(split), split) for name, split in splits.items()}
 
 
-def _print(source: str, scores: dict[str, dict[str, Scored | Pooled]], draws: dict, references: dict[str, dict], names=PROBES) -> None:
+def _print(
+    source: str, scores: dict[str, dict[str, Scored | Pooled]], draws: dict, references: dict[str, dict], names=PROBES
+) -> None:
     """One line per split and probe of ``names``: the score, its interval, the paired
     difference to each reference's score on the same resampled episodes, and a pooled
     score's range over its trainings."""
@@ -404,7 +498,10 @@ def _print(source: str, scores: dict[str, dict[str, Scored | Pooled]], draws: di
                 base = reference[split_name].get(name)
                 if base is not None:
                     low, high = interval([s.balanced_accuracy(d) - base.balanced_accuracy(d) for d in drawn])
-                    line += f"  vs {reference_name} {s.balanced_accuracy() - base.balanced_accuracy():+.3f} [{low:+.3f}, {high:+.3f}]"
+                    line += (
+                        f"  vs {reference_name} {s.balanced_accuracy() - base.balanced_accuracy():+.3f} "
+                        f"[{low:+.3f}, {high:+.3f}]"
+                    )
             if isinstance(s, Pooled) and len(s.trainings) > 1:
                 line += f"  trainings {s.spread()}"
             print(line, flush=True)

@@ -39,7 +39,9 @@ def check_device(device: str) -> None:
     if device not in (*DEVICES, AUTO):
         raise ValueError(f"must be one of {[*DEVICES, AUTO]}, got {device!r}")
     if device == "cuda" and not torch.cuda.is_available():
-        raise ValueError("'cuda', but torch sees no CUDA GPU here (torch.cuda.is_available() is False): use 'cpu' or 'auto'")
+        raise ValueError(
+            "'cuda', but torch sees no CUDA GPU here (torch.cuda.is_available() is False): use 'cpu' or 'auto'"
+        )
 
 
 def resolve_device(device: str) -> str:
@@ -95,7 +97,7 @@ def quantize(module: nn.Module, calibration: np.ndarray, xml: Path) -> Path:
     import openvino as ov
 
     model = _converted(module, calibration.shape[1:])
-    batches = [calibration[i:i + 8] for i in range(0, len(calibration), 8)]
+    batches = [calibration[i : i + 8] for i in range(0, len(calibration), 8)]
     quantized = nncf.quantize(model, nncf.Dataset(batches), subset_size=len(calibration))
     xml.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=xml.parent) as tmp:
@@ -110,7 +112,9 @@ class OpenVinoModule:
     or a saved (quantized) OpenVINO model, verified: numpy in, numpy out. ``bf16``: OpenVINO's
     bfloat16 inference, where the CPU computes in it."""
 
-    def __init__(self, module: nn.Module | Path, shape: tuple[int, ...], bf16: bool = False, threads: int | None = None):
+    def __init__(
+        self, module: nn.Module | Path, shape: tuple[int, ...], bf16: bool = False, threads: int | None = None
+    ):
         import openvino as ov
 
         if isinstance(module, Path):
@@ -121,8 +125,12 @@ class OpenVinoModule:
         # One request at a time, on the threads this process has, left to the OS scheduler: OpenVINO
         # pins its threads by default, and two actor processes' then share one core (measured: 2
         # actors of 4 envs beside a learner on 2 cores ran 99 env steps/s, as 1 actor of 8 does).
-        config = {"INFERENCE_NUM_THREADS": threads or torch.get_num_threads(), "INFERENCE_PRECISION_HINT": "bf16" if bf16 else "f32",
-                  "PERFORMANCE_HINT": "LATENCY", "ENABLE_CPU_PINNING": False}
+        config = {
+            "INFERENCE_NUM_THREADS": threads or torch.get_num_threads(),
+            "INFERENCE_PRECISION_HINT": "bf16" if bf16 else "f32",
+            "PERFORMANCE_HINT": "LATENCY",
+            "ENABLE_CPU_PINNING": False,
+        }
         self.compiled = ov.Core().compile_model(model, "CPU", config)
         self.request = self.compiled.create_infer_request()
         self.output = self.compiled.output(0)

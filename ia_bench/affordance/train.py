@@ -36,7 +36,9 @@ from ia_bench.sim.world import LIGHT_TYPES
 from ia_bench.vocab import Manoeuvre, SemanticClass
 
 CHECKPOINT = "checkpoint.pt"
-OUTPUTS = "outputs"  # the pretrain stage's measures beside the checkpoint: summary.json, probes.npz, confusion.csv, samples.png, encoder.pt
+# The pretrain stage's measures beside the checkpoint: summary.json, probes.npz, confusion.csv,
+# samples.png, encoder.pt
+OUTPUTS = "outputs"
 # Also within an epoch, every this many batches (at the mini scale's one epoch of 2.7k batches,
 # ~6 min of work): a killed run resumes at that batch, not at the epoch's start.
 CHECKPOINT_EVERY_BATCHES = 500
@@ -46,7 +48,11 @@ AUTO = "auto"  # a precision setting resolved for the machine (resolve_precision
 CLASS_WEIGHTINGS = ("none", "inverse_sqrt")
 LIGHT_STATE_WEIGHTINGS = ("none", "balanced")
 LR_SCHEDULES = ("constant", "cosine")
-LATER_FIELDS = ("class_weighting", "lr_schedule", "light_state_weighting")  # TrainSpec's fields added after the first encoders were trained
+LATER_FIELDS = (
+    "class_weighting",
+    "lr_schedule",
+    "light_state_weighting",
+)  # TrainSpec's fields added after the first encoders were trained
 
 
 def resolve_precision(precision: str, device: str = "cpu") -> str:
@@ -60,7 +66,9 @@ def resolve_precision(precision: str, device: str = "cpu") -> str:
         return precision
     if device == "cuda":
         return "bf16" if torch.cuda.is_available() and torch.cuda.is_bf16_supported() else "fp32"
-    native = (getattr(torch.cpu, name, lambda: False)() for name in ("_is_avx512_bf16_supported", "_is_amx_tile_supported"))
+    native = (
+        getattr(torch.cpu, name, lambda: False)() for name in ("_is_avx512_bf16_supported", "_is_amx_tile_supported")
+    )
     return "bf16" if any(native) else "fp32"
 
 
@@ -73,9 +81,12 @@ class TrainSpec:
     seed: int = 1
     precision: str = "fp32"  # fp32 | bf16 (autocast) | auto (resolve_precision: held resolved)
     device: str = "cpu"  # cpu | cuda
-    class_weighting: str = "none"  # the segmentation loss's: none (the paper's) | inverse_sqrt (see segmentation_class_weights)
-    lr_schedule: str = "constant"  # constant (the paper's) | cosine: from lr to 0 over the run's batches (see learning_rate)
-    light_state_weighting: str = "none"  # the light-state loss's: none (the paper's) | balanced (see light_state_class_weights)
+    # the segmentation loss's: none (the paper's) | inverse_sqrt (see segmentation_class_weights)
+    class_weighting: str = "none"
+    # constant (the paper's) | cosine: from lr to 0 over the run's batches (see learning_rate)
+    lr_schedule: str = "constant"
+    # the light-state loss's: none (the paper's) | balanced (see light_state_class_weights)
+    light_state_weighting: str = "none"
 
     def __post_init__(self):
         object.__setattr__(self, "precision", resolve_precision(self.precision, self.device))
@@ -89,12 +100,25 @@ class TrainSpec:
             check_field(getattr(self, name) > 0, where, name, "must be > 0")
         check_field(self.lr > 0 and self.adam_eps > 0, where, "lr", "lr and adam_eps must be > 0")
         check_field(self.precision in PRECISIONS, where, "precision", f"must be one of {sorted(PRECISIONS)} or {AUTO}")
-        check_field(self.class_weighting in CLASS_WEIGHTINGS, where, "class_weighting", f"must be one of {list(CLASS_WEIGHTINGS)}")
-        check_field(self.light_state_weighting in LIGHT_STATE_WEIGHTINGS, where, "light_state_weighting",
-                    f"must be one of {list(LIGHT_STATE_WEIGHTINGS)}")
+        check_field(
+            self.class_weighting in CLASS_WEIGHTINGS,
+            where,
+            "class_weighting",
+            f"must be one of {list(CLASS_WEIGHTINGS)}",
+        )
+        check_field(
+            self.light_state_weighting in LIGHT_STATE_WEIGHTINGS,
+            where,
+            "light_state_weighting",
+            f"must be one of {list(LIGHT_STATE_WEIGHTINGS)}",
+        )
         check_field(self.lr_schedule in LR_SCHEDULES, where, "lr_schedule", f"must be one of {list(LR_SCHEDULES)}")
-        check_field(self.device == "cpu" or (self.device == "cuda" and torch.cuda.is_available()), where, "device",
-                    "must be 'cpu', or 'cuda' on a machine with a CUDA GPU")
+        check_field(
+            self.device == "cpu" or (self.device == "cuda" and torch.cuda.is_available()),
+            where,
+            "device",
+            "must be 'cpu', or 'cuda' on a machine with a CUDA GPU",
+        )
 
     def trained_by(self, variant: EncoderVariant) -> dict:
         """What ``variant``'s trained weights depend on (the encoder's cache key): not the
@@ -148,12 +172,14 @@ def segmentation_class_weights(labels: np.ndarray, weighting: str, chunk: int = 
         return None
     counts = np.zeros(len(SemanticClass))
     for start in range(0, len(labels), chunk):  # bincount per chunk: no int64 copy of the whole split
-        counts += np.bincount(labels[start:start + chunk].ravel(), minlength=len(SemanticClass))
+        counts += np.bincount(labels[start : start + chunk].ravel(), minlength=len(SemanticClass))
     weights = 1.0 / np.sqrt(np.maximum(counts / counts.sum(), 1e-6))  # an absent class: weight capped at 1000
     return torch.tensor(weights / weights.min(), dtype=torch.float32)
 
 
-def light_state_class_weights(light_present: np.ndarray, light_green: np.ndarray, weighting: str) -> torch.Tensor | None:
+def light_state_class_weights(
+    light_present: np.ndarray, light_green: np.ndarray, weighting: str
+) -> torch.Tensor | None:
     """The light-state loss's (red, green) weights from the training split's frames with a
     light in view: ``balanced`` weighs each state by n / (2 n_state), so that red and green
     count alike (King & Zeng 2001's balanced weights, scikit-learn's ``"balanced"``);
@@ -171,13 +197,24 @@ def light_state_class_weights(light_present: np.ndarray, light_green: np.ndarray
     return torch.tensor(counts.sum() / (2.0 * np.maximum(counts, 1.0)), dtype=torch.float32)
 
 
-def batch_tensors(arrays: dict[str, np.ndarray], idx: np.ndarray, variant: EncoderVariant, device: str = "cpu",
-                  memory_format: torch.memory_format = torch.contiguous_format) -> dict[str, torch.Tensor]:
+def batch_tensors(
+    arrays: dict[str, np.ndarray],
+    idx: np.ndarray,
+    variant: EncoderVariant,
+    device: str = "cpu",
+    memory_format: torch.memory_format = torch.contiguous_format,
+) -> dict[str, torch.Tensor]:
     """Samples ``idx`` as the model's inputs (frames in ``memory_format``) and targets, on ``device``."""
     frames = frames_tensor(arrays["images"][idx], variant.frames_in).contiguous(memory_format=memory_format)
-    longs = {name: torch.from_numpy(arrays[name][idx].astype(np.int64)) for name in ("light_present", "light_green", "in_intersection", "command")}
-    floats = {name: torch.from_numpy(arrays[name][idx].astype(np.float32)) for name in ("light_distance", "lateral_distance", "rotation")}
-    labels = torch.from_numpy(arrays["labels"][idx][:, -variant.masks_out:].astype(np.int64))  # (B, masks, H, W)
+    longs = {
+        name: torch.from_numpy(arrays[name][idx].astype(np.int64))
+        for name in ("light_present", "light_green", "in_intersection", "command")
+    }
+    floats = {
+        name: torch.from_numpy(arrays[name][idx].astype(np.float32))
+        for name in ("light_distance", "lateral_distance", "rotation")
+    }
+    labels = torch.from_numpy(arrays["labels"][idx][:, -variant.masks_out :].astype(np.int64))  # (B, masks, H, W)
     return {k: v.to(device) for k, v in {"frames": frames, "labels": labels, **longs, **floats}.items()}
 
 
@@ -200,23 +237,34 @@ def read_signature(path: Path) -> dict:
     return sealed.load_torch(path, mmap=True)["signature"]
 
 
-def load_model(path: Path, resolution: int | None = None, variant: EncoderVariant | None = None) -> tuple[AffordanceModel, dict]:
+def load_model(
+    path: Path, resolution: int | None = None, variant: EncoderVariant | None = None
+) -> tuple[AffordanceModel, dict]:
     """A trained (or random) model from its checkpoint; refuses another architecture."""
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such encoder checkpoint")
     state = sealed.load_torch(path)
     sig = {k: v for k, v in state["signature"].items() if k != "rl_torso"}  # older checkpoints' signatures held it
     if resolution is not None and variant is not None and sig != _signature(resolution, variant):
-        raise ConfigError(f"{path}: a checkpoint of another architecture ({sig}); expected {_signature(resolution, variant)}")
+        raise ConfigError(
+            f"{path}: a checkpoint of another architecture ({sig}); expected {_signature(resolution, variant)}"
+        )
     with torch.device("meta"):  # no random initialisation of ~60M weights that the checkpoint's replace (~1 s)
-        model = AffordanceModel(sig["resolution"], EncoderVariant(**{k: v for k, v in sig.items() if k != "resolution"}))
+        model = AffordanceModel(
+            sig["resolution"], EncoderVariant(**{k: v for k, v in sig.items() if k != "resolution"})
+        )
     model.load_state_dict(state["model"], assign=True)
     return model.eval(), state
 
 
 @torch.no_grad()
-def evaluate(model: AffordanceModel, arrays: dict[str, np.ndarray], prefix: str = "val", spec: TrainSpec = TrainSpec(),
-             batch_size: int = 64) -> dict[str, float]:
+def evaluate(
+    model: AffordanceModel,
+    arrays: dict[str, np.ndarray],
+    prefix: str = "val",
+    spec: TrainSpec = TrainSpec(),
+    batch_size: int = 64,
+) -> dict[str, float]:
     """The metrics of a split, each named ``<prefix>_<metric>`` (or bare with no prefix); ``miou_static`` is the
     mIoU over road, sidewalk and background (the classes a town's layout consists of). The
     segmentation loss here is the plain cross-entropy, comparable across class weightings."""
@@ -227,7 +275,9 @@ def evaluate(model: AffordanceModel, arrays: dict[str, np.ndarray], prefix: str 
     inter, union = np.zeros(len(SemanticClass)), np.zeros(len(SemanticClass))
     counts = {"present": 0, "state_ok": 0, "presence_ok": 0, "intersection_ok": 0, "distance": 0.0}
     lateral_error, rotation_error = np.zeros(n), np.zeros(n)  # per frame: |predicted - true| (m, rad)
-    placements = {name: [0, 0] for name in LIGHT_TYPES if name != "none"}  # frames with that light, their state read right
+    placements = {
+        name: [0, 0] for name in LIGHT_TYPES if name != "none"
+    }  # frames with that light, their state read right
     state_confusion = np.zeros((2, 2))  # (true red/green, predicted red/green) where a light is present
     for start in range(0, n, batch_size):
         idx = np.arange(start, min(n, start + batch_size))
@@ -251,8 +301,12 @@ def evaluate(model: AffordanceModel, arrays: dict[str, np.ndarray], prefix: str 
             placed = torch.from_numpy(arrays["light_type"][idx] == LIGHT_TYPES[name]) & present
             tally[0] += int(placed.sum())
             tally[1] += int((state_ok & placed).sum())
-        np.add.at(state_confusion, (batch["light_green"][present].numpy(), out["light_state"].argmax(1)[present].numpy()), 1)
-        counts["distance"] += float((out["regression"][present, 0] * LIGHT_RANGE_M - batch["light_distance"][present]).abs().sum())
+        np.add.at(
+            state_confusion, (batch["light_green"][present].numpy(), out["light_state"].argmax(1)[present].numpy()), 1
+        )
+        counts["distance"] += float(
+            (out["regression"][present, 0] * LIGHT_RANGE_M - batch["light_distance"][present]).abs().sum()
+        )
         counts["intersection_ok"] += int((out["intersection"].argmax(1) == batch["in_intersection"]).sum())
         lateral_error[idx] = (out["regression"][:, 1] - batch["lateral_distance"]).abs().numpy()
         rotation_error[idx] = (out["regression"][:, 2] * ROTATION_SCALE - batch["rotation"]).abs().numpy()
@@ -269,14 +323,19 @@ def evaluate(model: AffordanceModel, arrays: dict[str, np.ndarray], prefix: str 
     # marking of and unconditioned heads are not told (no command): the turns' share of the
     # error, and per turn command, beside the guess that knows only the command.
     inside = arrays["in_intersection"] > 0.5
-    places = {"lane": ~inside, "intersection": inside,
-              **{f"intersection_{m.name.lower()}": inside & (arrays["command"] == m.command) for m in Manoeuvre}}
+    places = {
+        "lane": ~inside,
+        "intersection": inside,
+        **{f"intersection_{m.name.lower()}": inside & (arrays["command"] == m.command) for m in Manoeuvre},
+    }
     for where, frames in places.items():
         if frames.any():
             metrics[f"lateral_mae_{where}_m"] = float(lateral_error[frames].mean())
             metrics[f"lateral_mae_constant_{where}_m"] = _median_guess_error(arrays["lateral_distance"][frames])
             metrics[f"rotation_mae_{where}_deg"] = float(np.degrees(rotation_error[frames].mean()))
-            metrics[f"rotation_mae_constant_{where}_deg"] = float(np.degrees(_median_guess_error(arrays["rotation"][frames])))
+            metrics[f"rotation_mae_constant_{where}_deg"] = float(
+                np.degrees(_median_guess_error(arrays["rotation"][frames]))
+            )
     # The best constant guess's errors (the split's median): the heads have learned only what
     # they beat. Viewpoint augmentation spreads the labels (about 0.5 m and 5 deg at the mini scale).
     metrics["lateral_mae_constant_m"] = _median_guess_error(arrays["lateral_distance"])
@@ -289,7 +348,9 @@ def evaluate(model: AffordanceModel, arrays: dict[str, np.ndarray], prefix: str 
         metrics["light_state_balanced_acc"] = float(recalls[state_confusion.sum(1) > 0].mean())
         metrics["light_distance_mae_m"] = counts["distance"] / counts["present"]
         # per placement: the far-side US lights are the few-pixel ones (the paper's reason for 288x288)
-        metrics.update({f"light_state_acc_{name}": ok / n_placed for name, (n_placed, ok) in placements.items() if n_placed})
+        metrics.update(
+            {f"light_state_acc_{name}": ok / n_placed for name, (n_placed, ok) in placements.items() if n_placed}
+        )
     return {f"{prefix}_{k}" if prefix else k: v for k, v in metrics.items()}
 
 
@@ -299,7 +360,9 @@ def _median_guess_error(values: np.ndarray) -> float:
 
 
 @torch.no_grad()
-def confusion_and_samples(model: AffordanceModel, arrays: dict[str, np.ndarray], samples: int = 4) -> tuple[np.ndarray, dict]:
+def confusion_and_samples(
+    model: AffordanceModel, arrays: dict[str, np.ndarray], samples: int = 4
+) -> tuple[np.ndarray, dict]:
     """The (true, predicted) confusion counts of the current frame's mask over a split, and the
     first ``samples`` samples' predictions (for a picture)."""
     model.eval()
@@ -311,17 +374,31 @@ def confusion_and_samples(model: AffordanceModel, arrays: dict[str, np.ndarray],
         batch = batch_tensors(arrays, idx, model.variant)
         out = model(batch["frames"], batch["command"])
         predicted, truth = out["masks"][:, -1].argmax(1).numpy(), batch["labels"][:, -1].numpy()
-        matrix += np.bincount(truth.ravel() * len(SemanticClass) + predicted.ravel(), minlength=len(SemanticClass) ** 2).reshape(matrix.shape)
+        matrix += np.bincount(
+            truth.ravel() * len(SemanticClass) + predicted.ravel(), minlength=len(SemanticClass) ** 2
+        ).reshape(matrix.shape)
         if not shown:
             k = min(samples, len(idx))
-            shown = {"rgb": arrays["images"][idx[:k], -1], "truth": truth[:k], "predicted": predicted[:k],
-                     "light_green": arrays["light_green"][idx[:k]], "light_present": arrays["light_present"][idx[:k]],
-                     "light_green_predicted": out["light_state"][:k].argmax(1).numpy()}
+            shown = {
+                "rgb": arrays["images"][idx[:k], -1],
+                "truth": truth[:k],
+                "predicted": predicted[:k],
+                "light_green": arrays["light_green"][idx[:k]],
+                "light_present": arrays["light_present"][idx[:k]],
+                "light_green_predicted": out["light_state"][:k].argmax(1).numpy(),
+            }
     return matrix, shown
 
 
-def train(train_arrays: dict[str, np.ndarray], val_arrays: dict[str, np.ndarray], out_dir: str | Path, resolution: int,
-          variant: EncoderVariant, spec: TrainSpec, checkpointed: Callable[[], None] = lambda: None) -> list[dict[str, float]]:
+def train(
+    train_arrays: dict[str, np.ndarray],
+    val_arrays: dict[str, np.ndarray],
+    out_dir: str | Path,
+    resolution: int,
+    variant: EncoderVariant,
+    spec: TrainSpec,
+    checkpointed: Callable[[], None] = lambda: None,
+) -> list[dict[str, float]]:
     """Train (or, for a frozen random encoder, only initialise) and return the per-epoch history.
     ``checkpointed`` is called after each checkpoint is written: where a caller that must stop
     (the pipeline, on a SIGTERM) loses no batch by raising."""
@@ -345,10 +422,16 @@ def train(train_arrays: dict[str, np.ndarray], val_arrays: dict[str, np.ndarray]
         optimiser.load_state_dict(state["optimizer"])
     epochs = spec.epochs if variant.train else 0
     n = len(train_arrays["speed"])
-    class_weights = segmentation_class_weights(train_arrays["labels"], spec.class_weighting) if variant.segmentation and epochs else None
+    class_weights = (
+        segmentation_class_weights(train_arrays["labels"], spec.class_weighting)
+        if variant.segmentation and epochs
+        else None
+    )
     if class_weights is not None:
         class_weights = class_weights.to(spec.device)
-    light_weights = light_state_class_weights(train_arrays["light_present"], train_arrays["light_green"], spec.light_state_weighting)
+    light_weights = light_state_class_weights(
+        train_arrays["light_present"], train_arrays["light_green"], spec.light_state_weighting
+    )
     if light_weights is not None:
         light_weights = light_weights.to(spec.device)
     for epoch in range(len(history), epochs):
@@ -357,16 +440,28 @@ def train(train_arrays: dict[str, np.ndarray], val_arrays: dict[str, np.ndarray]
         batches = range(0, n, spec.batch_size)
         # Killed within this epoch: its seeded order and the step's learning rate are those of
         # an unbroken run, so skipping the batches done resumes it exactly.
-        done, running = (position["batches"], position["running"]) if position and position["epoch"] == epoch else (0, 0.0)
-        bar = tqdm(total=len(batches), initial=done, desc=f"pretrain {variant.name} epoch {epoch + 1}/{epochs}", unit="batch", leave=False)
+        done, running = (
+            (position["batches"], position["running"]) if position and position["epoch"] == epoch else (0, 0.0)
+        )
+        bar = tqdm(
+            total=len(batches),
+            initial=done,
+            desc=f"pretrain {variant.name} epoch {epoch + 1}/{epochs}",
+            unit="batch",
+            leave=False,
+        )
         for i in range(done, len(batches)):
             start = batches[i]
             for group in optimiser.param_groups:
                 group["lr"] = spec.learning_rate(epoch * len(batches) + i, epochs * len(batches))
-            batch = batch_tensors(train_arrays, order[start:start + spec.batch_size], variant, spec.device, spec.memory_format)
+            batch = batch_tensors(
+                train_arrays, order[start : start + spec.batch_size], variant, spec.device, spec.memory_format
+            )
             with spec.autocast():
                 out = model(batch["frames"], batch["command"])
-            loss = affordance_loss({k: v.float() for k, v in out.items()}, batch, variant, class_weights, light_weights)["total"]
+            loss = affordance_loss(
+                {k: v.float() for k, v in out.items()}, batch, variant, class_weights, light_weights
+            )["total"]
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
             optimiser.step()
@@ -376,7 +471,9 @@ def train(train_arrays: dict[str, np.ndarray], val_arrays: dict[str, np.ndarray]
                 save_model(path, model, optimiser, history, {"epoch": epoch, "batches": i + 1, "running": running})
                 checkpointed()
         bar.close()
-        history.append({"epoch": epoch + 1, "train_loss": running / len(batches), **evaluate(model, val_arrays, spec=spec)})
+        history.append(
+            {"epoch": epoch + 1, "train_loss": running / len(batches), **evaluate(model, val_arrays, spec=spec)}
+        )
         # The last epoch's checkpoint is the encoder: no run resumes from it, so it leaves out
         # Adam's two moments (two thirds of its bytes: 575 MB -> 190 MB at 64x64, measured).
         save_model(path, model, optimiser if epoch + 1 < epochs else None, history)
@@ -387,10 +484,25 @@ def train(train_arrays: dict[str, np.ndarray], val_arrays: dict[str, np.ndarray]
     return history
 
 
-def save_model(path: Path, model: AffordanceModel, optimiser: torch.optim.Optimizer | None = None, history: list | None = None,
-               position: dict | None = None) -> None:
+def save_model(
+    path: Path,
+    model: AffordanceModel,
+    optimiser: torch.optim.Optimizer | None = None,
+    history: list | None = None,
+    position: dict | None = None,
+) -> None:
     """A checkpoint ``load_model`` reads (and ``train`` resumes from, given the optimiser; at
     ``position``, ``{"epoch", "batches", "running"}``, where it stopped within an epoch)."""
-    weights = {k: v.cpu().contiguous() for k, v in model.state_dict().items()}  # in the default layout, whatever training's
-    sealed.save_torch({"model": weights, "optimizer": optimiser.state_dict() if optimiser else None, "history": history or [],
-                       "position": position, "signature": _signature(model.resolution, model.variant)}, Path(path))  # a killed run keeps the previous one
+    weights = {
+        k: v.cpu().contiguous() for k, v in model.state_dict().items()
+    }  # in the default layout, whatever training's
+    sealed.save_torch(
+        {
+            "model": weights,
+            "optimizer": optimiser.state_dict() if optimiser else None,
+            "history": history or [],
+            "position": position,
+            "signature": _signature(model.resolution, model.variant),
+        },
+        Path(path),
+    )  # a killed run keeps the previous one

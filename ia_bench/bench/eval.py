@@ -1,8 +1,8 @@
 """The evaluation's cost: snapshot bagging's overhead, and the protocol's episode rate.
 
 For each scale (``--scales mini paper``: the train stage's config at that scale, as
-``ia_bench.bench.rl`` composes it), an agent of random weights (3 snapshots, a random frozen encoder: speed does not depend
-on the weights) acts on real observations of ``--town``:
+``ia_bench.bench.rl`` composes it), an agent of random weights (3 snapshots, a random frozen
+encoder: speed does not depend on the weights) acts on real observations of ``--town``:
 
 * baseline: one snapshot (``bagging=none``): the frozen encoder and one head per step;
 * bagged: 3 snapshots (``bagging=q_mean``), sharing the encoder; the overhead is the extra
@@ -76,11 +76,16 @@ def run(args: argparse.Namespace) -> None:
             random_agent(folder, scale, args.town)
             single, bagged = AgentPolicy(folder, bagging="none"), AgentPolicy(folder, bagging="q_mean")
             seen = observations(single.config.env, args.decisions)
-            timed = [(decision_seconds(single, seen), decision_seconds(bagged, seen)) for _ in range(args.repeats)]  # interleaved: no drift between them
+            timed = [
+                (decision_seconds(single, seen), decision_seconds(bagged, seen)) for _ in range(args.repeats)
+            ]  # interleaved: no drift between them
             one, three = (statistics.median(t) for t in zip(*timed))
             agent = single.config.agent
-            print(f"[{scale}] camera {single.config.resolution}x{single.config.resolution}, head {agent.hidden}/{agent.branch_hidden}, "
-                  f"K = {agent.k_taus}")
+            print(
+                f"[{scale}] camera {single.config.resolution}x{single.config.resolution}, "
+                f"head {agent.hidden}/{agent.branch_hidden}, "
+                f"K = {agent.k_taus}"
+            )
             print(f"  decision, 1 snapshot: {1000 * one:.1f} ms; {BAG_SIZE} snapshots bagged: {1000 * three:.1f} ms")
             print(f"  bagging overhead: {100 * (three - one) / one:.1f}%")
             env = UrbanDrivingEnv(**{**single.config.env, "world": {**single.config.env["world"], "mode": "eval"}})

@@ -64,10 +64,12 @@ def highway_env_viewer(world: World, frames: int, size: int, view_m: float, seed
     pygame.display.init()
     town, rng = world.town, np.random.default_rng(seed)
     road = Road(network=town.network, np_random=np.random.RandomState(seed))
-    roads = [l for l in town.lanes if l.kind != LaneKind.CONNECTOR]
+    roads = [lane for lane in town.lanes if lane.kind != LaneKind.CONNECTOR]
     for _ in range(world.traffic_spec.vehicles):
         lane = roads[rng.integers(len(roads))]
-        road.vehicles.append(IDMVehicle.make_on_lane(road, lane.key, rng.uniform(5.0, town.table.length[lane.index] - 5.0), speed=8.0))
+        road.vehicles.append(
+            IDMVehicle.make_on_lane(road, lane.key, rng.uniform(5.0, town.table.length[lane.index] - 5.0), speed=8.0)
+        )
     surface = WorldSurface((size, size), 0, pygame.Surface((size, size)))
     surface.scaling = size / view_m
     ego = road.vehicles[0]
@@ -102,9 +104,15 @@ def run(args: argparse.Namespace) -> None:
         rates["highway-env 288"].append(highway_env_viewer(world, args.baseline_frames, 288, spec.view_m, r))
         rates["env 96"].append(env_rate(args.town, args.env_steps, r))
     m = {k: statistics.median(v) for k, v in rates.items()}
-    print(f"town {args.town}: {world.traffic_spec.vehicles} vehicles, {world.traffic_spec.pedestrians} pedestrians, view {spec.view_m:.0f} m; medians of {args.repeats}")
+    print(
+        f"town {args.town}: {world.traffic_spec.vehicles} vehicles, {world.traffic_spec.pedestrians} pedestrians, "
+        f"view {spec.view_m:.0f} m; medians of {args.repeats}"
+    )
     print(f"ours, RGB + labels, 96x96:      {m['ours 96']:8.0f} frames/s")
     print(f"ours, RGB + labels, 288x288:    {m['ours 288']:8.0f} frames/s")
     print(f"highway-env viewer, 288x288:    {m['highway-env 288']:8.0f} frames/s (offscreen pygame)")
-    print(f"ratio at 288 (ours / highway-env): {m['ours 288'] / m['highway-env 288']:.0f}x;  at 96 vs its 288: {m['ours 96'] / m['highway-env 288']:.0f}x")
+    print(
+        f"ratio at 288 (ours / highway-env): {m['ours 288'] / m['highway-env 288']:.0f}x;  "
+        f"at 96 vs its 288: {m['ours 96'] / m['highway-env 288']:.0f}x"
+    )
     print(f"env steps/s, camera on at 96x96: {m['env 96']:8.0f}")

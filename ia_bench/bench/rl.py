@@ -30,6 +30,7 @@ under 3 minutes on 2 cores.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import statistics
 import tempfile
 import time
@@ -59,22 +60,31 @@ from ia_bench.rl.replay import PrioritizedReplay
 from ia_bench.rl.spec import ActorConfig
 from ia_bench.vocab import PIXEL_TORSOS, RL_TORSOS
 
-STATE_NOTES = {"frozen": "the frozen encoder's features, fp16, at the paper's grid", "predicted": "its heads' affordances, fp32: CAL-like",
-               "explicit": "the ground-truth affordances, fp32: the oracle"}
+STATE_NOTES = {
+    "frozen": "the frozen encoder's features, fp16, at the paper's grid",
+    "predicted": "its heads' affordances, fp32: CAL-like",
+    "explicit": "the ground-truth affordances, fp32: the oracle",
+}
 PAPER_RESOLUTION = 288
 PAPER_GRID = 4
 WARM_UP = 20  # actor steps before timing (first calls, lazy allocations)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("overrides", nargs="*", help="the app's overrides on every scale (apex.envs_per_actor=8 rl.update_every=16 ...)")
+    parser.add_argument(
+        "overrides", nargs="*", help="the app's overrides on every scale (apex.envs_per_actor=8 rl.update_every=16 ...)"
+    )
     parser.add_argument("--scales", nargs="+", default=["mini", "paper"])
     parser.add_argument("--town", default="town05")
     parser.add_argument("--updates", type=int, default=20, help="learner updates per timing")
-    parser.add_argument("--loop-s", type=float, default=30.0, help="seconds of the train loop timed, once the learner has begun")
+    parser.add_argument(
+        "--loop-s", type=float, default=30.0, help="seconds of the train loop timed, once the learner has begun"
+    )
     parser.add_argument("--ray", action=argparse.BooleanOptionalAction, default=False, help="also time 2 Ray actors")
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--quick", action="store_true", help="one repeat, 20 s loops, no pixel torsos nor Ray: under 3 minutes")
+    parser.add_argument(
+        "--quick", action="store_true", help="one repeat, 20 s loops, no pixel torsos nor Ray: under 3 minutes"
+    )
 
 
 def stage_config(scale: str, town: str, encoder: Path, overrides: tuple[str, ...] = ()) -> ActorConfig:
@@ -84,7 +94,9 @@ def stage_config(scale: str, town: str, encoder: Path, overrides: tuple[str, ...
 
 def save_random_encoder(path: Path, config: ActorConfig) -> None:
     """A random frozen ResNet-18 of the config's input and grid at ``path`` (the paper's random baseline)."""
-    save_model(path, AffordanceModel(config.resolution, replace(EncoderVariant.preset("random"), state_grid=config.state_grid)))
+    save_model(
+        path, AffordanceModel(config.resolution, replace(EncoderVariant.preset("random"), state_grid=config.state_grid))
+    )
 
 
 def released_forward(net: ConditionalIQN, state, speed, steer, command, taus) -> torch.Tensor:
@@ -99,11 +111,28 @@ def _filled_replay(config: ActorConfig, rng: np.random.Generator) -> Prioritized
     """A replay of random transitions of the config's state (features or pixels)."""
     agent = config.agent
     n = min(agent.memory, 4 * agent.batch_size * 20)
-    replay = PrioritizedReplay(n + 8, 1, config.state_shape, config.state_dtype, n_step=agent.n_step, gamma=agent.gamma, seed=0)
+    replay = PrioritizedReplay(
+        n + 8, 1, config.state_shape, config.state_dtype, n_step=agent.n_step, gamma=agent.gamma, seed=0
+    )
     action = rng.integers(0, config.actions.n, n)
-    states = rng.integers(0, 256, (n, *config.state_shape)) if config.torso in PIXEL_TORSOS else rng.normal(size=(n, *config.state_shape))
-    replay.add(0, 0, {"state": states, "speed": rng.random((n, 4)), "steer": rng.random((n, 4)),
-                      "command": rng.integers(0, 6, n), "action": action, "reward": rng.random(n), "terminal": np.zeros(n, bool)})
+    states = (
+        rng.integers(0, 256, (n, *config.state_shape))
+        if config.torso in PIXEL_TORSOS
+        else rng.normal(size=(n, *config.state_shape))
+    )
+    replay.add(
+        0,
+        0,
+        {
+            "state": states,
+            "speed": rng.random((n, 4)),
+            "steer": rng.random((n, 4)),
+            "command": rng.integers(0, 6, n),
+            "action": action,
+            "reward": rng.random(n),
+            "terminal": np.zeros(n, bool),
+        },
+    )
     replay.set_priorities(0, np.arange(n - agent.n_step), np.ones(n - agent.n_step))
     return replay
 
@@ -186,22 +215,25 @@ def loop_rate(config: ActorConfig, seconds: float) -> tuple[float, float]:
             marks.append((time.perf_counter(), step, int(metrics["learner_updates"])))
             if marks[-1][0] - marks[0][0] >= seconds:
                 raise _Timed
-    with tempfile.TemporaryDirectory() as folder:
-        try:
-            train(replace(config, agent=replace(config.agent, steps=10**9)), folder, log, progress_bar=False)
-        except _Timed:
-            pass
+
+    with tempfile.TemporaryDirectory() as folder, contextlib.suppress(_Timed):
+        train(replace(config, agent=replace(config.agent, steps=10**9)), folder, log, progress_bar=False)
     (t0, s0, u0), (t1, s1, u1) = marks[0], marks[-1]
     return (s1 - s0) / (t1 - t0), (u1 - u0) / (t1 - t0)
 
 
 def run(args: argparse.Namespace) -> None:
-    overrides = [s for s in args.scales if "=" in s]  # argparse gives --scales what follows it: overrides after the scales
+    overrides = [
+        s for s in args.scales if "=" in s
+    ]  # argparse gives --scales what follows it: overrides after the scales
     args.scales, args.overrides = [s for s in args.scales if "=" not in s], [*args.overrides, *overrides]
     repeats, loop_s = (1, min(args.loop_s, 20.0)) if args.quick else (args.repeats, args.loop_s)
     for scale in args.scales:
         bench_scale(scale, args, repeats, loop_s)
-    print(f"replay bytes per transition at {PAPER_RESOLUTION}x{PAPER_RESOLUTION} (state + history + action/reward), by RL torso:")
+    print(
+        f"replay bytes per transition at {PAPER_RESOLUTION}x{PAPER_RESOLUTION} "
+        "(state + history + action/reward), by RL torso:"
+    )
     frozen = replay_bytes("frozen")
     for torso in RL_TORSOS:
         size = replay_bytes(torso)
@@ -217,31 +249,51 @@ def bench_scale(scale: str, args: argparse.Namespace, repeats: int, loop_s: floa
         config = stage_config(scale, args.town, encoder, tuple(args.overrides))
         agent, apex, resolution = config.agent, config.apex, config.resolution
         save_random_encoder(encoder, config)
-        if quantization_installed():  # the int8 encoder, calibrated on random stacks (its speed does not depend on them)
+        if (
+            quantization_installed()
+        ):  # the int8 encoder, calibrated on random stacks (its speed does not depend on them)
             stacks = np.random.default_rng(0).integers(0, 256, (64, 4, resolution, resolution, 3), dtype=np.uint8)
             quantize(load_model(encoder)[0].encoder, frames_tensor(stacks, 4).numpy(), quantized_path(encoder))
         runtime = frozen_encoder(encoder, agent.encoder_precision, agent.encoder_runtime).runtime
-        print(f"[{scale}] head {agent.hidden}/{agent.branch_hidden}, N = N' = {agent.n_taus}/{agent.n_target_taus}, K = {agent.k_taus}, "
-              f"batch {agent.batch_size} every {agent.update_every} env steps, camera {resolution}x{resolution}, state {config.state_size} "
-              f"(512 x {config.state_grid} x {config.state_grid}), encoder {agent.encoder_precision} on {runtime}, {apex.actors} actor(s) "
-              f"x {apex.envs_per_actor} env(s), backend {apex.backend}, {learner_threads(apex)} learner thread(s)")
+        print(
+            f"[{scale}] head {agent.hidden}/{agent.branch_hidden}, "
+            f"N = N' = {agent.n_taus}/{agent.n_target_taus}, K = {agent.k_taus}, "
+            f"batch {agent.batch_size} every {agent.update_every} env steps, camera {resolution}x{resolution}, "
+            f"state {config.state_size} (512 x {config.state_grid} x {config.state_grid}), "
+            f"encoder {agent.encoder_precision} on {runtime}, {apex.actors} actor(s) "
+            f"x {apex.envs_per_actor} env(s), backend {apex.backend}, {learner_threads(apex)} learner thread(s)"
+        )
 
         ours = median(lambda: learner_rate(config, args.updates))
         paper_grid = replace(config, state_grid=PAPER_GRID)
         wide = median(lambda: learner_rate(paper_grid, args.updates)) if config.state_grid != PAPER_GRID else ours
         release = median(lambda: learner_rate(config, args.updates, released=True))
-        print(f"learner updates/s [{scale}]: {ours:.2f} (the paper's {paper_grid.state_size} features: {wide:.2f}, {ours / wide:.2f}x; "
-              f"every branch masked, the release's: {release:.2f}, {ours / release:.2f}x)")
-        if scale == args.scales[0] and not args.quick:  # the pixel torsos train a CNN per update: only at the first scale
-            rates = {torso: median(lambda torso=torso: learner_rate(replace(config, encoder=None, torso=torso), args.updates))
-                     for torso in PIXEL_TORSOS}
-            print("  learner updates/s trained from pixels (Figure 7): "
-                  + ", ".join(f"{torso} {rate:.2f} ({ours / rate:.1f}x slower)" for torso, rate in rates.items()))
+        print(
+            f"learner updates/s [{scale}]: {ours:.2f} "
+            f"(the paper's {paper_grid.state_size} features: {wide:.2f}, {ours / wide:.2f}x; "
+            f"every branch masked, the release's: {release:.2f}, {ours / release:.2f}x)"
+        )
+        if (
+            scale == args.scales[0] and not args.quick
+        ):  # the pixel torsos train a CNN per update: only at the first scale
+            rates = {
+                torso: median(
+                    lambda torso=torso: learner_rate(replace(config, encoder=None, torso=torso), args.updates)
+                )
+                for torso in PIXEL_TORSOS
+            }
+            print(
+                "  learner updates/s trained from pixels (Figure 7): "
+                + ", ".join(f"{torso} {rate:.2f} ({ours / rate:.1f}x slower)" for torso, rate in rates.items())
+            )
 
         rate = median(lambda: actor_rate(config))
         one = replace(config, apex=replace(apex, envs_per_actor=1))
         single = median(lambda: actor_rate(one)) if apex.envs_per_actor > 1 else rate
-        print(f"actor env steps/s [{scale}]: {rate:.1f} (1 actor, {apex.envs_per_actor} envs; with 1 env: {single:.1f}, {rate / single:.2f}x)")
+        print(
+            f"actor env steps/s [{scale}]: {rate:.1f} "
+            f"(1 actor, {apex.envs_per_actor} envs; with 1 env: {single:.1f}, {rate / single:.2f}x)"
+        )
         _encoder_line(encoder, resolution, apex.envs_per_actor, agent.encoder_precision, repeats, apex.actor_threads)
         if args.ray and not args.quick:
             ray = median(lambda: ray_actor_rate(config))
@@ -249,9 +301,12 @@ def bench_scale(scale: str, args: argparse.Namespace, repeats: int, loop_s: floa
 
         steps, updates = loop_rate(config, loop_s)
         inline_steps, inline_updates = loop_rate(replace(config, apex=replace(apex, backend="inline")), loop_s)
-        print(f"loop env steps/s [{scale}]: {steps:.1f} (updates/s {updates:.1f}, samples per env step {agent.batch_size * updates / steps:.2f}; "
-              f"backend {apex.backend}; inline, in turns: {inline_steps:.1f} steps/s, {inline_updates:.1f} updates/s, "
-              f"{steps / inline_steps:.2f}x)")
+        print(
+            f"loop env steps/s [{scale}]: {steps:.1f} "
+            f"(updates/s {updates:.1f}, samples per env step {agent.batch_size * updates / steps:.2f}; "
+            f"backend {apex.backend}; inline, in turns: {inline_steps:.1f} steps/s, {inline_updates:.1f} updates/s, "
+            f"{steps / inline_steps:.2f}x)"
+        )
 
 
 def _encoder_line(encoder: Path, resolution: int, batch: int, precision: str, repeats: int, threads: int) -> None:
@@ -265,15 +320,25 @@ def _encoder_line(encoder: Path, resolution: int, batch: int, precision: str, re
             encoders["openvino"] = lambda: frozen_encoder(encoder, float_precision, "openvino")
         if quantization_installed():
             encoders["openvino int8"] = lambda: frozen_encoder(encoder, INT8)
-        ms = {name: 1000 * statistics.median(encoder_seconds(make(), resolution, batch) for _ in range(repeats)) / batch
-              for name, make in encoders.items()}
+        ms = {
+            name: 1000 * statistics.median(encoder_seconds(make(), resolution, batch) for _ in range(repeats)) / batch
+            for name, make in encoders.items()
+        }
     finally:
         torch.set_num_threads(before)
-    ratios = ", ".join(f"{name} {ms['torch'] / v:.2f}x" for name, v in ms.items() if name != "torch") or "OpenVINO not installed"
-    print(f"  frozen encoder, a batch of {batch}, {float_precision}, {threads} thread(s): "
-          + ", ".join(f"{r} {v:.2f} ms a frame" for r, v in ms.items()) + f" (against torch: {ratios})")
+    ratios = (
+        ", ".join(f"{name} {ms['torch'] / v:.2f}x" for name, v in ms.items() if name != "torch")
+        or "OpenVINO not installed"
+    )
+    print(
+        f"  frozen encoder, a batch of {batch}, {float_precision}, {threads} thread(s): "
+        + ", ".join(f"{r} {v:.2f} ms a frame" for r, v in ms.items())
+        + f" (against torch: {ratios})"
+    )
 
 
 def replay_bytes(torso: str) -> int:
     """Bytes per transition of the replay an agent with this torso trains from, at the paper's size."""
-    return PrioritizedReplay(64, 1, inputs.state_shape(torso, PAPER_RESOLUTION), inputs.state_dtype(torso)).nbytes_per_transition
+    return PrioritizedReplay(
+        64, 1, inputs.state_shape(torso, PAPER_RESOLUTION), inputs.state_dtype(torso)
+    ).nbytes_per_transition

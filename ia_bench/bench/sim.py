@@ -56,7 +56,7 @@ def highway_env_baseline(world: World, vehicles: int, steps: int, seed: int) -> 
     town = world.town
     rng = np.random.default_rng(seed)
     road = Road(network=town.network, np_random=np.random.RandomState(seed))
-    roads = [l for l in town.lanes if l.kind != LaneKind.CONNECTOR]
+    roads = [lane for lane in town.lanes if lane.kind != LaneKind.CONNECTOR]
     for _ in range(vehicles):
         lane = roads[rng.integers(len(roads))]
         s = rng.uniform(5.0, town.table.length[lane.index] - 5.0)
@@ -71,8 +71,10 @@ def highway_env_baseline(world: World, vehicles: int, steps: int, seed: int) -> 
 def run(args: argparse.Namespace) -> None:
     world = World(args.town, args.traffic, {"mode": "train"})
     n_vehicles, n_pedestrians = world.traffic_spec.vehicles, world.traffic_spec.pedestrians
-    print(f"town {args.town}: {len(world.town.lanes)} lanes, {len(world.town.approaches)} signalised approaches, "
-          f"{n_vehicles} vehicles, {n_pedestrians} pedestrians, dt {world.spec.dt} s")
+    print(
+        f"town {args.town}: {len(world.town.lanes)} lanes, {len(world.town.approaches)} signalised approaches, "
+        f"{n_vehicles} vehicles, {n_pedestrians} pedestrians, dt {world.spec.dt} s"
+    )
     world_rates, pilot_rates, base_rates = [], [], []
     for r in range(args.repeats):
         w_rate, p_rate = ours(world, args.steps, args.seed + r)
@@ -80,7 +82,13 @@ def run(args: argparse.Namespace) -> None:
         pilot_rates.append(p_rate)
         base_rates.append(highway_env_baseline(world, n_vehicles, args.baseline_steps, args.seed + r))
     w, p, b = (statistics.median(x) for x in (world_rates, pilot_rates, base_rates))
-    print(f"ours, World.step:              {w:8.1f} policy steps/s  ({args.steps} steps = {args.steps * world.spec.dt:.0f} s simulated, median of {args.repeats})")
+    print(
+        f"ours, World.step:              {w:8.1f} policy steps/s  "
+        f"({args.steps} steps = {args.steps * world.spec.dt:.0f} s simulated, median of {args.repeats})"
+    )
     print(f"ours, with the autopilot:      {p:8.1f} policy steps/s")
-    print(f"highway-env Road + IDMVehicle: {b:8.1f} ticks/s         ({args.baseline_steps} ticks of {world.spec.dt} s, median of {args.repeats})")
+    print(
+        f"highway-env Road + IDMVehicle: {b:8.1f} ticks/s         "
+        f"({args.baseline_steps} ticks of {world.spec.dt} s, median of {args.repeats})"
+    )
     print(f"ratio (World.step / highway-env): {w / b:.0f}x;  with the autopilot: {p / b:.0f}x")

@@ -27,13 +27,23 @@ class HumanView:
         rgb, _ = self.camera.render()
         position, heading = self.camera.pose()
         route = np.array([world.route.point_ahead(world.s, d)[0] for d in np.arange(0.0, 60.0, 2.0)])
-        cv2.polylines(rgb, [np.round(self.camera.world_to_pixel(route, position, heading)).astype(np.int32)], False, ROUTE_BGR, 2)
+        cv2.polylines(
+            rgb, [np.round(self.camera.world_to_pixel(route, position, heading)).astype(np.int32)], False, ROUTE_BGR, 2
+        )
         ego = self.camera.world_to_pixel(world.ego.position[None], position, heading)[0]
         cv2.circle(rgb, tuple(int(v) for v in ego), 4, (255, 255, 255), -1)
         app, gap = world.light_ahead()
-        light = LightState(int(world.lights.state[app])).name.lower() + f" {gap:.0f} m" if app >= 0 and gap >= 0 else "no light"
+        light = (
+            LightState(int(world.lights.state[app])).name.lower() + f" {gap:.0f} m"
+            if app >= 0 and gap >= 0
+            else "no light"
+        )
         command = world.route.command(world.s, world.spec.command_distance_m).name.lower().replace("_", " ")
-        lines = [f"{world.ego.speed * 3.6:4.0f} km/h  {command}", f"light: {light}", f"t {world.t:5.1f} s  {self.camera.weather.name}"]
+        lines = [
+            f"{world.ego.speed * 3.6:4.0f} km/h  {command}",
+            f"light: {light}",
+            f"t {world.t:5.1f} s  {self.camera.weather.name}",
+        ]
         for k, text in enumerate(lines):
             cv2.putText(rgb, text, (6, 18 + 18 * k), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 3, cv2.LINE_AA)
             cv2.putText(rgb, text, (6, 18 + 18 * k), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
@@ -53,6 +63,3 @@ def write_mp4(frames: list[np.ndarray], path: str | Path, fps: int = 10) -> Path
         writer.write(cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
     writer.release()
     return path
-
-
-

@@ -27,10 +27,28 @@ from ia_bench.vocab import SemanticClass as C
 
 # Paints, each more than 5 sensor-noise deviations (Euclidean) from the ground it moves on: a car
 # in the road's grey is labelled but all but invisible in the RGB.
-VEHICLE_RGB = np.array([(110, 28, 48), (200, 200, 205), (30, 30, 34), (170, 30, 35), (35, 60, 150), (150, 150, 155),
-                        (20, 110, 60), (210, 170, 40), (110, 70, 40), (240, 240, 240), (215, 105, 30), (60, 120, 170)])
+VEHICLE_RGB = np.array(
+    [
+        (110, 28, 48),
+        (200, 200, 205),
+        (30, 30, 34),
+        (170, 30, 35),
+        (35, 60, 150),
+        (150, 150, 155),
+        (20, 110, 60),
+        (210, 170, 40),
+        (110, 70, 40),
+        (240, 240, 240),
+        (215, 105, 30),
+        (60, 120, 170),
+    ]
+)
 PEDESTRIAN_RGB = np.array([(200, 60, 60), (60, 60, 200), (230, 200, 60), (40, 40, 40), (220, 220, 220), (120, 60, 150)])
-LAMP_RGB = {int(LightState.RED): (235, 25, 25), int(LightState.YELLOW): (245, 200, 25), int(LightState.GREEN): (30, 225, 90)}
+LAMP_RGB = {
+    int(LightState.RED): (235, 25, 25),
+    int(LightState.YELLOW): (245, 200, 25),
+    int(LightState.GREEN): (30, 225, 90),
+}
 HOUSING_RGB = (28, 28, 30)
 LIGHT_SIZE_M, LAMP_SIZE_M = 1.2, 0.8  # a few pixels at 288x288, as in the paper
 PEDESTRIAN_SIZE_M = 0.6
@@ -79,8 +97,7 @@ class Camera:
         m = self.map
         c, s = np.cos(heading), np.sin(heading)
         dx, dy = (m.x0 - position[0]) * self.px_per_m, (m.y1 - position[1]) * self.px_per_m
-        return np.array([[s, c, self.centre[0] + s * dx - c * dy],
-                         [-c, s, self.centre[1] - c * dx - s * dy]])
+        return np.array([[s, c, self.centre[0] + s * dx - c * dy], [-c, s, self.centre[1] - c * dx - s * dy]])
 
     # -- a frame --------------------------------------------------------------------------
     def render(self, lateral: float = 0.0, yaw: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
@@ -93,8 +110,10 @@ class Camera:
         labels = cv2.warpAffine(self.map.labels, affine, size, flags=cv2.INTER_NEAREST, borderValue=int(C.BACKGROUND))
         lamps = self._draw_objects(rgb, labels, position, heading)
         if n > 1:
-            rgb = cv2.resize(rgb, (self.size, self.size), interpolation=cv2.INTER_AREA)  # the mean of each pixel's n x n samples
-            labels = np.ascontiguousarray(labels[n // 2::n, n // 2::n])  # the label at each pixel's centre
+            rgb = cv2.resize(
+                rgb, (self.size, self.size), interpolation=cv2.INTER_AREA
+            )  # the mean of each pixel's n x n samples
+            labels = np.ascontiguousarray(labels[n // 2 :: n, n // 2 :: n])  # the label at each pixel's centre
         self.weather.apply(rgb, labels)
         for corners, colour in lamps:  # emissive: as bright in fog or at night
             cv2.fillConvexPoly(rgb, _fixed_point(corners), colour, cv2.LINE_8, 4)
@@ -140,9 +159,15 @@ class Camera:
         boxes = self._boxes(
             np.concatenate([traffic.position[cars], peds.position[walkers], self.light_xy[poles]]),
             np.concatenate([traffic.heading[cars], np.zeros(len(walkers)), self.light_heading[poles]]),
-            np.concatenate([traffic.length[cars], np.full(len(walkers), PEDESTRIAN_SIZE_M), np.full(len(poles), LIGHT_SIZE_M)]),
-            np.concatenate([traffic.width[cars], np.full(len(walkers), PEDESTRIAN_SIZE_M), np.full(len(poles), LIGHT_SIZE_M)]),
-            position, heading)
+            np.concatenate(
+                [traffic.length[cars], np.full(len(walkers), PEDESTRIAN_SIZE_M), np.full(len(poles), LIGHT_SIZE_M)]
+            ),
+            np.concatenate(
+                [traffic.width[cars], np.full(len(walkers), PEDESTRIAN_SIZE_M), np.full(len(poles), LIGHT_SIZE_M)]
+            ),
+            position,
+            heading,
+        )
         for box, colour in zip(boxes[:k1], (traffic.color[cars] % len(VEHICLE_COLOURS)).tolist()):
             self._fill(rgb, labels, box, VEHICLE_COLOURS[colour], C.MOVING_OBSTACLE)
         for box, colour in zip(boxes[k1:k2], (peds.ids[walkers] % len(PEDESTRIAN_COLOURS)).tolist()):
@@ -150,7 +175,9 @@ class Camera:
         housings = boxes[k2:]
         centres = housings.mean(axis=1, keepdims=True)
         lamps = []
-        for state, housing, lamp in zip(lights.state[poles].tolist(), housings, centres + (housings - centres) * (LAMP_SIZE_M / LIGHT_SIZE_M)):
+        for state, housing, lamp in zip(
+            lights.state[poles].tolist(), housings, centres + (housings - centres) * (LAMP_SIZE_M / LIGHT_SIZE_M)
+        ):
             self._fill(rgb, labels, housing, HOUSING_RGB, C.TRAFFIC_LIGHT)
             self._fill(rgb, labels, lamp, LAMP_RGB[state], C.TRAFFIC_LIGHT)
             lamps.append((lamp, LAMP_RGB[state]))

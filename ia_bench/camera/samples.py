@@ -19,8 +19,14 @@ from ia_bench.sim.autopilot import Autopilot
 from ia_bench.sim.world import World
 from ia_bench.vocab import SemanticClass as C
 
-LABEL_RGB = {C.MOVING_OBSTACLE: (230, 40, 200), C.TRAFFIC_LIGHT: (250, 230, 0), C.ROAD_MARKING: (255, 255, 255),
-             C.ROAD: (110, 110, 110), C.SIDEWALK: (200, 160, 120), C.BACKGROUND: (20, 70, 20)}
+LABEL_RGB = {
+    C.MOVING_OBSTACLE: (230, 40, 200),
+    C.TRAFFIC_LIGHT: (250, 230, 0),
+    C.ROAD_MARKING: (255, 255, 255),
+    C.ROAD: (110, 110, 110),
+    C.SIDEWALK: (200, 160, 120),
+    C.BACKGROUND: (20, 70, 20),
+}
 
 
 def colour_labels(labels: np.ndarray) -> np.ndarray:

@@ -33,7 +33,8 @@ class CameraSpec:
     view_m: float = 64.0  # metres of ground across the image
     ego_row: float = 0.12
     frame_offsets: tuple = (-3, -2, -1, 0)  # the stack's frames, in policy steps (release: -10, -2, -1, 0)
-    weathers: str | tuple = "all"  # a set name of WEATHER_SETS or a list of presets, drawn per episode (conf/camera/default.yaml: why all)
+    # a set name of WEATHER_SETS or a list of presets, drawn per episode (conf/camera/default.yaml: why all)
+    weathers: str | tuple = "all"
     lateral_augment_m: float = 0.0  # viewpoint augmentation: camera moved up to +-this sideways
     yaw_augment_deg: float = 0.0  # ...and turned up to +-this
     labels: bool = False  # put the label stack in info (costs a little; RL does not need it)
@@ -59,7 +60,9 @@ class CameraSpec:
 
     def draw_viewpoint(self, rng) -> tuple[float, float]:
         """Viewpoint augmentation: (lateral m, yaw rad) drawn uniformly within the ranges."""
-        return float(rng.uniform(-1, 1) * self.lateral_augment_m), float(np.deg2rad(rng.uniform(-1, 1) * self.yaw_augment_deg))
+        return float(rng.uniform(-1, 1) * self.lateral_augment_m), float(
+            np.deg2rad(rng.uniform(-1, 1) * self.yaw_augment_deg)
+        )
 
     @property
     def history(self) -> int:
@@ -67,23 +70,46 @@ class CameraSpec:
         return -min(self.frame_offsets)
 
     def validate(self, where: str = "camera") -> None:
-        check_field(self.resolution in SUPPORTED_RESOLUTIONS, where, "resolution", f"{self.resolution} is not supported; use one of {SUPPORTED_RESOLUTIONS}")
+        check_field(
+            self.resolution in SUPPORTED_RESOLUTIONS,
+            where,
+            "resolution",
+            f"{self.resolution} is not supported; use one of {SUPPORTED_RESOLUTIONS}",
+        )
         check_field(5.0 <= self.view_m <= 200.0, where, "view_m", "must be in [5, 200] m")
         check_field(0.0 <= self.ego_row < 1.0, where, "ego_row", "must be in [0, 1)")
         offsets = self.frame_offsets
-        check_field(len(offsets) >= 1 and offsets[-1] == 0 and all(a < b for a, b in itertools.pairwise(offsets)), where, "frame_offsets",
-               f"must be increasing and end with 0 (the current frame), got {list(offsets)}")
+        check_field(
+            len(offsets) >= 1 and offsets[-1] == 0 and all(a < b for a, b in itertools.pairwise(offsets)),
+            where,
+            "frame_offsets",
+            f"must be increasing and end with 0 (the current frame), got {list(offsets)}",
+        )
         check_field(offsets[0] >= -50, where, "frame_offsets", f"reaches {offsets[0]} steps back; at most -50 (5 s)")
         if isinstance(self.weathers, str):
-            check_field(self.weathers in WEATHER_SETS, where, "weathers", f"unknown set {self.weathers!r}; sets: {sorted(WEATHER_SETS)}")
+            check_field(
+                self.weathers in WEATHER_SETS,
+                where,
+                "weathers",
+                f"unknown set {self.weathers!r}; sets: {sorted(WEATHER_SETS)}",
+            )
         else:
             bad = [w for w in self.weathers if w not in WEATHERS]
-            check_field(not bad and len(self.weathers) > 0, where, "weathers", f"unknown preset(s) {bad}; presets: {list(WEATHERS)}")
+            check_field(
+                not bad and len(self.weathers) > 0,
+                where,
+                "weathers",
+                f"unknown preset(s) {bad}; presets: {list(WEATHERS)}",
+            )
         check_field(0.0 <= self.lateral_augment_m <= 3.0, where, "lateral_augment_m", "must be in [0, 3] m")
         check_field(0.0 <= self.yaw_augment_deg <= 30.0, where, "yaw_augment_deg", "must be in [0, 30] degrees")
         check_field(0.0 <= self.noise <= 50.0, where, "noise", "must be in [0, 50]")
-        check_field(isinstance(self.supersample, int) and 1 <= self.supersample <= 8, where, "supersample",
-                    f"must be an integer in [1, 8] (samples per pixel side), got {self.supersample!r}")
+        check_field(
+            isinstance(self.supersample, int) and 1 <= self.supersample <= 8,
+            where,
+            "supersample",
+            f"must be an integer in [1, 8] (samples per pixel side), got {self.supersample!r}",
+        )
 
 
 def camera_spec(camera: str | dict | CameraSpec | None) -> CameraSpec:
@@ -96,7 +122,9 @@ def camera_spec(camera: str | dict | CameraSpec | None) -> CameraSpec:
     return CameraSpec.from_dict(camera or {})
 
 
-def viewpoint_affordances(lateral_distance: float, rotation: float, viewpoint: tuple[float, float]) -> tuple[float, float]:
+def viewpoint_affordances(
+    lateral_distance: float, rotation: float, viewpoint: tuple[float, float]
+) -> tuple[float, float]:
     """The lateral distance and rotation as seen from a camera moved by ``viewpoint``
     (lateral m to the left, yaw rad): the labels that agree with the augmented image."""
     return lateral_distance + viewpoint[0], rotation + viewpoint[1]

@@ -23,7 +23,9 @@ SIDEWALK_RGB = (150, 142, 128)
 GRASS_RGB = (78, 104, 64)
 MARKING_RGB = (232, 232, 228)
 CENTRE_LINE_RGB = {"us": (225, 190, 40), "eu": (232, 232, 228)}  # yellow in the US, white in Europe
-ROOF_RGB = np.array([(120, 70, 60), (150, 140, 120), (96, 96, 104), (110, 110, 112), (70, 76, 90), (160, 110, 80), (84, 84, 86)])
+ROOF_RGB = np.array(
+    [(120, 70, 60), (150, 140, 120), (96, 96, 104), (110, 110, 112), (70, 76, 90), (160, 110, 80), (84, 84, 86)]
+)
 
 
 GRAIN_STD = 7.0  # asphalt and ground grain, grey levels per output pixel
@@ -99,7 +101,13 @@ class StaticMap:
                     self._line(np.array([a, b]), centre, 0.15)
             if info.right >= 0:  # between two lanes of one direction, dashed 3 m / 3 m
                 for start in np.arange(0.0, lane.length - 3.0, 6.0):
-                    self._line(np.array([lane.position(start, -0.5 * lane.width), lane.position(start + 3.0, -0.5 * lane.width)]), MARKING_RGB, 0.15)
+                    self._line(
+                        np.array(
+                            [lane.position(start, -0.5 * lane.width), lane.position(start + 3.0, -0.5 * lane.width)]
+                        ),
+                        MARKING_RGB,
+                        0.15,
+                    )
         for segment in town.stop_lines:
             self._line(segment, MARKING_RGB, 0.4)
         for poly in town.crosswalk_polygons:  # zebra stripes, 0.5 m wide every metre, along the traffic
@@ -107,4 +115,8 @@ class StaticMap:
             across = np.linalg.norm(d - a)
             for t in np.arange(0.25, across - 0.5, 1.0):
                 f0, f1 = t / across, (t + 0.5) / across
-                self._fill(np.array([a + (d - a) * f0, b + (d - a) * f0, b + (d - a) * f1, a + (d - a) * f1]), MARKING_RGB, C.ROAD_MARKING)
+                self._fill(
+                    np.array([a + (d - a) * f0, b + (d - a) * f0, b + (d - a) * f1, a + (d - a) * f1]),
+                    MARKING_RGB,
+                    C.ROAD_MARKING,
+                )

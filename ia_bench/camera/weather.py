@@ -53,13 +53,17 @@ class Weather:
         self.clear_weight = (1.0 - self.fog_weight).astype(np.float32)
         self.fog = np.empty((n, n, 3), np.uint8)
         self.fog[:] = FOG_RGB
-        cone = np.exp(-(np.arctan2(right, np.maximum(ahead, 1e-3)) / 0.45) ** 2) * np.exp(-distance / 28.0) * (ahead > 0)
+        cone = (
+            np.exp(-((np.arctan2(right, np.maximum(ahead, 1e-3)) / 0.45) ** 2)) * np.exp(-distance / 28.0) * (ahead > 0)
+        )
         self.headlights = (cone[..., None] * np.array([150, 140, 110])).astype(np.uint8)
         self.rain = [self._streaks(assets, big) for _ in range(4)]
-        self.spots = [self._blobs(assets, big, count=max(4, n // 12), radius=max(1, n // 40), level=70) for _ in range(4)]
+        self.spots = [
+            self._blobs(assets, big, count=max(4, n // 12), radius=max(1, n // 40), level=70) for _ in range(4)
+        ]
         g = np.exp(-(((cols - centre[0]) / (0.22 * n)) ** 2 + ((rows - 0.45 * n) / (0.16 * n)) ** 2))
         glare = np.zeros((big, big), np.float64)
-        glare[PAD // 2:PAD // 2 + n, PAD // 2:PAD // 2 + n] = g
+        glare[PAD // 2 : PAD // 2 + n, PAD // 2 : PAD // 2 + n] = g
         self.glare = (glare[..., None] * np.array([250, 235, 200])).astype(np.uint8)
         self.begin(np.random.default_rng(0))
 
@@ -90,7 +94,7 @@ class Weather:
     def _cut(self, layers: list[np.ndarray], n: int) -> np.ndarray:
         k, i, j = self._cuts[self._next % CUTS]
         self._next += 1
-        return layers[k % len(layers)][i:i + n, j:j + n]
+        return layers[k % len(layers)][i : i + n, j : j + n]
 
     def apply(self, rgb: np.ndarray, labels: np.ndarray) -> None:
         """Turn the clear-day frame ``rgb`` (in place) into this weather's; ``labels`` are read only."""

@@ -24,8 +24,9 @@ from ia_bench.rl.snapshots import load_config, snapshot_steps
 from ia_bench.sim.spec import ConfigError
 
 
-def drive(folder: Path, step: int | None, episodes: int, max_steps: int, seed: int = 0,
-          bagging: str = "none") -> list[EpisodeRecord]:
+def drive(
+    folder: Path, step: int | None, episodes: int, max_steps: int, seed: int = 0, bagging: str = "none"
+) -> list[EpisodeRecord]:
     """The episodes of the snapshot (or bag) at ``step``, greedy, or with None of a random policy."""
     config = load_config(folder)
     env = UrbanDrivingEnv(**config.env)
@@ -39,9 +40,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--episodes", type=int, default=5)
     parser.add_argument("--max-steps", type=int, default=900, help="per episode (10 per simulated second)")
     parser.add_argument("--seed", type=int, default=100, help="episode seeds, apart from training's")
-    parser.add_argument("--snapshots", type=int, nargs="+", help="only the snapshots of these actor steps (default: every one)")
-    parser.add_argument("--bagging", choices=BAGGING, default="none",
-                        help="none: each snapshot alone; q_mean or release: with the two snapshots before it")
+    parser.add_argument(
+        "--snapshots", type=int, nargs="+", help="only the snapshots of these actor steps (default: every one)"
+    )
+    parser.add_argument(
+        "--bagging",
+        choices=BAGGING,
+        default="none",
+        help="none: each snapshot alone; q_mean or release: with the two snapshots before it",
+    )
     args = parser.parse_args(argv)
     steps = snapshot_steps(args.agent)
     missing = sorted(set(args.snapshots or []) - set(steps))
@@ -53,14 +60,19 @@ def main(argv: list[str] | None = None) -> None:
                 bag(steps, load_config(args.agent).agent.snapshot_every, step)
         except ConfigError as error:
             parser.error(str(error))
-    print(f"{'policy (actor step)':>20}  mean distance (m) over {args.episodes} episodes, each up to {args.max_steps} steps, "
-          f"bagging {args.bagging}")
+    print(
+        f"{'policy (actor step)':>20}  mean distance (m) over {args.episodes} episodes, "
+        f"each up to {args.max_steps} steps, "
+        f"bagging {args.bagging}"
+    )
     for step in [None, *(args.snapshots or steps)]:
         records = drive(args.agent, step, args.episodes, args.max_steps, args.seed, args.bagging)
         metres = [r.distance_m for r in records]
         ends = ", ".join(f"{reason} {n}" for reason, n in sorted(Counter(r.reason for r in records).items()))
         name = "random" if step is None else str(step)
-        print(f"{name:>20}  {np.mean(metres):8.1f}   ({', '.join(f'{x:.0f}' for x in metres)}; ended: {ends})", flush=True)
+        print(
+            f"{name:>20}  {np.mean(metres):8.1f}   ({', '.join(f'{x:.0f}' for x in metres)}; ended: {ends})", flush=True
+        )
 
 
 if __name__ == "__main__":

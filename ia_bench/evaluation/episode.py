@@ -50,9 +50,18 @@ class EpisodeRecord:
         return asdict(self)
 
 
-def run_episode(env: UrbanDrivingEnv, policy: Policy, scenario: Scenario | None, seed: int, scenario_index: int = -1, run: int = 0,
-                max_steps: int | None = None, frames: list | None = None, film_steps: int = 0,
-                watch: Callable[[dict, dict], None] | None = None) -> EpisodeRecord:
+def run_episode(
+    env: UrbanDrivingEnv,
+    policy: Policy,
+    scenario: Scenario | None,
+    seed: int,
+    scenario_index: int = -1,
+    run: int = 0,
+    max_steps: int | None = None,
+    frames: list | None = None,
+    film_steps: int = 0,
+    watch: Callable[[dict, dict], None] | None = None,
+) -> EpisodeRecord:
     """Reset ``env`` with ``scenario`` and ``seed`` (weather, traffic), drive ``policy`` until the
     episode ends or ``max_steps``; with ``frames``, the first ``film_steps`` human views go there;
     ``watch`` is shown each (observation, info) the policy acts on."""
@@ -74,13 +83,25 @@ def run_episode(env: UrbanDrivingEnv, policy: Policy, scenario: Scenario | None,
     world = env.world
     stats, counts = world.stats, world.stats.counts
     return EpisodeRecord(
-        town=world.town.spec.name, scenario=scenario_index, run=run, seed=seed, weather=info["weather"], reason=reason,
-        steps=stats.steps, sim_time_s=round(stats.time, 3), wall_s=round(wall, 3), steps_per_s=round(stats.steps / max(wall, 1e-9), 1),
-        distance_m=round(stats.distance, 2), intersections_crossed=counts["intersection_crossed"],
+        town=world.town.spec.name,
+        scenario=scenario_index,
+        run=run,
+        seed=seed,
+        weather=info["weather"],
+        reason=reason,
+        steps=stats.steps,
+        sim_time_s=round(stats.time, 3),
+        wall_s=round(wall, 3),
+        steps_per_s=round(stats.steps / max(wall, 1e-9), 1),
+        distance_m=round(stats.distance, 2),
+        intersections_crossed=counts["intersection_crossed"],
         intersections_total=len(scenario.orders) if scenario is not None else counts["intersection_crossed"],
-        lights_passed=counts["light_passed"], red_lights=counts["red_light"],
-        collisions_vehicle=counts["collision_vehicle"], collisions_pedestrian=counts["collision_pedestrian"],
-        collisions_static=counts["collision_static"], pedestrians_encountered=counts["pedestrian_encountered"],
+        lights_passed=counts["light_passed"],
+        red_lights=counts["red_light"],
+        collisions_vehicle=counts["collision_vehicle"],
+        collisions_pedestrian=counts["collision_pedestrian"],
+        collisions_static=counts["collision_static"],
+        pedestrians_encountered=counts["pedestrian_encountered"],
         pedestrians_passed=counts["pedestrian_passed"],
         mean_abs_rotation_deg=round(float(np.degrees(stats.abs_rotation_sum / max(stats.steps, 1))), 4),
     )

@@ -34,12 +34,15 @@ def aggregate(records: pd.DataFrame, suite: Suite | None = None) -> dict[str, fl
     with the ``suite`` the records' scenarios index, Inters. by manoeuvre too."""
     if records.empty:
         raise ValueError("no episodes to aggregate")
+
     def total(column: str) -> float:
         return float(records[column].sum())
 
     urban = records[records["intersections_total"] > 0]
     metrics = {
-        "inters_pct": float((100.0 * urban["intersections_crossed"] / urban["intersections_total"]).mean()) if len(urban) else float("nan"),
+        "inters_pct": float((100.0 * urban["intersections_crossed"] / urban["intersections_total"]).mean())
+        if len(urban)
+        else float("nan"),
         "tl_pct": _percent(total("lights_passed") - total("red_lights"), total("lights_passed")),
         "ped_pct": _percent(total("pedestrians_passed"), total("pedestrians_passed") + total("collisions_pedestrian")),
         "osc_deg": float(records["mean_abs_rotation_deg"].mean()),

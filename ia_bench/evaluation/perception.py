@@ -46,12 +46,23 @@ def drive(env: UrbanDrivingEnv, driver: Policy, heads: FrozenEncoder, protocol: 
     (for the camera's viewpoint) and the heads' reading of the same frame, with its command."""
     rows = []
     for index, run, seed in tqdm(protocol.episodes(), desc=name, unit="episode"):
+
         def read(observation: dict, info: dict, index: int = index, run: int = run) -> None:
             heads_read = heads.affordances(observation["image"][None], [observation["command"]])[0]
             truth = info["affordances"]
-            rows.append({"driver": name, "scenario": index, "run": run, "weather": info["weather"], "command": int(observation["command"]),
-                         "lateral_true_m": truth["lateral_distance"], "lateral_heads_m": heads_read["lateral_distance"],
-                         "rotation_true_deg": np.degrees(truth["rotation"]), "rotation_heads_deg": np.degrees(heads_read["rotation"])})
+            rows.append(
+                {
+                    "driver": name,
+                    "scenario": index,
+                    "run": run,
+                    "weather": info["weather"],
+                    "command": int(observation["command"]),
+                    "lateral_true_m": truth["lateral_distance"],
+                    "lateral_heads_m": heads_read["lateral_distance"],
+                    "rotation_true_deg": np.degrees(truth["rotation"]),
+                    "rotation_heads_deg": np.degrees(heads_read["rotation"]),
+                }
+            )
 
         run_episode(env, driver, protocol.suite.scenarios[index], seed, index, run, watch=read)
     return pd.DataFrame(rows)
@@ -66,14 +77,22 @@ def summarise(frames: pd.DataFrame, world: WorldSpec, augmentation: Augmentation
         unit = "m" if name == "lateral" else "deg"
         true, read = within[f"{name}_true_{unit}"], within[f"{name}_heads_{unit}"]
         out[f"{name}_mae_{unit}"] = float((read - true).abs().mean())
-        out[f"{name}_corr"] = float(np.corrcoef(read, true)[0, 1]) if true.nunique() > 1 and read.nunique() > 1 else float("nan")
+        out[f"{name}_corr"] = (
+            float(np.corrcoef(read, true)[0, 1]) if true.nunique() > 1 and read.nunique() > 1 else float("nan")
+        )
         out[f"{name}_q95_{unit}"] = float(true.abs().quantile(0.95)) if len(within) else float("nan")
         out[f"{name}_beyond_augment_pct"] = 100.0 * float((true.abs() > bound).mean()) if len(within) else float("nan")
     return out
 
 
-def measure(protocol: Protocol, agent: AgentPolicy, augmentation: Augmentation, encoder: Path | None = None,
-            precision: str | None = None, by_command: bool = False) -> tuple[pd.DataFrame, pd.DataFrame]:
+def measure(
+    protocol: Protocol,
+    agent: AgentPolicy,
+    augmentation: Augmentation,
+    encoder: Path | None = None,
+    precision: str | None = None,
+    by_command: bool = False,
+) -> tuple[pd.DataFrame, pd.DataFrame]:
     """(table, frames): a row per driver (the agent, the autopilot with its camera moved by
     ``augmentation``), or per driver and command with ``by_command`` (the heads may hold on the
     lane and fail where the route turns), and every frame. ``encoder``, a checkpoint, holds the
@@ -83,13 +102,36 @@ def measure(protocol: Protocol, agent: AgentPolicy, augmentation: Augmentation, 
     encoder = encoder or (Path(config.encoder) if config.encoder else None)
     if encoder is None:
         raise ConfigError(f"the agent's {config.torso!r} torso reads no encoder; name one with --encoder")
-    heads = frozen_encoder(encoder, resolve_precision(precision or config.agent.encoder_precision), config.agent.encoder_runtime)
-    augmented = {**protocol.env["camera"], "lateral_augment_m": augmentation.lateral_m, "yaw_augment_deg": augmentation.yaw_deg}
-    frames = pd.concat([drive(UrbanDrivingEnv(**protocol.env), agent, heads, protocol, "agent"),
-                        drive(UrbanDrivingEnv(**{**protocol.env, "camera": augmented}), AutopilotPolicy(), heads, protocol, "autopilot")])
-    world = WorldSpec.from_dict(config.env.get("world") or {})  # the agent's reward, whose range its training episodes keep to
+    heads = frozen_encoder(
+        encoder, resolve_precision(precision or config.agent.encoder_precision), config.agent.encoder_runtime
+    )
+    augmented = {
+        **protocol.env["camera"],
+        "lateral_augment_m": augmentation.lateral_m,
+        "yaw_augment_deg": augmentation.yaw_deg,
+    }
+    frames = pd.concat(
+        [
+            drive(UrbanDrivingEnv(**protocol.env), agent, heads, protocol, "agent"),
+            drive(
+                UrbanDrivingEnv(**{**protocol.env, "camera": augmented}),
+                AutopilotPolicy(),
+                heads,
+                protocol,
+                "autopilot",
+            ),
+        ]
+    )
+    world = WorldSpec.from_dict(
+        config.env.get("world") or {}
+    )  # the agent's reward, whose range its training episodes keep to
     keys = ["driver", "command"] if by_command else ["driver"]
-    table = pd.DataFrame([{**dict(zip(keys, key)), **summarise(group, world, augmentation)} for key, group in frames.groupby(keys, sort=False)])
+    table = pd.DataFrame(
+        [
+            {**dict(zip(keys, key)), **summarise(group, world, augmentation)}
+            for key, group in frames.groupby(keys, sort=False)
+        ]
+    )
     if by_command:
         table["command"] = [Command(c).name.lower() for c in table["command"]]
     return table, frames

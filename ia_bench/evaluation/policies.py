@@ -50,8 +50,10 @@ def bag(steps: list[int], every: int, step: int, size: int = BAG_SIZE) -> list[i
     wanted = range(max(1, k - size + 1), k + 1)
     missing = [j * every for j in wanted if j not in index]
     if missing:
-        raise ConfigError(f"evaluate: the bag at step {step} needs the snapshots near steps {missing}, which are missing "
-                          f"(snapshots every {every} steps: {steps})")
+        raise ConfigError(
+            f"evaluate: the bag at step {step} needs the snapshots near steps {missing}, which are missing "
+            f"(snapshots every {every} steps: {steps})"
+        )
     return [index[j] for j in wanted]
 
 
@@ -101,8 +103,12 @@ class AgentPolicy:
     def q_values(self, observation: dict) -> np.ndarray:
         """(M, A): every snapshot's Q-values on one observation, the frozen encoder run once."""
         state = torch.from_numpy(self.observe([observation]))
-        rest = (torch.from_numpy(observation["speed"][None]), torch.from_numpy(observation["steer"][None]),
-                torch.tensor([observation["command"]]), self.taus)
+        rest = (
+            torch.from_numpy(observation["speed"][None]),
+            torch.from_numpy(observation["steer"][None]),
+            torch.tensor([observation["command"]]),
+            self.taus,
+        )
         if self.stacked is not None:
             return self.stacked.q_values(state, *rest)[:, 0].numpy()
         return torch.cat([network.q_values(state, *rest) for network in self.networks]).numpy()
@@ -150,7 +156,10 @@ class PolicySpec:
         if self.bagging not in BAGGING:
             raise ConfigError(f"evaluate.bagging: {self.bagging!r}; choose one of {list(BAGGING)}")
         if self.step is not None and (isinstance(self.step, bool) or not isinstance(self.step, int) or self.step <= 0):
-            raise ConfigError(f"evaluate.step: an actor step with a snapshot (a positive integer), or null for the last; got {self.step!r}")
+            raise ConfigError(
+                "evaluate.step: an actor step with a snapshot (a positive integer), or null for the last; "
+                f"got {self.step!r}"
+            )
 
     def build(self):
         if self.kind == "agent":

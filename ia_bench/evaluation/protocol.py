@@ -44,13 +44,18 @@ class Protocol:
         indices = range(len(self.suite.scenarios)) if self.scenarios is None else self.scenarios
         bad = [i for i in indices if not 0 <= i < len(self.suite.scenarios)]
         if bad:
-            raise ConfigError(f"evaluate.scenarios: {bad} not in suite {self.suite.name!r} of {len(self.suite.scenarios)}")
+            raise ConfigError(
+                f"evaluate.scenarios: {bad} not in suite {self.suite.name!r} of {len(self.suite.scenarios)}"
+            )
         if self.runs < 1:
             raise ConfigError(f"evaluate.runs: must be >= 1, got {self.runs}")
         if self.backend not in ("processes", "ray"):
             raise ConfigError(f"evaluate: backend {self.backend!r}; processes or ray")
-        return [(i, run, int(np.random.SeedSequence([self.seed, i, run]).generate_state(1)[0]))
-                for i in indices for run in range(self.runs)]
+        return [
+            (i, run, int(np.random.SeedSequence([self.seed, i, run]).generate_state(1)[0]))
+            for i in indices
+            for run in range(self.runs)
+        ]
 
 
 _worker: dict = {}
@@ -66,8 +71,9 @@ def _episode(protocol: Protocol, index: int, run: int, seed: int, video: str | N
     dt = env.world.spec.dt
     max_steps = None if suite.duration_s is None else round(suite.duration_s / dt)
     frames = [] if video else None
-    record = run_episode(env, _worker["policy"], suite.scenarios[index], seed, index, run, max_steps, frames,
-                         int(protocol.video_s / dt))
+    record = run_episode(
+        env, _worker["policy"], suite.scenarios[index], seed, index, run, max_steps, frames, int(protocol.video_s / dt)
+    )
     if video and frames:
         write_mp4(frames, video)
     return record.as_dict()
@@ -77,8 +83,13 @@ def _episode_job(job: tuple) -> dict:
     return _episode(*job)
 
 
-def evaluate(policy: PolicySpec, protocol: Protocol, name: str = "evaluate", after_episode: Callable[[dict], None] = lambda record: None,
-             done: list[dict] = ()) -> tuple[pd.DataFrame, Path | None]:
+def evaluate(
+    policy: PolicySpec,
+    protocol: Protocol,
+    name: str = "evaluate",
+    after_episode: Callable[[dict], None] = lambda record: None,
+    done: list[dict] = (),
+) -> tuple[pd.DataFrame, Path | None]:
     """The episode records (one row each, in episode order) and the first episode's video (or
     None). ``after_episode`` is given each record as it comes in: where a caller keeps it, or,
     if it must stop (the pipeline, on a SIGTERM), raises, and the workers are ended. ``done``:
@@ -88,8 +99,11 @@ def evaluate(policy: PolicySpec, protocol: Protocol, name: str = "evaluate", aft
     filming = protocol.video_s > 0
     video = Path(tempfile.mkdtemp()) / f"{name}.mp4" if filming else None
     driven = {(r["scenario"], r["run"]) for r in done}
-    jobs = [(i, run, seed, str(video) if filming and k == 0 else None) for k, (i, run, seed) in enumerate(episodes)
-            if (i, run) not in driven]
+    jobs = [
+        (i, run, seed, str(video) if filming and k == 0 else None)
+        for k, (i, run, seed) in enumerate(episodes)
+        if (i, run) not in driven
+    ]
     bar = tqdm(total=len(episodes), initial=len(episodes) - len(jobs), desc=name, unit="episode")
     records = list(done)
 
@@ -131,7 +145,9 @@ class _RayEpisodeWorker:
         return _episode(protocol, *job)
 
 
-def _on_ray(policy: PolicySpec, protocol: Protocol, jobs: list, filming: bool, received: Callable[[dict], None]) -> None:
+def _on_ray(
+    policy: PolicySpec, protocol: Protocol, jobs: list, filming: bool, received: Callable[[dict], None]
+) -> None:
     try:
         import ray
         from ray.util import ActorPool
@@ -142,7 +158,9 @@ def _on_ray(policy: PolicySpec, protocol: Protocol, jobs: list, filming: bool, r
     host = ray.remote(num_cpus=1)(_RayEpisodeWorker)
     workers = [host.remote(policy, protocol.env, filming) for _ in range(max(1, min(protocol.workers, len(jobs))))]
     try:
-        for record in ActorPool(workers).map(lambda worker, job: worker.run.remote(protocol, *job), jobs):  # in job order
+        for record in ActorPool(workers).map(
+            lambda worker, job: worker.run.remote(protocol, *job), jobs
+        ):  # in job order
             received(record)
     finally:
         for worker in workers:

@@ -52,7 +52,10 @@ def main(cfg: DictConfig) -> dict[str, float]:
             try:
                 metrics.update(stage.run())
                 termination.check()  # a SIGTERM whose exception was dropped: no next stage
-            except (ConfigError, CorruptFile) as err:  # found only once the stage runs (more actors than Ray has CPUs, a corrupt file)
+            except (
+                ConfigError,
+                CorruptFile,
+            ) as err:  # found only once the stage runs (more actors than Ray has CPUs, a corrupt file)
                 _fail(f"{stage.name}: {err}", multirun, stage.name)
             except (termination.Terminated, KeyboardInterrupt) as stop:
                 _killed(stage.name, stop)
@@ -76,7 +79,11 @@ def _job_run(cfg: DictConfig, name: str) -> mlflow.ActiveRun:
 
 def _killed(stage: str, stop: BaseException) -> None:
     how = "SIGTERM" if isinstance(stop, termination.Terminated) else "interrupted"
-    print(f"ia_bench: {stage}: {how}; its last checkpoint is in the cache, the same command resumes", file=sys.stderr, flush=True)
+    print(
+        f"ia_bench: {stage}: {how}; its last checkpoint is in the cache, the same command resumes",
+        file=sys.stderr,
+        flush=True,
+    )
     mlflow.set_tag("error", f"{stage}: {how}")
     _unfinished(stage, "killed")
     mlflow.end_run("KILLED")
@@ -92,7 +99,8 @@ def _unfinished(stage: str, how: str) -> None:
 
 def _fail(message: str, multirun: bool, stage: str | None = None) -> None:
     """End the job on a config error or a corrupt cache file: a single job exits with status 2; a
-    multirun's job, inside its MLflow run, is recorded FAILED and fails alone (Hydra's sweeper goes on with the others)."""
+    multirun's job, inside its MLflow run, is recorded FAILED and fails alone (Hydra's sweeper goes
+    on with the others)."""
     print(f"ia_bench: {message}", file=sys.stderr)
     if mlflow.active_run() is not None:  # the run says why it FAILED
         mlflow.set_tag("error", message)

@@ -64,7 +64,12 @@ def announce(stage: str, folder: Path, done: bool, started: bool = False, stale:
     (its measures are of other data); ``repaired``: what of a finished entry was damaged and
     is made again."""
     status = "hit" if done else "remeasured" if stale else "repaired" if repaired else "resumed" if started else "built"
-    said = {"hit": "from the cache", "remeasured": f"measured again ({stale})", "repaired": f"repaired ({repaired})",
-            "resumed": "resumed from its last checkpoint", "built": "not cached: building"}[status]
+    said = {
+        "hit": "from the cache",
+        "remeasured": f"measured again ({stale})",
+        "repaired": f"repaired ({repaired})",
+        "resumed": "resumed from its last checkpoint",
+        "built": "not cached: building",
+    }[status]
     print(f"ia_bench: {stage}: {folder.parent.name} {folder.name} {said}", file=sys.stderr, flush=True)
     mlflow.set_tag(f"cache_{stage}", status)

@@ -39,9 +39,16 @@ class MlflowSweep(Callback):
         self.client = MlflowClient(uri)
         name = kwargs.get("config_name") or "config"
         swept = " ".join(config.hydra.overrides.task)  # a sweep from the command line: its overrides name it
-        run = self.client.create_run(experiment, run_name=f"sweep {swept}" if name == "config" and swept else f"sweep {name}",
-                                     tags={tracking.RUN_KIND: "sweep", "sweep_name": name, "sweep_command": sweep_command(),
-                                           "git_commit": tracking.git_commit()})
+        run = self.client.create_run(
+            experiment,
+            run_name=f"sweep {swept}" if name == "config" and swept else f"sweep {name}",
+            tags={
+                tracking.RUN_KIND: "sweep",
+                "sweep_name": name,
+                "sweep_command": sweep_command(),
+                "git_commit": tracking.git_commit(),
+            },
+        )
         self.run_id = run.info.run_id
         os.environ[SWEEP_RUN] = self.run_id
         atexit.register(self._end, "FAILED")  # runs only if on_multirun_end did not

@@ -32,9 +32,24 @@ def drive(cfg: DictConfig, env: dict, suite: Suite, indices: list[int]) -> dict[
     table, video = evaluate(PolicySpec("autopilot"), protocol, "drive")
     if video is not None:
         mlflow.log_artifact(str(video))
-    metrics = {**aggregate(table, suite), "sim_steps_per_s": float(table["steps"].sum() / max(table["wall_s"].sum(), 1e-9))}
+    metrics = {
+        **aggregate(table, suite),
+        "sim_steps_per_s": float(table["steps"].sum() / max(table["wall_s"].sum(), 1e-9)),
+    }
     mlflow.log_metrics(metrics)
     mlflow.log_table(table, "drive_records.json")
     mlflow.log_text(table.to_csv(index=False), "drive_records.csv")
-    print(table[["scenario", "reason", "intersections_crossed", "red_lights", "collisions_vehicle", "collisions_pedestrian", "distance_m"]].to_string(index=False))
+    print(
+        table[
+            [
+                "scenario",
+                "reason",
+                "intersections_crossed",
+                "red_lights",
+                "collisions_vehicle",
+                "collisions_pedestrian",
+                "distance_m",
+            ]
+        ].to_string(index=False)
+    )
     return metrics

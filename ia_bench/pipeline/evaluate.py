@@ -48,7 +48,9 @@ class EvaluationPlan:
     protocols: dict[str, Protocol]  # metric prefix ("" or "highway_") -> protocol
     curves: Protocol | None  # every snapshot's bag on this protocol, or None
     cache: Path  # the cache root: evaluation/<key> holds each (policy, protocol)'s records
-    agent_trained_under: dict[str, str] = field(default_factory=dict)  # world options of the agent's training unlike this job's
+    agent_trained_under: dict[str, str] = field(
+        default_factory=dict
+    )  # world options of the agent's training unlike this job's
 
 
 def plan_evaluation(cfg: DictConfig, agent_folder: Path, trained_env: dict | None) -> EvaluationPlan:
@@ -64,13 +66,17 @@ def plan_evaluation(cfg: DictConfig, agent_folder: Path, trained_env: dict | Non
     agent_env, trained_under = {"camera": OmegaConf.to_container(cfg.camera, resolve=True)}, {}
     if "agent" in kinds and trained_before:
         if not (agent / "config.json").is_file():
-            raise ConfigError(f"evaluate: no trained agent in {agent}; add 'train' to stages or set evaluate.agent to an agent folder")
+            raise ConfigError(
+                f"evaluate: no trained agent in {agent}; add 'train' to stages or set evaluate.agent to an agent folder"
+            )
         agent_env = load_config(agent).env
         trained_under = trained_otherwise(agent_env["world"], OmegaConf.to_container(cfg.world, resolve=True))
     elif "agent" in kinds:
         agent_env = trained_env
     camera = agent_env["camera"]  # the agent's eyes
-    oracle = {k: agent_env[k] for k in inputs.ENV_ARGUMENTS if k in agent_env}  # an oracle's ground truth, noise and all
+    oracle = {
+        k: agent_env[k] for k in inputs.ENV_ARGUMENTS if k in agent_env
+    }  # an oracle's ground truth, noise and all
     scenarios = None if e.scenarios == "all" else tuple(int(i) for i in e.scenarios)
     world = {**OmegaConf.to_container(cfg.world, resolve=True), "mode": "eval"}
     if e.timeout_s is not None:
@@ -80,9 +86,24 @@ def plan_evaluation(cfg: DictConfig, agent_folder: Path, trained_env: dict | Non
     backend = "ray" if cfg.apex.backend == "ray" else "processes"  # apex=ray: the episodes as Ray actors' tasks too
 
     def protocol(suite: Suite, indices) -> Protocol:
-        env = {"town": suite.town, "traffic": OmegaConf.to_container(cfg.traffic, resolve=True), "world": world,
-               "camera": {**camera, "weathers": "test"}, **oracle}
-        return Protocol(suite, env, int(e.runs), indices, int(cfg.seed), int(e.workers), float(e.video_s), backend, cfg.apex.ray_address)
+        env = {
+            "town": suite.town,
+            "traffic": OmegaConf.to_container(cfg.traffic, resolve=True),
+            "world": world,
+            "camera": {**camera, "weathers": "test"},
+            **oracle,
+        }
+        return Protocol(
+            suite,
+            env,
+            int(e.runs),
+            indices,
+            int(cfg.seed),
+            int(e.workers),
+            float(e.video_s),
+            backend,
+            cfg.apex.ray_address,
+        )
 
     urban = _suite(str(e.suite) if e.suite else str(cfg.town.name))
     protocols = {"": protocol(urban, scenarios)}
@@ -91,8 +112,10 @@ def plan_evaluation(cfg: DictConfig, agent_folder: Path, trained_env: dict | Non
     for p in protocols.values():
         p.episodes()  # index and runs checks
     actions = ActionSet.from_dict(OmegaConf.to_container(cfg.actions, resolve=True))
-    policies = tuple(PolicySpec(k, str(agent) if k == "agent" else None, e.step if k == "agent" else None, str(e.bagging), actions)
-                     for k in kinds)
+    policies = tuple(
+        PolicySpec(k, str(agent) if k == "agent" else None, e.step if k == "agent" else None, str(e.bagging), actions)
+        for k in kinds
+    )
     if "agent" in kinds and e.step is not None:
         if trained_before:
             bag_members(agent, e.step, str(e.bagging))  # an existing agent: its snapshots, now
@@ -102,8 +125,17 @@ def plan_evaluation(cfg: DictConfig, agent_folder: Path, trained_env: dict | Non
     if e.curves:
         if "agent" not in kinds:
             raise ConfigError("evaluate.curves: needs the agent among evaluate.policies")
-        curves = Protocol(urban, protocols[""].env, int(e.curve_runs), scenarios, int(cfg.seed), int(e.workers), 0.0, backend,
-                          cfg.apex.ray_address)
+        curves = Protocol(
+            urban,
+            protocols[""].env,
+            int(e.curve_runs),
+            scenarios,
+            int(cfg.seed),
+            int(e.workers),
+            0.0,
+            backend,
+            cfg.apex.ray_address,
+        )
     return EvaluationPlan(policies, protocols, curves, cache.cache_root(cfg.cache_dir), trained_under)
 
 
@@ -111,9 +143,13 @@ def trained_otherwise(trained: dict, job: dict) -> dict[str, str]:
     """``world.<option>``: the agent's value, for the world options (the reward's included) an
     agent was trained under that differ from this job's; not the mode nor the time limits,
     which evaluation sets."""
+
     def flat(world: dict) -> dict[str, object]:
         spec = asdict(WorldSpec.from_dict(world))
-        return {k: v for k, v in tracking.flatten(spec, "world.").items() if k not in ("world.mode", "world.eval_timeout_s")}
+        return {
+            k: v for k, v in tracking.flatten(spec, "world.").items() if k not in ("world.mode", "world.eval_timeout_s")
+        }
+
     ours = flat(job)
     return {k: str(v) for k, v in flat(trained).items() if ours.get(k) != v}
 
@@ -127,12 +163,18 @@ def _suite(name: str) -> Suite:
 def evaluate_stage(plan: EvaluationPlan) -> dict[str, float]:
     for policy in plan.policies:
         if policy.kind == "agent":
-            bag_members(Path(policy.agent), policy.step, policy.bagging)  # a missing snapshot: a clear error before any episode
+            bag_members(
+                Path(policy.agent), policy.step, policy.bagging
+            )  # a missing snapshot: a clear error before any episode
     metrics: dict[str, float] = {}
     if plan.agent_trained_under:  # said in the run and on its rows: no table mixes agents of other rewards silently
         mlflow.set_tags({f"agent_trained.{k}": v for k, v in plan.agent_trained_under.items()})
         said = ", ".join(f"{k}={v}" for k, v in plan.agent_trained_under.items())
-        print(f"ia_bench: evaluate: the agent was trained under {said}, unlike this job's config", file=sys.stderr, flush=True)
+        print(
+            f"ia_bench: evaluate: the agent was trained under {said}, unlike this job's config",
+            file=sys.stderr,
+            flush=True,
+        )
     for policy in plan.policies:
         for prefix, protocol in plan.protocols.items():
             name = f"{policy.kind}-{protocol.suite.name}"
@@ -142,7 +184,9 @@ def evaluate_stage(plan: EvaluationPlan) -> dict[str, float]:
                 mlflow.log_artifact(str(video), "eval")
             metrics.update({f"{prefix}{policy.kind}_{k}": v for k, v in aggregate(records, protocol.suite).items()})
             mlflow.set_tag(f"eval_suite_{protocol.suite.name}", f"v{protocol.suite.version}")
-            _print_row(name, metrics, f"{prefix}{policy.kind}_", plan.agent_trained_under if policy.kind == "agent" else {})
+            _print_row(
+                name, metrics, f"{prefix}{policy.kind}_", plan.agent_trained_under if policy.kind == "agent" else {}
+            )
     mlflow.log_metrics(metrics)
     if plan.curves is not None:
         _curves(plan.policies[[p.kind for p in plan.policies].index("agent")], plan.curves, plan.cache)
@@ -166,12 +210,16 @@ def reads_pixels(policy: PolicySpec, protocol: Protocol) -> bool:
     return protocol.video_s > 0 or (policy.kind == "agent" and load_config(Path(policy.agent)).torso in CAMERA_TORSOS)
 
 
-def cached_evaluation(policy: PolicySpec, protocol: Protocol, name: str, root: Path) -> tuple[pd.DataFrame, Path | None]:
+def cached_evaluation(
+    policy: PolicySpec, protocol: Protocol, name: str, root: Path
+) -> tuple[pd.DataFrame, Path | None]:
     """The records (and film) of ``policy`` on ``protocol``, from the cache or evaluated into it.
     Each episode's record is kept as it comes in (``records.partial``): a killed evaluation
     resumes at the episodes it had not driven. The records file appears last, sealed (an atomic
     rename, a digest checked on every read): a corrupt one is an error naming it."""
-    folder = root / "evaluation" / cache.world_key(evaluation_key(policy, protocol), rendered=reads_pixels(policy, protocol))
+    folder = (
+        root / "evaluation" / cache.world_key(evaluation_key(policy, protocol), rendered=reads_pixels(policy, protocol))
+    )
     records, video, partial = folder / "records.csv", folder / f"{name}.mp4", folder / PARTIAL
     with cache.locked(folder):
         done = _driven(partial) if protocol.video_s == 0 else []  # a film is of the first episode: filmed again
@@ -179,12 +227,14 @@ def cached_evaluation(policy: PolicySpec, protocol: Protocol, name: str, root: P
         if records.is_file():
             return pd.read_csv(sealed.verify(records)), video if video.is_file() else None
         with open(partial, "w") as kept:  # the verified records again, without a line the kill cut short
+
             def keep(record: dict, check: bool = True) -> None:
                 line = json.dumps(record)  # the record's field order: the table's columns
                 kept.write(f"{hashlib.sha256(line.encode()).hexdigest()}\t{line}\n")
                 kept.flush()
                 if check:
                     termination.check()  # a dropped SIGTERM ends it at the next episode, its records kept
+
             for record in done:
                 keep(record, check=False)
             table, film = evaluate(policy, protocol, name, after_episode=keep, done=done)
@@ -211,17 +261,27 @@ def _driven(partial: Path) -> list[dict]:
 def _curves(agent: PolicySpec, protocol: Protocol, root: Path) -> None:
     """Every snapshot's bag on the protocol: ``curve_<metric>`` at its actor step."""
     for step in snapshot_steps(Path(agent.agent)):
-        records, _ = cached_evaluation(PolicySpec("agent", agent.agent, step, agent.bagging), protocol, f"curve@{step}", root)
+        records, _ = cached_evaluation(
+            PolicySpec("agent", agent.agent, step, agent.bagging), protocol, f"curve@{step}", root
+        )
         result = aggregate(records)
         mlflow.log_metrics({f"curve_{k}": result[k] for k in REPORTED}, step=step)
 
 
 def _print_row(name: str, metrics: dict[str, float], prefix: str, trained_under: dict[str, str]) -> None:
-    row = "  ".join(f"{k} {metrics[prefix + k]:.1f}" if not math.isnan(metrics[prefix + k]) else f"{k} none met" for k in REPORTED)
+    row = "  ".join(
+        f"{k} {metrics[prefix + k]:.1f}" if not math.isnan(metrics[prefix + k]) else f"{k} none met" for k in REPORTED
+    )
     kinds = [k for k in MANOEUVRES if metrics.get(f"{prefix}inters_{k}_attempted")]
     if kinds:  # an urban suite: where the crossings fail
-        row += "  (Inters. by turn: " + ", ".join(
-            f"{k} {metrics[f'{prefix}inters_{k}_pct']:.1f}% of {metrics[f'{prefix}inters_{k}_attempted']:.0f}" for k in kinds) + ")"
+        row += (
+            "  (Inters. by turn: "
+            + ", ".join(
+                f"{k} {metrics[f'{prefix}inters_{k}_pct']:.1f}% of {metrics[f'{prefix}inters_{k}_attempted']:.0f}"
+                for k in kinds
+            )
+            + ")"
+        )
     if trained_under:
         row += "  [trained under " + ", ".join(f"{k}={v}" for k, v in trained_under.items()) + "]"
     print(f"{name:>28}: {row}", flush=True)

@@ -26,29 +26,58 @@ from ia_bench.sim.spec import ConfigError, conf_dir
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m ia_bench.pipeline.perception", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="python -m ia_bench.pipeline.perception",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     parser.add_argument("agent", type=Path, help="a trained agent's folder (.ia_bench_cache/agent/<key>)")
-    parser.add_argument("overrides", nargs="*", help="the app's overrides (scale=mini town=town05 evaluate.scenarios=[0,1] ...)")
-    parser.add_argument("--encoder", type=encoder_folder, help="the heads to measure (default: the agent's own encoder)")
-    parser.add_argument("--precision", choices=[*sorted(PRECISIONS), AUTO], help="the heads' (default: the agent's rl.encoder_precision)")
+    parser.add_argument(
+        "overrides", nargs="*", help="the app's overrides (scale=mini town=town05 evaluate.scenarios=[0,1] ...)"
+    )
+    parser.add_argument(
+        "--encoder", type=encoder_folder, help="the heads to measure (default: the agent's own encoder)"
+    )
+    parser.add_argument(
+        "--precision",
+        choices=[*sorted(PRECISIONS), AUTO],
+        help="the heads' (default: the agent's rl.encoder_precision)",
+    )
     parser.add_argument("--csv", type=Path, help="also write every frame's ground truth and reading here")
-    parser.add_argument("--by-command", action="store_true", help="a row per driver and navigation command (where the route turns)")
+    parser.add_argument(
+        "--by-command", action="store_true", help="a row per driver and navigation command (where the route turns)"
+    )
     args = parser.parse_args(argv)
     if not (args.agent / "config.json").is_file():
         parser.error(f"{args.agent}: no config.json; not an agent folder")
     try:
         with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-            cfg = compose("config", overrides=[*args.overrides, "stages=[evaluate]", "evaluate.policies=[agent]", f"evaluate.agent={args.agent}"])
+            cfg = compose(
+                "config",
+                overrides=[
+                    *args.overrides,
+                    "stages=[evaluate]",
+                    "evaluate.policies=[agent]",
+                    f"evaluate.agent={args.agent}",
+                ],
+            )
         protocol = plan_evaluation(cfg, args.agent, None).protocols[""]
         augmentation = Augmentation(float(cfg.dataset.lateral_augment_m), float(cfg.dataset.yaw_augment_deg))
         agent = AgentPolicy(args.agent, cfg.evaluate.step, str(cfg.evaluate.bagging))
-        table, frames = measure(protocol, agent, augmentation, args.encoder / CHECKPOINT if args.encoder else None, args.precision,
-                               args.by_command)
+        table, frames = measure(
+            protocol,
+            agent,
+            augmentation,
+            args.encoder / CHECKPOINT if args.encoder else None,
+            args.precision,
+            args.by_command,
+        )
     except (ConfigError, HydraException) as error:
         parser.error(str(error))
-    print(f"the autopilot's camera moved up to {augmentation.lateral_m} m and {augmentation.yaw_deg} deg "
-          "(dataset.lateral_augment_m, dataset.yaw_augment_deg)")
+    print(
+        f"the autopilot's camera moved up to {augmentation.lateral_m} m and {augmentation.yaw_deg} deg "
+        "(dataset.lateral_augment_m, dataset.yaw_augment_deg)"
+    )
     print(table.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
     if args.csv is not None:
         frames.to_csv(args.csv, index=False)

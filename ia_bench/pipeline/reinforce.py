@@ -24,7 +24,9 @@ from ia_bench.rl.apex import train
 from ia_bench.rl.snapshots import snapshot_path, snapshot_steps, trained_steps
 from ia_bench.rl.spec import ActorConfig
 
-PIXEL_STACK_BYTES = int(np.prod(inputs.state_shape("dqn", 288)))  # one transition's RGB stack in a pixel replay at the paper's size
+PIXEL_STACK_BYTES = int(
+    np.prod(inputs.state_shape("dqn", 288))
+)  # one transition's RGB stack in a pixel replay at the paper's size
 
 
 def _log_round(metrics: dict[str, float], step: int) -> None:
@@ -38,7 +40,11 @@ def quantized_encoder(checkpoint: Path, data_folder: Path) -> Path:
     xml = quantized_path(checkpoint)
     with cache.locked(checkpoint.parent):
         if not sealed.is_sealed(xml):
-            print(f"ia_bench: train: quantizing the encoder {checkpoint.parent.name} to int8 (once)", file=sys.stderr, flush=True)
+            print(
+                f"ia_bench: train: quantizing the encoder {checkpoint.parent.name} to int8 (once)",
+                file=sys.stderr,
+                flush=True,
+            )
             model, _ = load_model(checkpoint)
             stacks = calibration_stacks(data_folder, CALIBRATION_STACKS)
             quantize(model.encoder, frames_tensor(stacks, model.variant.frames_in).numpy(), xml)
@@ -59,7 +65,10 @@ def train_stage(config: ActorConfig, folder: Path, data_folder: Path | None = No
     snapshots = snapshot_steps(folder)
     for step in snapshots:
         mlflow.log_artifact(str(snapshot_path(folder, step)), "snapshots")
-    metrics = {"train_actor_steps": float(progress.actor_steps), "train_snapshots": float(len(snapshots)),
-               "replay_pixel_stack_bytes": float(PIXEL_STACK_BYTES)}
+    metrics = {
+        "train_actor_steps": float(progress.actor_steps),
+        "train_snapshots": float(len(snapshots)),
+        "replay_pixel_stack_bytes": float(PIXEL_STACK_BYTES),
+    }
     mlflow.log_metrics(metrics)
     return metrics

@@ -66,8 +66,12 @@ def plan(cfg: DictConfig) -> list[Stage]:
         suite = load_suite(town.name)
         suite.validate(build_town(town), f"the suite of {town.name}")
         indices = scenario_indices(cfg, suite)
-        env = {"town": asdict(town), "traffic": asdict(traffic), "world": {**asdict(world), "reward": asdict(world.reward)},
-               "camera": _container(cfg.camera)}
+        env = {
+            "town": asdict(town),
+            "traffic": asdict(traffic),
+            "world": {**asdict(world), "reward": asdict(world.reward)},
+            "camera": _container(cfg.camera),
+        }
         stages.append(Stage("drive", lambda: drive(cfg, env, suite, indices)))
     if any(s in cfg.stages for s in ("collect", "pretrain", "train", "evaluate")):
         stages += _supervised_and_rl(cfg, camera)
@@ -76,28 +80,53 @@ def plan(cfg: DictConfig) -> list[Stage]:
 
 def _supervised_and_rl(cfg: DictConfig, camera: CameraSpec) -> list[Stage]:
     root, stages = cache.cache_root(cfg.cache_dir), []
-    datasets = {name: (spec, root / "dataset" / cache.world_key(spec.as_dict(), rendered=True))
-                for name, spec in (("dataset", collect_spec(cfg)), ("test_dataset", collect_spec(cfg, test=True))) if spec is not None}
+    datasets = {
+        name: (spec, root / "dataset" / cache.world_key(spec.as_dict(), rendered=True))
+        for name, spec in (("dataset", collect_spec(cfg)), ("test_dataset", collect_spec(cfg, test=True)))
+        if spec is not None
+    }
     data_folder = datasets["dataset"][1]
     test_folder = datasets["test_dataset"][1] if "test_dataset" in datasets else None
     if "collect" in cfg.stages:
         stages.append(Stage("collect", lambda: collect_stage(datasets, int(cfg.dataset.workers))))
     variant = EncoderVariant.from_dict(_container(cfg.encoder))
     spec = TrainSpec.from_dict(_container(cfg.pretrain))
-    encoder_folder = root / "encoder" / cache.key([data_folder.name, variant.trained_by(), spec.trained_by(variant), camera.resolution])
+    encoder_folder = (
+        root
+        / "encoder"
+        / cache.key([data_folder.name, variant.trained_by(), spec.trained_by(variant), camera.resolution])
+    )
     if "pretrain" in cfg.stages and not variant.supervised:
-        print(f"ia_bench: pretrain: skipped, encoder={variant.name} has no supervised phase (RL reads {variant.rl_torso})", file=sys.stderr)
+        print(
+            f"ia_bench: pretrain: skipped, encoder={variant.name} has no supervised phase "
+            f"(RL reads {variant.rl_torso})",
+            file=sys.stderr,
+        )
     elif "pretrain" in cfg.stages:
         missing = [folder.name for _, folder in datasets.values() if not (folder / "manifest.json").is_file()]
         if "collect" not in cfg.stages and missing:
             raise ConfigError(f"pretrain: the dataset(s) {missing} are not collected yet; add 'collect' to stages")
-        stages.append(Stage("pretrain", lambda: pretrain_stage(data_folder, test_folder, encoder_folder, camera.resolution, variant, spec)))
+        stages.append(
+            Stage(
+                "pretrain",
+                lambda: pretrain_stage(data_folder, test_folder, encoder_folder, camera.resolution, variant, spec),
+            )
+        )
     actor_config = rl_config(cfg, encoder_folder / CHECKPOINT if variant.supervised else None, variant.rl_torso)
-    encoder_key = encoder_folder.name if variant.supervised else _torso_key(variant)  # no dataset behind the other torsos
-    agent_folder = root / "agent" / cache.world_key(agent_key(actor_config, encoder_key), rendered=variant.rl_torso in CAMERA_TORSOS)
+    encoder_key = (
+        encoder_folder.name if variant.supervised else _torso_key(variant)
+    )  # no dataset behind the other torsos
+    agent_folder = (
+        root
+        / "agent"
+        / cache.world_key(agent_key(actor_config, encoder_key), rendered=variant.rl_torso in CAMERA_TORSOS)
+    )
     if "train" in cfg.stages:
         if variant.supervised and "pretrain" not in cfg.stages and not (encoder_folder / CHECKPOINT).is_file():
-            raise ConfigError(f"train: the encoder {encoder_folder.name} ({variant.name}) is not trained yet; add 'pretrain' to stages")
+            raise ConfigError(
+                f"train: the encoder {encoder_folder.name} ({variant.name}) is not trained yet; "
+                "add 'pretrain' to stages"
+            )
         stages.append(Stage("train", lambda: train_stage(actor_config, agent_folder, data_folder)))
     if "evaluate" in cfg.stages:
         evaluation = plan_evaluation(cfg, agent_folder, actor_config.env if "train" in cfg.stages else None)
@@ -116,7 +145,11 @@ def composed_rl_config(overrides: list[str], encoder: Path | None) -> ActorConfi
 def _torso_key(variant: EncoderVariant) -> str:
     """An agent's encoder key without a supervised phase: its torso, and the ResNet-18 torso's
     grid where it is not the paper's (the keys of earlier agents unchanged)."""
-    grid = f",state_grid={variant.state_grid}" if variant.rl_torso == "resnet18" and variant.state_grid != STATE_GRID else ""
+    grid = (
+        f",state_grid={variant.state_grid}"
+        if variant.rl_torso == "resnet18" and variant.state_grid != STATE_GRID
+        else ""
+    )
     return f"rl_torso={variant.rl_torso}{grid}"
 
 
@@ -132,11 +165,24 @@ def rl_config(cfg: DictConfig, encoder: Path | None, torso: str = "frozen") -> A
     rl, apex = _container(cfg.rl), _container(cfg.apex)
     if len(towns) > 1:
         rl["memory"], apex["actors"] = rl["memory_multi_town"], apex["actors"] * len(towns)
-    env = {"town": asdict(towns[0]), "traffic": asdict(TrafficSpec.from_dict(_container(cfg.traffic))),
-           "world": {**asdict(world), "reward": asdict(world.reward)}, "camera": _container(cfg.camera), **_torso_env(cfg, torso)}
-    config = ActorConfig(env=env, encoder=None if encoder is None else str(encoder), actions=ActionSet.from_dict(_container(cfg.actions)),
-                         agent=AgentSpec.from_dict(rl), apex=ApexSpec.from_dict(apex), seed=int(cfg.seed), torso=torso,
-                         towns=tuple(asdict(t) for t in towns) if len(towns) > 1 else (), state_grid=EncoderVariant.from_dict(_container(cfg.encoder)).state_grid)
+    env = {
+        "town": asdict(towns[0]),
+        "traffic": asdict(TrafficSpec.from_dict(_container(cfg.traffic))),
+        "world": {**asdict(world), "reward": asdict(world.reward)},
+        "camera": _container(cfg.camera),
+        **_torso_env(cfg, torso),
+    }
+    config = ActorConfig(
+        env=env,
+        encoder=None if encoder is None else str(encoder),
+        actions=ActionSet.from_dict(_container(cfg.actions)),
+        agent=AgentSpec.from_dict(rl),
+        apex=ApexSpec.from_dict(apex),
+        seed=int(cfg.seed),
+        torso=torso,
+        towns=tuple(asdict(t) for t in towns) if len(towns) > 1 else (),
+        state_grid=EncoderVariant.from_dict(_container(cfg.encoder)).state_grid,
+    )
     config.validate()
     return config
 
@@ -169,10 +215,22 @@ def agent_key(config: ActorConfig, encoder_key: str) -> dict:
     own) do not. The backend does: the process backend's actors play one round staler than the
     inline one's, so the two train different agents from one seed."""
     apex = {k: v for k, v in asdict(config.apex).items() if k not in ("ray_address", "actor_threads")}
-    agent = {k: v for k, v in asdict(config.agent).items() if k not in ("device", "encoder_runtime", "memory_multi_town")}
+    agent = {
+        k: v for k, v in asdict(config.agent).items() if k not in ("device", "encoder_runtime", "memory_multi_town")
+    }
     env = {**config.env, "world": {k: v for k, v in config.env["world"].items() if k != "eval_timeout_s"}}
-    key = {"encoder": encoder_key, "env": env, "actions": asdict(config.actions), "agent": agent,
-           "apex": apex, "seed": config.seed}
-    if config.torso in inputs.AFFORDANCE_TORSOS:  # their torso widened by RL (AffordanceTorso): not the casts of earlier agents
+    key = {
+        "encoder": encoder_key,
+        "env": env,
+        "actions": asdict(config.actions),
+        "agent": agent,
+        "apex": apex,
+        "seed": config.seed,
+    }
+    if (
+        config.torso in inputs.AFFORDANCE_TORSOS
+    ):  # their torso widened by RL (AffordanceTorso): not the casts of earlier agents
         key["affordance_width"] = inputs.AFFORDANCE_WIDTH
-    return {**key, "towns": list(config.towns)} if config.towns else key  # single-town keys as before multi-town training
+    return (
+        {**key, "towns": list(config.towns)} if config.towns else key
+    )  # single-town keys as before multi-town training

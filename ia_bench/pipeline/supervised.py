@@ -54,13 +54,25 @@ def collect_spec(cfg: DictConfig, test: bool = False) -> CollectSpec | None:
     d = cfg.dataset
     if test and not d.test_towns:
         return None
-    camera = {**OmegaConf.to_container(cfg.camera, resolve=True), "lateral_augment_m": float(d.lateral_augment_m),
-              "yaw_augment_deg": float(d.yaw_augment_deg), "labels": False}
+    camera = {
+        **OmegaConf.to_container(cfg.camera, resolve=True),
+        "lateral_augment_m": float(d.lateral_augment_m),
+        "yaw_augment_deg": float(d.yaw_augment_deg),
+        "labels": False,
+    }
     towns = tuple(asdict(town_spec(t)) for t in (d.test_towns if test else d.towns))
-    spec = CollectSpec(towns=towns, traffic=asdict(traffic_spec(d.traffic)), camera=camera, shards=int(d.test_shards if test else d.shards),
-                       episodes_per_shard=int(d.episodes_per_shard), episode_steps=int(d.episode_steps), warmup_steps=int(d.warmup_steps),
-                       validation_every=int(d.validation_every), seed=int(d.seed) + (TEST_SEED_OFFSET if test else 0),
-                       world_mode=str(d.world_mode))
+    spec = CollectSpec(
+        towns=towns,
+        traffic=asdict(traffic_spec(d.traffic)),
+        camera=camera,
+        shards=int(d.test_shards if test else d.shards),
+        episodes_per_shard=int(d.episodes_per_shard),
+        episode_steps=int(d.episode_steps),
+        warmup_steps=int(d.warmup_steps),
+        validation_every=int(d.validation_every),
+        seed=int(d.seed) + (TEST_SEED_OFFSET if test else 0),
+        world_mode=str(d.world_mode),
+    )
     spec.validate("dataset.test_towns" if test else "dataset")
     return spec
 
@@ -71,8 +83,13 @@ def collect_stage(datasets: dict[str, tuple[CollectSpec, Path]], workers: int) -
     for name, (spec, folder) in datasets.items():
         with cache.locked(folder):
             todo, damaged = pending_shards(folder, spec)  # every listed shard verified against its digest
-            cache.announce("collect", folder, not todo, (folder / MANIFEST).is_file(),
-                           repaired=f"shards {damaged} missing or failing their digest: written again" if damaged else "")
+            cache.announce(
+                "collect",
+                folder,
+                not todo,
+                (folder / MANIFEST).is_file(),
+                repaired=f"shards {damaged} missing or failing their digest: written again" if damaged else "",
+            )
             manifest = collect(folder, spec, workers)
         mlflow.set_tag(f"{name}_key", folder.name)
         metrics[f"{name}_samples"] = float(sum(e["samples"] for e in manifest["shards"].values()))
@@ -81,8 +98,9 @@ def collect_stage(datasets: dict[str, tuple[CollectSpec, Path]], workers: int) -
     return metrics
 
 
-def pretrain_stage(data_folder: Path, test_folder: Path | None, folder: Path, resolution: int, variant: EncoderVariant,
-                   spec: TrainSpec) -> dict[str, float]:
+def pretrain_stage(
+    data_folder: Path, test_folder: Path | None, folder: Path, resolution: int, variant: EncoderVariant, spec: TrainSpec
+) -> dict[str, float]:
     """Train (or resume) the encoder variant on the dataset, then measure it once (the test
     towns' ``test_*`` metrics, the probes, the confusion matrix, the sample grid) into the
     entry's ``outputs/``; log its epochs, metrics and artifacts (from the cache on a hit)."""
@@ -94,7 +112,9 @@ def pretrain_stage(data_folder: Path, test_folder: Path | None, folder: Path, re
         if not outputs.is_dir() or stale:
             train_and_measure(data_folder, test_folder, folder, resolution, variant, spec)
     summary = json.loads(sealed.verify(outputs / SUMMARY).read_text())
-    mlflow.set_tags({"dataset_key": data_folder.name, "encoder_key": folder.name, "pretrain_precision": spec.precision})  # auto resolved
+    mlflow.set_tags(
+        {"dataset_key": data_folder.name, "encoder_key": folder.name, "pretrain_precision": spec.precision}
+    )  # auto resolved
     if test_key is not None:
         mlflow.set_tag("test_dataset_key", test_key)
     for entry in summary["history"]:
@@ -117,8 +137,9 @@ def _stale_measures(outputs: Path, test_key: str | None) -> str:
     return f"its test_* measures are of the test set {measured}, not {test_key}"
 
 
-def train_and_measure(data_folder: Path, test_folder: Path | None, folder: Path, resolution: int, variant: EncoderVariant,
-                       spec: TrainSpec) -> None:
+def train_and_measure(
+    data_folder: Path, test_folder: Path | None, folder: Path, resolution: int, variant: EncoderVariant, spec: TrainSpec
+) -> None:
     """Write ``outputs/`` whole or not at all (built aside, then renamed). A trained encoder
     is only measured: ``train`` finds its last epoch done."""
     train_arrays, val_arrays = load_splits(data_folder, ("train", "validation")).values()
@@ -139,14 +160,18 @@ def train_and_measure(data_folder: Path, test_folder: Path | None, folder: Path,
     partial = folder / f"{OUTPUTS}.partial"
     shutil.rmtree(partial, ignore_errors=True)  # a killed job's
     partial.mkdir()
-    pd.DataFrame(matrix, index=[f"true_{n}" for n in names], columns=[f"predicted_{n}" for n in names]).to_csv(partial / "confusion.csv")
+    pd.DataFrame(matrix, index=[f"true_{n}" for n in names], columns=[f"predicted_{n}" for n in names]).to_csv(
+        partial / "confusion.csv"
+    )
     torch.save({k: v.half() for k, v in model.encoder.state_dict().items()}, partial / "encoder.pt")
     cv2.imwrite(str(partial / "samples.png"), cv2.cvtColor(sample_grid(shown), cv2.COLOR_RGB2BGR))
     test_key = test_folder.name if test_folder is not None else None
     save_scores(partial / SCORES, probed, {"validation": data_folder.name, "test": test_key}, spec.precision)
     summary = json.dumps({"history": history, "metrics": metrics, "test_dataset_key": test_key}, indent=1)
     sealed.write(partial / SUMMARY, lambda tmp: tmp.write_text(summary))
-    shutil.rmtree(folder / OUTPUTS, ignore_errors=True)  # measures of another test set (killed here: measured again next time)
+    shutil.rmtree(
+        folder / OUTPUTS, ignore_errors=True
+    )  # measures of another test set (killed here: measured again next time)
     os.replace(partial, folder / OUTPUTS)
 
 
@@ -154,11 +179,14 @@ def sample_grid(shown: dict) -> np.ndarray:
     """Rows of RGB | true labels | predicted labels, the light state true / predicted written on."""
     rows = []
     for k in range(len(shown["rgb"])):
-        row = np.hstack([shown["rgb"][k], colour_labels(shown["truth"][k]), colour_labels(shown["predicted"][k])]).copy()
+        row = np.hstack(
+            [shown["rgb"][k], colour_labels(shown["truth"][k]), colour_labels(shown["predicted"][k])]
+        ).copy()
         if shown["light_present"][k]:
-            text = f"light {'green' if shown['light_green'][k] else 'red'} / {'green' if shown['light_green_predicted'][k] else 'red'}"
+            text = (
+                f"light {'green' if shown['light_green'][k] else 'red'} / "
+                f"{'green' if shown['light_green_predicted'][k] else 'red'}"
+            )
             cv2.putText(row, text, (2, 10), cv2.FONT_HERSHEY_SIMPLEX, 0.3, (255, 255, 255), 1, cv2.LINE_AA)
         rows.append(row)
     return np.vstack(rows)
-
-

@@ -91,8 +91,9 @@ def flatten(tree: Any, prefix: str = "") -> dict[str, Any]:
 
 def git_commit() -> str:
     try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
-                              cwd=Path(__file__).parent).stdout.strip()
+        return subprocess.run(
+            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True, cwd=Path(__file__).parent
+        ).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
 
@@ -145,10 +146,19 @@ def log_config(cfg: DictConfig, choices: dict[str, str]) -> None:
     params = {k: str(v)[:6000] for k, v in flatten(resolved).items() if not k.startswith("mlflow.")}
     mlflow.log_params(params)
     tags = {k: str(v) for k, v in choices.items() if not k.startswith("hydra")}
-    tags.update({"seed": str(cfg.seed), "git_commit": git_commit(), RUN_KIND: "job", JOB_KEY: job_key(cfg),
-                 "host": socket.gethostname(), "pid": str(os.getpid()),
-                 "train_towns": ",".join(sorted(cfg.get("train_towns") or [cfg.town.name])),
-                 "eval_suite": str(cfg.evaluate.suite or cfg.town.name), "torch_threads": str(torch.get_num_threads())})
+    tags.update(
+        {
+            "seed": str(cfg.seed),
+            "git_commit": git_commit(),
+            RUN_KIND: "job",
+            JOB_KEY: job_key(cfg),
+            "host": socket.gethostname(),
+            "pid": str(os.getpid()),
+            "train_towns": ",".join(sorted(cfg.get("train_towns") or [cfg.town.name])),
+            "eval_suite": str(cfg.evaluate.suite or cfg.town.name),
+            "torch_threads": str(torch.get_num_threads()),
+        }
+    )
     mlflow.set_tags(tags)
     mlflow.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config.yaml")
 
@@ -184,12 +194,16 @@ class Store:
     def __init__(self, uri: str):
         check_store(uri)
         self.uri, self.read_uri = uri, uri
-        if uri.startswith(SQLITE):  # read from a consistent copy (SQLite's backup): MLflow never writes the store itself
+        if uri.startswith(
+            SQLITE
+        ):  # read from a consistent copy (SQLite's backup): MLflow never writes the store itself
             folder = tempfile.mkdtemp(prefix="ia_bench-store-")
             atexit.register(shutil.rmtree, folder, ignore_errors=True)  # at exit: MLflow's clients outlive this object
             copy = Path(folder) / "mlflow.db"
-            with contextlib.closing(sqlite3.connect(f"file:{uri.removeprefix(SQLITE)}?mode=ro", uri=True)) as source, \
-                    contextlib.closing(sqlite3.connect(copy)) as target:
+            with (
+                contextlib.closing(sqlite3.connect(f"file:{uri.removeprefix(SQLITE)}?mode=ro", uri=True)) as source,
+                contextlib.closing(sqlite3.connect(copy)) as target,
+            ):
                 source.backup(target)
             self.read_uri = f"{SQLITE}{copy}"
         self.client = mlflow.MlflowClient(self.read_uri)
@@ -212,7 +226,11 @@ class Store:
         """Download one root artifact of a run into ``folder``; None when the run has none of that name."""
         if path not in {a.path for a in self.client.list_artifacts(run_id)}:
             return None
-        return Path(mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=path, dst_path=str(folder), tracking_uri=self.read_uri))
+        return Path(
+            mlflow.artifacts.download_artifacts(
+                run_id=run_id, artifact_path=path, dst_path=str(folder), tracking_uri=self.read_uri
+            )
+        )
 
     def log_artifacts(self, run_id: str, folder: Path, artifact_path: str) -> None:
         """The one write (``--log-to-mlflow``), through a client of its own."""

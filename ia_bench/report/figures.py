@@ -22,8 +22,16 @@ from ia_bench.report.tables import DEFAULTS, scales, select
 
 FROZEN = ("random", "notl", "noseg", "all", "one_in_one_out", "four_in_one_out", "unet_skip")
 RL_ONLY = ("dqn84", "dqn", "resnet_scratch")  # Figure 7's encoders trained by RL alone (dashed)
-CONTROLS = ("explicit", "predicted", "predicted_conditional")  # not in the paper's figure: dotted, where they logged curves
-CURVES = (("inters_pct", "Inters. (%)"), ("tl_pct", "TL (%)"), ("ped_pct", "Ped. (%)"))  # the paper's figure: Inters. alone
+CONTROLS = (
+    "explicit",
+    "predicted",
+    "predicted_conditional",
+)  # not in the paper's figure: dotted, where they logged curves
+CURVES = (
+    ("inters_pct", "Inters. (%)"),
+    ("tl_pct", "TL (%)"),
+    ("ped_pct", "Ped. (%)"),
+)  # the paper's figure: Inters. alone
 TRAINING = ("episode_return", "loss")
 VARIANT_AXES = ("encoder", "reward", "actions", "train_towns", "traffic")
 BINS = 50  # training curves are logged at irregular steps: averaged in this many bins of the run's length
@@ -69,7 +77,9 @@ def figure7(runs: Runs) -> Figure:
     shown = scales(runs)
     fig = Figure(figsize=(max(5.5 * len(shown), 9.0), 3.4 * len(CURVES)), layout="constrained")
     encoders = FROZEN + RL_ONLY + CONTROLS
-    jobs = _having(select(runs.jobs, {**DEFAULTS, "encoder": lambda j: j["encoder"].isin(encoders)}), "curve_inters_pct")
+    jobs = _having(
+        select(runs.jobs, {**DEFAULTS, "encoder": lambda j: j["encoder"].isin(encoders)}), "curve_inters_pct"
+    )
     axes = fig.subplots(len(CURVES), len(shown), squeeze=False)
     for i, (metric, label) in enumerate(CURVES):
         for j, scale in enumerate(shown):
@@ -77,9 +87,17 @@ def figure7(runs: Runs) -> Figure:
                 chosen = _latest_per_seed(jobs[(jobs["scale"] == scale) & (jobs["encoder"] == encoder)])
                 if len(chosen):
                     style = "--" if encoder in RL_ONLY else ":" if encoder in CONTROLS else "-"
-                    _band(axes[i, j], [_series(runs, r, f"curve_{metric}") for r in chosen["run_id"]], encoder, linestyle=style, marker=".")
+                    _band(
+                        axes[i, j],
+                        [_series(runs, r, f"curve_{metric}") for r in chosen["run_id"]],
+                        encoder,
+                        linestyle=style,
+                        marker=".",
+                    )
             _finish(axes[i, j], f"scale={scale}", label)
-    fig.suptitle("Figure 7: the protocol over training (mean, min-max band over seeds; dashed: RL from pixels; dotted: controls)")
+    fig.suptitle(
+        "Figure 7: the protocol over training (mean, min-max band over seeds; dashed: RL from pixels; dotted: controls)"
+    )
     return fig
 
 
@@ -112,7 +130,9 @@ def samples(runs: Runs) -> Figure | None:
     """The supervised phase's sample grid (RGB | true | predicted labels) of the latest run that
     logged one, preferring the ``all`` encoder; None when no run has one."""
     jobs = _having(runs.jobs, "val_miou")
-    order = jobs.iloc[np.lexsort((-jobs["start_time"].astype("int64").to_numpy(), (jobs["encoder"] != "all").to_numpy()))]
+    order = jobs.iloc[
+        np.lexsort((-jobs["start_time"].astype("int64").to_numpy(), (jobs["encoder"] != "all").to_numpy()))
+    ]
     with tempfile.TemporaryDirectory(prefix="ia_bench_report_") as tmp:
         for _, run in order.iterrows():
             path = runs.artifact(run["run_id"], "samples.png", Path(tmp))
@@ -123,8 +143,10 @@ def samples(runs: Runs) -> Figure | None:
                 ax = fig.subplots()
                 ax.imshow(image)
                 ax.set_axis_off()
-                ax.set_title(f"Supervised phase samples: RGB | true labels | predicted labels\n"
-                             f"encoder={run['encoder']}, scale={run['scale']}, seed={run['seed']}, run {run['run_id'][:8]}")
+                ax.set_title(
+                    f"Supervised phase samples: RGB | true labels | predicted labels\n"
+                    f"encoder={run['encoder']}, scale={run['scale']}, seed={run['seed']}, run {run['run_id'][:8]}"
+                )
                 return fig
     return None
 

@@ -20,7 +20,13 @@ A4_LANDSCAPE = (11.69, 8.27)
 
 def metadata_page(metadata: dict[str, str]) -> Figure:
     fig = Figure(figsize=A4_LANDSCAPE)
-    fig.text(0.06, 0.92, "ia_bench report: Toromanoff et al., CVPR 2020, reproduced on highway-env", fontsize=15, weight="bold")
+    fig.text(
+        0.06,
+        0.92,
+        "ia_bench report: Toromanoff et al., CVPR 2020, reproduced on highway-env",
+        fontsize=15,
+        weight="bold",
+    )
     lines = []
     for key, value in metadata.items():
         wrapped = [w for part in value.split("\n") for w in textwrap.wrap(part, 110) or [""]]
@@ -42,8 +48,12 @@ def table_page(result: Result) -> Figure:
         ax.set_axis_off()
         if heading:
             ax.set_title(heading, fontsize=9, loc="left")
-        table = ax.table(cellText=grid.to_numpy().astype(str), colLabels=[textwrap.fill(c, 18) for c in grid.columns],
-                         cellLoc="center", bbox=(0, 0, 1, 1))
+        table = ax.table(
+            cellText=grid.to_numpy().astype(str),
+            colLabels=[textwrap.fill(c, 18) for c in grid.columns],
+            cellLoc="center",
+            bbox=(0, 0, 1, 1),
+        )
         table.auto_set_font_size(False)
         table.set_fontsize(7)
         table.auto_set_column_width(list(range(len(grid.columns))))

@@ -1,8 +1,9 @@
 """The paper's published numbers, printed beside ours as reference columns.
 
-Quoted from Toromanoff et al., CVPR 2020: Tables 1-3 of the paper and the supplementary material's stability and temporal
-tables. Keys are the table, row and column keys of :mod:`ia_bench.report.tables`; ``None``
-is the paper's "NA". Percentages are in %, Osc. in degrees, as in the paper.
+Quoted from Toromanoff et al., CVPR 2020: Tables 1-3 of the paper and the supplementary
+material's stability and temporal tables. Keys are the table, row and column keys of
+:mod:`ia_bench.report.tables`; ``None`` is the paper's "NA". Percentages are in %, Osc. in
+degrees, as in the paper.
 """
 
 from __future__ import annotations
@@ -20,44 +21,61 @@ class Ref:
 
 
 def _refs(columns: tuple[str, ...], rows: dict[str, tuple]) -> dict[str, dict[str, Ref]]:
-    return {row: {c: v if isinstance(v, Ref) else Ref(v) for c, v in zip(columns, values, strict=True)}
-            for row, values in rows.items()}
+    return {
+        row: {c: v if isinstance(v, Ref) else Ref(v) for c, v in zip(columns, values, strict=True)}
+        for row, values in rows.items()
+    }
 
 
 PUBLISHED: dict[str, dict[str, dict[str, Ref]]] = {
     # Table 1 (encoder loss, Inters. / TL / Ped.).
-    "table1": _refs(("inters", "tl", "ped"), {
-        "random": (0.0, None, None),
-        "notl": (33.4, 80.0, 82.0),
-        "noseg": (41.6, 96.5, 63.0),
-        "all": (61.9, 97.6, 76.0),
-    }),
+    "table1": _refs(
+        ("inters", "tl", "ped"),
+        {
+            "random": (0.0, None, None),
+            "notl": (33.4, 80.0, 82.0),
+            "noseg": (41.6, 96.5, 63.0),
+            "all": (61.9, 97.6, 76.0),
+        },
+    ),
     # Table 2 (Inters. / TL / Ped. / Osc.).
-    "table2": _refs(("inters", "tl", "ped", "osc"), {
-        "constant_speed": (50.3, 31.0, 42.0, 1.51),
-        "no_angle": (64.7, 99.0, 77.7, 1.39),
-        "derivative27": (64.5, 98.7, 85.1, 1.64),
-        "steer9": (74.4, 98.5, 84.6, 0.88),
-        "steer27": (75.8, 98.3, 81.6, 0.84),
-    }),
+    "table2": _refs(
+        ("inters", "tl", "ped", "osc"),
+        {
+            "constant_speed": (50.3, 31.0, 42.0, 1.51),
+            "no_angle": (64.7, 99.0, 77.7, 1.39),
+            "derivative27": (64.5, 98.7, 85.1, 1.64),
+            "steer9": (74.4, 98.5, 84.6, 0.88),
+            "steer27": (75.8, 98.3, 81.6, 0.84),
+        },
+    ),
     # Table 3 (Inters. on the unseen EU / US town).
-    "table3": _refs(("unseen_eu", "unseen_us"), {
-        "town05": (2.4, 42.6),
-        "multi": (58.4, 36.2),
-    }),
+    "table3": _refs(
+        ("unseen_eu", "unseen_us"),
+        {
+            "town05": (2.4, 42.6),
+            "multi": (58.4, 36.2),
+        },
+    ),
     # Stability (Inters. mean ± std (seeds) at 10M and 20M of 20M steps).
-    "stability": _refs(("half", "all"), {
-        "notl": (Ref(17.9, 7.3, 6), Ref(27.0, 5.7, 5)),
-        "noseg": (Ref(27.7, 9.3, 5), Ref(41.7, 0.1, 2)),
-        "all": (Ref(24.9, 8.2, 6), Ref(64.4, 2.5, 2)),
-    }),
+    "stability": _refs(
+        ("half", "all"),
+        {
+            "notl": (Ref(17.9, 7.3, 6), Ref(27.0, 5.7, 5)),
+            "noseg": (Ref(27.7, 9.3, 5), Ref(41.7, 0.1, 2)),
+            "all": (Ref(24.9, 8.2, 6), Ref(64.4, 2.5, 2)),
+        },
+    ),
     # Supplementary, temporal variants (Inters. / TL / Ped.).
-    "supplementary": _refs(("inters", "tl", "ped"), {
-        "one_in_one_out": (29.6, 95.0, 85.0),
-        "four_in_one_out": (64.3, 93.8, 70.7),
-        "unet_skip": (58.6, 95.0, 69.8),
-        "all": (64.4, 98.1, 76.2),
-    }),
+    "supplementary": _refs(
+        ("inters", "tl", "ped"),
+        {
+            "one_in_one_out": (29.6, 95.0, 85.0),
+            "four_in_one_out": (64.3, 93.8, 70.7),
+            "unet_skip": (58.6, 95.0, 69.8),
+            "all": (64.4, 98.1, 76.2),
+        },
+    ),
 }
 
 

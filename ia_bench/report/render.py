@@ -16,8 +16,10 @@ import pandas as pd
 from ia_bench.report.stats import DDOF, LEVEL, RESAMPLES
 from ia_bench.report.tables import Result
 
-NOTE = (f"mean ± std (std: ddof={DDOF}) (n = seeds) [{LEVEL:.0%} percentile bootstrap CI of the mean, "
-        f"{RESAMPLES} seeded resamples]; per-seed values and the IQM in the CSV.")
+NOTE = (
+    f"mean ± std (std: ddof={DDOF}) (n = seeds) [{LEVEL:.0%} percentile bootstrap CI of the mean, "
+    f"{RESAMPLES} seeded resamples]; per-seed values and the IQM in the CSV."
+)
 
 
 def _number(value: float, digits: int) -> str:
@@ -30,8 +32,10 @@ def cell_text(cell: pd.Series, digits: int) -> str:
     mean = _number(cell["mean"], digits)
     if cell["n"] == 1:
         return f"{mean} (n=1)"
-    return (f"{mean} ± {_number(cell['std'], digits)} (n={cell['n']}) "
-            f"[{_number(cell['ci_low'], digits)}, {_number(cell['ci_high'], digits)}]")
+    return (
+        f"{mean} ± {_number(cell['std'], digits)} (n={cell['n']}) "
+        f"[{_number(cell['ci_low'], digits)}, {_number(cell['ci_high'], digits)}]"
+    )
 
 
 def paper_text(cell: pd.Series, digits: int) -> str:
@@ -46,7 +50,7 @@ def paper_text(cell: pd.Series, digits: int) -> str:
 def display(result: Result) -> pd.DataFrame:
     """One line per scale and row; per column ours, then the paper's where the paper has any."""
     lines = []
-    for (scale, row), cells in result.cells.groupby(["scale", "row"], sort=False):
+    for (scale, _row), cells in result.cells.groupby(["scale", "row"], sort=False):
         line = {"scale": scale, "row": cells["label"].iloc[0]}
         for column, (_, cell) in zip(result.table.columns, cells.iterrows(), strict=True):
             line[column.label] = cell_text(cell, column.digits)
@@ -65,7 +69,8 @@ def improvement_display(result: Result) -> pd.DataFrame:
     grid = result.improvements.assign(
         comparison=lambda d: d["row"].map(labels) + " vs " + d["versus"].map(labels),
         column=lambda d: d["column"].map(columns),
-        p=lambda d: d["p_improvement"].map(lambda p: "–" if math.isnan(p) else f"{p:.2f}"))
+        p=lambda d: d["p_improvement"].map(lambda p: "–" if math.isnan(p) else f"{p:.2f}"),
+    )
     wide = grid.pivot_table(index=["scale", "comparison"], columns="column", values="p", aggfunc="first", sort=False)
     return wide[list(columns.values())].reset_index().rename_axis(columns=None)
 
@@ -99,8 +104,20 @@ def write_markdown(result: Result, path: Path) -> None:
     path.write_text("\n".join(text))
 
 
-_TEX = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_", "{": r"\{", "}": r"\}",
-        "~": r"\textasciitilde{}", "^": r"\textasciicircum{}", "±": r"$\pm$", "–": "--"}
+_TEX = {
+    "\\": r"\textbackslash{}",
+    "&": r"\&",
+    "%": r"\%",
+    "$": r"\$",
+    "#": r"\#",
+    "_": r"\_",
+    "{": r"\{",
+    "}": r"\}",
+    "~": r"\textasciitilde{}",
+    "^": r"\textasciicircum{}",
+    "±": r"$\pm$",
+    "–": "--",
+}
 
 
 def _tex(text: object) -> str:
@@ -108,13 +125,18 @@ def _tex(text: object) -> str:
 
 
 def write_latex(result: Result, path: Path) -> None:
-    """Booktabs tabulars (``\\usepackage{booktabs}``) in one table float, captioned with the title and the statistics note."""
+    """Booktabs tabulars (``\\usepackage{booktabs}``) in one table float, captioned with the title
+    and the statistics note."""
     text = [r"\begin{table}[ht]", r"\centering", rf"\caption{{{_tex(result.table.title)}. {_tex(NOTE)}}}"]
     for heading, grid in sections(result):
         if heading:
             text += [r"\par\medskip", rf"{_tex(heading)}\par"]
-        text += [rf"\begin{{tabular}}{{ll{'r' * (len(grid.columns) - 2)}}}", r"\toprule",
-                 " & ".join(map(_tex, grid.columns)) + r" \\", r"\midrule"]
+        text += [
+            rf"\begin{{tabular}}{{ll{'r' * (len(grid.columns) - 2)}}}",
+            r"\toprule",
+            " & ".join(map(_tex, grid.columns)) + r" \\",
+            r"\midrule",
+        ]
         text += [" & ".join(map(_tex, line)) + r" \\" for line in grid.itertuples(index=False)]
         text += [r"\bottomrule", r"\end{tabular}"]
     text.append(r"\end{table}")

@@ -20,7 +20,19 @@ import pandas as pd
 
 from ia_bench.pipeline.tracking import JOB_KEY, RUN_KIND, NotAStore, Store
 
-AXES = ("encoder", "reward", "actions", "town", "traffic", "camera", "apex", "scale", "train_towns", "eval_suite", "git_commit")
+AXES = (
+    "encoder",
+    "reward",
+    "actions",
+    "town",
+    "traffic",
+    "camera",
+    "apex",
+    "scale",
+    "train_towns",
+    "eval_suite",
+    "git_commit",
+)
 
 
 class ReportError(Exception):
@@ -44,7 +56,9 @@ class Runs:
     def history(self, run_id: str, key: str) -> pd.DataFrame:
         """A run's metric series (``step``, ``value``, ``timestamp``), fetched once."""
         if (run_id, key) not in self._histories:
-            self._histories[run_id, key] = pd.DataFrame(self.store.metric_history(run_id, key), columns=["step", "value", "timestamp"])
+            self._histories[run_id, key] = pd.DataFrame(
+                self.store.metric_history(run_id, key), columns=["step", "value", "timestamp"]
+            )
         return self._histories[run_id, key]
 
     def artifact(self, run_id: str, path: str, folder: Path) -> Path | None:
@@ -62,7 +76,9 @@ def load(uri: str, experiments: list[str] | None) -> Runs:
     names = sorted(known) if experiments is None else experiments
     unknown = [n for n in names if n not in known]
     if unknown:
-        raise ReportError(f"no experiment named {', '.join(map(repr, unknown))} in {uri} (known: {', '.join(sorted(known))})")
+        raise ReportError(
+            f"no experiment named {', '.join(map(repr, unknown))} in {uri} (known: {', '.join(sorted(known))})"
+        )
     raw = store.runs([known[n] for n in names])
     raw["experiment"] = raw["experiment_id"].map({i: n for n, i in known.items()})
     sweep = _tag(raw, RUN_KIND) == "sweep"
@@ -70,8 +86,14 @@ def load(uri: str, experiments: list[str] | None) -> Runs:
     finished = jobs[jobs["status"] == "FINISHED"].sort_values("start_time")
     key = _tag(finished, JOB_KEY).fillna(finished["run_id"])  # runs from before the tag: each its own
     finished = finished[~key.duplicated(keep="last")]  # a job run again (a cached rerun) counts once: its latest run
-    return Runs(store, names, _tidy(finished), _parents(parents),
-                failed=int((jobs["status"] == "FAILED").sum()), unfinished=int((~jobs["status"].isin(["FINISHED", "FAILED"])).sum()))
+    return Runs(
+        store,
+        names,
+        _tidy(finished),
+        _parents(parents),
+        failed=int((jobs["status"] == "FAILED").sum()),
+        unfinished=int((~jobs["status"].isin(["FINISHED", "FAILED"])).sum()),
+    )
 
 
 def _tag(raw: pd.DataFrame, name: str) -> pd.Series:
@@ -88,21 +110,40 @@ def _tidy(raw: pd.DataFrame) -> pd.DataFrame:
     axes["train_towns"] = axes["train_towns"].fillna(axes["town"])
     axes["eval_suite"] = axes["eval_suite"].fillna(axes["town"])
     axes["scale"] = axes["scale"].fillna("unknown")
-    head = pd.DataFrame({"run_id": raw["run_id"], "experiment": raw["experiment"], "start_time": raw["start_time"],
-                         "seed": pd.to_numeric(_tag(raw, "seed"), errors="coerce").fillna(_param(raw, "seed")),
-                         "rl_steps": _param(raw, "rl.steps")}, index=raw.index)
-    metrics = raw[[c for c in raw.columns if c.startswith("metrics.")]].rename(columns=lambda c: c.removeprefix("metrics."))
+    head = pd.DataFrame(
+        {
+            "run_id": raw["run_id"],
+            "experiment": raw["experiment"],
+            "start_time": raw["start_time"],
+            "seed": pd.to_numeric(_tag(raw, "seed"), errors="coerce").fillna(_param(raw, "seed")),
+            "rl_steps": _param(raw, "rl.steps"),
+        },
+        index=raw.index,
+    )
+    metrics = raw[[c for c in raw.columns if c.startswith("metrics.")]].rename(
+        columns=lambda c: c.removeprefix("metrics.")
+    )
     tidy = pd.concat([head, axes, metrics], axis=1).reset_index(drop=True)
-    return tidy.dropna(subset=["seed"]).astype({"seed": int}).copy()  # .copy(): one block, not MLflow's hundreds of columns
+    return (
+        tidy.dropna(subset=["seed"]).astype({"seed": int}).copy()
+    )  # .copy(): one block, not MLflow's hundreds of columns
 
 
 def _parents(raw: pd.DataFrame) -> pd.DataFrame:
-    return pd.DataFrame({"run_id": raw["run_id"], "experiment": raw["experiment"], "start_time": raw["start_time"],
-                         "sweep_name": _tag(raw, "sweep_name"), "sweep_command": _tag(raw, "sweep_command")}).reset_index(drop=True)
+    return pd.DataFrame(
+        {
+            "run_id": raw["run_id"],
+            "experiment": raw["experiment"],
+            "start_time": raw["start_time"],
+            "sweep_name": _tag(raw, "sweep_name"),
+            "sweep_command": _tag(raw, "sweep_command"),
+        }
+    ).reset_index(drop=True)
 
 
 def metadata(runs: Runs) -> dict[str, str]:
     """What the report's first page says about where its numbers come from."""
+
     def unique(column: str) -> str:
         return ", ".join(sorted(runs.jobs[column].dropna().astype(str).unique())) or "none"
 
@@ -114,7 +155,9 @@ def metadata(runs: Runs) -> dict[str, str]:
         "git commit(s)": unique("git_commit"),
         "scale(s)": unique("scale"),
         "town(s)": unique("town"),
-        "runs": f"{len(runs.jobs)} finished, {runs.failed} failed (skipped), {runs.unfinished} running or killed (skipped)",
+        "runs": (
+            f"{len(runs.jobs)} finished, {runs.failed} failed (skipped), {runs.unfinished} running or killed (skipped)"
+        ),
         "sweep command(s)": "\n".join(commands) or "none recorded (no sweep parent run)",
     }
 
@@ -126,4 +169,3 @@ def log_report(runs: Runs, folder: Path) -> list[str]:
         runs.store.log_artifacts(latest["run_id"], folder, "report")
         logged.append(latest["run_id"])
     return logged
-

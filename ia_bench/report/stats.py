@@ -20,7 +20,9 @@ RESAMPLES = 2000
 LEVEL = 0.95
 
 
-def bootstrap_ci(values: np.ndarray, seed: int = 0, resamples: int = RESAMPLES, level: float = LEVEL) -> tuple[float, float]:
+def bootstrap_ci(
+    values: np.ndarray, seed: int = 0, resamples: int = RESAMPLES, level: float = LEVEL
+) -> tuple[float, float]:
     """Percentile bootstrap interval of the mean; NaN for fewer than 2 values (one seed has no spread to resample)."""
     x = np.asarray(values, dtype=float)
     if x.size < 2:

@@ -38,8 +38,14 @@ def home_suite(jobs: pd.DataFrame) -> pd.Series:
     return jobs["eval_suite"] == jobs["town"]
 
 
-DEFAULTS: dict[str, Criterion] = {"encoder": "all", "reward": "full", "actions": "steer27", "traffic": "default",
-                                  "train_towns": single_town, "eval_suite": home_suite}
+DEFAULTS: dict[str, Criterion] = {
+    "encoder": "all",
+    "reward": "full",
+    "actions": "steer27",
+    "traffic": "default",
+    "train_towns": single_town,
+    "eval_suite": home_suite,
+}
 
 
 def select(jobs: pd.DataFrame, criteria: Mapping[str, Criterion]) -> pd.DataFrame:
@@ -106,50 +112,107 @@ def encoder_rows(labels: Mapping[str, str]) -> tuple[Row, ...]:
 
 # The autopilot and the random policy, read from the evaluation of the runs at the default setting
 # (the table's baseline row): the paper's bounds, measured on the same scenarios.
-REFERENCES = (Row("autopilot", "Autopilot (reference)", policy="autopilot"),
-              Row("random_policy", "Random policy (reference)", policy="random"))
+REFERENCES = (
+    Row("autopilot", "Autopilot (reference)", policy="autopilot"),
+    Row("random_policy", "Random policy (reference)", policy="random"),
+)
 SCALES = ("smoke", "mini", "paper")  # the order scales are shown in; others follow by name
 
 
 TABLES: tuple[Table, ...] = (
-    Table("table1", "Table 1: encoder ablation (what the encoder is trained on)",
-          encoder_rows({"random": "Random", "notl": "No TL state", "noseg": "No segmentation", "all": "All affordances"})
-          + REFERENCES,
-          (INTERS, TL, PED), baseline="all"),
-    Table("table2", "Table 2: reward shaping and action sets",
-          (Row("constant_speed", "Constant desired speed", {"reward": "constant_speed"}),
-           Row("no_angle", "No angle reward", {"reward": "no_angle"}),
-           Row("derivative27", "27 steering (derivative)", {"actions": "derivative27"}),
-           Row("steer9", "9 steering (absolute)", {"actions": "steer9"}),
-           Row("steer27", "27 steering (absolute)"))
-          + REFERENCES,
-          (INTERS, TL, PED, OSC), baseline="steer27"),
-    Table("table3", "Table 3: generalisation to unseen towns (Inters.)",
-          (Row("town05", "Only Town05", {"train_towns": "town05"}), Row("multi", "Multi town", {"train_towns": multi_town})),
-          tuple(Column(suite, f"Inters. {suite}", INTERS.metrics, {"eval_suite": suite}) for suite in ("unseen_eu", "unseen_us")),
-          baseline="multi"),
-    Table("stability", "Stability over seeds: Inters. at half and all of the run's rl.steps (paper: 10M and 20M)",
-          encoder_rows({"notl": "No TL state", "noseg": "No segmentation", "all": "All affordances"}),
-          (Column("half", "Inters. @ 1/2 steps", ("curve_inters_pct",), at=0.5),
-           Column("all", "Inters. @ all steps", ("curve_inters_pct",), at=1.0)),
-          baseline="all"),
-    Table("supplementary", "Supplementary: temporal variants of the encoder",
-          encoder_rows({"one_in_one_out": "One input one output", "four_in_one_out": "4 input one output",
-                        "unet_skip": "U-net skip connection", "all": "All affordances"})
-          + REFERENCES,
-          (INTERS, TL, PED), baseline="all"),
-    Table("probes", "Supervised phase: linear probes of the frozen features, segmentation and light state",
-          encoder_rows({e: e for e in ("random", "notl", "noseg", "all", "one_in_one_out", "four_in_one_out", "unet_skip")}),
-          tuple(Column(m, m.replace("_", " "), (m,), digits=3) for m in (
-              "probe_light_state", "probe_obstacle_ahead", "probe_obstacle_in_view",
-              "test_probe_light_state", "test_probe_obstacle_ahead", "test_probe_obstacle_in_view",
-              "val_miou", "test_miou", "val_light_state_acc", "test_light_state_acc"))),
-    Table("resources", "Resources: replay memory per transition against a pixel stack, throughput",
-          encoder_rows({e: e for e in ("all", "notl", "noseg", "random", "dqn84", "dqn", "resnet_scratch")}),
-          (Column("replay_bytes", "replay B/transition", ("replay_bytes_per_transition",), digits=0),
-           Column("pixel_bytes", "pixel stack B", ("replay_pixel_stack_bytes",), digits=0),
-           Column("actor_rate", "actor steps/s", ("actor_steps_per_s",)),
-           Column("learner_rate", "learner updates/s", ("learner_updates_per_s",), digits=2))),
+    Table(
+        "table1",
+        "Table 1: encoder ablation (what the encoder is trained on)",
+        encoder_rows({"random": "Random", "notl": "No TL state", "noseg": "No segmentation", "all": "All affordances"})
+        + REFERENCES,
+        (INTERS, TL, PED),
+        baseline="all",
+    ),
+    Table(
+        "table2",
+        "Table 2: reward shaping and action sets",
+        (
+            Row("constant_speed", "Constant desired speed", {"reward": "constant_speed"}),
+            Row("no_angle", "No angle reward", {"reward": "no_angle"}),
+            Row("derivative27", "27 steering (derivative)", {"actions": "derivative27"}),
+            Row("steer9", "9 steering (absolute)", {"actions": "steer9"}),
+            Row("steer27", "27 steering (absolute)"),
+            *REFERENCES,
+        ),
+        (INTERS, TL, PED, OSC),
+        baseline="steer27",
+    ),
+    Table(
+        "table3",
+        "Table 3: generalisation to unseen towns (Inters.)",
+        (
+            Row("town05", "Only Town05", {"train_towns": "town05"}),
+            Row("multi", "Multi town", {"train_towns": multi_town}),
+        ),
+        tuple(
+            Column(suite, f"Inters. {suite}", INTERS.metrics, {"eval_suite": suite})
+            for suite in ("unseen_eu", "unseen_us")
+        ),
+        baseline="multi",
+    ),
+    Table(
+        "stability",
+        "Stability over seeds: Inters. at half and all of the run's rl.steps (paper: 10M and 20M)",
+        encoder_rows({"notl": "No TL state", "noseg": "No segmentation", "all": "All affordances"}),
+        (
+            Column("half", "Inters. @ 1/2 steps", ("curve_inters_pct",), at=0.5),
+            Column("all", "Inters. @ all steps", ("curve_inters_pct",), at=1.0),
+        ),
+        baseline="all",
+    ),
+    Table(
+        "supplementary",
+        "Supplementary: temporal variants of the encoder",
+        encoder_rows(
+            {
+                "one_in_one_out": "One input one output",
+                "four_in_one_out": "4 input one output",
+                "unet_skip": "U-net skip connection",
+                "all": "All affordances",
+            }
+        )
+        + REFERENCES,
+        (INTERS, TL, PED),
+        baseline="all",
+    ),
+    Table(
+        "probes",
+        "Supervised phase: linear probes of the frozen features, segmentation and light state",
+        encoder_rows(
+            {e: e for e in ("random", "notl", "noseg", "all", "one_in_one_out", "four_in_one_out", "unet_skip")}
+        ),
+        tuple(
+            Column(m, m.replace("_", " "), (m,), digits=3)
+            for m in (
+                "probe_light_state",
+                "probe_obstacle_ahead",
+                "probe_obstacle_in_view",
+                "test_probe_light_state",
+                "test_probe_obstacle_ahead",
+                "test_probe_obstacle_in_view",
+                "val_miou",
+                "test_miou",
+                "val_light_state_acc",
+                "test_light_state_acc",
+            )
+        ),
+    ),
+    Table(
+        "resources",
+        "Resources: replay memory per transition against a pixel stack, throughput",
+        encoder_rows({e: e for e in ("all", "notl", "noseg", "random", "dqn84", "dqn", "resnet_scratch")}),
+        (
+            Column("replay_bytes", "replay B/transition", ("replay_bytes_per_transition",), digits=0),
+            Column("pixel_bytes", "pixel stack B", ("replay_pixel_stack_bytes",), digits=0),
+            Column("actor_rate", "actor steps/s", ("actor_steps_per_s",)),
+            Column("learner_rate", "learner updates/s", ("learner_updates_per_s",), digits=2),
+        ),
+    ),
 )
 
 
@@ -193,15 +256,28 @@ def build(table: Table, runs: Runs) -> Result:
                 values, matched = cell(runs, row, column, scale)
                 per_seed[scale, row.key, column.key] = values
                 ref = published(table.key, row.key, column.key)
-                cells.append({"table": table.key, "scale": scale, "row": row.key, "label": row.label,
-                              "column": column.key, "column_label": column.label,
-                              "metric": "|".join(column.names(row.policy)) + (f"@{column.at}xrl.steps" if column.at else ""),
-                              **summarize(values), "runs": matched,
-                              "published": ref.mean, "published_std": ref.std, "published_n": ref.n})
+                cells.append(
+                    {
+                        "table": table.key,
+                        "scale": scale,
+                        "row": row.key,
+                        "label": row.label,
+                        "column": column.key,
+                        "column_label": column.label,
+                        "metric": "|".join(column.names(row.policy)) + (f"@{column.at}xrl.steps" if column.at else ""),
+                        **summarize(values),
+                        "runs": matched,
+                        "published": ref.mean,
+                        "published_std": ref.std,
+                        "published_n": ref.n,
+                    }
+                )
     return Result(table, pd.DataFrame(cells), _improvements(table, per_seed, scales(runs)))
 
 
-def _improvements(table: Table, per_seed: dict[tuple[str, str, str], dict[int, float]], shown: list[str]) -> pd.DataFrame:
+def _improvements(
+    table: Table, per_seed: dict[tuple[str, str, str], dict[int, float]], shown: list[str]
+) -> pd.DataFrame:
     """P(baseline better than row) for every other agent row, column and scale ("better": lower Osc.)."""
     if table.baseline is None:
         return pd.DataFrame()
@@ -212,9 +288,18 @@ def _improvements(table: Table, per_seed: dict[tuple[str, str, str], dict[int, f
                 sign = 1.0 if column.higher_is_better else -1.0
                 x = sign * np.array(list(per_seed[scale, table.baseline, column.key].values()))
                 y = sign * np.array(list(per_seed[scale, row.key, column.key].values()))
-                lines.append({"table": table.key, "scale": scale, "column": column.key, "row": table.baseline,
-                              "versus": row.key, "p_improvement": probability_of_improvement(x, y),
-                              "n_row": len(x), "n_versus": len(y)})
+                lines.append(
+                    {
+                        "table": table.key,
+                        "scale": scale,
+                        "column": column.key,
+                        "row": table.baseline,
+                        "versus": row.key,
+                        "p_improvement": probability_of_improvement(x, y),
+                        "n_row": len(x),
+                        "n_versus": len(y),
+                    }
+                )
     return pd.DataFrame(lines)
 
 

@@ -41,8 +41,12 @@ class ActionSet:
         return cls.from_dict(preset("actions", name))
 
     def validate(self, where: str = "actions") -> None:
-        check_field(self.steer_values >= 3 and self.steer_values % 2 == 1, where, "steer_values",
-                    "must be odd and >= 3 (one value steers straight ahead)")
+        check_field(
+            self.steer_values >= 3 and self.steer_values % 2 == 1,
+            where,
+            "steer_values",
+            "must be odd and >= 3 (one value steers straight ahead)",
+        )
         check_field(0 < self.max_steer <= 1, where, "max_steer", "must be in (0, 1]")
         check_field(self.max_step > 0, where, "max_step", "must be > 0")
 
@@ -65,6 +69,6 @@ class ActionSet:
         if self.derivative:
             steer = np.clip(np.asarray(previous_steer, dtype=np.float64) + steer, -self.max_steer, self.max_steer)
         row = actions // self.steer_values  # 0, 1, 2: throttle 0 / 0.5 / 1; 3: brake
-        throttle = np.asarray(THROTTLES + (0.0,))[row]
+        throttle = np.asarray((*THROTTLES, 0.0))[row]
         brake = (row == len(THROTTLES)).astype(np.float64)
         return np.stack([steer, throttle, brake], axis=1)

@@ -68,10 +68,26 @@ class _Stream:
 
 
 class Actor:
-    def __init__(self, index: int, envs: list, observe: Callable[[list[dict]], np.ndarray], network: ConditionalIQN,
-                 actions: ActionSet, spec: AgentSpec, local_buffer: int, seed: int, stream_starts: list[int] | None = None):
+    def __init__(
+        self,
+        index: int,
+        envs: list,
+        observe: Callable[[list[dict]], np.ndarray],
+        network: ConditionalIQN,
+        actions: ActionSet,
+        spec: AgentSpec,
+        local_buffer: int,
+        seed: int,
+        stream_starts: list[int] | None = None,
+    ):
         self.device = spec.torch_device
-        self.envs, self.observe, self.network, self.actions, self.spec = envs, observe, network.to(self.device).train(), actions, spec
+        self.envs, self.observe, self.network, self.actions, self.spec = (
+            envs,
+            observe,
+            network.to(self.device).train(),
+            actions,
+            spec,
+        )
         self.network.torso.eval()  # a BatchNorm torso normalises with the learner's statistics, not those of a few envs
         self.network.requires_grad_(False)
         self.local_buffer = local_buffer
@@ -113,8 +129,15 @@ class Actor:
         ended, finals = [], []
         for e, env in enumerate(self.envs):
             nxt, reward, terminated, truncated, info = env.step(controls[e])
-            self.streams[e].append(state=states[e], speed=speed[e], steer=steer[e], command=command[e],
-                                   action=actions[e], reward=reward, terminal=False)
+            self.streams[e].append(
+                state=states[e],
+                speed=speed[e],
+                steer=steer[e],
+                command=command[e],
+                action=actions[e],
+                reward=reward,
+                terminal=False,
+            )
             record = self.episode[e]
             record["return"] += reward
             record["length"] += 1
@@ -122,16 +145,30 @@ class Actor:
                 record["terms"][name] = record["terms"].get(name, 0.0) + value
             if terminated or truncated:
                 finals.append((e, nxt, terminated))
-                ended.append({"return": record["return"], "length": record["length"], "distance_m": env.unwrapped.world.stats.distance,
-                              "reason": info["reason"], **{f"reward_{k}": v for k, v in record["terms"].items()}})
+                ended.append(
+                    {
+                        "return": record["return"],
+                        "length": record["length"],
+                        "distance_m": env.unwrapped.world.stats.distance,
+                        "reason": info["reason"],
+                        **{f"reward_{k}": v for k, v in record["terms"].items()},
+                    }
+                )
                 self.episode[e] = self._new_episode()
                 nxt = env.reset()[0]
             self.obs[e] = nxt
         if finals:  # the final observations, encoded together
             final_states = self._states([o for _, o, _ in finals])
             for (e, o, terminated), state in zip(finals, final_states):
-                self.streams[e].append(state=state, speed=o["speed"], steer=o["steer"], command=o["command"],
-                                       action=-1, reward=0.0, terminal=terminated)
+                self.streams[e].append(
+                    state=state,
+                    speed=o["speed"],
+                    steer=o["steer"],
+                    command=o["command"],
+                    action=-1,
+                    reward=0.0,
+                    terminal=terminated,
+                )
         self.steps += len(self.envs)
         if self.steps // len(self.envs) % self.spec.update_every == 0:
             self.network.reset_noise(self.generator)
@@ -145,7 +182,9 @@ class Actor:
             episodes += self.act()
             if sum(len(s) - (s.pushed - s.first) for s in self.streams) >= self.local_buffer:
                 chunks += self.flush()
-        return Report(chunks, episodes, self.steps - start, self._q_sum / max(1, self._q_count), time.perf_counter() - started)
+        return Report(
+            chunks, episodes, self.steps - start, self._q_sum / max(1, self._q_count), time.perf_counter() - started
+        )
 
     @torch.no_grad()
     def flush(self) -> list[Chunk]:
@@ -153,14 +192,18 @@ class Actor:
         spec, chunks, batches = self.spec, [], []
         for s in self.streams:
             arrays = {k: np.asarray(v) for k, v in s.entries.items()}
-            returns, discounts, offsets, complete = n_step_targets(arrays["reward"], arrays["action"], arrays["terminal"], spec.n_step, spec.gamma)
+            returns, discounts, offsets, complete = n_step_targets(
+                arrays["reward"], arrays["action"], arrays["terminal"], spec.n_step, spec.gamma
+            )
             local = np.arange(s.prioritised - s.first, len(s))  # transitions not prioritised yet
             waiting = local[(arrays["action"][local] != -1) & ~complete[local]]
             cut = int(waiting[0]) if len(waiting) else len(s)  # the first still waiting for its look-ahead
             ready = local[(local < cut) & complete[local]]
             batches.append(transitions(arrays, ready, ready + offsets[ready], returns[ready], discounts[ready]))
             new = slice(s.pushed - s.first, len(s))
-            chunks.append(Chunk(0, s.pushed, {k: v[new] for k, v in arrays.items()}, s.first + ready, np.zeros(len(ready))))
+            chunks.append(
+                Chunk(0, s.pushed, {k: v[new] for k, v in arrays.items()}, s.first + ready, np.zeros(len(ready)))
+            )
             s.pushed, s.prioritised = s.first + len(s), s.first + cut
             keep = cut  # entries from the first waiting transition on are still needed
             s.entries = {k: v[keep:] for k, v in s.entries.items()}
@@ -176,8 +219,20 @@ class Actor:
         merged = {k: np.concatenate([b[k] for b in batches]) for k in batches[0]}
         out = []
         for start in range(0, sum(sizes), spec.batch_size):
-            part = as_tensors({k: v[start:start + spec.batch_size] for k, v in merged.items()}, self.device)
-            out.append(iqn_loss(self.network, self.network, part, spec.n_taus, spec.n_target_taus, spec.k_taus, spec.kappa,
-                                self.generator).cpu().numpy())
+            part = as_tensors({k: v[start : start + spec.batch_size] for k, v in merged.items()}, self.device)
+            out.append(
+                iqn_loss(
+                    self.network,
+                    self.network,
+                    part,
+                    spec.n_taus,
+                    spec.n_target_taus,
+                    spec.k_taus,
+                    spec.kappa,
+                    self.generator,
+                )
+                .cpu()
+                .numpy()
+            )
         losses = np.concatenate(out) if out else np.zeros(0)
         return np.split(losses, np.cumsum(sizes)[:-1])

@@ -47,15 +47,27 @@ class Progress:
         return self.learning_began + (updates - self.updates_before) * update_every
 
 
-def train(config: ActorConfig, folder: str | Path, log: Callable[[dict[str, float], int], None] = lambda metrics, step: None,
-          progress_bar: bool = True) -> Progress:
+def train(
+    config: ActorConfig,
+    folder: str | Path,
+    log: Callable[[dict[str, float], int], None] = lambda metrics, step: None,
+    progress_bar: bool = True,
+) -> Progress:
     """Train (or resume) the agent in ``folder``: checkpoint, snapshots; ``log(metrics, actor_steps)`` per round."""
     agent, apex = config.agent, config.apex
     folder = Path(folder)
     checkpoint = Checkpoint(folder, config)
     save_config(folder, config)
-    replay = PrioritizedReplay(agent.memory, apex.streams, config.state_shape, config.state_dtype, n_step=agent.n_step,
-                               gamma=agent.gamma, priority_exponent=agent.priority_exponent, seed=config.seed)
+    replay = PrioritizedReplay(
+        agent.memory,
+        apex.streams,
+        config.state_shape,
+        config.state_dtype,
+        n_step=agent.n_step,
+        gamma=agent.gamma,
+        priority_exponent=agent.priority_exponent,
+        seed=config.seed,
+    )
     torch.manual_seed(config.seed)
     learner = Learner(make_network(config), replay, agent, config.seed)
     progress = checkpoint.restore(learner, replay) or Progress()
@@ -69,7 +81,10 @@ def train(config: ActorConfig, folder: str | Path, log: Callable[[dict[str, floa
     learned: list[dict[str, float]] = []  # the learner's updates since the last logged round
 
     def may_run() -> bool:  # synchronised mode: no new actor round while the learner lags
-        return free_running or progress.learner_progress(learner.updates, agent.update_every) + apex.lag > progress.actor_steps
+        return (
+            free_running
+            or progress.learner_progress(learner.updates, agent.update_every) + apex.lag > progress.actor_steps
+        )
 
     try:
         while progress.actor_steps < agent.steps:
@@ -83,7 +98,10 @@ def train(config: ActorConfig, folder: str | Path, log: Callable[[dict[str, floa
                     progress.learning_began, progress.updates_before = progress.actor_steps, learner.updates
                 if not free_running:
                     learned += _catch_up(learner, progress, agent)
-                log({**_round_metrics(report, learned, replay), **rate.metrics(progress.actor_steps, learner.updates)}, progress.actor_steps)
+                log(
+                    {**_round_metrics(report, learned, replay), **rate.metrics(progress.actor_steps, learner.updates)},
+                    progress.actor_steps,
+                )
                 learned = []
                 bar.update(report.steps)
                 bar.set_postfix_str(f"{rate.updates_per_s:.1f} updates/s", refresh=False)
@@ -114,8 +132,11 @@ class _WallRate:
         t1, s1, u1 = self.last
         self.last = (now, steps, updates)
         self.updates_per_s = (updates - u0) / max(now - t0, 1e-9)
-        return {"loop_steps_per_s": (steps - s1) / max(now - t1, 1e-9), "loop_updates_per_s": (updates - u1) / max(now - t1, 1e-9),
-                "learner_updates": float(updates)}
+        return {
+            "loop_steps_per_s": (steps - s1) / max(now - t1, 1e-9),
+            "loop_updates_per_s": (updates - u1) / max(now - t1, 1e-9),
+            "learner_updates": float(updates),
+        }
 
 
 def _beta(agent: AgentSpec, actor_steps: int) -> float:
@@ -132,8 +153,12 @@ def _catch_up(learner: Learner, progress: Progress, agent: AgentSpec) -> list[di
 
 
 def _round_metrics(report: Report, learned: list[dict], replay: PrioritizedReplay) -> dict[str, float]:
-    metrics = {"replay_size": float(len(replay)), "mean_q": report.mean_q, "actor_steps_per_s": report.steps / max(report.seconds, 1e-9),
-               "replay_bytes_per_transition": float(replay.nbytes_per_transition)}
+    metrics = {
+        "replay_size": float(len(replay)),
+        "mean_q": report.mean_q,
+        "actor_steps_per_s": report.steps / max(report.seconds, 1e-9),
+        "replay_bytes_per_transition": float(replay.nbytes_per_transition),
+    }
     if learned:
         metrics.update({k: float(np.mean([m[k] for m in learned])) for k in learned[0] if k != "seconds"})
         metrics["learner_updates_per_s"] = len(learned) / max(sum(m["seconds"] for m in learned), 1e-9)

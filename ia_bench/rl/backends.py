@@ -13,6 +13,7 @@ learner's current online weights for the rounds it starts.
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import os
 import traceback
@@ -35,8 +36,17 @@ def build_actor(config: ActorConfig, index: int, round_seed: int = 0, stream_sta
     first = index * config.apex.envs_per_actor
     envs = [UrbanDrivingEnv(**config.env_of(first + e)) for e in range(config.apex.envs_per_actor)]
     seed = int(np.random.SeedSequence([config.seed, index, round_seed]).generate_state(1)[0])
-    return Actor(index, envs, observer(config), make_network(config), config.actions, config.agent, config.apex.local_buffer, seed,
-                 stream_starts)
+    return Actor(
+        index,
+        envs,
+        observer(config),
+        make_network(config),
+        config.actions,
+        config.agent,
+        config.apex.local_buffer,
+        seed,
+        stream_starts,
+    )
 
 
 def learner_threads(apex: ApexSpec) -> int:
@@ -48,13 +58,15 @@ def learner_threads(apex: ApexSpec) -> int:
 
 
 def _starts(written: list[int], apex: ApexSpec, index: int) -> list[int]:
-    return written[index * apex.envs_per_actor:(index + 1) * apex.envs_per_actor]
+    return written[index * apex.envs_per_actor : (index + 1) * apex.envs_per_actor]
 
 
 class InlineBackend:
     def __init__(self, config: ActorConfig, round_seed: int, written: list[int]):
         self.apex = config.apex
-        self.actors = [build_actor(config, i, round_seed, _starts(written, config.apex, i)) for i in range(config.apex.actors)]
+        self.actors = [
+            build_actor(config, i, round_seed, _starts(written, config.apex, i)) for i in range(config.apex.actors)
+        ]
         self._next = 0
 
     def rounds(self, weights: Callable[[], dict], may_run: Callable[[], bool], block: bool = True) -> list[Report]:
@@ -68,7 +80,9 @@ class InlineBackend:
         pass
 
 
-def _worker(config: ActorConfig, index: int, round_seed: int, stream_starts: list[int], threads: int, connection) -> None:
+def _worker(
+    config: ActorConfig, index: int, round_seed: int, stream_starts: list[int], threads: int, connection
+) -> None:
     """A ProcessBackend actor: (weights, steps) in, its round's Report out, until None; an
     exception goes back as its traceback, for the learner's process to raise."""
     torch.set_num_threads(threads)
@@ -79,11 +93,9 @@ def _worker(config: ActorConfig, index: int, round_seed: int, stream_starts: lis
             weights, steps = message
             actor.set_weights(weights)
             connection.send(("report", actor.run(steps)))
-    except Exception:  # noqa: BLE001 - any failure, reported whole to the learner's process
-        try:
+    except Exception:
+        with contextlib.suppress(OSError):  # the learner's process has gone already (another actor's failure ended it)
             connection.send(("error", traceback.format_exc()))
-        except OSError:  # the learner's process has gone already (another actor's failure ended it)
-            pass
 
 
 class ProcessBackend:
@@ -108,8 +120,12 @@ class ProcessBackend:
         self.connections, self.processes = [], []
         for i in range(config.apex.actors):
             mine, theirs = context.Pipe()
-            process = context.Process(target=_worker, name=f"ia_bench-actor-{i}", daemon=True,
-                                      args=(config, i, round_seed, _starts(written, config.apex, i), config.apex.actor_threads, theirs))
+            process = context.Process(
+                target=_worker,
+                name=f"ia_bench-actor-{i}",
+                daemon=True,
+                args=(config, i, round_seed, _starts(written, config.apex, i), config.apex.actor_threads, theirs),
+            )
             process.start()
             theirs.close()  # the worker's end lives in the worker alone: its death reads as EOF here
             self.connections.append(mine)
@@ -128,7 +144,9 @@ class ProcessBackend:
         except EOFError:
             raise RuntimeError(f"actor {i}'s process died (exit code {self.processes[i].exitcode})") from None
         if kind != expected:
-            raise RuntimeError(f"actor {i} failed:\n{payload}" if kind == "error" else f"actor {i} sent {kind!r}, not {expected!r}")
+            raise RuntimeError(
+                f"actor {i} failed:\n{payload}" if kind == "error" else f"actor {i} sent {kind!r}, not {expected!r}"
+            )
         return payload
 
     def _start(self, weights: dict) -> None:
@@ -148,10 +166,8 @@ class ProcessBackend:
 
     def close(self) -> None:
         for connection, process in zip(self.connections, self.processes):
-            try:
+            with contextlib.suppress(BrokenPipeError, OSError):
                 connection.send(None)
-            except (BrokenPipeError, OSError):
-                pass
             process.join(timeout=5)
             if process.is_alive():
                 process.terminate()
@@ -169,9 +185,13 @@ class RayBackend:
             ray.init(address=config.apex.ray_address, include_dashboard=False, log_to_driver=False)
         available = int(ray.cluster_resources().get("CPU", 0))
         if config.apex.actors > available:
-            raise ConfigError(f"apex.actors: {config.apex.actors} actors, but the Ray cluster has {available} CPUs (one per actor)")
+            raise ConfigError(
+                f"apex.actors: {config.apex.actors} actors, but the Ray cluster has {available} CPUs (one per actor)"
+            )
         host = ray.remote(num_cpus=1)(_RayActorHost)
-        self.actors = [host.remote(config, i, round_seed, _starts(written, config.apex, i)) for i in range(config.apex.actors)]
+        self.actors = [
+            host.remote(config, i, round_seed, _starts(written, config.apex, i)) for i in range(config.apex.actors)
+        ]
         self.running: dict = {}  # future -> actor index
         self.parked = list(range(len(self.actors)))
 

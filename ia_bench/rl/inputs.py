@@ -110,8 +110,15 @@ class NatureCNN(nn.Module):
 
     def __init__(self, channels: int):
         super().__init__()
-        self.convs = nn.Sequential(nn.Conv2d(channels, 32, 8, 4), nn.ReLU(), nn.Conv2d(32, 64, 4, 2), nn.ReLU(),
-                                   nn.Conv2d(64, 64, 3, 1), nn.ReLU(), nn.AdaptiveAvgPool2d(DQN_GRID))
+        self.convs = nn.Sequential(
+            nn.Conv2d(channels, 32, 8, 4),
+            nn.ReLU(),
+            nn.Conv2d(32, 64, 4, 2),
+            nn.ReLU(),
+            nn.Conv2d(64, 64, 3, 1),
+            nn.ReLU(),
+            nn.AdaptiveAvgPool2d(DQN_GRID),
+        )
 
     def forward(self, pixels: torch.Tensor) -> torch.Tensor:
         return self.convs(pixels.float() / 255.0).flatten(1)
@@ -166,8 +173,10 @@ def env_arguments(torso: str, noise=(0.0, 0.0)) -> dict:
     noise = list(check_affordance_noise(noise))
     if torso != "explicit":
         if any(noise):
-            raise ValueError(f"the noise perturbs the explicit oracle's ground-truth affordances; the {torso!r} torso reads "
-                             "none (use encoder=explicit, or leave the noise at [0, 0])")
+            raise ValueError(
+                f"the noise perturbs the explicit oracle's ground-truth affordances; the {torso!r} torso reads "
+                "none (use encoder=explicit, or leave the noise at [0, 0])"
+            )
         return {}
     return {"affordance_state": True, "pixels": False, **({"affordance_noise": noise} if any(noise) else {})}
 
@@ -187,8 +196,12 @@ def make_observer(torso: str, encoder=None, world: WorldSpec | None = None) -> C
     if torso == "predicted":
         if world is None:
             raise ValueError("the predicted torso needs the world's spec, which scales the affordances")
-        return lambda observations: np.stack([affordance_vector(a, world) for a in
-                                              encoder.affordances(_stacks(observations), [o["command"] for o in observations])])
+        return lambda observations: np.stack(
+            [
+                affordance_vector(a, world)
+                for a in encoder.affordances(_stacks(observations), [o["command"] for o in observations])
+            ]
+        )
     pixels = grayscale_84 if torso == "dqn84" else channels_first
     return lambda observations: pixels(_stacks(observations))
 
@@ -209,5 +222,7 @@ def _stacks(observations: list[dict]) -> np.ndarray:
 
 def _affordances(observations: list[dict]) -> np.ndarray:
     if any("affordances" not in o for o in observations):
-        raise ValueError("the explicit torso reads the ground-truth affordances: build the env with affordance_state=True")
+        raise ValueError(
+            "the explicit torso reads the ground-truth affordances: build the env with affordance_state=True"
+        )
     return np.stack([o["affordances"] for o in observations])

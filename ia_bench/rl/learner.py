@@ -25,8 +25,15 @@ STATE_KEYS = ("state", "next_state")  # kept as stored (float16 features or uint
 
 def make_network(config: ActorConfig) -> ConditionalIQN:
     agent = config.agent
-    return ConditionalIQN(config.actions.n, config.state_size, agent.hidden, agent.branch_hidden, agent.embedding,
-                          noisy_std=agent.noisy_std, torso=make_torso(config.torso, config.resolution, config.state_grid))
+    return ConditionalIQN(
+        config.actions.n,
+        config.state_size,
+        agent.hidden,
+        agent.branch_hidden,
+        agent.embedding,
+        noisy_std=agent.noisy_std,
+        torso=make_torso(config.torso, config.resolution, config.state_grid),
+    )
 
 
 def make_optimiser(parameters, spec: AgentSpec) -> torch.optim.Optimizer:
@@ -42,6 +49,7 @@ def as_tensors(batch: dict[str, np.ndarray], device: str = "cpu") -> dict[str, t
         if key in STATE_KEYS:
             return torch.as_tensor(value, device=device)
         return torch.as_tensor(value, dtype=torch.int64 if key in INT_KEYS else torch.float32, device=device)
+
     return {k: tensor(k, v) for k, v in batch.items() if k != "slots"}
 
 
@@ -62,7 +70,9 @@ class Learner:
         batch = as_tensors(sample, self.device)
         self.online.reset_noise(self.generator)
         self.target.reset_noise(self.generator)
-        losses = iqn_loss(self.online, self.target, batch, spec.n_taus, spec.n_target_taus, spec.k_taus, spec.kappa, self.generator)  # (B,)
+        losses = iqn_loss(
+            self.online, self.target, batch, spec.n_taus, spec.n_target_taus, spec.k_taus, spec.kappa, self.generator
+        )  # (B,)
         loss = (batch["weights"] * losses).mean()  # importance-weighted (Schaul et al. 2016)
         self.optimiser.zero_grad(set_to_none=True)
         loss.backward()
@@ -73,16 +83,24 @@ class Learner:
         self.updates += 1
         if self.updates % (spec.target_update // spec.update_every) == 0:
             self.target.load_state_dict(self.online.state_dict())
-        return {"loss": float(loss.detach()), "priority": float(np.mean(losses ** spec.priority_exponent)),
-                "seconds": time.perf_counter() - started}
+        return {
+            "loss": float(loss.detach()),
+            "priority": float(np.mean(losses**spec.priority_exponent)),
+            "seconds": time.perf_counter() - started,
+        }
 
     def weights(self) -> dict[str, torch.Tensor]:
         """A copy of the online weights on the CPU, for the actors."""
         return {k: v.detach().to("cpu", copy=True) for k, v in self.online.state_dict().items()}
 
     def state_dict(self) -> dict:
-        return {"online": self.online.state_dict(), "target": self.target.state_dict(), "optimiser": self.optimiser.state_dict(),
-                "generator": self.generator.get_state(), "updates": self.updates}
+        return {
+            "online": self.online.state_dict(),
+            "target": self.target.state_dict(),
+            "optimiser": self.optimiser.state_dict(),
+            "generator": self.generator.get_state(),
+            "updates": self.updates,
+        }
 
     def load_state_dict(self, state: dict) -> None:
         self.online.load_state_dict(state["online"])

@@ -26,17 +26,27 @@ def sample_taus(batch: int, n: int, generator: torch.Generator | None, device=No
     return torch.rand(batch, n, generator=generator).to(device)
 
 
-def quantile_huber_loss(quantiles: torch.Tensor, taus: torch.Tensor, targets: torch.Tensor, kappa: float = 1.0) -> torch.Tensor:
+def quantile_huber_loss(
+    quantiles: torch.Tensor, taus: torch.Tensor, targets: torch.Tensor, kappa: float = 1.0
+) -> torch.Tensor:
     """quantiles (B, N) of Z(s, a) at taus (B, N), targets (B, N') -> the per-sample loss (B,)."""
     delta = targets[:, :, None] - quantiles[:, None, :]  # (B, N', N): delta_ij, target j minus quantile i
-    huber = F.huber_loss(quantiles[:, None, :].expand_as(delta), targets[:, :, None].expand_as(delta), reduction="none", delta=kappa)  # (B, N', N)
+    huber = F.huber_loss(
+        quantiles[:, None, :].expand_as(delta), targets[:, :, None].expand_as(delta), reduction="none", delta=kappa
+    )  # (B, N', N)
     rho = (taus[:, None, :] - (delta.detach() < 0).float()).abs() * huber / kappa  # (B, N', N)
     return rho.sum(dim=2).mean(dim=1)  # (B,): sum over the N quantiles, mean over the N' targets
 
 
 @torch.no_grad()
-def double_q_targets(online: ConditionalIQN, target: ConditionalIQN, batch: dict[str, torch.Tensor], n_target: int, k: int,
-                     generator: torch.Generator | None) -> torch.Tensor:
+def double_q_targets(
+    online: ConditionalIQN,
+    target: ConditionalIQN,
+    batch: dict[str, torch.Tensor],
+    n_target: int,
+    k: int,
+    generator: torch.Generator | None,
+) -> torch.Tensor:
     """T_j = R + gamma^n (1 - done) Z_target(s', a*; tau'_j): (B, N')."""
     b, device = batch["returns"].shape[0], batch["returns"].device
     nxt = (batch["next_state"], batch["next_speed"], batch["next_steer"], batch["next_command"])
@@ -46,8 +56,16 @@ def double_q_targets(online: ConditionalIQN, target: ConditionalIQN, batch: dict
     return batch["returns"][:, None] + batch["discounts"][:, None] * z_best  # discounts hold gamma^n (1 - done)
 
 
-def iqn_loss(online: ConditionalIQN, target: ConditionalIQN, batch: dict[str, torch.Tensor], n: int, n_target: int, k: int,
-             kappa: float, generator: torch.Generator | None) -> torch.Tensor:
+def iqn_loss(
+    online: ConditionalIQN,
+    target: ConditionalIQN,
+    batch: dict[str, torch.Tensor],
+    n: int,
+    n_target: int,
+    k: int,
+    kappa: float,
+    generator: torch.Generator | None,
+) -> torch.Tensor:
     """The per-sample IQN loss (B,) of a replay batch (tensors as ``PrioritizedReplay.sample`` names them)."""
     targets = double_q_targets(online, target, batch, n_target, k, generator)  # (B, N')
     b = targets.shape[0]

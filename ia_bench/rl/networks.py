@@ -63,7 +63,9 @@ class NoisyLinear(nn.Module):
         if not self.training:
             return F.linear(x, self.weight_mu, self.bias_mu)
         if torch.is_grad_enabled():  # the learner's update: autograd through the noisy weights
-            return F.linear(x, self._noisy(self.weight_mu, self.weight_sigma, self.epsilon_out, self.epsilon_in), self._noisy_bias())
+            return F.linear(
+                x, self._noisy(self.weight_mu, self.weight_sigma, self.epsilon_out, self.epsilon_in), self._noisy_bias()
+            )
         return F.linear(x, *self._frozen_noisy())
 
     def _noisy_bias(self) -> torch.Tensor:
@@ -82,7 +84,10 @@ class NoisyLinear(nn.Module):
         tensors = (self.weight_mu, self.weight_sigma, self.bias_mu, self.bias_sigma, self.epsilon_in, self.epsilon_out)
         key = tuple((t.data_ptr(), t._version) for t in tensors)
         if self._cache_key != key:
-            self._cache = (self._noisy(self.weight_mu, self.weight_sigma, self.epsilon_out, self.epsilon_in), self._noisy_bias())
+            self._cache = (
+                self._noisy(self.weight_mu, self.weight_sigma, self.epsilon_out, self.epsilon_in),
+                self._noisy_bias(),
+            )
             self._cache_key = key
         return self._cache
 
@@ -91,19 +96,39 @@ class ConditionalIQN(nn.Module):
     """(x (B, ...), speed (B, 4), steer (B, 4), command (B,), taus (B, N)) -> quantiles (B, N, A);
     ``torso`` maps x to the state (B, S), S = ``state_size`` (default: x is the state, cast to float32)."""
 
-    def __init__(self, actions: int, state_size: int = 8192, hidden: int = 1024, branch_hidden: int = 512, embedding: int = 64,
-                 history: int = 4, history_tiles: int = 10, noisy_std: float = 0.1, speed_scale: float = 40.0 / 3.6,
-                 torso: nn.Module | None = None):
+    def __init__(
+        self,
+        actions: int,
+        state_size: int = 8192,
+        hidden: int = 1024,
+        branch_hidden: int = 512,
+        embedding: int = 64,
+        history: int = 4,
+        history_tiles: int = 10,
+        noisy_std: float = 0.1,
+        speed_scale: float = 40.0 / 3.6,
+        torso: nn.Module | None = None,
+    ):
         super().__init__()
         self.torso = torso if torso is not None else FeatureTorso()
-        self.actions, self.embedding, self.history_tiles, self.speed_scale = actions, embedding, history_tiles, speed_scale
+        self.actions, self.embedding, self.history_tiles, self.speed_scale = (
+            actions,
+            embedding,
+            history_tiles,
+            speed_scale,
+        )
         self.register_buffer("frequencies", math.pi * torch.arange(1, embedding + 1, dtype=torch.float32))  # pi * i
         self.tau_embedding = nn.Linear(embedding, state_size)
         self.hidden = NoisyLinear(state_size, hidden, noisy_std)
         extra = 2 * history * history_tiles
         self.branches = nn.ModuleList(
-            nn.Sequential(NoisyLinear(hidden + extra, branch_hidden, noisy_std), nn.ReLU(), NoisyLinear(branch_hidden, actions, noisy_std))
-            for _ in Command)
+            nn.Sequential(
+                NoisyLinear(hidden + extra, branch_hidden, noisy_std),
+                nn.ReLU(),
+                NoisyLinear(branch_hidden, actions, noisy_std),
+            )
+            for _ in Command
+        )
 
     def noisy_layers(self) -> list[NoisyLinear]:
         return [m for m in self.modules() if isinstance(m, NoisyLinear)]
@@ -118,10 +143,14 @@ class ConditionalIQN(nn.Module):
         state = self.torso(x)  # (B, S)
         phi = F.relu(self.tau_embedding(torch.cos(taus[..., None] * self.frequencies)))  # (B, N, S)
         h = F.relu(self.hidden(state[:, None, :] * phi))  # (B, N, H)
-        history = torch.cat([speed / self.speed_scale, steer], dim=1).repeat_interleave(self.history_tiles, dim=1)  # (B, 80)
+        history = torch.cat([speed / self.speed_scale, steer], dim=1).repeat_interleave(
+            self.history_tiles, dim=1
+        )  # (B, 80)
         return torch.cat([h, history[:, None, :].expand(b, n, -1)], dim=2)  # (B, N, H + 80)
 
-    def forward(self, x: torch.Tensor, speed: torch.Tensor, steer: torch.Tensor, command: torch.Tensor, taus: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, x: torch.Tensor, speed: torch.Tensor, steer: torch.Tensor, command: torch.Tensor, taus: torch.Tensor
+    ) -> torch.Tensor:
         z = self.trunk(x, speed, steer, taus)  # (B, N, H + 80)
         order = torch.argsort(command, stable=True)  # (B,) the samples grouped by command
         counts = torch.bincount(command, minlength=len(self.branches)).tolist()
@@ -167,25 +196,40 @@ class StackedIQN(nn.Module):
     def _embedding(self, taus: torch.Tensor) -> torch.Tensor:
         """phi(tau) (M, B K, S) of every snapshot, computed again only for other taus (the
         protocol's are the same K evenly spread taus at every decision)."""
-        if self._phi_key is None or self._phi_key.shape != taus.shape or not torch.equal(self._phi_key, taus):  # by value
+        if (
+            self._phi_key is None or self._phi_key.shape != taus.shape or not torch.equal(self._phi_key, taus)
+        ):  # by value
             (b, k), m = taus.shape, self.tau_weight.shape[0]
             cos = torch.cos(taus[..., None] * self.frequencies).reshape(1, b * k, -1).expand(m, -1, -1)  # (M, B K, E)
-            self._phi, self._phi_key = F.relu(torch.baddbmm(self.tau_bias, cos, self.tau_weight)), taus.clone()  # (M, B K, S)
+            self._phi, self._phi_key = (
+                F.relu(torch.baddbmm(self.tau_bias, cos, self.tau_weight)),
+                taus.clone(),
+            )  # (M, B K, S)
         return self._phi
 
-    def q_values(self, x: torch.Tensor, speed: torch.Tensor, steer: torch.Tensor, command: torch.Tensor, taus: torch.Tensor) -> torch.Tensor:
+    def q_values(
+        self, x: torch.Tensor, speed: torch.Tensor, steer: torch.Tensor, command: torch.Tensor, taus: torch.Tensor
+    ) -> torch.Tensor:
         """Every snapshot's Q(s, a), the mean of its Z over the K taus (B, K): (M, B, A)."""
         (b, k), m = taus.shape, self.tau_weight.shape[0]
         state = self.torso(x)  # (B, S)
         mixed = self._embedding(taus) * state.repeat_interleave(k, dim=0)  # (M, B K, S): state * phi(tau)
         h = F.relu(torch.baddbmm(self.hidden_bias, mixed, self.hidden_weight))  # (M, B K, H)
-        history = torch.cat([speed / self.speed_scale, steer], dim=1).repeat_interleave(self.history_tiles, dim=1)  # (B, 80)
-        z = torch.cat([h, history.repeat_interleave(k, dim=0).expand(m, -1, -1)], dim=2).reshape(m, b, k, -1)  # (M, B, K, H + 80)
+        history = torch.cat([speed / self.speed_scale, steer], dim=1).repeat_interleave(
+            self.history_tiles, dim=1
+        )  # (B, 80)
+        z = torch.cat([h, history.repeat_interleave(k, dim=0).expand(m, -1, -1)], dim=2).reshape(
+            m, b, k, -1
+        )  # (M, B, K, H + 80)
         q = z.new_zeros(m, b, self.branch2_b2.shape[-1])  # (M, B, A)
         for c in torch.unique(command).tolist():
             rows = (command == c).nonzero(as_tuple=True)[0]
             zc = z[:, rows].reshape(m, -1, z.shape[-1])  # (M, B_c K, H + 80)
-            hidden = F.relu(torch.baddbmm(getattr(self, f"branch{c}_b1"), zc, getattr(self, f"branch{c}_w1")))  # (M, B_c K, H_b)
-            quantiles = torch.baddbmm(getattr(self, f"branch{c}_b2"), hidden, getattr(self, f"branch{c}_w2"))  # (M, B_c K, A)
+            hidden = F.relu(
+                torch.baddbmm(getattr(self, f"branch{c}_b1"), zc, getattr(self, f"branch{c}_w1"))
+            )  # (M, B_c K, H_b)
+            quantiles = torch.baddbmm(
+                getattr(self, f"branch{c}_b2"), hidden, getattr(self, f"branch{c}_w2")
+            )  # (M, B_c K, A)
             q[:, rows] = quantiles.reshape(m, len(rows), k, -1).mean(dim=2)
         return q

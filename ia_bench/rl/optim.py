@@ -31,7 +31,9 @@ class FusedRAdam(torch.optim.Optimizer):
     def step(self, closure=None):
         assert closure is None, "FusedRAdam takes no closure"
         for group in self.param_groups:
-            by_step = defaultdict(list)  # a parameter without a gradient skips the step (an unused branch): steps differ
+            by_step = defaultdict(
+                list
+            )  # a parameter without a gradient skips the step (an unused branch): steps differ
             for p in group["params"]:
                 if p.grad is None:
                     continue
@@ -45,15 +47,33 @@ class FusedRAdam(torch.optim.Optimizer):
     def _step(self, group: dict, params: list[torch.Tensor], t: int) -> None:
         (beta1, beta2), lr, eps = group["betas"], group["lr"], group["eps"]
         states = [self.state[p] for p in params]
-        grads, exp_avgs, exp_avg_sqs, steps = ([p.grad for p in params], [s["exp_avg"] for s in states],
-                                               [s["exp_avg_sq"] for s in states], [s["step"] for s in states])
+        grads, exp_avgs, exp_avg_sqs, steps = (
+            [p.grad for p in params],
+            [s["exp_avg"] for s in states],
+            [s["exp_avg_sq"] for s in states],
+            [s["step"] for s in states],
+        )
         bias1, bias2 = 1.0 - beta1**t, 1.0 - beta2**t
         rho_inf = 2.0 / (1.0 - beta2) - 1.0
         rho_t = rho_inf - 2.0 * t * beta2**t / bias2
         if rho_t > 5.0:
             rect = math.sqrt((rho_t - 4) * (rho_t - 2) * rho_inf / ((rho_inf - 4) * (rho_inf - 2) * rho_t))
-            adam(params, grads, exp_avgs, exp_avg_sqs, [], steps, fused=True, amsgrad=False, beta1=beta1, beta2=beta2,
-                 lr=lr * rect, weight_decay=0.0, eps=eps / math.sqrt(bias2), maximize=False)  # increments the steps
+            adam(
+                params,
+                grads,
+                exp_avgs,
+                exp_avg_sqs,
+                [],
+                steps,
+                fused=True,
+                amsgrad=False,
+                beta1=beta1,
+                beta2=beta2,
+                lr=lr * rect,
+                weight_decay=0.0,
+                eps=eps / math.sqrt(bias2),
+                maximize=False,
+            )  # increments the steps
             return
         torch._foreach_lerp_(exp_avgs, grads, 1.0 - beta1)
         torch._foreach_mul_(exp_avg_sqs, beta2)

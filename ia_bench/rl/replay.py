@@ -40,7 +40,7 @@ class SumTree:
     @property
     def leaves(self) -> np.ndarray:
         """(capacity,) float64 view of the leaf priorities."""
-        return self.tree[self.size:self.size + self.capacity]
+        return self.tree[self.size : self.size + self.capacity]
 
     def update(self, indices: np.ndarray, priorities: np.ndarray | float) -> None:
         """Set leaves indices (k,) to priorities (k,) (or one scalar); for a repeated index the last write wins."""
@@ -78,8 +78,9 @@ class SumTree:
         self.count = int(np.count_nonzero(self.leaves))
 
 
-def n_step_targets(reward: np.ndarray, action: np.ndarray, terminal: np.ndarray, n: int, gamma: float
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def n_step_targets(
+    reward: np.ndarray, action: np.ndarray, terminal: np.ndarray, n: int, gamma: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The n-step transitions of one contiguous, time-ordered sequence of entries (T,).
 
     Returns returns (T,) float64, discounts (T,) float64, offsets (T,) int64 (the bootstrap entry is
@@ -89,24 +90,35 @@ def n_step_targets(reward: np.ndarray, action: np.ndarray, terminal: np.ndarray,
     window = np.arange(len(action))[:, None] + np.arange(n + 1)  # (T, n+1) entry t + j
     known = window < len(action)  # (T, n+1)
     window = np.minimum(window, len(action) - 1)
-    return _lookahead(np.asarray(reward)[window], np.asarray(action)[window], np.asarray(terminal)[window], known, n, gamma)
+    return _lookahead(
+        np.asarray(reward)[window], np.asarray(action)[window], np.asarray(terminal)[window], known, n, gamma
+    )
 
 
-def _lookahead(reward: np.ndarray, action: np.ndarray, terminal: np.ndarray, known: np.ndarray, n: int, gamma: float
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _lookahead(
+    reward: np.ndarray, action: np.ndarray, terminal: np.ndarray, known: np.ndarray, n: int, gamma: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """n-step quantities from look-ahead windows (k, n+1), where column j is entry t + j and ``known`` says
     whether that entry has arrived (the other columns may hold anything); the return values as n_step_targets."""
     final = known[:, 1:] & (action[:, 1:] == -1)  # (k, n) a final observation j + 1 entries ahead
     offsets = np.where(final.any(1), final.argmax(1) + 1, n)  # (k,) n_eff: cut at the episode's end
     ahead = np.arange(n + 1)  # (n+1,)
-    complete = (action[:, 0] != -1) & np.all(known | (ahead > offsets[:, None]), axis=1)  # (k,) every entry read has arrived
+    complete = (action[:, 0] != -1) & np.all(
+        known | (ahead > offsets[:, None]), axis=1
+    )  # (k,) every entry read has arrived
     returns = np.where(ahead[:n] < offsets[:, None], reward[:, :n], 0.0) @ gamma ** ahead[:n]  # (k,)
-    discounts = gamma ** offsets * ~terminal[np.arange(len(offsets)), offsets]  # (k,) no bootstrap after a termination
-    return np.where(complete, returns, 0.0), np.where(complete, discounts, 0.0), np.where(complete, offsets, 0), complete
+    discounts = gamma**offsets * ~terminal[np.arange(len(offsets)), offsets]  # (k,) no bootstrap after a termination
+    return (
+        np.where(complete, returns, 0.0),
+        np.where(complete, discounts, 0.0),
+        np.where(complete, offsets, 0),
+        complete,
+    )
 
 
-def transitions(entries: dict[str, np.ndarray], index: np.ndarray, following: np.ndarray, returns: np.ndarray,
-                discounts: np.ndarray) -> dict[str, np.ndarray]:
+def transitions(
+    entries: dict[str, np.ndarray], index: np.ndarray, following: np.ndarray, returns: np.ndarray, discounts: np.ndarray
+) -> dict[str, np.ndarray]:
     """The learning batch of the transitions starting at entries ``index`` (k,) and bootstrapping
     from ``following`` (k,): what the learner's loss and an actor's initial priorities read."""
     return {
@@ -139,18 +151,32 @@ class PrioritizedReplay:
     built across the segment's wrap point, so the few that would cross it are never sampleable.
     """
 
-    def __init__(self, capacity: int, streams: int, state_shape: int | tuple[int, ...], state_dtype=np.float16, history: int = 4,
-                 n_step: int = 3, gamma: float = 0.99, priority_exponent: float = 0.2, seed: int = 0):
+    def __init__(
+        self,
+        capacity: int,
+        streams: int,
+        state_shape: int | tuple[int, ...],
+        state_dtype=np.float16,
+        history: int = 4,
+        n_step: int = 3,
+        gamma: float = 0.99,
+        priority_exponent: float = 0.2,
+        seed: int = 0,
+    ):
         self.segment = capacity // streams
         if n_step < 1:
             raise ValueError(f"n_step must be >= 1, got {n_step}")
         if self.segment <= n_step + 1:
-            raise ValueError(f"capacity // streams = {self.segment} slots per stream is too few for {n_step}-step transitions "
-                             f"(need more than {n_step + 1})")
+            raise ValueError(
+                f"capacity // streams = {self.segment} slots per stream is too few for {n_step}-step transitions "
+                f"(need more than {n_step + 1})"
+            )
         self.streams, self.n_step, self.gamma, self.priority_exponent = streams, n_step, gamma, priority_exponent
         self.capacity = self.segment * streams  # the remainder of capacity // streams is left unused
         self.storage = {
-            "state": np.zeros((self.capacity, *np.atleast_1d(state_shape)), state_dtype),  # (S, *state_shape) features in half precision, or pixels
+            "state": np.zeros(
+                (self.capacity, *np.atleast_1d(state_shape)), state_dtype
+            ),  # (S, *state_shape) features in half precision, or pixels
             "speed": np.zeros((self.capacity, history), np.float32),  # (S, history)
             "steer": np.zeros((self.capacity, history), np.float32),  # (S, history)
             "command": np.zeros(self.capacity, np.int8),  # (S,)
@@ -168,7 +194,8 @@ class PrioritizedReplay:
 
     @property
     def nbytes_per_transition(self) -> int:
-        """Bytes stored per slot over the entry arrays; the priority tree's ~16 bytes a slot are left out, a pixel replay has them too."""
+        """Bytes stored per slot over the entry arrays; the priority tree's ~16 bytes a slot are left
+        out, a pixel replay has them too."""
         return sum(array.nbytes for array in self.storage.values()) // self.capacity
 
     def add(self, stream: int, first_step: int, chunk: dict[str, np.ndarray]) -> None:
@@ -178,8 +205,10 @@ class PrioritizedReplay:
         """
         self._check_stream(stream)
         if first_step != self.written[stream]:
-            raise ValueError(f"stream {stream}: chunk starts at step {first_step}, expected {self.written[stream]} "
-                             "(chunks arrive in order, nothing skipped)")
+            raise ValueError(
+                f"stream {stream}: chunk starts at step {first_step}, expected {self.written[stream]} "
+                "(chunks arrive in order, nothing skipped)"
+            )
         length = len(chunk["action"])
         if length > self.segment:
             raise ValueError(f"a chunk of {length} entries does not fit the stream's {self.segment} slots")
@@ -223,8 +252,10 @@ class PrioritizedReplay:
         """
         total = self.tree.total
         if total <= 0:
-            raise ValueError("nothing to sample: no transition has a priority yet (an actor sets them once the "
-                             "n-step look-ahead has arrived)")
+            raise ValueError(
+                "nothing to sample: no transition has a priority yet (an actor sets them once the "
+                "n-step look-ahead has arrived)"
+            )
         values = (np.arange(batch_size) + self.rng.random(batch_size)) * (total / batch_size)  # (B,)
         slots = self.tree.find(values)  # (B,)
         stream, position = np.divmod(slots, self.segment)  # (B,), (B,)
@@ -232,8 +263,11 @@ class PrioritizedReplay:
         returns, discounts, offsets, _ = self._transitions(slots, last - (last - position) % self.segment)
         following = slots + offsets  # (B,) the bootstrap entries
         weights = (len(self) * self.tree.leaves[slots] / total) ** -beta  # (B,)
-        return {"slots": slots, **transitions(self.storage, slots, following, returns, discounts),
-                "weights": (weights / weights.max()).astype(np.float32)}  # (B,)
+        return {
+            "slots": slots,
+            **transitions(self.storage, slots, following, returns, discounts),
+            "weights": (weights / weights.max()).astype(np.float32),
+        }  # (B,)
 
     def state_dict(self) -> dict:
         """Every array, the tree, the streams' counters and the generator's state: a resumed run samples as an
@@ -257,7 +291,9 @@ class PrioritizedReplay:
     def _priority(self, losses: np.ndarray) -> np.ndarray:
         return np.maximum(losses, LOSS_EPSILON) ** self.priority_exponent
 
-    def _transitions(self, slots: np.ndarray, steps: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def _transitions(
+        self, slots: np.ndarray, steps: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The transitions at slots (k,), which hold the entries steps (k,): as n_step_targets, read from the ring.
 
         An entry of the look-ahead is known if its stream has written it and it lies before the segment's end.
@@ -269,4 +305,6 @@ class PrioritizedReplay:
         known = (window < end[:, None]) & (steps[:, None] + ahead < self.written[stream][:, None])  # (k, n+1)
         window = np.minimum(window, end[:, None] - 1)
         s = self.storage
-        return _lookahead(s["reward"][window], s["action"][window], s["terminal"][window], known, self.n_step, self.gamma)
+        return _lookahead(
+            s["reward"][window], s["action"][window], s["terminal"][window], known, self.n_step, self.gamma
+        )

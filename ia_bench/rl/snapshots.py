@@ -7,8 +7,9 @@ and a checkpoint to resume from.
 
 Both are sealed (``ia_bench.sealed``): written to a temporary name and renamed, so that a
 killed run keeps the previous file whole, with a digest checked on every read, so that a
-corrupt file is an error naming it and never a result. A snapshot records the action set and the network sizes it was trained with, and
-loading it into another architecture fails naming both.
+corrupt file is an error naming it and never a result. A snapshot records the action set and
+the network sizes it was trained with, and loading it into another architecture fails naming
+both.
 """
 
 from __future__ import annotations
@@ -32,7 +33,12 @@ NETWORK_FIELDS = ("hidden", "branch_hidden", "embedding")
 def signature(config) -> dict:
     """The architecture of a run's network: action set, torso, state size and layer sizes."""
     agent = asdict(config.agent)
-    return {"actions": asdict(config.actions), "torso": config.torso, "state_size": config.state_size, **{k: agent[k] for k in NETWORK_FIELDS}}
+    return {
+        "actions": asdict(config.actions),
+        "torso": config.torso,
+        "state_size": config.state_size,
+        **{k: agent[k] for k in NETWORK_FIELDS},
+    }
 
 
 def save_config(folder: Path, config: ActorConfig) -> None:
@@ -52,10 +58,22 @@ def load_config(folder: Path) -> ActorConfig:
     if not path.is_file():
         raise FileNotFoundError(f"{path}: not an agent folder (no {CONFIG})")
     d = json.loads(sealed.verify(path).read_text())
-    encoder = d["encoder"] if d["encoder"] is None or Path(d["encoder"]).is_absolute() else str(_cache_root(folder) / d["encoder"])
-    return ActorConfig(env=d["env"], encoder=encoder, actions=ActionSet.from_dict(d["actions"]), agent=AgentSpec.from_dict(d["agent"]),
-                       apex=ApexSpec.from_dict(d["apex"]), seed=d["seed"], torso=d.get("torso", "frozen"),
-                       towns=tuple(d.get("towns", ())), state_grid=d.get("state_grid", STATE_GRID))  # folders from before these fields: their defaults
+    encoder = (
+        d["encoder"]
+        if d["encoder"] is None or Path(d["encoder"]).is_absolute()
+        else str(_cache_root(folder) / d["encoder"])
+    )
+    return ActorConfig(
+        env=d["env"],
+        encoder=encoder,
+        actions=ActionSet.from_dict(d["actions"]),
+        agent=AgentSpec.from_dict(d["agent"]),
+        apex=ApexSpec.from_dict(d["apex"]),
+        seed=d["seed"],
+        torso=d.get("torso", "frozen"),
+        towns=tuple(d.get("towns", ())),
+        state_grid=d.get("state_grid", STATE_GRID),
+    )  # folders from before these fields: their defaults
 
 
 def _cache_root(folder: Path) -> Path:
@@ -85,7 +103,9 @@ def load_snapshot(path: Path, config=None) -> tuple[dict, dict]:
         raise FileNotFoundError(f"{path}: no such snapshot")
     state = sealed.load_torch(path)
     if config is not None and state["signature"] != signature(config):
-        raise ConfigError(f"{path}: a snapshot of another network ({state['signature']}); this run's is {signature(config)}")
+        raise ConfigError(
+            f"{path}: a snapshot of another network ({state['signature']}); this run's is {signature(config)}"
+        )
     return state["network"], state["signature"]
 
 
@@ -120,7 +140,10 @@ class Checkpoint:
             return None
         state = sealed.load_torch(self.path)
         if state["signature"] != signature(self.config):
-            raise ConfigError(f"{self.path}: a checkpoint of another network ({state['signature']}); this run's is {signature(self.config)}")
+            raise ConfigError(
+                f"{self.path}: a checkpoint of another network ({state['signature']}); "
+                f"this run's is {signature(self.config)}"
+            )
         learner.load_state_dict(state["learner"])
         progress = state["progress"]
         progress.resumes += 1

@@ -75,10 +75,14 @@ class AgentSpec:
     snapshot_every: int = 1_000_000  # kept for bagging and curves
     checkpoint_every: int = 100_000  # resume point (network, optimiser, counters)
     checkpoint_replay: bool = False  # also save the replay (its size: memory x ~16 kB)
-    encoder_precision: str = "fp32"  # the frozen encoder on the actors' CPU: fp32 | bf16 | int8 (OpenVINO) | auto (held resolved)
+    # the frozen encoder on the actors' CPU: fp32 | bf16 | int8 (OpenVINO) | auto (held resolved)
+    encoder_precision: str = "fp32"
     # where it runs (not in an agent's key): resolved by each process that builds a network or an encoder
-    device: str = "auto"  # the learner, the actors' networks and the frozen encoder: cpu | cuda | auto (the GPU where there is one)
-    encoder_runtime: str = "auto"  # the frozen encoder's inference: torch | openvino | auto (OpenVINO on a CPU where installed)
+    # the learner, the actors' networks and the frozen encoder: cpu | cuda | auto (the GPU where
+    # there is one)
+    device: str = "auto"
+    # the frozen encoder's inference: torch | openvino | auto (OpenVINO on a CPU where installed)
+    encoder_runtime: str = "auto"
 
     def __post_init__(self):
         usable = self.device == AUTO or self.device == "cpu" or (self.device == "cuda" and torch.cuda.is_available())
@@ -90,23 +94,51 @@ class AgentSpec:
         return spec_from_dict(cls, dict(data), where)
 
     def validate(self, where: str = "rl") -> None:
-        for name in ("hidden", "branch_hidden", "embedding", "n_taus", "n_target_taus", "k_taus", "n_step", "batch_size", "memory",
-                     "update_every", "target_update", "steps", "snapshot_every", "checkpoint_every"):
+        for name in (
+            "hidden",
+            "branch_hidden",
+            "embedding",
+            "n_taus",
+            "n_target_taus",
+            "k_taus",
+            "n_step",
+            "batch_size",
+            "memory",
+            "update_every",
+            "target_update",
+            "steps",
+            "snapshot_every",
+            "checkpoint_every",
+        ):
             check_field(getattr(self, name) > 0, where, name, "must be > 0")
         check_field(0 < self.gamma <= 1, where, "gamma", "must be in (0, 1]")
         check_field(self.optimizer in OPTIMISERS, where, "optimizer", f"must be one of {list(OPTIMISERS)}")
         check_field(self.lr > 0 and self.adam_eps > 0, where, "lr", "lr and adam_eps must be > 0")
         check_field(0 <= self.beta_start <= 1, where, "beta_start", "must be in [0, 1]")
-        check_field(self.batch_size <= self.learn_start <= self.memory, where, "learn_start", "must be in [batch_size, memory]")
-        check_field(self.target_update % self.update_every == 0, where, "target_update", "must be a multiple of update_every")
-        check_field(self.encoder_precision in (*PRECISIONS, INT8), where, "encoder_precision",
-                    f"must be one of {sorted(PRECISIONS)}, {INT8!r} or {AUTO!r}")
+        check_field(
+            self.batch_size <= self.learn_start <= self.memory, where, "learn_start", "must be in [batch_size, memory]"
+        )
+        check_field(
+            self.target_update % self.update_every == 0, where, "target_update", "must be a multiple of update_every"
+        )
+        check_field(
+            self.encoder_precision in (*PRECISIONS, INT8),
+            where,
+            "encoder_precision",
+            f"must be one of {sorted(PRECISIONS)}, {INT8!r} or {AUTO!r}",
+        )
         if self.encoder_precision == INT8:
-            check_field(self.encoder_runtime != "torch" and resolve_device(self.device) == "cpu" and quantization_installed(), where,
-                        "encoder_precision", f"'int8' runs on OpenVINO on the CPU, quantized by NNCF ({INSTALL}); this run has "
-                        f"encoder_runtime={self.encoder_runtime!r}, device={self.device!r}")
-        for name, check in (("device", lambda: check_device(self.device)),
-                            ("encoder_runtime", lambda: check_runtime(self.encoder_runtime, resolve_device(self.device)))):
+            check_field(
+                self.encoder_runtime != "torch" and resolve_device(self.device) == "cpu" and quantization_installed(),
+                where,
+                "encoder_precision",
+                f"'int8' runs on OpenVINO on the CPU, quantized by NNCF ({INSTALL}); this run has "
+                f"encoder_runtime={self.encoder_runtime!r}, device={self.device!r}",
+            )
+        for name, check in (
+            ("device", lambda: check_device(self.device)),
+            ("encoder_runtime", lambda: check_runtime(self.encoder_runtime, resolve_device(self.device))),
+        ):
             try:
                 check()
             except ValueError as error:
@@ -138,8 +170,12 @@ class ApexSpec:
         check_field(self.backend in BACKENDS, where, "backend", f"must be one of {list(BACKENDS)}")
         for name in ("actors", "envs_per_actor", "local_buffer", "sync_every", "lag", "actor_threads"):
             check_field(getattr(self, name) > 0, where, name, "must be > 0")
-        check_field(self.synchronised or self.backend == "ray", where, "synchronised",
-                    f"false (free-running) needs backend ray; the {self.backend} backend is synchronised")
+        check_field(
+            self.synchronised or self.backend == "ray",
+            where,
+            "synchronised",
+            f"false (free-running) needs backend ray; the {self.backend} backend is synchronised",
+        )
 
     @property
     def streams(self) -> int:
@@ -158,7 +194,9 @@ class ActorConfig:
     apex: ApexSpec
     seed: int
     torso: str = "frozen"  # ia_bench.rl.inputs: the frozen encoder's features or heads, the ground truth, or pixels
-    towns: tuple[dict, ...] = ()  # multi-town training (the paper's Table 3): TownSpec dicts dealt over the envs; () is env["town"] alone
+    towns: tuple[
+        dict, ...
+    ] = ()  # multi-town training (the paper's Table 3): TownSpec dicts dealt over the envs; () is env["town"] alone
     state_grid: int = STATE_GRID  # the ResNet-18's state grid (the encoder variant's), frozen or trained by RL
 
     def env_of(self, stream: int) -> dict:
@@ -188,8 +226,12 @@ class ActorConfig:
 
     def validate(self, where: str = "encoder") -> None:
         check_field(self.torso in RL_TORSOS, where, "rl_torso", f"must be one of {list(RL_TORSOS)}")
-        check_field((self.encoder is not None) == (self.torso in ENCODER_TORSOS), where, "rl_torso",
-                    f"the {list(ENCODER_TORSOS)} torsos read a trained encoder; the others have none")
+        check_field(
+            (self.encoder is not None) == (self.torso in ENCODER_TORSOS),
+            where,
+            "rl_torso",
+            f"the {list(ENCODER_TORSOS)} torsos read a trained encoder; the others have none",
+        )
         self.check_memory()
 
     def check_memory(self, physical: int | None = None) -> None:
@@ -198,13 +240,25 @@ class ActorConfig:
         physical = physical or _physical_memory()
         if physical is None:
             return
-        bytes_per_entry = int(np.prod(self.state_shape)) * np.dtype(self.state_dtype).itemsize + REPLAY_ENTRY_EXTRA_BYTES
+        bytes_per_entry = (
+            int(np.prod(self.state_shape)) * np.dtype(self.state_dtype).itemsize + REPLAY_ENTRY_EXTRA_BYTES
+        )
         replay = self.agent.memory * bytes_per_entry
         gib = 2**30
-        check_field(replay <= physical, "rl", "memory", f"a replay of {self.agent.memory:,} transitions of {bytes_per_entry:,} bytes needs "
-                    f"{replay / gib:.1f} GiB; this machine has {physical / gib:.1f} GiB")
+        check_field(
+            replay <= physical,
+            "rl",
+            "memory",
+            f"a replay of {self.agent.memory:,} transitions of {bytes_per_entry:,} bytes needs "
+            f"{replay / gib:.1f} GiB; this machine has {physical / gib:.1f} GiB",
+        )
         processes = self.apex.actors if self.apex.backend != "inline" else 0
         actors = self.apex.streams * ENV_BYTES + processes * ACTOR_PROCESS_BYTES
-        check_field(replay + actors <= physical, "apex", "envs_per_actor",
-                    f"{self.apex.actors} actor(s) x {self.apex.envs_per_actor} envs need ~{actors / gib:.1f} GiB beside the replay's "
-                    f"{replay / gib:.1f}; this machine has {physical / gib:.1f} GiB")
+        check_field(
+            replay + actors <= physical,
+            "apex",
+            "envs_per_actor",
+            f"{self.apex.actors} actor(s) x {self.apex.envs_per_actor} envs need ~{actors / gib:.1f} GiB "
+            "beside the replay's "
+            f"{replay / gib:.1f}; this machine has {physical / gib:.1f} GiB",
+        )

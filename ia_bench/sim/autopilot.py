@@ -57,4 +57,3 @@ class Autopilot:
         sin_beta = clamp(curvature * ego.LENGTH / 2, -0.99, 0.99)
         delta = np.arctan(2.0 * np.tan(np.arcsin(sin_beta)))
         return clamp(delta / ego.max_steer, -1, 1), clamp(throttle, 0, 1), clamp(brake, 0, 1)
-

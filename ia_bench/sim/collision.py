@@ -11,8 +11,10 @@ def rectangles_overlap(center, heading, length, width, centers, headings, length
         return np.zeros(0, dtype=bool)
     k = len(centers)
     a = np.array([[np.cos(heading), np.sin(heading)], [-np.sin(heading), np.cos(heading)]])  # (2, 2) rows: axes of A
-    b = np.stack([np.stack([np.cos(headings), np.sin(headings)], -1),
-                  np.stack([-np.sin(headings), np.cos(headings)], -1)], axis=1)  # (K, 2, 2) axes of each B
+    b = np.stack(
+        [np.stack([np.cos(headings), np.sin(headings)], -1), np.stack([-np.sin(headings), np.cos(headings)], -1)],
+        axis=1,
+    )  # (K, 2, 2) axes of each B
     half_a = np.array([length, width]) / 2  # (2,)
     half_b = np.stack([np.broadcast_to(lengths, k), np.broadcast_to(widths, k)], -1) / 2  # (K, 2)
     axes = np.concatenate([np.broadcast_to(a, (k, 2, 2)), b], axis=1)  # (K, 4, 2) candidate separating axes

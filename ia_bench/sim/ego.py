@@ -36,7 +36,11 @@ class EgoVehicle(Vehicle):
         """Steer in [-1, 1] (positive turns left, counter-clockwise), throttle and brake in [0, 1]."""
         steer, throttle, brake = clamp(steer, -1, 1), clamp(throttle, 0, 1), clamp(brake, 0, 1)
         self.control_input = np.array([steer, throttle, brake])
-        accel = throttle * self.MAX_ACCEL * max(0.0, 1.0 - self.speed / self.TOP_SPEED) - brake * self.MAX_BRAKE - self.resistance(self.speed)
+        accel = (
+            throttle * self.MAX_ACCEL * max(0.0, 1.0 - self.speed / self.TOP_SPEED)
+            - brake * self.MAX_BRAKE
+            - self.resistance(self.speed)
+        )
         self.act({"steering": steer * self.max_steer, "acceleration": accel})
 
     def step(self, dt: float) -> None:

@@ -24,7 +24,9 @@ def idm_acceleration(speed, desired_speed, gaps, obstacle_speeds, max_accel, com
     """
     free = np.where(desired_speed > 0.01, 1.0 - (speed / np.maximum(desired_speed, 0.01)) ** 4, -1.0)  # v0 = 0: brake
     dv = speed[:, None] - obstacle_speeds
-    s_star = min_gap + np.maximum(0.0, speed[:, None] * headway + speed[:, None] * dv / (2.0 * np.sqrt(max_accel * comfort_decel)))
+    s_star = min_gap + np.maximum(
+        0.0, speed[:, None] * headway + speed[:, None] * dv / (2.0 * np.sqrt(max_accel * comfort_decel))
+    )
     interaction = (s_star / np.maximum(gaps, 0.05)) ** 2
     return max_accel * (free - interaction.max(axis=1))
 
@@ -57,8 +59,19 @@ def vehicle_gaps(path_lanes, path_base, own_length, lanes, s, lengths, speeds):
     return nearest, np.where(nearest < FAR, speeds[leader[rows, best]], 0.0)
 
 
-def pedestrian_gaps(table: LaneTable, path_lanes, path_base, own_length, own_speed, own_position, reach,
-                    points, motion, blocking_half_width, approach_margin):
+def pedestrian_gaps(
+    table: LaneTable,
+    path_lanes,
+    path_base,
+    own_length,
+    own_speed,
+    own_position,
+    reach,
+    points,
+    motion,
+    blocking_half_width,
+    approach_margin,
+):
     """Drivers and crossing pedestrians, in each driver's path frame.
 
     A pedestrian within ``blocking_half_width`` of a path lane's centre, ahead of the rear
@@ -88,7 +101,7 @@ def pedestrian_gaps(table: LaneTable, path_lanes, path_base, own_length, own_spe
     if len(driver) == 0:
         return gaps, hold
     lanes = path_lanes[driver]  # (K, M) for the K close pairs
-    s, r, heading = table.local(lanes, np.broadcast_to(points[ped][:, None, :], lanes.shape + (2,)), with_heading=True)
+    s, r, heading = table.local(lanes, np.broadcast_to(points[ped][:, None, :], (*lanes.shape, 2)), with_heading=True)
     on_lane = (s >= 0.0) & (s <= table.length[lanes])
     length = own_length[driver][:, None]
     band = blocking_half_width[driver][:, None]

@@ -17,7 +17,9 @@ RED, YELLOW, GREEN = int(LightState.RED), int(LightState.YELLOW), int(LightState
 
 
 class TrafficLights:
-    def __init__(self, spec: TownSpec, approach_intersection: np.ndarray, approach_arm: np.ndarray, rng: np.random.Generator):
+    def __init__(
+        self, spec: TownSpec, approach_intersection: np.ndarray, approach_arm: np.ndarray, rng: np.random.Generator
+    ):
         self.green, self.yellow = spec.green_s, spec.yellow_s
         self.slot = spec.green_s + spec.yellow_s + spec.all_red_s
         self.cycle = 4 * self.slot
@@ -36,7 +38,9 @@ class TrafficLights:
         """Set ``state`` (LightState per approach) and ``red_remaining`` (s until green)."""
         self.time = t
         since_slot = (t + self.offset - self.slot_start) % self.cycle
-        self.state = np.where(since_slot < self.green, GREEN, np.where(since_slot < self.green + self.yellow, YELLOW, RED)).astype(np.int8)
+        self.state = np.where(
+            since_slot < self.green, GREEN, np.where(since_slot < self.green + self.yellow, YELLOW, RED)
+        ).astype(np.int8)
         self.red_remaining = np.where(self.state == RED, self.cycle - since_slot, 0.0)
 
 

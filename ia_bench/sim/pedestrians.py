@@ -16,7 +16,8 @@ from ia_bench.sim.spec import TrafficSpec
 from ia_bench.sim.town import Town, WalkKind
 
 RADIUS = 0.35  # m, for collisions
-BLOCKING_HALF_WIDTH = 1.6  # m: a crosser this close to a centred driver's lane centre blocks it (half a car, RADIUS, 0.3 m)
+# m: a crosser this close to a centred driver's lane centre blocks it (half a car, RADIUS, 0.3 m)
+BLOCKING_HALF_WIDTH = 1.6
 APPROACH_MARGIN = 0.8  # m: ...and one walking in, from this much further out (a driver's turn-in)
 SPAWN_SLOTS = 4  # room for pedestrians spawned by the evaluation protocol
 

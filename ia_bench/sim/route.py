@@ -47,8 +47,15 @@ class Leg:
 
 
 class Route:
-    def __init__(self, town: Town, rng: np.random.Generator, lane: int, s: float,
-                 orders: list[Manoeuvre] | None = None, horizon: int = 6):
+    def __init__(
+        self,
+        town: Town,
+        rng: np.random.Generator,
+        lane: int,
+        s: float,
+        orders: list[Manoeuvre] | None = None,
+        horizon: int = 6,
+    ):
         self.town, self.rng = town, rng
         self.orders = deque(orders) if orders is not None else None  # None: random, endless
         self.n_orders = None if orders is None else len(orders)
@@ -90,8 +97,10 @@ class Route:
             if manoeuvre not in app.connectors:
                 done = self.n_orders - len(self.orders) - 1
                 possible = ", ".join(m.name.lower() for m in sorted(app.connectors))
-                raise RouteError(f"scenario.orders[{done}]: {manoeuvre.name.lower()} is impossible at {inter.name} "
-                                 f"arriving from the {['east', 'north', 'west', 'south'][app.arm]} (possible: {possible})")
+                raise RouteError(
+                    f"scenario.orders[{done}]: {manoeuvre.name.lower()} is impossible at {inter.name} "
+                    f"arriving from the {['east', 'north', 'west', 'south'][app.arm]} (possible: {possible})"
+                )
         departures = {int(topo.departs_from[c]): c for c in app.connectors[manoeuvre]}
         depart = lane if lane in departures else min(departures, key=lambda d: abs(topo.number[d] - info.number))
         if depart == lane:
@@ -100,7 +109,10 @@ class Route:
             s1 = max(s_entry + 2.0, length - APPROACH_CLEAR_M - LANE_CHANGE_M)
             s2 = min(s1 + LANE_CHANGE_M, length - 5.0)
             if s2 - s1 < 10.0:
-                raise RouteError(f"route: no room to change lanes before {inter.name} ({ARM_NAMES[app.arm]} arm) for a {manoeuvre.name.lower()} turn")
+                raise RouteError(
+                    f"route: no room to change lanes before {inter.name} ({ARM_NAMES[app.arm]} arm) "
+                    f"for a {manoeuvre.name.lower()} turn"
+                )
             delta = town.spec.lane_width * (1.0 if topo.number[depart] < info.number else -1.0)
             mid = 0.5 * (s1 + s2)
             self.legs.append(Leg(lane, s_entry, mid, change=(s1, s2, delta)))

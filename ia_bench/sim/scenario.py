@@ -52,7 +52,7 @@ class Scenario:
         roads = town.network.graph.get(frm)
         if not roads:
             raise ConfigError(f"scenario.start: {self.start!r}: no road leaves there in town {town.spec.name}")
-        (to, lanes), = roads.items()
+        ((to, lanes),) = roads.items()
         if not 0 <= self.lane < len(lanes):
             raise ConfigError(f"scenario.lane: {self.lane} not in [0, {len(lanes) - 1}] for start {self.start!r}")
         lane = town.lane_index((frm, to, self.lane))
@@ -69,7 +69,7 @@ class Scenario:
 
 def random_scenario(town: Town, rng: np.random.Generator, n_orders: int = 10) -> Scenario:
     """A random urban scenario: a start on a grid road and ``n_orders`` feasible orders."""
-    roads = [l for l in town.lanes if l.kind == LaneKind.ROAD]
+    roads = [lane for lane in town.lanes if lane.kind == LaneKind.ROAD]
     for _ in range(100):
         info = roads[rng.integers(len(roads))]
         route = Route(town, rng, info.index, 5.0, horizon=4 * n_orders + 4)

@@ -99,26 +99,50 @@ class TownSpec:
         try:
             links = tuple(tuple(tuple(int(v) for v in node) for node in link) for link in (self.removed_links or ()))
         except (TypeError, ValueError):
-            raise ConfigError(f"town.removed_links: expected [[[r, c], [r2, c2]], ...], got {self.removed_links!r}") from None
+            raise ConfigError(
+                f"town.removed_links: expected [[[r, c], [r2, c2]], ...], got {self.removed_links!r}"
+            ) from None
         object.__setattr__(self, "removed_links", links)
 
     def validate(self, where: str = "town") -> None:
         check_field(self.rows >= 2 and self.cols >= 2, where, "rows/cols", "a town needs at least a 2x2 grid")
         check_field(self.lanes_per_direction in (1, 2), where, "lanes_per_direction", "must be 1 or 2")
         check_field(self.highway_lanes in (1, 2, 3), where, "highway_lanes", "must be 1, 2 or 3")
-        check_field(self.light_placement in ("us", "eu"), where, "light_placement", f"must be 'us' or 'eu', got {self.light_placement!r}")
+        check_field(
+            self.light_placement in ("us", "eu"),
+            where,
+            "light_placement",
+            f"must be 'us' or 'eu', got {self.light_placement!r}",
+        )
         check_field(self.lane_width >= 2.5, where, "lane_width", "must be >= 2.5 m")
         half = self.lanes_per_direction * self.lane_width + self.corner_margin
         check_field(self.corner_margin >= 4.0, where, "corner_margin", "must be >= 4 m (turn radius)")
-        check_field(0 <= self.block_jitter < self.block_length / 3, where, "block_jitter", "must be in [0, block_length/3)")
+        check_field(
+            0 <= self.block_jitter < self.block_length / 3, where, "block_jitter", "must be in [0, block_length/3)"
+        )
         shortest = self.block_length - self.block_jitter - 2 * half
-        check_field(shortest >= 30.0, where, "block_length", f"roads would be {shortest:.1f} m long; need >= 30 m between intersections")
+        check_field(
+            shortest >= 30.0,
+            where,
+            "block_length",
+            f"roads would be {shortest:.1f} m long; need >= 30 m between intersections",
+        )
         for link in self.removed_links:
-            check_field(len(link) == 2 and all(len(node) == 2 for node in link), where, "removed_links", f"{link} is not a pair of [row, col]")
+            check_field(
+                len(link) == 2 and all(len(node) == 2 for node in link),
+                where,
+                "removed_links",
+                f"{link} is not a pair of [row, col]",
+            )
             (r1, c1), (r2, c2) = link
             check_field(abs(r1 - r2) + abs(c1 - c2) == 1, where, "removed_links", f"{link} are not grid neighbours")
             for r, c in link:
-                check_field(0 <= r < self.rows and 0 <= c < self.cols, where, "removed_links", f"{link} is outside the {self.rows}x{self.cols} grid")
+                check_field(
+                    0 <= r < self.rows and 0 <= c < self.cols,
+                    where,
+                    "removed_links",
+                    f"{link} is outside the {self.rows}x{self.cols} grid",
+                )
         for name in ("green_s", "yellow_s"):
             check_field(getattr(self, name) > 0, where, name, "must be > 0")
         check_field(self.all_red_s >= 0, where, "all_red_s", "must be >= 0")
@@ -157,12 +181,24 @@ class TrafficSpec:
         check_field(self.pedestrians >= 0, where, "pedestrians", f"must be >= 0, got {self.pedestrians}")
         check_field(self.desired_speed_kmh > 0, where, "desired_speed_kmh", "must be > 0")
         check_field(0 <= self.speed_spread < 1, where, "speed_spread", "must be in [0, 1)")
-        for name in ("idm_time_headway_s", "idm_min_gap_m", "idm_max_accel", "idm_comfort_decel", "lateral_accel_max", "lane_change_s"):
+        for name in (
+            "idm_time_headway_s",
+            "idm_min_gap_m",
+            "idm_max_accel",
+            "idm_comfort_decel",
+            "lateral_accel_max",
+            "lane_change_s",
+        ):
             check_field(getattr(self, name) > 0, where, name, "must be > 0")
         check_field(0 <= self.jaywalk_prob <= 1, where, "jaywalk_prob", "must be in [0, 1]")
         for name in ("pedestrian_speed", "eval_pedestrian_interval_s", "eval_pedestrian_ahead_m"):
             lo_hi = getattr(self, name)
-            check_field(len(lo_hi) == 2 and 0 < lo_hi[0] <= lo_hi[1], where, name, f"must be [min, max] with 0 < min <= max, got {list(lo_hi)}")
+            check_field(
+                len(lo_hi) == 2 and 0 < lo_hi[0] <= lo_hi[1],
+                where,
+                name,
+                f"must be [min, max] with 0 < min <= max, got {list(lo_hi)}",
+            )
 
 
 STOP_PROFILES = ("linear", "kinematic")  # RewardSpec.stop_profile
@@ -193,12 +229,22 @@ class RewardSpec:
         return spec_from_dict(cls, dict(data), where)
 
     def validate(self, where: str = "reward") -> None:
-        check_field(self.slow_down_distance_m > self.stop_buffer_m >= 0, where, "slow_down_distance_m", "must be > stop_buffer_m >= 0")
+        check_field(
+            self.slow_down_distance_m > self.stop_buffer_m >= 0,
+            where,
+            "slow_down_distance_m",
+            "must be > stop_buffer_m >= 0",
+        )
         check_field(self.d_max_m > 0, where, "d_max_m", "must be > 0")
         check_field(self.angle_max_deg > 0, where, "angle_max_deg", "must be > 0")
         check_field(self.curve_lateral_accel_mps2 > 0, where, "curve_lateral_accel_mps2", "must be > 0")
         check_field(self.comfort_decel_mps2 > 0, where, "comfort_decel_mps2", "must be > 0")
-        check_field(self.stop_profile in STOP_PROFILES, where, "stop_profile", f"must be one of {list(STOP_PROFILES)}, got {self.stop_profile!r}")
+        check_field(
+            self.stop_profile in STOP_PROFILES,
+            where,
+            "stop_profile",
+            f"must be one of {list(STOP_PROFILES)}, got {self.stop_profile!r}",
+        )
 
 
 WORLD_MODES = ("train", "eval")  # the world's modes (WorldSpec.mode), also a dataset's (CollectSpec.world_mode)
@@ -235,8 +281,19 @@ class WorldSpec:
     def validate(self, where: str = "world") -> None:
         check_world_mode(self.mode, where, "mode")
         check_field(0 < self.dt <= 0.5, where, "dt", "must be in (0, 0.5] s")
-        check_field(self.spawn in ("roads", "highway"), where, "spawn", f"must be 'roads' or 'highway', got {self.spawn!r}")
-        for name in ("max_speed_kmh", "max_steer_deg", "episode_s", "eval_timeout_s", "stuck_s", "command_distance_m", "light_range_m", "lost_route_m"):
+        check_field(
+            self.spawn in ("roads", "highway"), where, "spawn", f"must be 'roads' or 'highway', got {self.spawn!r}"
+        )
+        for name in (
+            "max_speed_kmh",
+            "max_steer_deg",
+            "episode_s",
+            "eval_timeout_s",
+            "stuck_s",
+            "command_distance_m",
+            "light_range_m",
+            "lost_route_m",
+        ):
             check_field(getattr(self, name) > 0, where, name, "must be > 0")
 
     @property

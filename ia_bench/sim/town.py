@@ -159,7 +159,7 @@ class Town:
 
     def road_lanes(self) -> np.ndarray:
         """Indices of lanes where vehicles may spawn (roads and highway, no connectors)."""
-        return np.array([l.index for l in self.lanes if l.kind != LaneKind.CONNECTOR])
+        return np.array([lane.index for lane in self.lanes if lane.kind != LaneKind.CONNECTOR])
 
     @cached_property
     def lane_predecessor(self) -> dict[int, int]:
@@ -184,9 +184,11 @@ class Town:
 
 def _grid_coordinates(spec: TownSpec) -> tuple[np.ndarray, np.ndarray]:
     rng = np.random.default_rng(spec.layout_seed)
+
     def axis(n):
         gaps = spec.block_length + rng.uniform(-spec.block_jitter, spec.block_jitter, n - 1)
         return np.concatenate([[0.0], np.cumsum(gaps)])
+
     return axis(spec.cols), axis(spec.rows)  # x per column, y per row
 
 
@@ -207,7 +209,10 @@ def _links(spec: TownSpec) -> set[tuple[tuple[int, int], int]]:
 def _check_connected(spec: TownSpec, arms: dict[tuple[int, int], set[int]]) -> None:
     for node, node_arms in arms.items():
         if len(node_arms) < 2:
-            raise ConfigError(f"town {spec.name}.removed_links: intersection r{node[0]}c{node[1]} keeps {len(node_arms)} road(s); every intersection needs >= 2")
+            raise ConfigError(
+                f"town {spec.name}.removed_links: intersection r{node[0]}c{node[1]} keeps {len(node_arms)} road(s); "
+                "every intersection needs >= 2"
+            )
     start = next(iter(arms))
     seen, todo = {start}, [start]
     while todo:
@@ -241,7 +246,9 @@ def build_town(spec: TownSpec) -> Town:
     _check_connected(spec, arms)
     for r in range(spec.rows):
         for c in range(spec.cols):
-            town.intersections.append(Intersection(len(town.intersections), f"r{r}c{c}", r, c, np.array([xs[c], ys[r]])))
+            town.intersections.append(
+                Intersection(len(town.intersections), f"r{r}c{c}", r, c, np.array([xs[c], ys[r]]))
+            )
     incoming, outgoing = _add_roads(town)
     for inter in town.intersections:
         present = arms[(inter.row, inter.col)]
@@ -274,9 +281,15 @@ def _add_roads(town: Town) -> tuple[dict, dict]:
             frm, to = f"{a.name}.{ARM_NAMES[out_arm]}o", f"{b.name}.{ARM_NAMES[in_arm]}i"
             for k in range(n_lanes):
                 offset = -(k + 0.5) * w
-                lane = StraightLane(a.center + u * h + nrm * offset, b.center - u * h + nrm * offset, width=w,
-                                    line_types=(LineType.CONTINUOUS if k == n_lanes - 1 else LineType.STRIPED,
-                                                LineType.CONTINUOUS_LINE if k == 0 else LineType.STRIPED))
+                lane = StraightLane(
+                    a.center + u * h + nrm * offset,
+                    b.center - u * h + nrm * offset,
+                    width=w,
+                    line_types=(
+                        LineType.CONTINUOUS if k == n_lanes - 1 else LineType.STRIPED,
+                        LineType.CONTINUOUS_LINE if k == 0 else LineType.STRIPED,
+                    ),
+                )
                 stop_s = lane.length - spec.crosswalk_width - 1.0
                 idx = town._add_lane(lane, frm, to, LaneKind.ROAD, k, intersection=b.index, stop_s=stop_s)
                 incoming.setdefault((b.index, in_arm), []).append(idx)
@@ -284,7 +297,9 @@ def _add_roads(town: Town) -> tuple[dict, dict]:
             road_len = np.linalg.norm(b.center - a.center) - 2 * h
             town.road_polygons.append(_rect(a.center, u, h, h + road_len, -road_half, 0.0))
             # Kerb-side sidewalk of this direction (the other direction adds the other side).
-            town.sidewalk_polygons.append(_rect(a.center, u, h, h + road_len, -road_half - spec.sidewalk_width, -road_half))
+            town.sidewalk_polygons.append(
+                _rect(a.center, u, h, h + road_len, -road_half - spec.sidewalk_width, -road_half)
+            )
     for lanes in incoming.values():
         for k, idx in enumerate(lanes):
             town.lanes[idx].left = lanes[k - 1] if k > 0 else -1
@@ -305,7 +320,15 @@ def _add_approaches(town: Town, inter: Intersection, present: set[int], incoming
             light = center + u * (h + spec.crosswalk_width + 1.0) + nrm * (road_half + 0.5 * spec.sidewalk_width)
         else:
             light = center - u * (h + 1.0) + nrm * (0.5 * road_half)
-        app = Approach(len(town.approaches), inter.index, arm, lanes, town.lanes[lanes[0]].stop_s, light, float(np.arctan2(u[1], u[0])))
+        app = Approach(
+            len(town.approaches),
+            inter.index,
+            arm,
+            lanes,
+            town.lanes[lanes[0]].stop_s,
+            light,
+            float(np.arctan2(u[1], u[0])),
+        )
         town.approaches.append(app)
         inter.approaches[arm] = app.index
         for idx in lanes:
@@ -330,9 +353,20 @@ def _add_connectors(town: Town, inter: Intersection, present: set[int], outgoing
             out = exit_arm(arm, manoeuvre)
             for k in lanes_for[manoeuvre]:
                 src, dst = app.lanes[k], outgoing[(inter.index, out)][k]
-                lane = _connector(town.hw_lanes[src].end, town.hw_lanes[src].heading, town.hw_lanes[dst].start, manoeuvre, w)
-                idx = town._add_lane(lane, f"{inter.name}.{ARM_NAMES[arm]}i", f"{inter.name}.{ARM_NAMES[out]}o", LaneKind.CONNECTOR, k,
-                                     approach=app.index, intersection=inter.index, manoeuvre=manoeuvre, successors=[dst])
+                lane = _connector(
+                    town.hw_lanes[src].end, town.hw_lanes[src].heading, town.hw_lanes[dst].start, manoeuvre, w
+                )
+                idx = town._add_lane(
+                    lane,
+                    f"{inter.name}.{ARM_NAMES[arm]}i",
+                    f"{inter.name}.{ARM_NAMES[out]}o",
+                    LaneKind.CONNECTOR,
+                    k,
+                    approach=app.index,
+                    intersection=inter.index,
+                    manoeuvre=manoeuvre,
+                    successors=[dst],
+                )
                 town.lanes[src].successors.append(idx)
                 app.connectors.setdefault(manoeuvre, []).append(idx)
 
@@ -367,33 +401,37 @@ class TopologyArrays:
     departs_from: np.ndarray  # connectors: the road lane they leave from; else -1
     connector_approach: np.ndarray  # connectors: the approach they leave; else -1
     approach_intersection: np.ndarray  # (A,) the intersection of each approach
-    siblings: np.ndarray  # (lanes, S) connectors: the others that leave the same road lane (they overlap at first); -1 padded
+    siblings: (
+        np.ndarray
+    )  # (lanes, S) connectors: the others that leave the same road lane (they overlap at first); -1 padded
 
     @classmethod
     def of(cls, town: Town) -> TopologyArrays:
         lanes = town.lanes
+
         def arr(f, dtype=int):
-            return np.array([f(l) for l in lanes], dtype=dtype)
-        is_conn = arr(lambda l: l.kind == LaneKind.CONNECTOR, bool)
+            return np.array([f(lane) for lane in lanes], dtype=dtype)
+
+        is_conn = arr(lambda lane: lane.kind == LaneKind.CONNECTOR, bool)
         inter = np.array([a.intersection for a in town.approaches])
-        departs_from = np.array([town.lane_predecessor.get(l.index, -1) for l in lanes])
+        departs_from = np.array([town.lane_predecessor.get(lane.index, -1) for lane in lanes])
         leaving = {d: np.flatnonzero(is_conn & (departs_from == d)) for d in set(departs_from[is_conn].tolist())}
         width = max(1, max((len(c) for c in leaving.values()), default=1) - 1)
         siblings = np.full((len(lanes), width), -1)
         for connectors in leaving.values():
             for c in connectors:
                 others = connectors[connectors != c]
-                siblings[c, :len(others)] = others
+                siblings[c, : len(others)] = others
         return cls(
-            kind=arr(lambda l: int(l.kind)),
-            number=arr(lambda l: l.number),
-            left=arr(lambda l: l.left),
-            right=arr(lambda l: l.right),
-            successor=arr(lambda l: l.successors[0] if l.kind != LaneKind.ROAD else -1),
-            stop_approach=arr(lambda l: l.approach if l.kind == LaneKind.ROAD else -1),
-            stop_s=arr(lambda l: l.stop_s if l.kind == LaneKind.ROAD else np.inf, float),
+            kind=arr(lambda lane: int(lane.kind)),
+            number=arr(lambda lane: lane.number),
+            left=arr(lambda lane: lane.left),
+            right=arr(lambda lane: lane.right),
+            successor=arr(lambda lane: lane.successors[0] if lane.kind != LaneKind.ROAD else -1),
+            stop_approach=arr(lambda lane: lane.approach if lane.kind == LaneKind.ROAD else -1),
+            stop_s=arr(lambda lane: lane.stop_s if lane.kind == LaneKind.ROAD else np.inf, float),
             departs_from=departs_from,
-            connector_approach=np.where(is_conn, arr(lambda l: l.approach), -1),
+            connector_approach=np.where(is_conn, arr(lambda lane: lane.approach), -1),
             approach_intersection=inter,
             siblings=siblings,
         )
@@ -409,8 +447,15 @@ def _connector(p: np.ndarray, heading: float, q: np.ndarray, manoeuvre: Manoeuvr
     center = p + side * left_normal(d) * radius
     assert abs(abs(np.dot(q - p, left_normal(d))) - radius) < 1e-6, "connector is not a quarter circle"
     phase = float(np.arctan2(*(p - center)[::-1]))
-    return CircularLane(center, radius, phase, phase + side * np.pi / 2, clockwise=side > 0,
-                        width=width, line_types=(LineType.NONE, LineType.NONE))
+    return CircularLane(
+        center,
+        radius,
+        phase,
+        phase + side * np.pi / 2,
+        clockwise=side > 0,
+        width=width,
+        line_types=(LineType.NONE, LineType.NONE),
+    )
 
 
 def _add_highway_loop(town: Town, xs: np.ndarray, ys: np.ndarray) -> None:
@@ -444,11 +489,24 @@ def _add_highway_loop(town: Town, xs: np.ndarray, ys: np.ndarray) -> None:
 
             def arc(k, c=arc_centre, phase=phase, direction=direction):
                 radius = rc + direction * (k + 0.5) * w
-                return CircularLane(c, radius, phase, phase + direction * np.pi / 2, clockwise=direction > 0, width=w, line_types=line_types(k))
+                return CircularLane(
+                    c,
+                    radius,
+                    phase,
+                    phase + direction * np.pi / 2,
+                    clockwise=direction > 0,
+                    width=w,
+                    line_types=line_types(k),
+                )
 
             pieces += [side, arc]
-        ids = [[town._add_lane(make(k), f"{tag}.{p}", f"{tag}.{(p + 1) % len(pieces)}", LaneKind.HIGHWAY, k) for k in range(n)]
-               for p, make in enumerate(pieces)]
+        ids = [
+            [
+                town._add_lane(make(k), f"{tag}.{p}", f"{tag}.{(p + 1) % len(pieces)}", LaneKind.HIGHWAY, k)
+                for k in range(n)
+            ]
+            for p, make in enumerate(pieces)
+        ]
         for p, lanes in enumerate(ids):
             for k, idx in enumerate(lanes):
                 info = town.lanes[idx]
@@ -457,7 +515,9 @@ def _add_highway_loop(town: Town, xs: np.ndarray, ys: np.ndarray) -> None:
                 info.right = lanes[k + 1] if k + 1 < n else -1
                 town.road_polygons.append(_lane_polygon(town.hw_lanes[idx], -0.5 * w, 0.5 * w))
                 if k == n - 1:
-                    town.sidewalk_polygons.append(_lane_polygon(town.hw_lanes[idx], -0.5 * w - spec.sidewalk_width, -0.5 * w))
+                    town.sidewalk_polygons.append(
+                        _lane_polygon(town.hw_lanes[idx], -0.5 * w - spec.sidewalk_width, -0.5 * w)
+                    )
 
 
 def _lane_polygon(lane, r0: float, r1: float, step: float = 2.0) -> np.ndarray:
@@ -489,14 +549,26 @@ def _walk_graph(town: Town, arms: dict[tuple[int, int], set[int]]) -> WalkGraph:
             u, nrm = ARM_UNIT[arm], left_normal(ARM_UNIT[arm])
             for side in (1, -1):
                 node_of[(inter.index, arm, side)] = add(inter.center + u * along + nrm * side * lateral)
-            edges.append((node_of[(inter.index, arm, 1)], node_of[(inter.index, arm, -1)], WalkKind.CROSSWALK, inter.approaches[arm]))
+            edges.append(
+                (
+                    node_of[(inter.index, arm, 1)],
+                    node_of[(inter.index, arm, -1)],
+                    WalkKind.CROSSWALK,
+                    inter.approaches[arm],
+                )
+            )
         for i, arm in enumerate(present):
             nxt = present[(i + 1) % len(present)]
             gap = (nxt - arm) % 4 or 4
             chain = [node_of[(inter.index, arm, 1)]]
             for step in range(gap if gap > 1 else 0):  # around the outer box corners of missing arms
                 a = (arm + step) % 4
-                chain.append(add(inter.center + (town.half_size + 0.5 * spec.sidewalk_width) * (ARM_UNIT[a] + ARM_UNIT[(a + 1) % 4])))
+                chain.append(
+                    add(
+                        inter.center
+                        + (town.half_size + 0.5 * spec.sidewalk_width) * (ARM_UNIT[a] + ARM_UNIT[(a + 1) % 4])
+                    )
+                )
             chain.append(node_of[(inter.index, nxt, -1)])
             edges.extend((p, q, WalkKind.CORNER, -1) for p, q in itertools.pairwise(chain))
     by_rc = {(i.row, i.col): i for i in town.intersections}

@@ -25,7 +25,8 @@ VEHICLE_LENGTH = 4.6
 VEHICLE_WIDTH = 1.9
 MAX_DECEL = 8.0  # physical braking limit (m/s^2)
 VEHICLE_REACH_M = 60.0  # background drivers look for pedestrians this far (farther ones cannot matter to IDM)
-CONNECTOR_OVERLAP_M = 4.0  # connectors leaving one lane overlap over their first metres (a right turn's arc is 1 m aside at 4 m)
+# connectors leaving one lane overlap over their first metres (a right turn's arc is 1 m aside at 4 m)
+CONNECTOR_OVERLAP_M = 4.0
 
 
 @dataclass
@@ -57,7 +58,14 @@ PATH_WIDTH = 4  # lanes per driver's path: a vehicle's 3 route lanes (padded), t
 
 
 class BackgroundTraffic:
-    def __init__(self, town: Town, spec: TrafficSpec, rng: np.random.Generator, count: int, keep_clear: list[tuple[int, float]] = ()):
+    def __init__(
+        self,
+        town: Town,
+        spec: TrafficSpec,
+        rng: np.random.Generator,
+        count: int,
+        keep_clear: list[tuple[int, float]] = (),
+    ):
         self.town, self.spec, self.rng = town, spec, rng
         self.topo = town.topology
         n = count
@@ -100,10 +108,12 @@ class BackgroundTraffic:
             for _ in range(200):
                 lane = int(self.rng.choice(roads, p=weights))
                 s = self.rng.uniform(5.0, self.town.table.length[lane] - 5.0)
-                if all(l != lane or abs(s - s2) > 12.0 for l, s2 in taken):
+                if all(other != lane or abs(s - s2) > 12.0 for other, s2 in taken):
                     break
             else:
-                raise RuntimeError(f"could not place {len(self)} vehicles in town {self.town.spec.name}: lower traffic.vehicles")
+                raise RuntimeError(
+                    f"could not place {len(self)} vehicles in town {self.town.spec.name}: lower traffic.vehicles"
+                )
             taken.append((lane, s))
             self.route[i, 0], self.s[i] = lane, s
             self.route[i, 1] = self._plan_after(lane)
@@ -113,7 +123,9 @@ class BackgroundTraffic:
         return self.town.table.pose(self.lane, self.s, self.lateral)
 
     # -- one tick -------------------------------------------------------------------------
-    def step(self, dt: float, lights: TrafficLights, crossers: tuple[np.ndarray, np.ndarray], ego: Occupant) -> Perception:
+    def step(
+        self, dt: float, lights: TrafficLights, crossers: tuple[np.ndarray, np.ndarray], ego: Occupant
+    ) -> Perception:
         """Advance all vehicles by ``dt``. crossers: positions and walking directions of
         crossing pedestrians. Leaders and pedestrians are found for the vehicles and the ego
         in one pass (the ego's row is the last)."""
@@ -141,8 +153,9 @@ class BackgroundTraffic:
         positions = np.vstack([self.position, ego.position])
         reach = np.append(np.full(n, VEHICLE_REACH_M), ego.reach)
         band = BLOCKING_HALF_WIDTH + np.abs(np.append(self.lateral, ego.lateral))
-        ped_gaps, hold = pedestrian_gaps(table, paths, bases, lengths, speeds, positions, reach, *crossers, band,
-                                          APPROACH_MARGIN)
+        ped_gaps, hold = pedestrian_gaps(
+            table, paths, bases, lengths, speeds, positions, reach, *crossers, band, APPROACH_MARGIN
+        )
         perception = Perception(float(all_gaps[n]), float(ped_gaps[n]), hold)
         ped_gap = ped_gaps[:n]
         if n == 0:
@@ -159,7 +172,9 @@ class BackgroundTraffic:
         app = topo.stop_approach[ahead]
         gap = base[:, :2] + topo.stop_s[ahead] - 0.5 * self.length[:, None]
         speed2 = np.broadcast_to(self.speed[:, None], gap.shape)
-        stop = (app >= 0) & (gap > 0) & (must_stop(lights.state[app], gap, speed2, spec.idm_comfort_decel) | blocked[app])
+        stop = (
+            (app >= 0) & (gap > 0) & (must_stop(lights.state[app], gap, speed2, spec.idm_comfort_decel) | blocked[app])
+        )
         stop_gap = np.where(stop, gap, FAR).min(axis=1)
 
         # Curve speeds: slow down ahead of arcs to v = sqrt(a_lat R).
@@ -168,8 +183,16 @@ class BackgroundTraffic:
 
         gaps = np.stack([lead_gap, stop_gap, ped_gap], axis=1)
         obstacle_speed = np.stack([lead_speed, np.zeros(n), np.zeros(n)], axis=1)
-        accel = idm_acceleration(self.speed, v0, gaps, obstacle_speed, spec.idm_max_accel, spec.idm_comfort_decel,
-                                 spec.idm_time_headway_s, spec.idm_min_gap_m)
+        accel = idm_acceleration(
+            self.speed,
+            v0,
+            gaps,
+            obstacle_speed,
+            spec.idm_max_accel,
+            spec.idm_comfort_decel,
+            spec.idm_time_headway_s,
+            spec.idm_min_gap_m,
+        )
         accel = np.maximum(accel, -MAX_DECEL)
         new_speed = np.maximum(self.speed + accel * dt, 0.0)
         self.s += 0.5 * (self.speed + new_speed) * dt
@@ -191,12 +214,16 @@ class BackgroundTraffic:
         topo, table, w = self.topo, self.town.table, self.town.spec.lane_width
         lane = self.route[:, 0]
         depart = topo.departs_from[self.route[:, 1]]
-        need = np.flatnonzero((depart >= 0) & (depart != lane) & (self.prev_lane < 0) & (topo.kind[lane] == LaneKind.ROAD))
+        need = np.flatnonzero(
+            (depart >= 0) & (depart != lane) & (self.prev_lane < 0) & (topo.kind[lane] == LaneKind.ROAD)
+        )
         if len(need):
             lane, s = lane[need], self.s[need]
             target = np.where(topo.number[depart[need]] < topo.number[lane], topo.left[lane], topo.right[lane])
             room = 0.5 * (cand_len[None, :] + self.length[need, None]) + 3.0 + 0.8 * self.speed[need, None]
-            blocked = ((cand_lanes[None, :] == target[:, None]) & (np.abs(cand_s[None, :] - s[:, None]) < room)).any(axis=1)
+            blocked = ((cand_lanes[None, :] == target[:, None]) & (np.abs(cand_s[None, :] - s[:, None]) < room)).any(
+                axis=1
+            )
             go = ~blocked & (s > 10.0)  # not where traffic merges in from the box
             for i, old, new in zip(need[go], lane[go], target[go]):
                 self.prev_lane[i], self.route[i, 0] = old, new
@@ -222,5 +249,9 @@ def _with_siblings(siblings: np.ndarray, lanes, s, lengths, speeds) -> tuple[np.
     start = np.flatnonzero((lanes >= 0) & (s - 0.5 * lengths < CONNECTOR_OVERLAP_M))
     row, column = np.nonzero(siblings[lanes[start]] >= 0)
     copies = start[row]
-    return (np.concatenate([lanes, siblings[lanes[copies], column]]), np.concatenate([s, s[copies]]),
-            np.concatenate([lengths, lengths[copies]]), np.concatenate([speeds, speeds[copies]]))
+    return (
+        np.concatenate([lanes, siblings[lanes[copies], column]]),
+        np.concatenate([s, s[copies]]),
+        np.concatenate([lengths, lengths[copies]]),
+        np.concatenate([speeds, speeds[copies]]),
+    )

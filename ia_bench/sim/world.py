@@ -39,9 +39,18 @@ from ia_bench.vocab import Command, LightState
 
 PATH_HORIZON_M = 80.0  # how far along the route the ego looks for obstacles
 EVENTS = (
-    "collision_vehicle", "collision_pedestrian", "collision_static", "red_light", "off_route",
-    "stuck", "intersection_crossed", "light_passed", "pedestrian_encountered", "pedestrian_passed",
-    "route_complete", "lost_route",
+    "collision_vehicle",
+    "collision_pedestrian",
+    "collision_static",
+    "red_light",
+    "off_route",
+    "stuck",
+    "intersection_crossed",
+    "light_passed",
+    "pedestrian_encountered",
+    "pedestrian_passed",
+    "route_complete",
+    "lost_route",
 )
 LIGHT_TYPES = {"none": 0, "us": 1, "eu": 2}
 
@@ -90,13 +99,19 @@ class EpisodeStats:
 
 
 class World:
-    def __init__(self, town: str | dict | TownSpec | Town, traffic: str | dict | TrafficSpec = "default",
-                 spec: WorldSpec | dict | None = None):
+    def __init__(
+        self,
+        town: str | dict | TownSpec | Town,
+        traffic: str | dict | TrafficSpec = "default",
+        spec: WorldSpec | dict | None = None,
+    ):
         self.town = town if isinstance(town, Town) else build_town(town_spec(town))
         self.traffic_spec = traffic_spec(traffic)
         self.spec = spec if isinstance(spec, WorldSpec) else WorldSpec.from_dict(spec or {})
         if self.spec.spawn == "highway" and not self.town.spec.highway_loop:
-            raise ConfigError(f"world.spawn: 'highway' needs a town with a highway loop; {self.town.spec.name} has none")
+            raise ConfigError(
+                f"world.spawn: 'highway' needs a town with a highway loop; {self.town.spec.name} has none"
+            )
         self._approach_intersection = np.array([a.intersection for a in self.town.approaches], dtype=int)
         self._approach_arm = np.array([a.arm for a in self.town.approaches], dtype=int)
 
@@ -122,7 +137,9 @@ class World:
         self.road = Road(network=town.network, np_random=np.random.RandomState(0))
         self.ego = EgoVehicle(self.road, town.lanes[lane].key, xy, float(heading), np.deg2rad(spec.max_steer_deg))
         self.road.vehicles.append(self.ego)
-        self.traffic = BackgroundTraffic(town, self.traffic_spec, rngs[2], self.traffic_spec.vehicles, keep_clear=[(lane, s)])
+        self.traffic = BackgroundTraffic(
+            town, self.traffic_spec, rngs[2], self.traffic_spec.vehicles, keep_clear=[(lane, s)]
+        )
         self.pedestrians = Pedestrians(town, self.traffic_spec, rngs[3], self.traffic_spec.pedestrians)
         self.t = 0.0
         self.stats = EpisodeStats()
@@ -157,8 +174,13 @@ class World:
         seen = self.traffic.step(dt, self.lights, crossers, self.occupant())
         self.obstacle = min(seen.vehicle_gap, seen.pedestrian_gap)
         traffic, ego = self.traffic, self.ego
-        bodies = (np.vstack([traffic.position, ego.position]), np.append(traffic.heading, ego.heading),
-                  np.append(traffic.length, ego.LENGTH), np.append(traffic.width, ego.WIDTH), np.append(traffic.speed, ego.speed))
+        bodies = (
+            np.vstack([traffic.position, ego.position]),
+            np.append(traffic.heading, ego.heading),
+            np.append(traffic.length, ego.LENGTH),
+            np.append(traffic.width, ego.WIDTH),
+            np.append(traffic.speed, ego.speed),
+        )
         self.pedestrians.step(dt, self.lights, seen.hold, bodies)
         if self.t >= self._next_pedestrian_spawn:
             self._spawn_pedestrian_ahead()
@@ -189,7 +211,10 @@ class World:
             if self.lights.state[topo.stop_approach[leg.lane]] == LightState.RED:
                 events["red_light"] += 1
         self._front_before = front
-        if route.n_orders is not None and self.stats.counts["intersection_crossed"] + events["intersection_crossed"] >= route.n_orders > 0:
+        if (
+            route.n_orders is not None
+            and self.stats.counts["intersection_crossed"] + events["intersection_crossed"] >= route.n_orders > 0
+        ):
             events["route_complete"] = 1
 
     def occupant(self) -> Occupant:
@@ -202,8 +227,16 @@ class World:
             lanes.append(topo.left[lane])
         elif self.r < -margin and topo.right[lane] >= 0:
             lanes.append(topo.right[lane])
-        return Occupant(np.array(lanes), np.full(len(lanes), self.s), self.ego.LENGTH, self.ego.speed, *self.path,
-                        self.ego.position, PATH_HORIZON_M, self.r)
+        return Occupant(
+            np.array(lanes),
+            np.full(len(lanes), self.s),
+            self.ego.LENGTH,
+            self.ego.speed,
+            *self.path,
+            self.ego.position,
+            PATH_HORIZON_M,
+            self.r,
+        )
 
     def _spawn_pedestrian_ahead(self) -> None:
         """Evaluation protocol: a pedestrian starts crossing 25-40 m ahead on the route."""
@@ -236,8 +269,18 @@ class World:
         ego, traffic, peds = self.ego, self.traffic, self.pedestrians
         d = traffic.position - ego.position
         near = np.flatnonzero(d[:, 0] ** 2 + d[:, 1] ** 2 < (0.5 * (ego.LENGTH + traffic.length) + 1.0) ** 2)
-        hit = near[rectangles_overlap(ego.position, ego.heading, ego.LENGTH, ego.WIDTH, traffic.position[near],
-                                      traffic.heading[near], traffic.length[near], traffic.width[near])]
+        hit = near[
+            rectangles_overlap(
+                ego.position,
+                ego.heading,
+                ego.LENGTH,
+                ego.WIDTH,
+                traffic.position[near],
+                traffic.heading[near],
+                traffic.length[near],
+                traffic.width[near],
+            )
+        ]
         touching = set(hit.tolist())
         events["collision_vehicle"] += len(touching - self._touching_vehicles)
         self._touching_vehicles = touching
@@ -245,7 +288,11 @@ class World:
         close = np.flatnonzero(peds.active & (d[:, 0] ** 2 + d[:, 1] ** 2 < 30.0**2))
         ids = set()
         if ego.speed > MOVING_SPEED:  # a stopped car hits nobody
-            touch = close[discs_touch_rectangle(ego.position, ego.heading, ego.LENGTH, ego.WIDTH, peds.position[close], PEDESTRIAN_RADIUS)]
+            touch = close[
+                discs_touch_rectangle(
+                    ego.position, ego.heading, ego.LENGTH, ego.WIDTH, peds.position[close], PEDESTRIAN_RADIUS
+                )
+            ]
             ids = set(peds.ids[touch].tolist())
         events["collision_pedestrian"] += len(ids - self._touching_pedestrians)
         self._touching_pedestrians = ids
@@ -306,7 +353,9 @@ class World:
         arcs = table.is_arc[lanes]
         if not arcs.any():
             return np.inf
-        reach = rw.curve_lateral_accel_mps2 * table.radius[lanes[arcs]] + 2.0 * rw.comfort_decel_mps2 * np.maximum(base[arcs], 0.0)
+        reach = rw.curve_lateral_accel_mps2 * table.radius[lanes[arcs]] + 2.0 * rw.comfort_decel_mps2 * np.maximum(
+            base[arcs], 0.0
+        )
         return float(np.sqrt(reach.min()))
 
     def stop_gap(self) -> float:
@@ -314,7 +363,9 @@ class World:
         app, gap = self.light_ahead()
         if app < 0 or gap < 0:
             return FAR
-        stop = must_stop(self.lights.state[app], np.array(gap), np.array(self.ego.speed), self.traffic_spec.idm_comfort_decel)
+        stop = must_stop(
+            self.lights.state[app], np.array(gap), np.array(self.ego.speed), self.traffic_spec.idm_comfort_decel
+        )
         return gap if bool(stop) else FAR
 
     def _observe(self, events: dict[str, int], terminal: tuple[bool, bool, str | None] | None) -> StepResult:
@@ -328,19 +379,29 @@ class World:
         state = int(self.lights.state[app]) if present else -1
         obstacle = self.obstacle
         aff = Affordances(
-            light_present=present, light_green=state == LightState.GREEN, light_state=state,
+            light_present=present,
+            light_green=state == LightState.GREEN,
+            light_state=state,
             light_distance=light_gap if present else spec.light_range_m,
             light_type=LIGHT_TYPES[self.town.spec.light_placement] if present else 0,
             in_intersection=self.town.lanes[leg.lane].kind == LaneKind.CONNECTOR,
-            lateral_distance=lateral, rotation=rotation,
-            command=self.route.command(self.s, spec.command_distance_m), speed=float(ego.speed),
+            lateral_distance=lateral,
+            rotation=rotation,
+            command=self.route.command(self.s, spec.command_distance_m),
+            speed=float(ego.speed),
             obstacle_distance=obstacle,
         )
-        desired = self.adaptive_desired_speed(obstacle, self.stop_gap(), rw.stop_profile) if rw.adaptive_speed else spec.max_speed
+        desired = (
+            self.adaptive_desired_speed(obstacle, self.stop_gap(), rw.stop_profile)
+            if rw.adaptive_speed
+            else spec.max_speed
+        )
         if rw.curve_speed:
             desired = min(desired, self.curve_speed())
         terminated, truncated, reason = terminal or (False, False, None)
-        terms = reward_terms(float(ego.speed), desired, spec.max_speed, lateral, rotation, rw, terminated and reason != "route_complete")
+        terms = reward_terms(
+            float(ego.speed), desired, spec.max_speed, lateral, rotation, rw, terminated and reason != "route_complete"
+        )
         if terminal is not None:
             for key, value in events.items():
                 self.stats.counts[key] += value
@@ -363,7 +424,14 @@ class World:
                 events["off_route"] += 1
             if self._stuck_time >= spec.stuck_s:
                 events["stuck"] += 1
-            for reason in ("collision_vehicle", "collision_pedestrian", "collision_static", "red_light", "off_route", "stuck"):
+            for reason in (
+                "collision_vehicle",
+                "collision_pedestrian",
+                "collision_static",
+                "red_light",
+                "off_route",
+                "stuck",
+            ):
                 if events[reason]:
                     return True, False, reason
             return False, self.t >= spec.episode_s, "timeout" if self.t >= spec.episode_s else None
@@ -375,7 +443,9 @@ class World:
         return False, self.t >= spec.eval_timeout_s, "timeout" if self.t >= spec.eval_timeout_s else None
 
 
-def reward_terms(speed: float, desired: float, max_speed: float, lateral: float, rotation: float, spec, terminated: bool) -> dict[str, float]:
+def reward_terms(
+    speed: float, desired: float, max_speed: float, lateral: float, rotation: float, spec, terminated: bool
+) -> dict[str, float]:
     """The paper's reward, term by term.
 
     speed:     1 at the desired speed, linearly to 0 at standstill (below) or at
