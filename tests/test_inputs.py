@@ -83,9 +83,8 @@ def test_the_predicted_torso_reads_the_encoders_heads_as_the_oracles_vector():
         "intersection": [5.0, -5.0],
         "regression": [0.5, 0.7, 0.1],
     }
-    with (
-        torch.no_grad()
-    ):  # heads that ignore the image: a green light 22.5 m ahead, 0.7 m left, turned 0.05 rad, outside a box
+    # heads that ignore the image: a green light 22.5 m ahead, 0.7 m left, turned 0.05 rad, outside a box
+    with torch.no_grad():
         for name, bias in heads.items():
             last = getattr(model, name)[-1]
             last.weight.zero_()

@@ -492,9 +492,8 @@ def test_frozen_features_and_probes(data, trained):
     assert not any(p.requires_grad for p in encoder.encoder.parameters())
     low = FrozenEncoder(trained / CHECKPOINT, dtype=torch.bfloat16).features(stacks)
     assert np.allclose(low, features, rtol=0.1, atol=0.1 * np.abs(features).max())
-    with (
-        torch.no_grad()
-    ):  # a decoder that says "road" for the older frames' masks and "moving obstacle" for the current one's
+    # a decoder that says "road" for the older frames' masks and "moving obstacle" for the current one's
+    with torch.no_grad():
         out = encoder.model.decoder.out
         out.weight.zero_(), out.bias.zero_()
         out.bias.view(4, len(SemanticClass))[:-1, SemanticClass.ROAD] = 1.0

@@ -249,9 +249,8 @@ def bench_scale(scale: str, args: argparse.Namespace, repeats: int, loop_s: floa
         config = stage_config(scale, args.town, encoder, tuple(args.overrides))
         agent, apex, resolution = config.agent, config.apex, config.resolution
         save_random_encoder(encoder, config)
-        if (
-            quantization_installed()
-        ):  # the int8 encoder, calibrated on random stacks (its speed does not depend on them)
+        # the int8 encoder, calibrated on random stacks (its speed does not depend on them)
+        if quantization_installed():
             stacks = np.random.default_rng(0).integers(0, 256, (64, 4, resolution, resolution, 3), dtype=np.uint8)
             quantize(load_model(encoder)[0].encoder, frames_tensor(stacks, 4).numpy(), quantized_path(encoder))
         runtime = frozen_encoder(encoder, agent.encoder_precision, agent.encoder_runtime).runtime
@@ -273,9 +272,8 @@ def bench_scale(scale: str, args: argparse.Namespace, repeats: int, loop_s: floa
             f"(the paper's {paper_grid.state_size} features: {wide:.2f}, {ours / wide:.2f}x; "
             f"every branch masked, the release's: {release:.2f}, {ours / release:.2f}x)"
         )
-        if (
-            scale == args.scales[0] and not args.quick
-        ):  # the pixel torsos train a CNN per update: only at the first scale
+        # the pixel torsos train a CNN per update: only at the first scale
+        if scale == args.scales[0] and not args.quick:
             rates = {
                 torso: median(
                     lambda torso=torso: learner_rate(replace(config, encoder=None, torso=torso), args.updates)

@@ -158,9 +158,8 @@ def _on_ray(
     host = ray.remote(num_cpus=1)(_RayEpisodeWorker)
     workers = [host.remote(policy, protocol.env, filming) for _ in range(max(1, min(protocol.workers, len(jobs))))]
     try:
-        for record in ActorPool(workers).map(
-            lambda worker, job: worker.run.remote(protocol, *job), jobs
-        ):  # in job order
+        in_job_order = ActorPool(workers).map(lambda worker, job: worker.run.remote(protocol, *job), jobs)
+        for record in in_job_order:
             received(record)
     finally:
         for worker in workers:

@@ -227,9 +227,8 @@ def agent_key(config: ActorConfig, encoder_key: str) -> dict:
         "apex": apex,
         "seed": config.seed,
     }
-    if (
-        config.torso in inputs.AFFORDANCE_TORSOS
-    ):  # their torso widened by RL (AffordanceTorso): not the casts of earlier agents
+    # their torso widened by RL (AffordanceTorso): not the casts of earlier agents
+    if config.torso in inputs.AFFORDANCE_TORSOS:
         key["affordance_width"] = inputs.AFFORDANCE_WIDTH
     return (
         {**key, "towns": list(config.towns)} if config.towns else key

@@ -194,9 +194,8 @@ class Store:
     def __init__(self, uri: str):
         check_store(uri)
         self.uri, self.read_uri = uri, uri
-        if uri.startswith(
-            SQLITE
-        ):  # read from a consistent copy (SQLite's backup): MLflow never writes the store itself
+        # read from a consistent copy (SQLite's backup): MLflow never writes the store itself
+        if uri.startswith(SQLITE):
             folder = tempfile.mkdtemp(prefix="ia_bench-store-")
             atexit.register(shutil.rmtree, folder, ignore_errors=True)  # at exit: MLflow's clients outlive this object
             copy = Path(folder) / "mlflow.db"

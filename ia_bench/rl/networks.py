@@ -196,9 +196,8 @@ class StackedIQN(nn.Module):
     def _embedding(self, taus: torch.Tensor) -> torch.Tensor:
         """phi(tau) (M, B K, S) of every snapshot, computed again only for other taus (the
         protocol's are the same K evenly spread taus at every decision)."""
-        if (
-            self._phi_key is None or self._phi_key.shape != taus.shape or not torch.equal(self._phi_key, taus)
-        ):  # by value
+        # by value
+        if self._phi_key is None or self._phi_key.shape != taus.shape or not torch.equal(self._phi_key, taus):
             (b, k), m = taus.shape, self.tau_weight.shape[0]
             cos = torch.cos(taus[..., None] * self.frequencies).reshape(1, b * k, -1).expand(m, -1, -1)  # (M, B K, E)
             self._phi, self._phi_key = (
