@@ -34,7 +34,7 @@ from ia_bench.rl.snapshots import save_config, save_snapshot
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scales", nargs="+", default=["mini", "paper"])
     parser.add_argument("--town", default="town05")
-    parser.add_argument("--decisions", type=int, default=30, help="observations timed per repeat")
+    parser.add_argument("--decisions", type=int, default=100, help="observations timed per repeat, for both policies")
     parser.add_argument("--repeats", type=int, default=3)
 
 
@@ -59,13 +59,19 @@ def observations(config_env: dict, count: int) -> list[dict]:
     return out
 
 
-def decision_seconds(policy: AgentPolicy, seen: list[dict]) -> float:
-    """Seconds per decision (the encoder, the heads and the bagging), over ``seen``."""
-    policy.act(seen[0])  # warm-up
-    start = time.perf_counter()
-    for observation in seen:
-        policy.act(observation)
-    return (time.perf_counter() - start) / len(seen)
+def paired_seconds(single: AgentPolicy, bagged: AgentPolicy, seen: list[dict]) -> tuple[float, float]:
+    """Seconds per decision (the encoder, the heads and the bagging) of both policies over
+    ``seen``, each observation timed for one then the other (which goes first alternates), so
+    that the machine's drift falls on both alike: timed one after the other, the same policy
+    differed by more than the overhead measured."""
+    single.act(seen[0]), bagged.act(seen[0])  # warm-up
+    spent = {id(single): 0.0, id(bagged): 0.0}
+    for i, observation in enumerate(seen):
+        for policy in (single, bagged) if i % 2 == 0 else (bagged, single):
+            start = time.perf_counter()
+            policy.act(observation)
+            spent[id(policy)] += time.perf_counter() - start
+    return spent[id(single)] / len(seen), spent[id(bagged)] / len(seen)
 
 
 def run(args: argparse.Namespace) -> None:
@@ -76,9 +82,7 @@ def run(args: argparse.Namespace) -> None:
             random_agent(folder, scale, args.town)
             single, bagged = AgentPolicy(folder, bagging="none"), AgentPolicy(folder, bagging="q_mean")
             seen = observations(single.config.env, args.decisions)
-            timed = [
-                (decision_seconds(single, seen), decision_seconds(bagged, seen)) for _ in range(args.repeats)
-            ]  # interleaved: no drift between them
+            timed = [paired_seconds(single, bagged, seen) for _ in range(args.repeats)]
             one, three = (statistics.median(t) for t in zip(*timed))
             agent = single.config.agent
             print(

@@ -57,6 +57,11 @@ def learner_threads(apex: ApexSpec) -> int:
     return max(1, (os.cpu_count() or 1) - apex.actors * apex.actor_threads)
 
 
+# Where actors and learner want more cores than there are, the learner runs first: the oracle's
+# mini loop on 2 AVX2 cores, 171-182 env steps/s at equal niceness, 201-211 at 5, 198-217 at 10-19.
+ACTOR_NICENESS = 5
+
+
 def _starts(written: list[int], apex: ApexSpec, index: int) -> list[int]:
     return written[index * apex.envs_per_actor : (index + 1) * apex.envs_per_actor]
 
@@ -84,7 +89,9 @@ def _worker(
     config: ActorConfig, index: int, round_seed: int, stream_starts: list[int], threads: int, connection
 ) -> None:
     """A ProcessBackend actor: (weights, steps) in, its round's Report out, until None; an
-    exception goes back as its traceback, for the learner's process to raise."""
+    exception goes back as its traceback, for the learner's process to raise. Its process
+    yields the cores to the learner's (``ACTOR_NICENESS``): the learner sets the loop's pace."""
+    os.nice(ACTOR_NICENESS)
     torch.set_num_threads(threads)
     try:
         actor = build_actor(config, index, round_seed, stream_starts)
