@@ -80,9 +80,8 @@ def test_streamed_stacks_read_as_the_loaded_split(dataset):
     loaded, streamed = load(folder, "all")["images"], streamed_stacks(folder, "all")
     per_shard = [len(np.load(folder / manifest["shards"][str(k)]["file"])["validation"]) for k in range(SPEC.shards)]
     assert len(streamed) == len(loaded) == sum(per_shard)
-    across = slice(
-        per_shard[0] - 1, per_shard[0] + per_shard[1] + 1
-    )  # the end of shard 0, all of shard 1, the start of shard 2
+    # the end of shard 0, all of shard 1, the start of shard 2
+    across = slice(per_shard[0] - 1, per_shard[0] + per_shard[1] + 1)
     for part in (slice(0, 2), across, slice(len(loaded) - 1, None), slice(None), slice(1, 1)):
         assert np.array_equal(streamed[part], loaded[part])
     with pytest.raises(IndexError, match="contiguous"):

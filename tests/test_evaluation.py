@@ -252,9 +252,8 @@ def test_a_dropped_sigterm_ends_an_evaluation_at_its_next_episode_which_then_res
         assert len(episodes) == 2  # only the episode the kill left
         whole, _ = cached_evaluation(policy, _protocol(workers=1), "random", tmp_path / "whole")
     timing = ["wall_s", "steps_per_s"]
-    pd.testing.assert_frame_equal(
-        resumed.drop(columns=timing), whole.drop(columns=timing)
-    )  # as one uninterrupted evaluation
+    # as one uninterrupted evaluation
+    pd.testing.assert_frame_equal(resumed.drop(columns=timing), whole.drop(columns=timing))
     assert not list(tmp_path.glob("killed/evaluation/*/records.partial"))
 
 

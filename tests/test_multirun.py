@@ -70,9 +70,8 @@ def test_the_sweep_in_parallel_then_again_from_the_cache(tmp_path):
         for name, e, s in zip(jobs["tags.mlflow.runName"], jobs["tags.encoder"], jobs["tags.seed"])
     )
     assert (jobs["tags.ia_bench.served_from_cache"] == "false").all()
-    assert set(METRICS) <= set(
-        jobs.columns
-    )  # TL and Ped. are NaN ("NA" in the paper) for an episode that met no light or pedestrian
+    # TL and Ped. are NaN ("NA" in the paper) for an episode that met no light or pedestrian
+    assert set(METRICS) <= set(jobs.columns)
     assert jobs[["metrics.agent_inters_pct", "metrics.agent_osc_deg", "metrics.agent_distance_m"]].notna().all().all()
     # the dataset was collected once, each encoder trained once (whatever the RL seed), each agent once
     cache = tmp_path / ".ia_bench_cache"

@@ -51,9 +51,8 @@ def test_the_errors_count_the_frames_in_the_rewards_range_and_say_how_many_lie_b
     ] == pytest.approx(100 / 3)
     assert table["lateral_corr"] == pytest.approx(np.corrcoef([0.1, 0.5, -0.5], [0.0, 0.5, -1.5])[0, 1])
     blind = summarise(frames([0.0, 0.5, -1.5], [0.2] * 3, [1.0, 2.0, 3.0], [0.0] * 3), world, Augmentation(1.0, 10.0))
-    assert np.isnan(blind["lateral_corr"]) and blind["lateral_mae_m"] == pytest.approx(
-        (0.2 + 0.3 + 1.7) / 3
-    )  # a constant reading
+    # a constant reading
+    assert np.isnan(blind["lateral_corr"]) and blind["lateral_mae_m"] == pytest.approx((0.2 + 0.3 + 1.7) / 3)
 
 
 @pytest.fixture(scope="module")
@@ -98,18 +97,16 @@ def test_the_agent_and_the_augmented_autopilot_are_read_by_the_heads_against_the
     assert autopilot["lateral_true_m"].abs().max() < 0.5  # the expert keeps its lane, the camera on it
     moved = measured(agent, tmp_path, "dataset.lateral_augment_m=1.5", "dataset.yaw_augment_deg=15")
     shift = moved[moved["driver"] == "autopilot"]["lateral_true_m"].to_numpy() - autopilot["lateral_true_m"].to_numpy()
-    assert abs(shift[0]) > 0.05 and shift == pytest.approx(
-        shift[0], abs=1e-6
-    )  # the episode's one viewpoint, the same drive
+    # the episode's one viewpoint, the same drive
+    assert abs(shift[0]) > 0.05 and shift == pytest.approx(shift[0], abs=1e-6)
     agent_frames = [
         f[f["driver"] == "agent"].drop(columns="lateral_heads_m").reset_index(drop=True) for f in (still, moved)
     ]
     pd.testing.assert_frame_equal(*agent_frames)  # the agent's camera is its own: never augmented
     capsys.readouterr()
     by_command = measured(agent, tmp_path, "dataset.lateral_augment_m=0", "dataset.yaw_augment_deg=0", "--by-command")
-    rows = pd.read_csv(
-        io.StringIO(capsys.readouterr().out), sep=r"\s+", skiprows=1
-    )  # the table under its one-line header
+    # the table under its one-line header
+    rows = pd.read_csv(io.StringIO(capsys.readouterr().out), sep=r"\s+", skiprows=1)
     assert set(rows["command"]) == {Command(c).name.lower() for c in by_command["command"]}
     assert rows.groupby("driver")["frames"].sum().to_dict() == by_command["driver"].value_counts().to_dict()
 

@@ -156,12 +156,10 @@ def test_the_cache_identity_holds_later_fields_only_where_they_are_set():
 def test_the_cache_identity_ignores_what_a_variant_does_not_train():
     all_losses, noseg, notl, random = (EncoderVariant.preset(name) for name in ("all", "noseg", "notl", "random"))
     weighted = TrainSpec(class_weighting="inverse_sqrt", light_state_weighting="balanced")
-    assert weighted.trained_by(noseg) == TrainSpec(light_state_weighting="balanced").trained_by(
-        noseg
-    )  # no segmentation loss
-    assert weighted.trained_by(notl) == TrainSpec(class_weighting="inverse_sqrt").trained_by(
-        notl
-    )  # no light-state loss
+    # no segmentation loss
+    assert weighted.trained_by(noseg) == TrainSpec(light_state_weighting="balanced").trained_by(noseg)
+    # no light-state loss
+    assert weighted.trained_by(notl) == TrainSpec(class_weighting="inverse_sqrt").trained_by(notl)
     assert weighted.trained_by(all_losses) != TrainSpec().trained_by(all_losses)
     # the frozen random encoder: its seed and the measures' precision, nothing of the training
     mini = TrainSpec(epochs=5, lr=5e-4, lr_schedule="cosine", class_weighting="inverse_sqrt", precision="bf16", seed=3)
@@ -188,9 +186,8 @@ def test_the_lateral_weight_scales_the_lateral_term_alone_and_keys_old_encoders_
     }
     paper = affordance_loss(out, batch, EncoderVariant.preset("all"))
     heavy = affordance_loss(out, batch, EncoderVariant(lateral_weight=20.0))
-    assert paper["lateral"] == pytest.approx(
-        (0.5 * 0.3**2 + (2.5 - 0.5)) / 2
-    )  # smooth L1: quadratic under 1 m, linear above
+    # smooth L1: quadratic under 1 m, linear above
+    assert paper["lateral"] == pytest.approx((0.5 * 0.3**2 + (2.5 - 0.5)) / 2)
     assert heavy["lateral"] == pytest.approx(20 * paper["lateral"])
     assert {k: v for k, v in heavy.items() if k not in ("lateral", "total")} == {
         k: v for k, v in paper.items() if k not in ("lateral", "total")
@@ -210,9 +207,8 @@ def test_conditional_lane_heads_give_the_frames_command_its_own_lateral_distance
     batch = batch_tensors(data[0], np.arange(4), variant)
     command = torch.tensor([Command.LEFT, Command.RIGHT, Command.STRAIGHT, Command.FOLLOW_LANE])
     state = model.encoder(batch["frames"])
-    every = model.regression(
-        state.flatten(1)
-    )  # (4, 1 + 2 * 6): light distance, then a (lateral, rotation) pair per command
+    # (4, 1 + 2 * 6): light distance, then a (lateral, rotation) pair per command
+    every = model.regression(state.flatten(1))
     picked = model.fc_heads(state, command)["regression"]  # (4, 3)
     for i, c in enumerate(command.tolist()):
         assert torch.equal(picked[i], torch.stack([every[i, 0], every[i, 1 + 2 * c], every[i, 2 + 2 * c]]))
@@ -280,9 +276,8 @@ def test_balanced_light_state_weights_make_red_and_green_count_alike():
     balanced = affordance_loss(out, batch, variant, light_state_weights=weights)["light_state"]
     assert plain == pytest.approx(variant.light_weight * (4 * red_nll + green_nll) / 5)
     assert balanced == pytest.approx(variant.light_weight * (red_nll + green_nll) / 2)
-    assert "light_state_weighting" not in TrainSpec().trained_by(
-        variant
-    )  # the encoders trained before the field keep their keys
+    # the encoders trained before the field keep their keys
+    assert "light_state_weighting" not in TrainSpec().trained_by(variant)
     assert TrainSpec(light_state_weighting="balanced").trained_by(variant)["light_state_weighting"] == "balanced"
 
 
@@ -321,9 +316,8 @@ def test_light_state_accuracy_is_also_reported_per_light_placement(data):
     arrays["light_type"] = np.where(arrays["light_present"] > 0, LIGHT_TYPES["us"], LIGHT_TYPES["none"])
     arrays["light_type"][present[::2]] = LIGHT_TYPES["eu"]
     arrays["light_green"] = arrays["light_green"].copy()
-    arrays["light_green"][present[::3]] = (
-        1 - arrays["light_green"][present[::3]]
-    )  # both states, whatever the model reads
+    # both states, whatever the model reads
+    arrays["light_green"][present[::3]] = 1 - arrays["light_green"][present[::3]]
     torch.manual_seed(0)
     metrics = evaluate(AffordanceModel(64, EncoderVariant.preset("all")), arrays)
     n_eu, n_us = len(present[::2]), len(present) - len(present[::2])
@@ -373,9 +367,8 @@ def test_the_lateral_and_rotation_errors_are_also_reported_in_lanes_and_in_inter
     outside = evaluate(model, {**arrays, "in_intersection": np.zeros_like(inside)}, "")
     within = evaluate(model, {**arrays, "in_intersection": np.ones_like(inside)}, "")
     assert "lateral_mae_intersection_m" not in outside and "lateral_mae_lane_m" not in within
-    assert outside["intersection_acc"] + within["intersection_acc"] == pytest.approx(
-        1.0
-    )  # each frame's guess is right in one
+    # each frame's guess is right in one
+    assert outside["intersection_acc"] + within["intersection_acc"] == pytest.approx(1.0)
 
 
 # The mini scale's precision: bf16 where the CPU computes in it, whose weights then train in the
@@ -411,9 +404,8 @@ def test_a_killed_run_resumes_from_its_last_epoch(data, uninterrupted, tmp_path,
     assert len(measured) == 1 and {k: resumed[0][k] for k in measured[0]} == measured[0]  # epoch 1 is not redone
     assert resumed == uninterrupted
     assert torch.load(tmp_path / "killed" / CHECKPOINT, weights_only=False)["optimizer"] is None
-    assert all(
-        p.is_contiguous() for p in load_model(tmp_path / "killed" / CHECKPOINT)[0].parameters()
-    )  # saved in the default layout
+    # saved in the default layout
+    assert all(p.is_contiguous() for p in load_model(tmp_path / "killed" / CHECKPOINT)[0].parameters())
 
 
 def test_a_run_killed_within_an_epoch_resumes_at_its_last_batch_checkpoint(data, uninterrupted, tmp_path, monkeypatch):
@@ -440,9 +432,8 @@ def test_a_run_killed_within_an_epoch_resumes_at_its_last_batch_checkpoint(data,
     )
     resumed = train(*data, tmp_path / "killed", 64, variant, spec)
     per_epoch = math.ceil(len(data[0]["speed"]) / spec.batch_size)
-    assert per_epoch >= 3 and batches == list(
-        range(2, spec.epochs * per_epoch)
-    )  # epoch 1's first two batches are not redone
+    # epoch 1's first two batches are not redone
+    assert per_epoch >= 3 and batches == list(range(2, spec.epochs * per_epoch))
     assert resumed == uninterrupted
 
 
@@ -542,9 +533,8 @@ def test_the_probes_command_pairs_encoders_on_the_same_resampled_episodes(data_f
         [line for line in second if "not scored" not in line],
     )
     assert all("vs situation" in line and f"vs {trained.name}" not in line for line in first)
-    assert all(
-        f"vs {trained.name} +0.000 [+0.000, +0.000]" in line for line in second
-    )  # an encoder against itself, paired: exactly 0
+    # an encoder against itself, paired: exactly 0
+    assert all(f"vs {trained.name} +0.000 [+0.000, +0.000]" in line for line in second)
     with pytest.raises(SystemExit):
         probes_main([str(data_folder), str(data_folder)])  # a dataset is not an encoder folder
     assert "no checkpoint.pt; not an encoder folder" in capsys.readouterr().err
@@ -698,9 +688,8 @@ def test_the_situation_baseline_is_a_table_of_the_label_by_speed_and_light():
     unseen = rng.random(n) < 0.3  # a label that the situation does not determine: chance
     table = situation_table(cells[train], unseen[train])
     assert abs(Scored(table(cells[held_out]), unseen[held_out], np.zeros(n // 2, int)).balanced_accuracy() - 0.5) < 0.05
-    assert not np.array_equal(
-        situation(arrays, light_state=False), cells
-    )  # the light-state probe's baseline cannot read the state
+    # the light-state probe's baseline cannot read the state
+    assert not np.array_equal(situation(arrays, light_state=False), cells)
     assert len(np.unique(situation(arrays, light_state=False))) < len(np.unique(cells))
 
 
@@ -711,9 +700,8 @@ def test_the_probe_interval_resamples_whole_episodes():
     scored = Scored(np.where(correct, label, ~label), label, episodes)
     assert scored.balanced_accuracy() == pytest.approx(0.5)
     draws = episode_resamples(episodes, 200)
-    assert all(
-        len(d) == 500 and np.all(np.bincount(episodes[d], minlength=10) % 50 == 0) for d in draws
-    )  # whole episodes
+    # whole episodes
+    assert all(len(d) == 500 and np.all(np.bincount(episodes[d], minlength=10) % 50 == 0) for d in draws)
     low, high = interval([scored.balanced_accuracy(d) for d in draws])
     assert low < 0.35 and high > 0.65  # 10 episodes say little; resampling frames would claim +-0.03
 

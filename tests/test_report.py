@@ -138,9 +138,8 @@ def store(tmp_path_factory):
     _job(
         table3, None, _tags("all", 1, train_towns="town02,town04,town05", eval_suite="unseen_eu"), _urban("agent", 44.0)
     )
-    _job(
-        table3, None, _tags("all", 1, eval_suite="unseen_us", train_towns=None), _urban("agent", 33.0)
-    )  # trained on its town
+    # trained on its town
+    _job(table3, None, _tags("all", 1, eval_suite="unseen_us", train_towns=None), _urban("agent", 33.0))
     return uri
 
 

@@ -76,9 +76,8 @@ def test_the_int8_encoder_is_quantized_reproducibly_sealed_and_near_fp32(model, 
     assert np.sqrt(((int8 - fp32) ** 2).mean() / (fp32**2).mean()) <= INT8_TOLERANCE
     assert not np.array_equal(int8, fp32)  # quantized indeed
     again = quantize(model.encoder, frames_tensor(calibration, 4).numpy(), tmp_path / "again" / "model.xml")
-    assert np.array_equal(
-        FrozenEncoder(checkpoint, runtime="openvino", quantized=again).features(stacks), int8
-    )  # the same model
+    # the same model
+    assert np.array_equal(FrozenEncoder(checkpoint, runtime="openvino", quantized=again).features(stacks), int8)
     xml.with_suffix(".bin").write_bytes(xml.with_suffix(".bin").read_bytes()[:-64])
     with pytest.raises(CorruptFile, match="model.bin"):
         frozen_encoder(checkpoint, "int8")

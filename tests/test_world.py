@@ -116,9 +116,8 @@ def test_desired_speed_falls_before_a_red_light_and_is_constant_in_the_ablation(
     assert result.desired_speed == pytest.approx(
         min(world.spec.max_speed, np.sqrt(2 * rw.comfort_decel_mps2 * (gap - rw.stop_buffer_m))), rel=1e-3
     )
-    assert Autopilot(kinematic).target_speed() == pytest.approx(
-        expected, rel=1e-3
-    )  # the autopilot keeps its own (linear) rule
+    # the autopilot keeps its own (linear) rule
+    assert Autopilot(kinematic).target_speed() == pytest.approx(expected, rel=1e-3)
     constant = empty_world(reward={"adaptive_speed": False})
     start_on(constant, s=30.0)
     force_light(constant.lights, app, green=False)

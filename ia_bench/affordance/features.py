@@ -88,9 +88,8 @@ class FrozenEncoder:
     def features(self, stacks: np.ndarray, batch_size: int = 64, progress: str | None = None) -> np.ndarray:
         """stacks (B, K, H, W, 3) uint8, oldest frame first -> features (B, S) float32;
         with ``progress``, a progress bar of that name (a whole dataset split takes minutes)."""
-        out = np.empty(
-            (len(stacks), self.state_size), np.float32
-        )  # filled in place: in memory once (86k frames: 2.8 GB)
+        # filled in place: in memory once (86k frames: 2.8 GB)
+        out = np.empty((len(stacks), self.state_size), np.float32)
         for start in tqdm(
             range(0, len(stacks), batch_size), desc=progress, unit="batch", leave=False, disable=progress is None
         ):

@@ -237,9 +237,8 @@ def fit(inputs: Inputs, train: dict, learner: Learner = linear_probe) -> dict[st
         frames, label = select(train)
         if frames.any():
             x = inputs(name)
-            fitted[name] = learner(
-                x if frames.all() else x[frames], label[frames]
-            )  # every frame: no copy of the features
+            # every frame: no copy of the features
+            fitted[name] = learner(x if frames.all() else x[frames], label[frames])
     return fitted
 
 

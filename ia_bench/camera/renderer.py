@@ -110,9 +110,8 @@ class Camera:
         labels = cv2.warpAffine(self.map.labels, affine, size, flags=cv2.INTER_NEAREST, borderValue=int(C.BACKGROUND))
         lamps = self._draw_objects(rgb, labels, position, heading)
         if n > 1:
-            rgb = cv2.resize(
-                rgb, (self.size, self.size), interpolation=cv2.INTER_AREA
-            )  # the mean of each pixel's n x n samples
+            # the mean of each pixel's n x n samples
+            rgb = cv2.resize(rgb, (self.size, self.size), interpolation=cv2.INTER_AREA)
             labels = np.ascontiguousarray(labels[n // 2 :: n, n // 2 :: n])  # the label at each pixel's centre
         self.weather.apply(rgb, labels)
         for corners, colour in lamps:  # emissive: as bright in fog or at night

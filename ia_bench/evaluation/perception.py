@@ -122,9 +122,8 @@ def measure(
             ),
         ]
     )
-    world = WorldSpec.from_dict(
-        config.env.get("world") or {}
-    )  # the agent's reward, whose range its training episodes keep to
+    # the agent's reward, whose range its training episodes keep to
+    world = WorldSpec.from_dict(config.env.get("world") or {})
     keys = ["driver", "command"] if by_command else ["driver"]
     table = pd.DataFrame(
         [

@@ -48,9 +48,8 @@ class EvaluationPlan:
     protocols: dict[str, Protocol]  # metric prefix ("" or "highway_") -> protocol
     curves: Protocol | None  # every snapshot's bag on this protocol, or None
     cache: Path  # the cache root: evaluation/<key> holds each (policy, protocol)'s records
-    agent_trained_under: dict[str, str] = field(
-        default_factory=dict
-    )  # world options of the agent's training unlike this job's
+    # world options of the agent's training unlike this job's
+    agent_trained_under: dict[str, str] = field(default_factory=dict)
 
 
 def plan_evaluation(cfg: DictConfig, agent_folder: Path, trained_env: dict | None) -> EvaluationPlan:
@@ -163,9 +162,8 @@ def _suite(name: str) -> Suite:
 def evaluate_stage(plan: EvaluationPlan) -> dict[str, float]:
     for policy in plan.policies:
         if policy.kind == "agent":
-            bag_members(
-                Path(policy.agent), policy.step, policy.bagging
-            )  # a missing snapshot: a clear error before any episode
+            # a missing snapshot: a clear error before any episode
+            bag_members(Path(policy.agent), policy.step, policy.bagging)
     metrics: dict[str, float] = {}
     if plan.agent_trained_under:  # said in the run and on its rows: no table mixes agents of other rewards silently
         mlflow.set_tags({f"agent_trained.{k}": v for k, v in plan.agent_trained_under.items()})

@@ -24,9 +24,8 @@ from ia_bench.rl.apex import train
 from ia_bench.rl.snapshots import snapshot_path, snapshot_steps, trained_steps
 from ia_bench.rl.spec import ActorConfig
 
-PIXEL_STACK_BYTES = int(
-    np.prod(inputs.state_shape("dqn", 288))
-)  # one transition's RGB stack in a pixel replay at the paper's size
+# one transition's RGB stack in a pixel replay at the paper's size
+PIXEL_STACK_BYTES = int(np.prod(inputs.state_shape("dqn", 288)))
 
 
 def _log_round(metrics: dict[str, float], step: int) -> None:

@@ -113,9 +113,8 @@ def _supervised_and_rl(cfg: DictConfig, camera: CameraSpec) -> list[Stage]:
             )
         )
     actor_config = rl_config(cfg, encoder_folder / CHECKPOINT if variant.supervised else None, variant.rl_torso)
-    encoder_key = (
-        encoder_folder.name if variant.supervised else _torso_key(variant)
-    )  # no dataset behind the other torsos
+    # no dataset behind the other torsos
+    encoder_key = encoder_folder.name if variant.supervised else _torso_key(variant)
     agent_folder = (
         root
         / "agent"
@@ -230,6 +229,5 @@ def agent_key(config: ActorConfig, encoder_key: str) -> dict:
     # their torso widened by RL (AffordanceTorso): not the casts of earlier agents
     if config.torso in inputs.AFFORDANCE_TORSOS:
         key["affordance_width"] = inputs.AFFORDANCE_WIDTH
-    return (
-        {**key, "towns": list(config.towns)} if config.towns else key
-    )  # single-town keys as before multi-town training
+    # single-town keys as before multi-town training
+    return {**key, "towns": list(config.towns)} if config.towns else key

@@ -112,9 +112,8 @@ def pretrain_stage(
         if not outputs.is_dir() or stale:
             train_and_measure(data_folder, test_folder, folder, resolution, variant, spec)
     summary = json.loads(sealed.verify(outputs / SUMMARY).read_text())
-    mlflow.set_tags(
-        {"dataset_key": data_folder.name, "encoder_key": folder.name, "pretrain_precision": spec.precision}
-    )  # auto resolved
+    # auto resolved
+    mlflow.set_tags({"dataset_key": data_folder.name, "encoder_key": folder.name, "pretrain_precision": spec.precision})
     if test_key is not None:
         mlflow.set_tag("test_dataset_key", test_key)
     for entry in summary["history"]:
@@ -169,9 +168,8 @@ def train_and_measure(
     save_scores(partial / SCORES, probed, {"validation": data_folder.name, "test": test_key}, spec.precision)
     summary = json.dumps({"history": history, "metrics": metrics, "test_dataset_key": test_key}, indent=1)
     sealed.write(partial / SUMMARY, lambda tmp: tmp.write_text(summary))
-    shutil.rmtree(
-        folder / OUTPUTS, ignore_errors=True
-    )  # measures of another test set (killed here: measured again next time)
+    # measures of another test set (killed here: measured again next time)
+    shutil.rmtree(folder / OUTPUTS, ignore_errors=True)
     os.replace(partial, folder / OUTPUTS)
 
 

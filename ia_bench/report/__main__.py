@@ -66,9 +66,8 @@ def summary(result: Result) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
-    os.environ.setdefault(
-        "MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false"
-    )  # one sample grid: no progress bar in the summary
+    # one sample grid: no progress bar in the summary
+    os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
     try:
         chosen = [table_named(n.strip()) for n in args.tables.split(",")] if args.tables else list(TABLES)
     except KeyError as err:

@@ -124,9 +124,8 @@ def _tidy(raw: pd.DataFrame) -> pd.DataFrame:
         columns=lambda c: c.removeprefix("metrics.")
     )
     tidy = pd.concat([head, axes, metrics], axis=1).reset_index(drop=True)
-    return (
-        tidy.dropna(subset=["seed"]).astype({"seed": int}).copy()
-    )  # .copy(): one block, not MLflow's hundreds of columns
+    # .copy(): one block, not MLflow's hundreds of columns
+    return tidy.dropna(subset=["seed"]).astype({"seed": int}).copy()
 
 
 def _parents(raw: pd.DataFrame) -> pd.DataFrame:

@@ -143,9 +143,8 @@ class ConditionalIQN(nn.Module):
         state = self.torso(x)  # (B, S)
         phi = F.relu(self.tau_embedding(torch.cos(taus[..., None] * self.frequencies)))  # (B, N, S)
         h = F.relu(self.hidden(state[:, None, :] * phi))  # (B, N, H)
-        history = torch.cat([speed / self.speed_scale, steer], dim=1).repeat_interleave(
-            self.history_tiles, dim=1
-        )  # (B, 80)
+        # (B, 80)
+        history = torch.cat([speed / self.speed_scale, steer], dim=1).repeat_interleave(self.history_tiles, dim=1)
         return torch.cat([h, history[:, None, :].expand(b, n, -1)], dim=2)  # (B, N, H + 80)
 
     def forward(
@@ -214,21 +213,17 @@ class StackedIQN(nn.Module):
         state = self.torso(x)  # (B, S)
         mixed = self._embedding(taus) * state.repeat_interleave(k, dim=0)  # (M, B K, S): state * phi(tau)
         h = F.relu(torch.baddbmm(self.hidden_bias, mixed, self.hidden_weight))  # (M, B K, H)
-        history = torch.cat([speed / self.speed_scale, steer], dim=1).repeat_interleave(
-            self.history_tiles, dim=1
-        )  # (B, 80)
-        z = torch.cat([h, history.repeat_interleave(k, dim=0).expand(m, -1, -1)], dim=2).reshape(
-            m, b, k, -1
-        )  # (M, B, K, H + 80)
+        # (B, 80)
+        history = torch.cat([speed / self.speed_scale, steer], dim=1).repeat_interleave(self.history_tiles, dim=1)
+        # (M, B, K, H + 80)
+        z = torch.cat([h, history.repeat_interleave(k, dim=0).expand(m, -1, -1)], dim=2).reshape(m, b, k, -1)
         q = z.new_zeros(m, b, self.branch2_b2.shape[-1])  # (M, B, A)
         for c in torch.unique(command).tolist():
             rows = (command == c).nonzero(as_tuple=True)[0]
             zc = z[:, rows].reshape(m, -1, z.shape[-1])  # (M, B_c K, H + 80)
-            hidden = F.relu(
-                torch.baddbmm(getattr(self, f"branch{c}_b1"), zc, getattr(self, f"branch{c}_w1"))
-            )  # (M, B_c K, H_b)
-            quantiles = torch.baddbmm(
-                getattr(self, f"branch{c}_b2"), hidden, getattr(self, f"branch{c}_w2")
-            )  # (M, B_c K, A)
+            # (M, B_c K, H_b)
+            hidden = F.relu(torch.baddbmm(getattr(self, f"branch{c}_b1"), zc, getattr(self, f"branch{c}_w1")))
+            # (M, B_c K, A)
+            quantiles = torch.baddbmm(getattr(self, f"branch{c}_b2"), hidden, getattr(self, f"branch{c}_w2"))
             q[:, rows] = quantiles.reshape(m, len(rows), k, -1).mean(dim=2)
         return q

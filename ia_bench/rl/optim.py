@@ -31,9 +31,8 @@ class FusedRAdam(torch.optim.Optimizer):
     def step(self, closure=None):
         assert closure is None, "FusedRAdam takes no closure"
         for group in self.param_groups:
-            by_step = defaultdict(
-                list
-            )  # a parameter without a gradient skips the step (an unused branch): steps differ
+            # a parameter without a gradient skips the step (an unused branch): steps differ
+            by_step = defaultdict(list)
             for p in group["params"]:
                 if p.grad is None:
                     continue

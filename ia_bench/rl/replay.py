@@ -103,9 +103,8 @@ def _lookahead(
     final = known[:, 1:] & (action[:, 1:] == -1)  # (k, n) a final observation j + 1 entries ahead
     offsets = np.where(final.any(1), final.argmax(1) + 1, n)  # (k,) n_eff: cut at the episode's end
     ahead = np.arange(n + 1)  # (n+1,)
-    complete = (action[:, 0] != -1) & np.all(
-        known | (ahead > offsets[:, None]), axis=1
-    )  # (k,) every entry read has arrived
+    # (k,) every entry read has arrived
+    complete = (action[:, 0] != -1) & np.all(known | (ahead > offsets[:, None]), axis=1)
     returns = np.where(ahead[:n] < offsets[:, None], reward[:, :n], 0.0) @ gamma ** ahead[:n]  # (k,)
     discounts = gamma**offsets * ~terminal[np.arange(len(offsets)), offsets]  # (k,) no bootstrap after a termination
     return (
