@@ -74,11 +74,6 @@ class UrbanDrivingEnv(gym.Env):
         self.label_frames = FrameStack(self.camera_spec.frame_offsets)
         self.human_view = HumanView(self.camera) if render_mode == "rgb_array" else None
         self.scenario = _scenario(scenario)
-        if not pixels and not affordance_state:
-            raise ValueError(
-                "pixels=False leaves an observation of speeds and steering alone: "
-                "build the env with affordance_state=True"
-            )
         self.pixels = pixels
         n, k = self.camera_spec.resolution, len(self.camera_spec.frame_offsets)
         self.observation_space = gym.spaces.Dict(

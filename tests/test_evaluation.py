@@ -19,7 +19,7 @@ from ia_bench.evaluation.policies import PolicySpec, bag, bagged_control
 from ia_bench.evaluation.protocol import Protocol, evaluate
 from ia_bench.evaluation.suites import Suite, load_suite
 from ia_bench.pipeline import cache, termination
-from ia_bench.pipeline.evaluate import cached_evaluation, trained_otherwise
+from ia_bench.pipeline.evaluate import blind, cached_evaluation, evaluation_key, trained_otherwise
 from ia_bench.rl.actions import ActionSet
 from ia_bench.sealed import CorruptFile
 from ia_bench.sim.scenario import Scenario
@@ -206,6 +206,20 @@ def test_the_protocol_is_seeded_and_the_same_with_worker_processes():
     assert set(inline["weather"]) <= {"fog", "dusk", "night", "low_sun"}
     expert, _ = evaluate(PolicySpec("autopilot"), _protocol(workers=1))
     assert expert["distance_m"].mean() > inline["distance_m"].mean()
+
+
+def test_the_reference_rows_drive_blind_and_are_shared_by_the_oracles_protocol_and_a_pixel_agents():
+    pixel_agents = _protocol(workers=1)
+    oracles = replace(pixel_agents, env={**pixel_agents.env, "affordance_state": True, "pixels": False})
+    timing = ["wall_s", "steps_per_s"]
+    for kind in ("autopilot", "random"):
+        policy = PolicySpec(kind, actions=ActionSet.preset("steer9"))
+        seen, _ = evaluate(policy, pixel_agents)
+        unseen, _ = evaluate(policy, blind(pixel_agents))
+        pd.testing.assert_frame_equal(seen.drop(columns=timing), unseen.drop(columns=timing))  # frames change nothing
+        assert evaluation_key(policy, blind(oracles)) == evaluation_key(policy, blind(pixel_agents))
+        assert evaluation_key(policy, blind(pixel_agents)) == evaluation_key(policy, pixel_agents)  # rows cached before
+    assert blind(oracles).env == {**pixel_agents.env, "pixels": False}
 
 
 def test_bad_protocol_inputs_name_the_field():

@@ -176,7 +176,9 @@ def evaluate_stage(plan: EvaluationPlan) -> dict[str, float]:
     for policy in plan.policies:
         for prefix, protocol in plan.protocols.items():
             name = f"{policy.kind}-{protocol.suite.name}"
-            records, video = cached_evaluation(policy, protocol, name, plan.cache)
+            records, video = cached_evaluation(
+                policy, protocol if policy.kind == "agent" else blind(protocol), name, plan.cache
+            )
             mlflow.log_text(records.to_csv(index=False), f"eval/{name}.csv")
             if video is not None:
                 mlflow.log_artifact(str(video), "eval")
@@ -191,6 +193,15 @@ def evaluate_stage(plan: EvaluationPlan) -> dict[str, float]:
     return metrics
 
 
+def blind(protocol: Protocol) -> Protocol:
+    """The protocol for a reference row (the autopilot and random policies read no
+    observation): none of an agent's observation options, no frames drawn. What they drive
+    does not depend on those (the camera draws its weather and viewpoint all the same), so
+    every agent of one protocol shares their rows."""
+    env = {k: v for k, v in protocol.env.items() if k not in inputs.ENV_ARGUMENTS}
+    return replace(protocol, env={**env, "pixels": False})
+
+
 def evaluation_key(policy: PolicySpec, protocol: Protocol) -> dict:
     """What fixes a policy's records on a protocol: the policy (an agent by its cache key and
     the snapshot its bag ends at), the suite's content, the env, the runs, the seed and the
@@ -199,6 +210,8 @@ def evaluation_key(policy: PolicySpec, protocol: Protocol) -> dict:
         agent = Path(policy.agent)
         policy = replace(policy, agent=agent.name, step=policy.step or snapshot_steps(agent)[-1])
     protocol = replace(protocol, workers=0, backend="", ray_address=None)
+    if policy.kind != "agent":  # the same records with or without frames (see blind)
+        protocol = replace(protocol, env={k: v for k, v in protocol.env.items() if k != "pixels"})
     return {"policy": asdict(policy), "protocol": asdict(protocol)}
 
 
