@@ -87,6 +87,7 @@ evaluate:
   timeout_s: null  # an episode's time limit in simulated seconds; null: world.eval_timeout_s (900 s, the paper's)
   highway: true  # also town04's loop (town04_highway): the Osc. measure, as highway_<policy>_osc_deg
   bagging: q_mean  # q_mean | release (the authors' code) | none: how the 3 last snapshots are averaged
+  noisy: false  # true: the agent's noisy layers sampled as its actors sampled them (the authors' test); false: their mean
   curves: false  # also every snapshot's bag on the suite: curve_<metric> over actor steps (Figure 7)
   curve_runs: 1
   agent: null  # an agent folder (.ia_bench_cache/agent/<key>) to evaluate instead of this job's

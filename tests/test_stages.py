@@ -169,6 +169,41 @@ def test_oracle_noise_on_an_agent_without_the_oracle_is_refused():
         rl_config(composed("encoder=dqn84", "oracle_noise=[0.5,3]"), None, "dqn84")
 
 
+def test_a_noisy_evaluation_samples_the_noise_from_the_episodes_seed_anew_every_update_every_decisions(tmp_path):
+    """``evaluate.noisy``: the authors' test, the snapshots' noisy layers sampled; the same
+    episode seed, the same draws; another cache entry than the greedy one, whose key is as it
+    was before the option."""
+    config = rl_config(composed("encoder=explicit", "rl.snapshot_every=10"), None, "explicit")
+    folder = tmp_path / "agent"
+    folder.mkdir()
+    save_config(folder, config)
+    for step in (10, 20, 30):
+        torch.manual_seed(step)
+        save_snapshot(folder, step, make_network(config), config)
+    overrides = ("encoder=explicit", "stages=[evaluate]", "evaluate.policies=[agent]", f"evaluate.agent={folder}")
+    greedy = plan_evaluation(composed(*overrides), tmp_path / "unused", None)
+    noisy = plan_evaluation(composed(*overrides, "evaluate.noisy=true"), tmp_path / "unused", None)
+    assert (greedy.policies[0].noisy, noisy.policies[0].noisy) == (False, True)
+    observation = build_actor(config, 0).obs[0]
+
+    def q_values(policy, seed: int, decisions: int) -> list[np.ndarray]:
+        policy.reset(None, seed)
+        seen = []
+        for _ in range(decisions):
+            seen.append(policy.q_values(observation))
+            policy.act(observation)
+        return seen
+
+    first, again = (q_values(noisy.policies[0].build(), 7, config.agent.update_every + 1) for _ in range(2))
+    assert all(np.array_equal(a, b) for a, b in zip(first, again))  # the episode's seed fixes the draws
+    assert np.array_equal(first[0], first[config.agent.update_every - 1])  # one draw for update_every decisions
+    assert not np.array_equal(first[0], first[config.agent.update_every])  # then the next
+    assert not np.allclose(first[0], q_values(greedy.policies[0].build(), 7, 1)[0])
+    protocol = greedy.protocols[""]
+    assert "noisy" not in evaluation_key(greedy.policies[0], protocol)["policy"]
+    assert evaluation_key(noisy.policies[0], protocol)["policy"]["noisy"] is True
+
+
 def test_evaluate_step_picks_the_bag_an_existing_agent_is_evaluated_at(tmp_path):
     """``evaluate.step`` ends the bag at an earlier snapshot than the last: the policy averages
     other networks, and its records are another cache entry; a step without a snapshot, or past
@@ -191,10 +226,8 @@ def test_evaluate_step_picks_the_bag_an_existing_agent_is_evaluated_at(tmp_path)
     assert at_20.policies[0].step == 20 and last.policies[0].step is None
     observation = build_actor(config, 0).obs[0]
     q_20, q_last = (policy.build().q_values(observation) for policy in (at_20.policies[0], last.policies[0]))
-    assert q_20.shape == (2, config.actions.n) and q_last.shape == (
-        3,
-        config.actions.n,
-    )  # the bag at 20: snapshots 10 and 20
+    # the bag at 20: snapshots 10 and 20
+    assert q_20.shape == (2, config.actions.n) and q_last.shape == (3, config.actions.n)
     assert not np.allclose(q_20[-1], q_last[-1])
     protocol = last.protocols[""]
     assert evaluation_key(at_20.policies[0], protocol) != evaluation_key(last.policies[0], protocol)

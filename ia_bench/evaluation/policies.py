@@ -79,25 +79,37 @@ def bagged_control(q: np.ndarray, actions: ActionSet, previous_steer: float, mod
 
 
 class AgentPolicy:
-    """A trained agent's bag of snapshots, greedy (the noisy layers' mean weights), with K taus
-    spread evenly over (0, 1) so that the same observation always gives the same action."""
+    """A trained agent's bag of snapshots, with K taus spread evenly over (0, 1). Greedy by
+    default: the noisy layers' mean weights, so that the same observation always gives the
+    same action. With ``noisy``, the authors' test (rainbow-iqn-apex's ``test_multiple_seed``
+    never leaves train mode): each snapshot's noise drawn as its actors drew it, anew every
+    ``rl.update_every`` decisions, from the episode's seed."""
 
-    def __init__(self, folder: Path, step: int | None = None, bagging: str = "q_mean"):
+    def __init__(self, folder: Path, step: int | None = None, bagging: str = "q_mean", noisy: bool = False):
         self.config = config = load_config(folder)
         members = bag_members(folder, step, bagging)
         self.networks = []
         for s in members:
-            network = make_network(config).eval()
+            network = make_network(config).requires_grad_(False).train(noisy)
+            network.torso.eval()  # a BatchNorm torso normalises with the learner's statistics, as on the actors
             network.load_state_dict(load_snapshot(snapshot_path(folder, s), config)[0])
             self.networks.append(network)
-        self.members, self.bagging, self.actions = members, bagging, config.actions
+        self.members, self.bagging, self.actions, self.noisy = members, bagging, config.actions, noisy
         trained_torso = any(True for _ in self.networks[0].torso.parameters())  # RL from pixels: a torso per snapshot
-        self.stacked = None if trained_torso else StackedIQN(self.networks)  # the bag's heads in one pass
+        # the bag's mean weights in one pass
+        self.stacked = None if trained_torso or noisy else StackedIQN(self.networks)
         self.observe = observer(config)
         self.taus = torch.linspace(0.0, 1.0, config.agent.k_taus + 2)[1:-1][None]  # (1, K)
+        self.reset(None, 0)
 
     def reset(self, env: UrbanDrivingEnv, seed: int) -> None:
-        pass
+        self.decisions, self.generator = 0, torch.Generator().manual_seed(seed)
+        self._draw_noise()
+
+    def _draw_noise(self) -> None:
+        if self.noisy:
+            for network in self.networks:
+                network.reset_noise(self.generator)
 
     @torch.no_grad()
     def q_values(self, observation: dict) -> np.ndarray:
@@ -114,7 +126,13 @@ class AgentPolicy:
         return torch.cat([network.q_values(state, *rest) for network in self.networks]).numpy()
 
     def act(self, observation: dict) -> np.ndarray:
-        return bagged_control(self.q_values(observation), self.actions, float(observation["steer"][-1]), self.bagging)
+        control = bagged_control(
+            self.q_values(observation), self.actions, float(observation["steer"][-1]), self.bagging
+        )
+        self.decisions += 1
+        if self.decisions % self.config.agent.update_every == 0:
+            self._draw_noise()
+        return control
 
 
 class AutopilotPolicy:
@@ -149,6 +167,7 @@ class PolicySpec:
     step: int | None = None  # the snapshot (bag) to evaluate; None: the last
     bagging: str = "q_mean"
     actions: ActionSet = field(default_factory=ActionSet)  # the random policy's
+    noisy: bool = False  # the agent's noisy layers sampled (AgentPolicy)
 
     def __post_init__(self):
         if self.kind not in POLICIES:
@@ -163,5 +182,5 @@ class PolicySpec:
 
     def build(self):
         if self.kind == "agent":
-            return AgentPolicy(Path(self.agent), self.step, self.bagging)
+            return AgentPolicy(Path(self.agent), self.step, self.bagging, self.noisy)
         return AutopilotPolicy() if self.kind == "autopilot" else RandomPolicy(self.actions)

@@ -112,7 +112,14 @@ def plan_evaluation(cfg: DictConfig, agent_folder: Path, trained_env: dict | Non
         p.episodes()  # index and runs checks
     actions = ActionSet.from_dict(OmegaConf.to_container(cfg.actions, resolve=True))
     policies = tuple(
-        PolicySpec(k, str(agent) if k == "agent" else None, e.step if k == "agent" else None, str(e.bagging), actions)
+        PolicySpec(
+            k,
+            str(agent) if k == "agent" else None,
+            e.step if k == "agent" else None,
+            str(e.bagging),
+            actions,
+            noisy=k == "agent" and bool(e.noisy),
+        )
         for k in kinds
     )
     if "agent" in kinds and e.step is not None:
@@ -206,13 +213,16 @@ def evaluation_key(policy: PolicySpec, protocol: Protocol) -> dict:
     """What fixes a policy's records on a protocol: the policy (an agent by its cache key and
     the snapshot its bag ends at), the suite's content, the env, the runs, the seed and the
     film; not the workers nor where they run (each episode is seeded on its own)."""
+    protocol = replace(protocol, workers=0, backend="", ray_address=None)
     if policy.kind == "agent":
         agent = Path(policy.agent)
         policy = replace(policy, agent=agent.name, step=policy.step or snapshot_steps(agent)[-1])
-    protocol = replace(protocol, workers=0, backend="", ray_address=None)
-    if policy.kind != "agent":  # the same records with or without frames (see blind)
+    else:  # the same records with or without frames (see blind)
         protocol = replace(protocol, env={k: v for k, v in protocol.env.items() if k != "pixels"})
-    return {"policy": asdict(policy), "protocol": asdict(protocol)}
+    key = {"policy": asdict(policy), "protocol": asdict(protocol)}
+    if not policy.noisy:  # the greedy evaluations' key as it was before the option
+        del key["policy"]["noisy"]
+    return key
 
 
 def reads_pixels(policy: PolicySpec, protocol: Protocol) -> bool:
@@ -272,9 +282,7 @@ def _driven(partial: Path) -> list[dict]:
 def _curves(agent: PolicySpec, protocol: Protocol, root: Path) -> None:
     """Every snapshot's bag on the protocol: ``curve_<metric>`` at its actor step."""
     for step in snapshot_steps(Path(agent.agent)):
-        records, _ = cached_evaluation(
-            PolicySpec("agent", agent.agent, step, agent.bagging), protocol, f"curve@{step}", root
-        )
+        records, _ = cached_evaluation(replace(agent, step=step), protocol, f"curve@{step}", root)
         result = aggregate(records)
         mlflow.log_metrics({f"curve_{k}": result[k] for k in REPORTED}, step=step)
 

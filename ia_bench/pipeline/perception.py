@@ -63,7 +63,7 @@ def main(argv: list[str] | None = None) -> None:
             )
         protocol = plan_evaluation(cfg, args.agent, None).protocols[""]
         augmentation = Augmentation(float(cfg.dataset.lateral_augment_m), float(cfg.dataset.yaw_augment_deg))
-        agent = AgentPolicy(args.agent, cfg.evaluate.step, str(cfg.evaluate.bagging))
+        agent = AgentPolicy(args.agent, cfg.evaluate.step, str(cfg.evaluate.bagging), bool(cfg.evaluate.noisy))
         table, frames = measure(
             protocol,
             agent,
