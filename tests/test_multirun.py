@@ -4,6 +4,7 @@ cache and one SQLite store, then repeated on the basic launcher, all from the ca
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -234,3 +235,31 @@ def test_a_job_killed_with_sigkill_in_the_evaluate_stage_resumes_at_its_next_epi
     assert first["status"] == "KILLED" and second["status"] == "FINISHED" and second["tags.cache_evaluate"] == "resumed"
     [records] = (tmp_path / ".ia_bench_cache").glob("evaluation/*/records.csv")
     assert sorted(pd.read_csv(records)["run"]) == [0, 1, 2, 3]
+
+
+def test_jobs_sigkilled_in_collect_then_in_pretrain_resume_to_the_uninterrupted_dataset(tmp_path):
+    """SIGKILL once the dataset's first shard is written, then (the same command again) once the
+    encoder's entry appears: each rerun goes on from what the kill left; the shards are those
+    of a collection never killed, and the killed runs end KILLED."""
+    tiny = [o for o in TINY if not o.startswith("dataset.shards=")] + ["dataset.shards=2"]
+    command = ["stages=[collect,pretrain]", *tiny]
+    killed, whole = tmp_path / "killed", tmp_path / "whole"
+    killed.mkdir(), whole.mkdir()
+    for appears in ("dataset/*/shard-00000.npz", "encoder/*"):
+        process, _ = sigterm_once(killed, appears, command, wait=240, settle=0.5, exit_within=30, signum=signal.SIGKILL)
+        assert process.returncode == -signal.SIGKILL
+    resumed = app(killed, *command)
+    assert resumed.returncode == 0, resumed.stderr
+    done = app(whole, "stages=[collect]", *tiny)
+    assert done.returncode == 0, done.stderr
+
+    def shards(root):
+        [manifest] = (root / ".ia_bench_cache").glob("dataset/*/manifest.json")
+        return {k: v["sha256"] for k, v in json.loads(manifest.read_text())["shards"].items()}
+
+    assert shards(killed) == shards(whole) and len(shards(whole)) == 2
+    mlflow.set_tracking_uri(f"sqlite:///{killed / 'mlflow.db'}")
+    runs = mlflow.search_runs(experiment_names=["ia_bench"], order_by=["start_time ASC"]).to_dict("records")
+    assert [r["status"] for r in runs] == ["KILLED", "KILLED", "FINISHED"]
+    assert all("died without ending the run" in r["tags.error"] for r in runs[:2])
+    assert runs[2]["tags.cache_collect"] == "hit" and runs[2]["metrics.val_miou"] >= 0.0

@@ -1,5 +1,5 @@
 # @package _global_
-# The mini scale: each encoder in about an hour, each agent in under an hour, on 2 CPU cores.
+# The mini scale: each encoder in about an hour, the oracle in under an hour, on 2 CPU cores.
 # Every value below was chosen by measurement: docs/experiments/2026-12-14-supervised-phase.md
 # (the encoder, the dataset), 2026-12-19-rl-loop-speed.md (the RL loop, the learning check).
 defaults:
@@ -33,7 +33,7 @@ rl:  # a smaller head and schedule; the learning rate 4x the paper's for ~100x f
   memory_multi_town: 200000
   learn_start: 2000
   target_update: 8000  # actor steps: 1,000 updates between target syncs (the paper's: 8,000)
-  steps: 300000
+  steps: 550000  # the oracle stops at red lights by then, within the hour (docs/experiments/2026-12-20-oracle-red-lights.md)
   snapshot_every: 25000
   checkpoint_every: 25000
   encoder_precision: auto
