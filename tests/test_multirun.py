@@ -237,17 +237,38 @@ def test_a_job_killed_with_sigkill_in_the_evaluate_stage_resumes_at_its_next_epi
     assert sorted(pd.read_csv(records)["run"]) == [0, 1, 2, 3]
 
 
+def kill_when_said(cwd, overrides: list[str], said: str, settle: float) -> subprocess.Popen:
+    """Start the app and SIGKILL it ``settle`` s after its stderr says ``said``."""
+    environment = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
+    process = subprocess.Popen(
+        [sys.executable, "-m", "ia_bench", *overrides],
+        cwd=cwd,
+        env=environment,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    for line in process.stderr:
+        if said in line:
+            break
+    else:
+        raise AssertionError(f"the job ended (exit code {process.wait()}) without saying {said!r}")
+    time.sleep(settle)
+    process.kill()
+    process.communicate(timeout=30)
+    return process
+
+
 def test_jobs_sigkilled_in_collect_then_in_pretrain_resume_to_the_uninterrupted_dataset(tmp_path):
-    """SIGKILL once the dataset's first shard is written, then (the same command again) once the
-    encoder's entry appears: each rerun goes on from what the kill left; the shards are those
-    of a collection never killed, and the killed runs end KILLED."""
+    """SIGKILL as the collect stage begins, then (the same command again) as the pretrain stage
+    begins: each rerun goes on from what the kill left; the shards are those of a collection
+    never killed, and the killed runs end KILLED."""
     tiny = [o for o in TINY if not o.startswith("dataset.shards=")] + ["dataset.shards=2"]
     command = ["stages=[collect,pretrain]", *tiny]
     killed, whole = tmp_path / "killed", tmp_path / "whole"
     killed.mkdir(), whole.mkdir()
-    for appears in ("dataset/*/shard-00000.npz", "encoder/*"):
-        process, _ = sigterm_once(killed, appears, command, wait=240, settle=0.5, exit_within=30, signum=signal.SIGKILL)
-        assert process.returncode == -signal.SIGKILL
+    for said in ("ia_bench: collect:", "ia_bench: pretrain:"):
+        assert kill_when_said(killed, command, said, settle=0.5).returncode == -signal.SIGKILL
     resumed = app(killed, *command)
     assert resumed.returncode == 0, resumed.stderr
     done = app(whole, "stages=[collect]", *tiny)
@@ -262,4 +283,5 @@ def test_jobs_sigkilled_in_collect_then_in_pretrain_resume_to_the_uninterrupted_
     runs = mlflow.search_runs(experiment_names=["ia_bench"], order_by=["start_time ASC"]).to_dict("records")
     assert [r["status"] for r in runs] == ["KILLED", "KILLED", "FINISHED"]
     assert all("died without ending the run" in r["tags.error"] for r in runs[:2])
-    assert runs[2]["tags.cache_collect"] == "hit" and runs[2]["metrics.val_miou"] >= 0.0
+    assert runs[2]["tags.cache_collect"] == "hit"  # the second run finished the dataset, wherever the first kill fell
+    assert runs[2]["tags.cache_pretrain"] in ("built", "resumed") and runs[2]["metrics.val_miou"] >= 0.0
