@@ -100,6 +100,19 @@ def test_the_sweep_in_parallel_then_again_from_the_cache(tmp_path):
     pd.testing.assert_frame_equal(repeat[METRICS], jobs[METRICS])  # the same numbers, read from the cache
 
 
+def started(cwd, overrides: list[str]) -> subprocess.Popen:
+    """The app running in ``cwd`` on its default store there, its stderr piped."""
+    environment = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
+    return subprocess.Popen(
+        [sys.executable, "-m", "ia_bench", *overrides],
+        cwd=cwd,
+        env=environment,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
 def sigterm_once(
     tmp_path,
     appears: str,
@@ -111,15 +124,7 @@ def sigterm_once(
 ):
     """Start the app, send it ``signum`` ``settle`` s after the cache holds a path matching
     ``appears``, and wait at most ``exit_within`` s for it to end: (the process, its stderr)."""
-    environment = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
-    process = subprocess.Popen(
-        [sys.executable, "-m", "ia_bench", *overrides],
-        cwd=tmp_path,
-        env=environment,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    process = started(tmp_path, overrides)
     deadline = time.monotonic() + wait
     while not list((tmp_path / ".ia_bench_cache").glob(appears)) and time.monotonic() < deadline:
         assert process.poll() is None, process.stderr.read()
@@ -239,15 +244,7 @@ def test_a_job_killed_with_sigkill_in_the_evaluate_stage_resumes_at_its_next_epi
 
 def kill_when_said(cwd, overrides: list[str], said: str, settle: float) -> subprocess.Popen:
     """Start the app and SIGKILL it ``settle`` s after its stderr says ``said``."""
-    environment = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
-    process = subprocess.Popen(
-        [sys.executable, "-m", "ia_bench", *overrides],
-        cwd=cwd,
-        env=environment,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    process = started(cwd, overrides)
     for line in process.stderr:
         if said in line:
             break

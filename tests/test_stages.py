@@ -169,10 +169,8 @@ def test_oracle_noise_on_an_agent_without_the_oracle_is_refused():
         rl_config(composed("encoder=dqn84", "oracle_noise=[0.5,3]"), None, "dqn84")
 
 
-def test_a_noisy_evaluation_samples_the_noise_from_the_episodes_seed_anew_every_update_every_decisions(tmp_path):
-    """``evaluate.noisy``: the authors' test, the snapshots' noisy layers sampled; the same
-    episode seed, the same draws; another cache entry than the greedy one, whose key is as it
-    was before the option."""
+def three_snapshots(tmp_path):
+    """(config, folder) of an oracle agent with random snapshots at steps 10, 20 and 30."""
     config = rl_config(composed("encoder=explicit", "rl.snapshot_every=10"), None, "explicit")
     folder = tmp_path / "agent"
     folder.mkdir()
@@ -180,6 +178,14 @@ def test_a_noisy_evaluation_samples_the_noise_from_the_episodes_seed_anew_every_
     for step in (10, 20, 30):
         torch.manual_seed(step)
         save_snapshot(folder, step, make_network(config), config)
+    return config, folder
+
+
+def test_a_noisy_evaluation_samples_the_noise_from_the_episodes_seed_anew_every_update_every_decisions(tmp_path):
+    """``evaluate.noisy``: the authors' test, the snapshots' noisy layers sampled; the same
+    episode seed, the same draws; another cache entry than the greedy one, whose key is as it
+    was before the option."""
+    config, folder = three_snapshots(tmp_path)
     overrides = ("encoder=explicit", "stages=[evaluate]", "evaluate.policies=[agent]", f"evaluate.agent={folder}")
     greedy = plan_evaluation(composed(*overrides), tmp_path / "unused", None)
     noisy = plan_evaluation(composed(*overrides, "evaluate.noisy=true"), tmp_path / "unused", None)
@@ -208,13 +214,7 @@ def test_evaluate_step_picks_the_bag_an_existing_agent_is_evaluated_at(tmp_path)
     """``evaluate.step`` ends the bag at an earlier snapshot than the last: the policy averages
     other networks, and its records are another cache entry; a step without a snapshot, or past
     the training this job runs, is named before any episode."""
-    config = rl_config(composed("encoder=explicit", "rl.snapshot_every=10"), None, "explicit")
-    folder = tmp_path / "agent"
-    folder.mkdir()
-    save_config(folder, config)
-    for step in (10, 20, 30):
-        torch.manual_seed(step)
-        save_snapshot(folder, step, make_network(config), config)
+    config, folder = three_snapshots(tmp_path)
 
     def planned(*overrides: str):
         cfg = composed(
