@@ -38,13 +38,10 @@ from ia_bench.sim.traffic import PATH_WIDTH, BackgroundTraffic, Occupant
 from ia_bench.vocab import Command, LightState
 
 PATH_HORIZON_M = 80.0  # how far along the route the ego looks for obstacles
+# The training mode's failures, in the order an episode's end is blamed on them (-1 each).
+FAILURES = ("collision_vehicle", "collision_pedestrian", "collision_static", "red_light", "off_route", "stuck")
 EVENTS = (
-    "collision_vehicle",
-    "collision_pedestrian",
-    "collision_static",
-    "red_light",
-    "off_route",
-    "stuck",
+    *FAILURES,
     "intersection_crossed",
     "light_passed",
     "pedestrian_encountered",
@@ -424,14 +421,7 @@ class World:
                 events["off_route"] += 1
             if self._stuck_time >= spec.stuck_s:
                 events["stuck"] += 1
-            for reason in (
-                "collision_vehicle",
-                "collision_pedestrian",
-                "collision_static",
-                "red_light",
-                "off_route",
-                "stuck",
-            ):
+            for reason in FAILURES:
                 if events[reason]:
                     return True, False, reason
             return False, self.t >= spec.episode_s, "timeout" if self.t >= spec.episode_s else None
