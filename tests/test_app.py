@@ -11,8 +11,8 @@ from pathlib import Path
 import mlflow
 import pytest
 
-from ia_bench.affordance.train import resolve_precision
 from ia_bench.pipeline import termination
+from ia_bench.precision import resolve_precision
 
 ROOT = Path(__file__).resolve().parents[1]
 

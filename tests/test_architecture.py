@@ -2,22 +2,63 @@
 
 from __future__ import annotations
 
-import re
+import ast
+from pathlib import Path
 
 from omegaconf import OmegaConf
 from test_app import ROOT
 
 from ia_bench.pipeline import schema
 
+# docs/architecture.md's import rule, bottom first: a module imports only from its own room and those below
+LAYERS = (
+    ("vocab", "sealed", "config", "precision"),
+    ("sim",),
+    ("camera",),
+    ("env",),
+    ("affordance",),
+    ("rl",),
+    ("evaluation",),
+    ("pipeline",),
+    ("report", "bench"),
+)
+RANK = {room: rank for rank, rooms in enumerate(LAYERS) for room in rooms}
 
-def test_imports_only_go_downward_from_rl():
-    """No module of the RL phase imports the evaluation (docs/architecture.md's rule)."""
-    offenders = [
-        p.name
-        for p in (ROOT / "ia_bench" / "rl").glob("*.py")
-        if re.search(r"^from ia_bench\.evaluation|^import ia_bench\.evaluation", p.read_text(), flags=re.MULTILINE)
-    ]
-    assert offenders == []
+
+def _imports(path: Path) -> list[str]:
+    """The modules ``path`` imports, ``from ia_bench import x`` as ``ia_bench.x``."""
+    found = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            found += [f"{node.module}.{a.name}" for a in node.names] if node.module == "ia_bench" else [node.module]
+        elif isinstance(node, ast.Import):
+            found += [a.name for a in node.names]
+    return found
+
+
+def test_imports_only_go_downward():
+    """Every room imports only from itself and the rooms below it; the supervised phase never
+    builds an env; Hydra and MLflow stay in the pipeline (the report reads MLflow through it)."""
+    wrong = []
+    for path in sorted((ROOT / "ia_bench").rglob("*.py")):
+        room = path.relative_to(ROOT / "ia_bench").parts[0].removesuffix(".py")
+        if room in ("__init__", "__main__"):
+            continue
+        for module in _imports(path):
+            top, _, rest = module.partition(".")
+            theirs = rest.split(".")[0]
+            if top == "ia_bench" and RANK.get(theirs, -1) > RANK[room]:
+                wrong.append(f"{path.name}: {module} (from {room}, above it)")
+            if top == "ia_bench" and room == "affordance" and theirs == "env":
+                wrong.append(f"{path.name}: {module} (the supervised phase builds no env)")
+            if top in ("hydra", "mlflow") and room != "pipeline":
+                wrong.append(f"{path.name}: {module} (outside the pipeline)")
+    assert wrong == []
+    assert set(RANK) >= {p.stem if p.is_file() else p.name for p in (ROOT / "ia_bench").iterdir()} - {
+        "__init__",
+        "__main__",
+        "__pycache__",
+    }  # every room is placed
 
 
 def _overrides(node: dict, defaults: dict, where: str) -> list[str]:

@@ -20,8 +20,8 @@ from ia_bench.affordance.dataset import (
     pending_shards,
     streamed_stacks,
 )
+from ia_bench.config import ConfigError
 from ia_bench.sim.idm import FAR
-from ia_bench.sim.spec import ConfigError
 from ia_bench.vocab import SemanticClass
 
 SPEC = CollectSpec(

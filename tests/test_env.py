@@ -12,7 +12,7 @@ from gymnasium.utils.env_checker import check_env
 from highway_env.road.road import RoadNetwork
 
 import ia_bench
-from ia_bench.sim.spec import ConfigError
+from ia_bench.config import ConfigError
 
 
 @pytest.fixture

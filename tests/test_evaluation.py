@@ -12,6 +12,7 @@ import pytest
 from conftest import CROSS
 
 import ia_bench.evaluation.protocol as protocol_module
+from ia_bench.config import ConfigError
 from ia_bench.env import UrbanDrivingEnv
 from ia_bench.evaluation.episode import run_episode
 from ia_bench.evaluation.metrics import aggregate
@@ -23,7 +24,7 @@ from ia_bench.pipeline.evaluate import blind, cached_evaluation, evaluation_key,
 from ia_bench.rl.actions import ActionSet
 from ia_bench.sealed import CorruptFile
 from ia_bench.sim.scenario import Scenario
-from ia_bench.sim.spec import ConfigError, town_spec
+from ia_bench.sim.spec import town_spec
 from ia_bench.sim.town import build_town
 from ia_bench.vocab import Manoeuvre
 

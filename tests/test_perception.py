@@ -14,12 +14,13 @@ from hydra import compose, initialize_config_dir
 
 from ia_bench.affordance.model import AffordanceModel, EncoderVariant
 from ia_bench.affordance.train import CHECKPOINT, save_model
+from ia_bench.config import conf_dir
 from ia_bench.evaluation.perception import Augmentation, summarise
 from ia_bench.pipeline.perception import main
 from ia_bench.pipeline.stages import rl_config
 from ia_bench.rl.learner import make_network
 from ia_bench.rl.snapshots import save_config, save_snapshot
-from ia_bench.sim.spec import WorldSpec, conf_dir
+from ia_bench.sim.spec import WorldSpec
 from ia_bench.vocab import Command
 
 HEADS_LATERAL_M = 0.7  # what the test encoder's heads read in every frame

@@ -48,10 +48,10 @@ from ia_bench.affordance.train import (
     train,
 )
 from ia_bench.camera.spec import CameraSpec
+from ia_bench.config import ConfigError
 from ia_bench.pipeline import termination
 from ia_bench.pipeline.supervised import train_and_measure
 from ia_bench.rl.spec import AgentSpec
-from ia_bench.sim.spec import ConfigError
 from ia_bench.sim.world import LIGHT_TYPES
 from ia_bench.vocab import Command, SemanticClass
 

@@ -14,9 +14,9 @@ from hydra import compose, initialize_config_dir
 from test_app import ROOT
 
 from ia_bench.bench.__main__ import parser as bench_parser
+from ia_bench.config import conf_dir
 from ia_bench.pipeline import stages
 from ia_bench.report.__main__ import parser as report_parser
-from ia_bench.sim.spec import conf_dir
 
 README = (ROOT / "README.md").read_text()
 

@@ -16,6 +16,7 @@ from conftest import CROSS
 from ia_bench import sealed
 from ia_bench.affordance.model import AffordanceModel, EncoderVariant
 from ia_bench.affordance.train import save_model
+from ia_bench.config import ConfigError
 from ia_bench.evaluation.check import drive
 from ia_bench.evaluation.check import main as check_main
 from ia_bench.rl.actions import ActionSet
@@ -28,7 +29,6 @@ from ia_bench.rl.optim import FusedRAdam
 from ia_bench.rl.replay import PrioritizedReplay
 from ia_bench.rl.snapshots import load_config, load_snapshot
 from ia_bench.rl.spec import ActorConfig, AgentSpec, ApexSpec
-from ia_bench.sim.spec import ConfigError
 from ia_bench.vocab import Command
 
 TINY = AgentSpec(

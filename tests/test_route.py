@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from ia_bench.config import ConfigError
 from ia_bench.sim.route import Route, RouteError
 from ia_bench.sim.scenario import Scenario, scenario_suite
-from ia_bench.sim.spec import ConfigError
 from ia_bench.sim.town import LaneKind
 from ia_bench.vocab import Command, Manoeuvre
 

@@ -12,9 +12,9 @@ from ia_bench.affordance.features import FrozenEncoder, frozen_encoder
 from ia_bench.affordance.model import AffordanceModel, EncoderVariant, frames_tensor
 from ia_bench.affordance.runtime import quantize, quantized_path, resolve_runtime
 from ia_bench.affordance.train import save_model
+from ia_bench.config import ConfigError
 from ia_bench.rl.spec import AgentSpec
 from ia_bench.sealed import CorruptFile
-from ia_bench.sim.spec import ConfigError
 
 TOLERANCE = 1e-4  # of the features' largest magnitude: fp32 kernels that sum in another order (measured: ~1e-7)
 

@@ -13,6 +13,7 @@ from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
 from ia_bench.affordance.model import EncoderVariant
+from ia_bench.config import ConfigError, conf_dir
 from ia_bench.evaluation.policies import AgentPolicy, PolicySpec
 from ia_bench.pipeline import cache
 from ia_bench.pipeline.evaluate import evaluation_key, plan_evaluation, reads_pixels
@@ -20,7 +21,6 @@ from ia_bench.pipeline.stages import agent_key, plan, rl_config
 from ia_bench.rl.backends import build_actor
 from ia_bench.rl.learner import make_network
 from ia_bench.rl.snapshots import save_config, save_snapshot
-from ia_bench.sim.spec import ConfigError, conf_dir
 
 
 def composed(*overrides: str):

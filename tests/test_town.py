@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 from highway_env.road.road import RoadNetwork
 
-from ia_bench.sim.spec import ConfigError, TownSpec, preset, town_spec
+from ia_bench.config import ConfigError, preset
+from ia_bench.sim.spec import TownSpec, town_spec
 from ia_bench.sim.surface import Ground
 from ia_bench.sim.town import LaneKind, WalkKind, build_town
 from ia_bench.vocab import Manoeuvre

@@ -35,9 +35,10 @@ from tqdm import tqdm
 from ia_bench.camera.renderer import Camera
 from ia_bench.camera.spec import CameraSpec, camera_spec, viewpoint_affordances
 from ia_bench.camera.stack import FrameStack
+from ia_bench.config import ConfigError, check_field
 from ia_bench.sealed import sha256
 from ia_bench.sim.autopilot import Autopilot
-from ia_bench.sim.spec import ConfigError, check_field, check_world_mode
+from ia_bench.sim.spec import check_world_mode
 from ia_bench.sim.world import World
 
 MANIFEST = "manifest.json"

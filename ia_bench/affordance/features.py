@@ -25,7 +25,8 @@ from ia_bench.affordance.runtime import (
     quantized_path,
     resolve_runtime,
 )
-from ia_bench.affordance.train import PRECISIONS, load_model
+from ia_bench.affordance.train import load_model
+from ia_bench.precision import PRECISIONS
 from ia_bench.vocab import LightState
 
 

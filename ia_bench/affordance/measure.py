@@ -25,16 +25,9 @@ import pandas as pd
 from tqdm import tqdm
 
 from ia_bench.affordance.dataset import MANIFEST, load
-from ia_bench.affordance.train import (
-    AUTO,
-    CHECKPOINT,
-    PRECISIONS,
-    TrainSpec,
-    encoder_folder,
-    evaluate,
-    load_model,
-)
+from ia_bench.affordance.train import CHECKPOINT, TrainSpec, encoder_folder, evaluate, load_model
 from ia_bench.camera.spec import CameraSpec
+from ia_bench.precision import AUTO, PRECISIONS
 from ia_bench.vocab import Manoeuvre
 
 METRICS = (

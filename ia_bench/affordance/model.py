@@ -26,7 +26,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ia_bench.affordance.encoder import STATE_CHANNELS, STATE_GRID, ResNet18Encoder
-from ia_bench.sim.spec import check_field, identity_fields, preset, spec_from_dict
+from ia_bench.config import check_field, identity_fields, preset, spec_from_dict
 from ia_bench.vocab import ENCODER_TORSOS, RL_TORSOS, Command, SemanticClass
 
 CLASSES = len(SemanticClass)

@@ -63,15 +63,8 @@ import torch
 from ia_bench import sealed
 from ia_bench.affordance.dataset import load_splits
 from ia_bench.affordance.features import FrozenEncoder
-from ia_bench.affordance.train import (
-    AUTO,
-    CHECKPOINT,
-    OUTPUTS,
-    PRECISIONS,
-    encoder_folder,
-    read_signature,
-    resolve_precision,
-)
+from ia_bench.affordance.train import CHECKPOINT, OUTPUTS, encoder_folder, read_signature
+from ia_bench.precision import AUTO, PRECISIONS, resolve_precision
 from ia_bench.vocab import SemanticClass
 
 OBSTACLE_AHEAD_M = 15.0

@@ -31,7 +31,8 @@ from ia_bench.affordance.model import (
     affordance_loss,
     frames_tensor,
 )
-from ia_bench.sim.spec import ConfigError, check_field, identity_fields, spec_from_dict
+from ia_bench.config import ConfigError, check_field, identity_fields, spec_from_dict
+from ia_bench.precision import AUTO, PRECISIONS, resolve_precision
 from ia_bench.sim.world import LIGHT_TYPES
 from ia_bench.vocab import Manoeuvre, SemanticClass
 
@@ -43,8 +44,6 @@ OUTPUTS = "outputs"
 # ~6 min of work): a killed run resumes at that batch, not at the epoch's start.
 CHECKPOINT_EVERY_BATCHES = 500
 STATIC_CLASSES = (SemanticClass.ROAD, SemanticClass.SIDEWALK, SemanticClass.BACKGROUND)
-PRECISIONS = {"fp32": None, "bf16": torch.bfloat16}
-AUTO = "auto"  # a precision setting resolved for the machine (resolve_precision)
 CLASS_WEIGHTINGS = ("none", "inverse_sqrt")
 LIGHT_STATE_WEIGHTINGS = ("none", "balanced")
 LR_SCHEDULES = ("constant", "cosine")
@@ -53,23 +52,6 @@ LATER_FIELDS = (
     "lr_schedule",
     "light_state_weighting",
 )  # TrainSpec's fields added after the first encoders were trained
-
-
-def resolve_precision(precision: str, device: str = "cpu") -> str:
-    """``auto``: bf16 where the hardware computes in it (a CUDA GPU that supports it; a CPU with
-    AVX512-BF16 or AMX), else fp32; any other setting as it is. Elsewhere oneDNN emulates bf16:
-    on 2 cores of an AVX2 EPYC (Zen 3) a mini training batch (32 at 96x96) took 50 s under
-    bf16 autocast against 3.5 s in fp32 (measured), where an AVX512-BF16 CPU took 0.85 s. The
-    specs resolve it on construction, so a cache key (and the run's ``pretrain_precision`` and
-    ``rl_encoder_precision`` tags) hold what ran."""
-    if precision != AUTO:
-        return precision
-    if device == "cuda":
-        return "bf16" if torch.cuda.is_available() and torch.cuda.is_bf16_supported() else "fp32"
-    native = (
-        getattr(torch.cpu, name, lambda: False)() for name in ("_is_avx512_bf16_supported", "_is_amx_tile_supported")
-    )
-    return "bf16" if any(native) else "fp32"
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from ia_bench.sim.spec import check_field, preset, spec_from_dict
+from ia_bench.config import check_field, preset, spec_from_dict
 
 SUPPORTED_RESOLUTIONS = (64, 96, 128, 288)  # the encoder's input sizes (288: the paper's)
 WEATHERS = ("clear", "overcast", "wet_road", "rain", "fog", "dusk", "night", "low_sun")

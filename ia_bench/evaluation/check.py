@@ -17,11 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
+from ia_bench.config import ConfigError
 from ia_bench.env import UrbanDrivingEnv
 from ia_bench.evaluation.episode import EpisodeRecord, run_episode
 from ia_bench.evaluation.policies import BAGGING, AgentPolicy, RandomPolicy, bag
 from ia_bench.rl.snapshots import load_config, snapshot_steps
-from ia_bench.sim.spec import ConfigError
 
 
 def drive(

@@ -23,12 +23,13 @@ import pandas as pd
 from tqdm import tqdm
 
 from ia_bench.affordance.features import FrozenEncoder, frozen_encoder
-from ia_bench.affordance.train import resolve_precision
+from ia_bench.config import ConfigError
 from ia_bench.env import UrbanDrivingEnv
 from ia_bench.evaluation.episode import Policy, run_episode
 from ia_bench.evaluation.policies import AgentPolicy, AutopilotPolicy
 from ia_bench.evaluation.protocol import Protocol
-from ia_bench.sim.spec import ConfigError, WorldSpec
+from ia_bench.precision import resolve_precision
+from ia_bench.sim.spec import WorldSpec
 from ia_bench.vocab import Command
 
 

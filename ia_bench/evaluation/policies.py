@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ia_bench.config import ConfigError
 from ia_bench.env import UrbanDrivingEnv
 from ia_bench.rl.actions import ActionSet
 from ia_bench.rl.inputs import observer
@@ -32,7 +33,6 @@ from ia_bench.rl.snapshots import (
     snapshot_steps,
 )
 from ia_bench.sim.autopilot import Autopilot
-from ia_bench.sim.spec import ConfigError
 
 BAGGING = ("q_mean", "release", "none")
 BAG_SIZE = 3

@@ -20,11 +20,11 @@ import torch
 from tqdm import tqdm
 
 from ia_bench.camera.overlay import write_mp4
+from ia_bench.config import ConfigError
 from ia_bench.env import UrbanDrivingEnv
 from ia_bench.evaluation.episode import run_episode
 from ia_bench.evaluation.policies import PolicySpec
 from ia_bench.evaluation.suites import Suite
-from ia_bench.sim.spec import ConfigError
 
 
 @dataclass(frozen=True)

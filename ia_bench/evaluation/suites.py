@@ -17,8 +17,9 @@ from pathlib import Path
 
 import yaml
 
+from ia_bench.config import ConfigError, conf_dir
 from ia_bench.sim.scenario import Scenario, scenario_suite
-from ia_bench.sim.spec import ConfigError, conf_dir, town_spec
+from ia_bench.sim.spec import town_spec
 from ia_bench.sim.town import build_town
 
 SUITE_SIZE = 10

@@ -20,10 +20,10 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig
 
+from ia_bench.config import ConfigError, conf_dir
 from ia_bench.pipeline import stages, termination, tracking
 from ia_bench.pipeline.callbacks import SWEEP_RUN
 from ia_bench.sealed import CorruptFile
-from ia_bench.sim.spec import ConfigError, conf_dir
 
 
 class JobFailed(Exception):

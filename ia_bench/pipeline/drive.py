@@ -5,11 +5,11 @@ from __future__ import annotations
 import mlflow
 from omegaconf import DictConfig
 
+from ia_bench.config import ConfigError
 from ia_bench.evaluation.metrics import aggregate
 from ia_bench.evaluation.policies import PolicySpec
 from ia_bench.evaluation.protocol import Protocol, evaluate
 from ia_bench.evaluation.suites import Suite
-from ia_bench.sim.spec import ConfigError
 
 
 def scenario_indices(cfg: DictConfig, suite: Suite) -> list[int]:

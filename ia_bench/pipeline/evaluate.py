@@ -25,6 +25,7 @@ import pandas as pd
 from omegaconf import DictConfig, OmegaConf
 
 from ia_bench import sealed
+from ia_bench.config import ConfigError
 from ia_bench.evaluation.metrics import MANOEUVRES, aggregate
 from ia_bench.evaluation.policies import POLICIES, PolicySpec, bag_members
 from ia_bench.evaluation.protocol import Protocol, evaluate
@@ -33,7 +34,7 @@ from ia_bench.pipeline import cache, termination, tracking
 from ia_bench.rl import inputs
 from ia_bench.rl.actions import ActionSet
 from ia_bench.rl.snapshots import load_config, snapshot_steps
-from ia_bench.sim.spec import ConfigError, WorldSpec, town_spec
+from ia_bench.sim.spec import WorldSpec, town_spec
 from ia_bench.sim.town import build_town
 from ia_bench.vocab import CAMERA_TORSOS
 

@@ -18,11 +18,12 @@ from pathlib import Path
 from hydra import compose, initialize_config_dir
 from hydra.errors import HydraException
 
-from ia_bench.affordance.train import AUTO, CHECKPOINT, PRECISIONS, encoder_folder
+from ia_bench.affordance.train import CHECKPOINT, encoder_folder
+from ia_bench.config import ConfigError, conf_dir
 from ia_bench.evaluation.perception import Augmentation, measure
 from ia_bench.evaluation.policies import AgentPolicy
 from ia_bench.pipeline.evaluate import plan_evaluation
-from ia_bench.sim.spec import ConfigError, conf_dir
+from ia_bench.precision import AUTO, PRECISIONS
 
 
 def main(argv: list[str] | None = None) -> None:

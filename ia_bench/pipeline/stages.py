@@ -19,6 +19,7 @@ from ia_bench.affordance.encoder import STATE_GRID
 from ia_bench.affordance.model import EncoderVariant
 from ia_bench.affordance.train import CHECKPOINT, TrainSpec
 from ia_bench.camera.spec import CameraSpec
+from ia_bench.config import ConfigError, conf_dir
 from ia_bench.evaluation.suites import load_suite
 from ia_bench.pipeline import cache
 from ia_bench.pipeline.drive import drive, scenario_indices
@@ -28,14 +29,7 @@ from ia_bench.pipeline.supervised import collect_spec, collect_stage, pretrain_s
 from ia_bench.rl import inputs
 from ia_bench.rl.actions import ActionSet
 from ia_bench.rl.spec import ActorConfig, AgentSpec, ApexSpec
-from ia_bench.sim.spec import (
-    ConfigError,
-    TownSpec,
-    TrafficSpec,
-    WorldSpec,
-    conf_dir,
-    town_spec,
-)
+from ia_bench.sim.spec import TownSpec, TrafficSpec, WorldSpec, town_spec
 from ia_bench.sim.town import build_town
 from ia_bench.vocab import CAMERA_TORSOS
 

@@ -28,18 +28,10 @@ from ia_bench.affordance.dataset import (
 from ia_bench.affordance.features import FrozenEncoder
 from ia_bench.affordance.model import EncoderVariant
 from ia_bench.affordance.probes import SCORES, as_metrics, linear_scores, save_scores
-from ia_bench.affordance.train import (
-    CHECKPOINT,
-    OUTPUTS,
-    PRECISIONS,
-    TrainSpec,
-    confusion_and_samples,
-    evaluate,
-    load_model,
-    train,
-)
+from ia_bench.affordance.train import CHECKPOINT, OUTPUTS, TrainSpec, confusion_and_samples, evaluate, load_model, train
 from ia_bench.camera.samples import colour_labels
 from ia_bench.pipeline import cache, termination
+from ia_bench.precision import PRECISIONS
 from ia_bench.sim.spec import town_spec, traffic_spec
 from ia_bench.vocab import SemanticClass
 

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ia_bench.sim.spec import check_field, preset, spec_from_dict
+from ia_bench.config import check_field, preset, spec_from_dict
 
 THROTTLES = (0.0, 0.5, 1.0)  # one row of actions each, then one braking row
 

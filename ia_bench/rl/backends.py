@@ -22,12 +22,12 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
+from ia_bench.config import ConfigError
 from ia_bench.env import UrbanDrivingEnv
 from ia_bench.rl.actor import Actor, Report
 from ia_bench.rl.inputs import observer
 from ia_bench.rl.learner import make_network
 from ia_bench.rl.spec import ActorConfig, ApexSpec
-from ia_bench.sim.spec import ConfigError
 
 
 def build_actor(config: ActorConfig, index: int, round_seed: int = 0, stream_starts: list[int] | None = None) -> Actor:

@@ -20,10 +20,10 @@ from pathlib import Path
 
 from ia_bench import sealed
 from ia_bench.affordance.encoder import STATE_GRID
+from ia_bench.config import ConfigError
 from ia_bench.rl.actions import ActionSet
 from ia_bench.rl.networks import ConditionalIQN
 from ia_bench.rl.spec import ActorConfig, AgentSpec, ApexSpec
-from ia_bench.sim.spec import ConfigError
 
 CHECKPOINT = "checkpoint.pt"
 CONFIG = "config.json"

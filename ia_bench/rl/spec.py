@@ -22,10 +22,10 @@ from ia_bench.affordance.runtime import (
     quantization_installed,
     resolve_device,
 )
-from ia_bench.affordance.train import AUTO, PRECISIONS, resolve_precision
+from ia_bench.config import ConfigError, check_field, spec_from_dict
+from ia_bench.precision import AUTO, PRECISIONS, resolve_precision
 from ia_bench.rl import inputs
 from ia_bench.rl.actions import ActionSet
-from ia_bench.sim.spec import ConfigError, check_field, spec_from_dict
 from ia_bench.vocab import ENCODER_TORSOS, RL_TORSOS
 
 OPTIMISERS = ("radam", "adam")

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ia_bench.sim.spec import ConfigError
+from ia_bench.config import ConfigError
 from ia_bench.sim.town import ARM_NAMES, LaneKind, Town
 from ia_bench.vocab import Command, Manoeuvre
 

@@ -29,8 +29,9 @@ import numpy as np
 from highway_env.road.lane import CircularLane, LineType, StraightLane
 from highway_env.road.road import RoadNetwork
 
+from ia_bench.config import ConfigError
 from ia_bench.sim.lanes import LaneTable
-from ia_bench.sim.spec import ConfigError, TownSpec
+from ia_bench.sim.spec import TownSpec
 from ia_bench.sim.surface import SurfaceMap
 from ia_bench.vocab import Manoeuvre
 

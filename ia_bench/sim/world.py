@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from highway_env.road.road import Road
 
+from ia_bench.config import ConfigError
 from ia_bench.sim.collision import discs_touch_rectangle, rectangles_overlap
 from ia_bench.sim.ego import EgoVehicle
 from ia_bench.sim.idm import FAR, MOVING_SPEED
@@ -24,14 +25,7 @@ from ia_bench.sim.pedestrians import RADIUS as PEDESTRIAN_RADIUS
 from ia_bench.sim.pedestrians import Pedestrians
 from ia_bench.sim.route import Route
 from ia_bench.sim.scenario import Scenario
-from ia_bench.sim.spec import (
-    ConfigError,
-    TownSpec,
-    TrafficSpec,
-    WorldSpec,
-    town_spec,
-    traffic_spec,
-)
+from ia_bench.sim.spec import TownSpec, TrafficSpec, WorldSpec, town_spec, traffic_spec
 from ia_bench.sim.surface import Ground
 from ia_bench.sim.town import LaneKind, Town, build_town
 from ia_bench.sim.traffic import PATH_WIDTH, BackgroundTraffic, Occupant
