@@ -9,7 +9,8 @@ import pytest
 from ia_bench.config import ConfigError
 from ia_bench.sim.route import Route, RouteError
 from ia_bench.sim.scenario import Scenario, scenario_suite
-from ia_bench.sim.town import LaneKind
+from ia_bench.sim.spec import town_spec
+from ia_bench.sim.town import LaneKind, build_town
 from ia_bench.vocab import Command, Manoeuvre
 
 
@@ -89,3 +90,12 @@ def test_suites_are_fixed_by_their_seed(cross_town):
     assert a != scenario_suite(cross_town, 3, seed=8)
     for scenario in a:
         assert cross_town.lanes[scenario.start_lane(cross_town)[0]].kind == LaneKind.ROAD
+
+
+def test_a_start_on_the_highway_loop_takes_no_orders():
+    """The loop leads only to itself: its scenarios validate without planning an endless route,
+    and an order there, which no intersection could ever take, is refused."""
+    town = build_town(town_spec("town04"))
+    Scenario("hw+:0", 0, 10.0).validate(town)
+    with pytest.raises(ConfigError, match="'hw\\+:0' is on the highway loop, which meets no intersection"):
+        Scenario("hw+:0", 0, 10.0, (Manoeuvre.LEFT,)).validate(town)

@@ -61,10 +61,19 @@ class Scenario:
         return lane, self.s
 
     def validate(self, town: Town) -> None:
-        """Plan the whole route once: raises a ConfigError for an impossible order."""
+        """Plan the whole route once: raises a ConfigError for an impossible order. A start on
+        the highway loop meets no intersection (the loop only leads to itself): nothing to plan
+        (planned, its endless route took a minute), and no order it could ever take."""
         lane, s = self.start_lane(town)
+        if town.lanes[lane].kind == LaneKind.HIGHWAY:
+            if self.orders:
+                raise ConfigError(
+                    f"scenario.orders: {self.start!r} is on the highway loop, which meets no intersection; "
+                    "give it no orders"
+                )
+            return
         route = Route(town, np.random.default_rng(0), lane, s, list(self.orders), horizon=10**6)
-        assert route.complete_planning or town.lanes[lane].kind == LaneKind.HIGHWAY
+        assert route.complete_planning
 
 
 def random_scenario(town: Town, rng: np.random.Generator, n_orders: int = 10) -> Scenario:
