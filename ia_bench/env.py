@@ -7,28 +7,32 @@ navigation command; with ``affordance_state`` also ``affordances``, the ground-t
 affordances as a vector (``AFFORDANCE_STATE``), which only the oracle ``explicit`` RL torso
 reads (the ``predicted`` torso builds the same vector from an encoder's heads); with
 ``pixels=False`` no ``image`` (the camera draws its weather and viewpoint, renders nothing:
-a third of an oracle actor's step). ``info``
-carries the affordance ground truth (for the camera's viewpoint), the command, the reward
-terms, the events of the step, why an episode ended, and with ``camera.labels`` the label
-stack (K, H, W).
+a third of an oracle actor's step). ``info`` carries the affordance ground truth (for the
+camera's viewpoint), the command, the reward terms, the events of the step, why an episode
+ended, and with ``camera.labels`` the label stack (K, H, W).
+
+``EnvSpec`` is the same set of arguments typed: the RL actors and the test protocol build
+their envs from one, and cache what they produce by its ``key``.
 """
 
 from __future__ import annotations
 
+import json
 import warnings
 from collections import deque
-from dataclasses import asdict
-from typing import ClassVar
+from dataclasses import asdict, dataclass, fields
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
 
 from ia_bench.camera.overlay import HumanView
 from ia_bench.camera.renderer import Camera
-from ia_bench.camera.spec import camera_spec, viewpoint_affordances
+from ia_bench.camera.spec import CameraSpec, camera_spec, viewpoint_affordances
 from ia_bench.camera.stack import FrameStack
+from ia_bench.config import ConfigError, identity_fields
 from ia_bench.sim.scenario import Scenario
-from ia_bench.sim.spec import WorldSpec
+from ia_bench.sim.spec import TownSpec, TrafficSpec, WorldSpec, town_spec, traffic_spec
 from ia_bench.sim.world import PATH_HORIZON_M, StepResult, World
 from ia_bench.vocab import Command, LightState
 
@@ -49,15 +53,98 @@ AFFORDANCE_STATE = (
 )
 
 
+# The camera's fields that the config files leave to their defaults: in an env's key only where
+# changed, so the keys of the agents and evaluations made before the typed spec are unchanged.
+CAMERA_KEYED_WHEN_CHANGED = ("ego_row", "lateral_augment_m", "yaw_augment_deg", "labels", "noise", "supersample")
+OBSERVATION_OPTIONS = ("affordance_state", "affordance_noise", "pixels")  # EnvSpec's fields beside the world's
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    """One env, typed: its town, traffic, world (reward and mode included) and camera, and what
+    the observation holds. The RL actors, the test protocol and the tools build their envs from
+    it (``make``); what it keys (``key``) fixes what those envs produce for a given seed."""
+
+    town: TownSpec
+    traffic: TrafficSpec
+    world: WorldSpec
+    camera: CameraSpec
+    affordance_state: bool = False  # the ground-truth affordances in the observation (the oracle's state)
+    affordance_noise: tuple[float, float] = (0.0, 0.0)  # (lateral m, rotation deg) std on those affordances
+    pixels: bool = True  # False: no frames drawn, no ``image`` (a state without pixels)
+
+    def __post_init__(self):
+        if any(self.affordance_noise) and not self.affordance_state:
+            raise ConfigError("env.affordance_noise: perturbs the affordances observation; set affordance_state too")
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], where: str = "env") -> EnvSpec:
+        """From ``UrbanDrivingEnv``'s keyword arguments (presets by name, specs as dicts or
+        specs), each missing one at the env's default."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ConfigError(f"{where}: unknown field(s) {unknown}; known fields: {sorted(known)}")
+        world = data.get("world")
+        try:
+            noise = check_affordance_noise(data.get("affordance_noise", (0.0, 0.0)))
+        except ValueError as err:
+            raise ConfigError(f"{where}.affordance_noise: {err}") from None
+        return cls(
+            town=town_spec(data.get("town", "town05")),
+            traffic=traffic_spec(data.get("traffic", "default")),
+            world=world if isinstance(world, WorldSpec) else WorldSpec.from_dict(world or {}, f"{where}.world"),
+            camera=camera_spec(data.get("camera")),
+            affordance_state=bool(data.get("affordance_state", False)),
+            affordance_noise=noise,
+            pixels=bool(data.get("pixels", True)),
+        )
+
+    def as_dict(self) -> dict[str, Any]:
+        """Every field, as JSON would hold it (an agent's ``config.json``)."""
+        return json.loads(json.dumps(asdict(self)))
+
+    def key(self) -> dict[str, Any]:
+        """What fixes the envs' episodes, for a cache key: the town, traffic and world whole;
+        the camera's resolution, view, frames and weathers, its other fields where changed; the
+        observation options where set."""
+        default = EnvSpec.__dataclass_fields__
+        options = {k: getattr(self, k) for k in OBSERVATION_OPTIONS if getattr(self, k) != default[k].default}
+        return json.loads(
+            json.dumps(
+                {
+                    "town": asdict(self.town),
+                    "traffic": asdict(self.traffic),
+                    "world": asdict(self.world),
+                    "camera": identity_fields(self.camera, CAMERA_KEYED_WHEN_CHANGED),
+                    **options,
+                }
+            )
+        )
+
+    def make(self, scenario: Scenario | dict | None = None, render_mode: str | None = None) -> UrbanDrivingEnv:
+        return UrbanDrivingEnv(
+            self.town,
+            self.traffic,
+            self.world,
+            self.camera,
+            scenario,
+            render_mode,
+            self.affordance_state,
+            self.affordance_noise,
+            self.pixels,
+        )
+
+
 class UrbanDrivingEnv(gym.Env):
     metadata: ClassVar[dict] = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(
         self,
-        town="town05",
-        traffic="default",
-        world: dict | None = None,
-        camera: dict | None = None,
+        town: str | dict | TownSpec = "town05",
+        traffic: str | dict | TrafficSpec = "default",
+        world: dict | WorldSpec | None = None,
+        camera: dict | CameraSpec | None = None,
         scenario: Scenario | dict | None = None,
         render_mode: str | None = None,
         affordance_state: bool = False,

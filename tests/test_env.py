@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import warnings
+from dataclasses import replace
 
 import gymnasium as gym
 import numpy as np
@@ -13,6 +14,7 @@ from highway_env.road.road import RoadNetwork
 
 import ia_bench
 from ia_bench.config import ConfigError
+from ia_bench.env import EnvSpec, UrbanDrivingEnv
 
 
 @pytest.fixture
@@ -127,3 +129,41 @@ def test_scenario_through_reset_options(env):
     _, _info = env.reset(seed=0, options={"scenario": {"start": "r1c1:N", "lane": 0, "s": 12.0, "orders": ["left"]}})
     world = env.unwrapped.world
     assert world.route.n_orders == 1 and world.town.lanes[world.route.leg.lane].key[0] == "r1c1.No"
+
+
+def _five_steps(env) -> dict:
+    env.reset(seed=3)
+    for _ in range(5):
+        observation = env.step([0.1, 0.6, 0.0])[0]
+    return observation
+
+
+def test_an_env_spec_builds_the_env_its_keyword_arguments_build_and_keys_what_fixes_its_episodes():
+    arguments = {"town": CROSS, "traffic": {"vehicles": 3, "pedestrians": 2}, "camera": {"resolution": 64}}
+    spec = EnvSpec.from_dict(arguments)
+    assert EnvSpec.from_dict(spec.as_dict()) == spec  # what an agent's config.json holds reads back
+    by_spec, by_arguments = (_five_steps(env) for env in (spec.make(), UrbanDrivingEnv(**arguments)))
+    assert by_spec.keys() == by_arguments.keys()
+    assert all(np.array_equal(by_spec[k], by_arguments[k]) for k in by_spec)
+    key = spec.key()
+    # the camera's fields the configs leave alone are keyed only where changed; so are the observation options
+    assert set(key) == {"town", "traffic", "world", "camera"}
+    assert set(key["camera"]) == {"resolution", "view_m", "frame_offsets", "weathers"}
+    oracle = replace(spec, camera=replace(spec.camera, noise=2.0), affordance_state=True, pixels=False)
+    assert oracle.key()["camera"]["noise"] == 2.0 and (oracle.key()["affordance_state"], oracle.key()["pixels"]) == (
+        True,
+        False,
+    )
+    assert spec.key() != replace(spec, world=replace(spec.world, mode="eval")).key()
+    assert "image" not in oracle.make().reset(seed=0)[0]
+
+
+def test_bad_env_specs_name_the_field():
+    with pytest.raises(ConfigError, match=r"env: unknown field\(s\) \['towns'\]"):
+        EnvSpec.from_dict({"towns": [CROSS]})
+    with pytest.raises(ConfigError, match="env.affordance_noise: the affordance noise is"):
+        EnvSpec.from_dict({"affordance_state": True, "affordance_noise": [1.0]})
+    with pytest.raises(ConfigError, match="env.affordance_noise: perturbs the affordances observation"):
+        EnvSpec.from_dict({"affordance_noise": [1.0, 2.0]})
+    with pytest.raises(ConfigError, match="env.world: unknown field"):
+        EnvSpec.from_dict({"world": {"mood": "eval"}})

@@ -13,7 +13,7 @@ from conftest import CROSS
 
 import ia_bench.evaluation.protocol as protocol_module
 from ia_bench.config import ConfigError
-from ia_bench.env import UrbanDrivingEnv
+from ia_bench.env import EnvSpec, UrbanDrivingEnv
 from ia_bench.evaluation.episode import run_episode
 from ia_bench.evaluation.metrics import aggregate
 from ia_bench.evaluation.policies import PolicySpec, bag, bagged_control
@@ -24,7 +24,7 @@ from ia_bench.pipeline.evaluate import blind, cached_evaluation, evaluation_key,
 from ia_bench.rl.actions import ActionSet
 from ia_bench.sealed import CorruptFile
 from ia_bench.sim.scenario import Scenario
-from ia_bench.sim.spec import town_spec
+from ia_bench.sim.spec import WorldSpec, town_spec
 from ia_bench.sim.town import build_town
 from ia_bench.vocab import Manoeuvre
 
@@ -189,12 +189,14 @@ def test_suites_are_validated_against_their_town(tmp_path):
 
 def _protocol(workers: int) -> Protocol:
     suite = load_suite("town02")
-    env = {
-        "town": "town02",
-        "traffic": {"vehicles": 5, "pedestrians": 5},
-        "world": {"mode": "eval", "eval_timeout_s": 8.0},
-        "camera": {"resolution": 64, "weathers": "test"},
-    }
+    env = EnvSpec.from_dict(
+        {
+            "town": "town02",
+            "traffic": {"vehicles": 5, "pedestrians": 5},
+            "world": {"mode": "eval", "eval_timeout_s": 8.0},
+            "camera": {"resolution": 64, "weathers": "test"},
+        }
+    )
     return Protocol(suite, env, runs=2, scenarios=(0,), seed=4, workers=workers)
 
 
@@ -211,7 +213,7 @@ def test_the_protocol_is_seeded_and_the_same_with_worker_processes():
 
 def test_the_reference_rows_drive_blind_and_are_shared_by_the_oracles_protocol_and_a_pixel_agents():
     pixel_agents = _protocol(workers=1)
-    oracles = replace(pixel_agents, env={**pixel_agents.env, "affordance_state": True, "pixels": False})
+    oracles = replace(pixel_agents, env=replace(pixel_agents.env, affordance_state=True, pixels=False))
     timing = ["wall_s", "steps_per_s"]
     for kind in ("autopilot", "random"):
         policy = PolicySpec(kind, actions=ActionSet.preset("steer9"))
@@ -220,12 +222,12 @@ def test_the_reference_rows_drive_blind_and_are_shared_by_the_oracles_protocol_a
         pd.testing.assert_frame_equal(seen.drop(columns=timing), unseen.drop(columns=timing))  # frames change nothing
         assert evaluation_key(policy, blind(oracles)) == evaluation_key(policy, blind(pixel_agents))
         assert evaluation_key(policy, blind(pixel_agents)) == evaluation_key(policy, pixel_agents)  # rows cached before
-    assert blind(oracles).env == {**pixel_agents.env, "pixels": False}
+    assert blind(oracles).env == replace(pixel_agents.env, pixels=False)
 
 
 def test_bad_protocol_inputs_name_the_field():
     with pytest.raises(ConfigError, match="evaluate.scenarios: \\[12\\]"):
-        Protocol(load_suite("town02"), {}, scenarios=(12,)).episodes()
+        Protocol(load_suite("town02"), EnvSpec.from_dict({"town": "town02"}), scenarios=(12,)).episodes()
     with pytest.raises(ConfigError, match="evaluate.policies: unknown policy 'human'"):
         PolicySpec("human")
     with pytest.raises(ConfigError, match="evaluate.bagging"):
@@ -300,8 +302,10 @@ def test_corrupt_evaluation_records_fail_instead_of_being_reported(tmp_path):
 
 
 def test_an_agent_trained_under_other_world_options_says_which():
-    trained = {"mode": "train", "eval_timeout_s": 900.0, "reward": {"stop_profile": "kinematic", "angle_term": False}}
-    job = {"mode": "eval", "eval_timeout_s": 300.0, "reward": {"angle_term": False}}
+    trained = WorldSpec.from_dict(
+        {"mode": "train", "eval_timeout_s": 900.0, "reward": {"stop_profile": "kinematic", "angle_term": False}}
+    )
+    job = WorldSpec.from_dict({"mode": "eval", "eval_timeout_s": 300.0, "reward": {"angle_term": False}})
     assert trained_otherwise(trained, job) == {
         "world.reward.stop_profile": "kinematic"
     }  # not the mode, nor the time limit

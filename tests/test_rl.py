@@ -17,6 +17,7 @@ from ia_bench import sealed
 from ia_bench.affordance.model import AffordanceModel, EncoderVariant
 from ia_bench.affordance.train import save_model
 from ia_bench.config import ConfigError
+from ia_bench.env import EnvSpec
 from ia_bench.evaluation.check import drive
 from ia_bench.evaluation.check import main as check_main
 from ia_bench.rl.actions import ActionSet
@@ -287,7 +288,7 @@ def encoder_path(tmp_path_factory):
 
 
 def _config(encoder_path: str | None, steps: int, torso: str = "frozen", **apex) -> ActorConfig:
-    env = {"town": CROSS, "traffic": {"vehicles": 0, "pedestrians": 0}, "camera": {"resolution": 64}}
+    env = EnvSpec.from_dict({"town": CROSS, "traffic": {"vehicles": 0, "pedestrians": 0}, "camera": {"resolution": 64}})
     apex = ApexSpec(**{"actors": 2, "local_buffer": 50, "sync_every": 50, **apex})
     return ActorConfig(
         env=env,
@@ -500,7 +501,7 @@ def test_the_explicit_oracle_learns_from_the_envs_ground_truth_affordances(tmp_p
     """encoder=explicit: no encoder, the replay holds the 9 affordances (fp32) the env puts in
     its observations, and the greedy agent drives from them."""
     config = _config(None, steps=200, torso="explicit")
-    config = dataclasses.replace(config, env={**config.env, "affordance_state": True})
+    config = dataclasses.replace(config, env=dataclasses.replace(config.env, affordance_state=True))
     logs = _run(config, tmp_path)
     assert "loss" in logs[-1][1] and logs[-1][1]["replay_bytes_per_transition"] < 200
     assert drive(tmp_path, 200, episodes=1, max_steps=20)[0].distance_m >= 0

@@ -54,13 +54,13 @@ def test_a_bad_field_is_named_when_the_stages_are_planned(override, message):
 def test_multi_town_training_deals_the_towns_over_the_actors_envs():
     single = rl_config(composed("encoder=dqn84"), None, "dqn84")
     multi = rl_config(composed("encoder=dqn84", "train_towns=[town02,town04,town05]"), None, "dqn84")
-    assert single.towns == () and single.env["town"]["name"] == "town05"
+    assert single.towns == () and single.env.town.name == "town05"
     # apex.actors per town and the multi-town replay (the smoke scale's sizes)
     assert (single.apex.actors, single.agent.memory) == (2, 2000) and (multi.apex.actors, multi.agent.memory) == (
         6,
         4000,
     )
-    dealt = [multi.env_of(stream)["town"]["name"] for stream in range(multi.apex.streams)]
+    dealt = [multi.env_of(stream).town.name for stream in range(multi.apex.streams)]
     assert dealt == ["town02", "town04", "town05"] * 2
     actor = build_actor(multi, 4)
     assert [env.unwrapped.world.town.spec.name for env in actor.envs] == ["town04"]
@@ -131,10 +131,7 @@ def test_an_agents_evaluation_is_keyed_by_the_camera_unless_the_agent_is_the_ora
 
 def test_the_explicit_oracles_envs_observe_the_ground_truth_and_only_theirs():
     oracle = rl_config(composed("encoder=explicit"), None, "explicit")
-    assert (
-        oracle.env["affordance_state"]
-        and "affordance_state" not in rl_config(composed("encoder=dqn84"), None, "dqn84").env
-    )
+    assert oracle.env.affordance_state and not rl_config(composed("encoder=dqn84"), None, "dqn84").env.affordance_state
     observation = build_actor(oracle, 0).obs[0]
     assert observation["affordances"].shape == oracle.state_shape
 
@@ -151,11 +148,13 @@ def test_the_predicted_torso_reads_the_all_encoder_trained_once_for_both():
 def test_the_evaluation_of_an_oracle_gives_its_envs_the_ground_truth_with_its_noise(tmp_path):
     cfg = composed("encoder=explicit", "stages=[train,evaluate]", "oracle_noise=[0.5,3]")
     trained = rl_config(cfg, None, "explicit")
-    assert trained.env["affordance_noise"] == [0.5, 3.0]
-    oracle = plan_evaluation(cfg, tmp_path / "agent", trained.env)
-    assert oracle.protocols[""].env["affordance_state"] and oracle.protocols[""].env["affordance_noise"] == [0.5, 3.0]
-    frozen = plan_evaluation(composed("stages=[train,evaluate]"), tmp_path / "agent", {"camera": {"resolution": 64}})
-    assert not set(frozen.protocols[""].env) & {"affordance_state", "affordance_noise"}
+    assert trained.env.affordance_noise == (0.5, 3.0) and trained.env.key()["affordance_noise"] == [0.5, 3.0]
+    oracle = plan_evaluation(cfg, tmp_path / "agent", trained.env).protocols[""].env
+    assert oracle.affordance_state and oracle.affordance_noise == (0.5, 3.0) and not oracle.pixels
+    pixels = rl_config(composed("stages=[train,evaluate]"), tmp_path / "encoder.pt").env
+    frozen = plan_evaluation(composed("stages=[train,evaluate]"), tmp_path / "agent", pixels).protocols[""].env
+    assert not frozen.affordance_state and frozen.affordance_noise == (0.0, 0.0) and frozen.pixels
+    assert frozen.camera == replace(pixels.camera, weathers="test") and frozen.world.mode == "eval"
 
 
 @pytest.mark.parametrize("noise", ["[0.5]", "[-1,2]", "3"])

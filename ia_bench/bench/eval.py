@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from ia_bench.bench.rl import save_random_encoder, stage_config
-from ia_bench.env import UrbanDrivingEnv
+from ia_bench.env import EnvSpec
 from ia_bench.evaluation.episode import run_episode
 from ia_bench.evaluation.policies import BAG_SIZE, AgentPolicy
 from ia_bench.rl.learner import make_network
@@ -49,8 +49,8 @@ def random_agent(folder: Path, scale: str, town: str) -> None:
         save_snapshot(folder, k * config.agent.snapshot_every, make_network(config), config)
 
 
-def observations(config_env: dict, count: int) -> list[dict]:
-    env = UrbanDrivingEnv(**config_env)
+def observations(env: EnvSpec, count: int) -> list[dict]:
+    env = env.make()
     observation, _ = env.reset(seed=0)
     out = []
     for _ in range(count):
@@ -92,6 +92,6 @@ def run(args: argparse.Namespace) -> None:
             )
             print(f"  decision, 1 snapshot: {1000 * one:.1f} ms; {BAG_SIZE} snapshots bagged: {1000 * three:.1f} ms")
             print(f"  bagging overhead: {100 * (three - one) / one:.1f}%")
-            env = UrbanDrivingEnv(**{**single.config.env, "world": {**single.config.env["world"], "mode": "eval"}})
+            env = replace(single.config.env, world=replace(single.config.env.world, mode="eval")).make()
             record = run_episode(env, bagged, None, seed=1, max_steps=args.decisions)
             print(f"  protocol env steps/s with the bagged agent (one process, one thread): {record.steps_per_s:.1f}")

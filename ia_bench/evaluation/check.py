@@ -18,7 +18,6 @@ from pathlib import Path
 import numpy as np
 
 from ia_bench.config import ConfigError
-from ia_bench.env import UrbanDrivingEnv
 from ia_bench.evaluation.episode import EpisodeRecord, run_episode
 from ia_bench.evaluation.policies import BAGGING, AgentPolicy, RandomPolicy, bag
 from ia_bench.rl.snapshots import load_config, snapshot_steps
@@ -29,7 +28,7 @@ def drive(
 ) -> list[EpisodeRecord]:
     """The episodes of the snapshot (or bag) at ``step``, greedy, or with None of a random policy."""
     config = load_config(folder)
-    env = UrbanDrivingEnv(**config.env)
+    env = config.env.make()
     policy = RandomPolicy(config.actions) if step is None else AgentPolicy(Path(folder), step, bagging)
     return [run_episode(env, policy, None, seed * 1000 + episode, max_steps=max_steps) for episode in range(episodes)]
 

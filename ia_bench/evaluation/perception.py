@@ -15,7 +15,7 @@ augmentation, where the heads never saw a frame.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -106,16 +106,14 @@ def measure(
     heads = frozen_encoder(
         encoder, resolve_precision(precision or config.agent.encoder_precision), config.agent.encoder_runtime
     )
-    augmented = {
-        **protocol.env["camera"],
-        "lateral_augment_m": augmentation.lateral_m,
-        "yaw_augment_deg": augmentation.yaw_deg,
-    }
+    augmented = replace(
+        protocol.env.camera, lateral_augment_m=augmentation.lateral_m, yaw_augment_deg=augmentation.yaw_deg
+    )
     frames = pd.concat(
         [
-            drive(UrbanDrivingEnv(**protocol.env), agent, heads, protocol, "agent"),
+            drive(protocol.env.make(), agent, heads, protocol, "agent"),
             drive(
-                UrbanDrivingEnv(**{**protocol.env, "camera": augmented}),
+                replace(protocol.env, camera=augmented).make(),
                 AutopilotPolicy(),
                 heads,
                 protocol,
@@ -124,7 +122,7 @@ def measure(
         ]
     )
     # the agent's reward, whose range its training episodes keep to
-    world = WorldSpec.from_dict(config.env.get("world") or {})
+    world = config.env.world
     keys = ["driver", "command"] if by_command else ["driver"]
     table = pd.DataFrame(
         [

@@ -21,7 +21,7 @@ from tqdm import tqdm
 
 from ia_bench.camera.overlay import write_mp4
 from ia_bench.config import ConfigError
-from ia_bench.env import UrbanDrivingEnv
+from ia_bench.env import EnvSpec
 from ia_bench.evaluation.episode import run_episode
 from ia_bench.evaluation.policies import PolicySpec
 from ia_bench.evaluation.suites import Suite
@@ -30,7 +30,7 @@ from ia_bench.evaluation.suites import Suite
 @dataclass(frozen=True)
 class Protocol:
     suite: Suite
-    env: dict  # UrbanDrivingEnv keyword arguments (town, traffic, world in eval mode, camera with the test weathers)
+    env: EnvSpec  # the town, traffic, world in eval mode, camera with the test weathers
     runs: int = 10
     scenarios: tuple[int, ...] | None = None  # indices into the suite; None: all
     seed: int = 0
@@ -61,9 +61,9 @@ class Protocol:
 _worker: dict = {}
 
 
-def _start_worker(policy: PolicySpec, env: dict, filming: bool) -> None:
+def _start_worker(policy: PolicySpec, env: EnvSpec, filming: bool) -> None:
     torch.set_num_threads(1)  # one core per worker process
-    _worker.update(policy=policy.build(), env=UrbanDrivingEnv(**env, render_mode="rgb_array" if filming else None))
+    _worker.update(policy=policy.build(), env=env.make(render_mode="rgb_array" if filming else None))
 
 
 def _episode(protocol: Protocol, index: int, run: int, seed: int, video: str | None) -> dict:

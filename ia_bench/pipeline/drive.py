@@ -6,6 +6,7 @@ import mlflow
 from omegaconf import DictConfig
 
 from ia_bench.config import ConfigError
+from ia_bench.env import EnvSpec
 from ia_bench.evaluation.metrics import aggregate
 from ia_bench.evaluation.policies import PolicySpec
 from ia_bench.evaluation.protocol import Protocol, evaluate
@@ -23,7 +24,7 @@ def scenario_indices(cfg: DictConfig, suite: Suite) -> list[int]:
     return indices
 
 
-def drive(cfg: DictConfig, env: dict, suite: Suite, indices: list[int]) -> dict[str, float]:
+def drive(cfg: DictConfig, env: EnvSpec, suite: Suite, indices: list[int]) -> dict[str, float]:
     """The autopilot once through each scenario, in this process (the protocol's episodes with
     the job's world and weathers); logs a drive summary and, with ``drive.video``, the first
     scenario as ``drive.mp4`` (the human view)."""

@@ -25,16 +25,17 @@ import pandas as pd
 from omegaconf import DictConfig, OmegaConf
 
 from ia_bench import sealed
+from ia_bench.camera.spec import CameraSpec
 from ia_bench.config import ConfigError
+from ia_bench.env import OBSERVATION_OPTIONS, EnvSpec
 from ia_bench.evaluation.metrics import MANOEUVRES, aggregate
 from ia_bench.evaluation.policies import POLICIES, PolicySpec, bag_members
 from ia_bench.evaluation.protocol import Protocol, evaluate
 from ia_bench.evaluation.suites import Suite, load_suite
 from ia_bench.pipeline import cache, termination, tracking
-from ia_bench.rl import inputs
 from ia_bench.rl.actions import ActionSet
 from ia_bench.rl.snapshots import load_config, snapshot_steps
-from ia_bench.sim.spec import WorldSpec, town_spec
+from ia_bench.sim.spec import TrafficSpec, WorldSpec, town_spec
 from ia_bench.sim.town import build_town
 from ia_bench.vocab import CAMERA_TORSOS
 
@@ -53,7 +54,7 @@ class EvaluationPlan:
     agent_trained_under: dict[str, str] = field(default_factory=dict)
 
 
-def plan_evaluation(cfg: DictConfig, agent_folder: Path, trained_env: dict | None) -> EvaluationPlan:
+def plan_evaluation(cfg: DictConfig, agent_folder: Path, trained_env: EnvSpec | None) -> EvaluationPlan:
     """Validate ``evaluate`` (policies, suites, agent) before any work. The agent is the job's
     own (``agent_folder``; ``trained_env`` its training env where this job trains it) or
     ``evaluate.agent``."""
@@ -63,36 +64,36 @@ def plan_evaluation(cfg: DictConfig, agent_folder: Path, trained_env: dict | Non
         raise ConfigError(f"evaluate.policies: {kinds}; choose among {list(POLICIES)}")
     agent = Path(e.agent) if e.agent else agent_folder
     trained_before = trained_env is None or bool(e.agent)  # the agent is on disk already, not trained by this job
-    agent_env, trained_under = {"camera": OmegaConf.to_container(cfg.camera, resolve=True)}, {}
+    job_world = OmegaConf.to_container(cfg.world, resolve=True)
+    agent_env, trained_under = None, {}
     if "agent" in kinds and trained_before:
         if not (agent / "config.json").is_file():
             raise ConfigError(
                 f"evaluate: no trained agent in {agent}; add 'train' to stages or set evaluate.agent to an agent folder"
             )
         agent_env = load_config(agent).env
-        trained_under = trained_otherwise(agent_env["world"], OmegaConf.to_container(cfg.world, resolve=True))
+        trained_under = trained_otherwise(agent_env.world, WorldSpec.from_dict(job_world))
     elif "agent" in kinds:
         agent_env = trained_env
-    camera = agent_env["camera"]  # the agent's eyes
-    oracle = {
-        k: agent_env[k] for k in inputs.ENV_ARGUMENTS if k in agent_env
-    }  # an oracle's ground truth, noise and all
     scenarios = None if e.scenarios == "all" else tuple(int(i) for i in e.scenarios)
-    world = {**OmegaConf.to_container(cfg.world, resolve=True), "mode": "eval"}
+    world = {**job_world, "mode": "eval"}
     if e.timeout_s is not None:
         if float(e.timeout_s) <= 0:
             raise ConfigError(f"evaluate.timeout_s: must be > 0 simulated seconds, got {e.timeout_s}")
         world["eval_timeout_s"] = float(e.timeout_s)
+    # the agent's eyes and, for an oracle, its ground truth (noise and all); the job's camera without an agent
+    eyes = EnvSpec(
+        town_spec(str(cfg.town.name)),
+        TrafficSpec.from_dict(OmegaConf.to_container(cfg.traffic, resolve=True)),
+        WorldSpec.from_dict(world),
+        CameraSpec.from_dict(OmegaConf.to_container(cfg.camera, resolve=True)),
+    )
+    if agent_env is not None:
+        eyes = replace(eyes, camera=agent_env.camera, **{k: getattr(agent_env, k) for k in OBSERVATION_OPTIONS})
     backend = "ray" if cfg.apex.backend == "ray" else "processes"  # apex=ray: the episodes as Ray actors' tasks too
 
     def protocol(suite: Suite, indices) -> Protocol:
-        env = {
-            "town": suite.town,
-            "traffic": OmegaConf.to_container(cfg.traffic, resolve=True),
-            "world": world,
-            "camera": {**camera, "weathers": "test"},
-            **oracle,
-        }
+        env = replace(eyes, town=town_spec(suite.town), camera=replace(eyes.camera, weathers="test"))
         return Protocol(
             suite,
             env,
@@ -146,15 +147,16 @@ def plan_evaluation(cfg: DictConfig, agent_folder: Path, trained_env: dict | Non
     return EvaluationPlan(policies, protocols, curves, cache.cache_root(cfg.cache_dir), trained_under)
 
 
-def trained_otherwise(trained: dict, job: dict) -> dict[str, str]:
+def trained_otherwise(trained: WorldSpec, job: WorldSpec) -> dict[str, str]:
     """``world.<option>``: the agent's value, for the world options (the reward's included) an
     agent was trained under that differ from this job's; not the mode nor the time limits,
     which evaluation sets."""
 
-    def flat(world: dict) -> dict[str, object]:
-        spec = asdict(WorldSpec.from_dict(world))
+    def flat(world: WorldSpec) -> dict[str, object]:
         return {
-            k: v for k, v in tracking.flatten(spec, "world.").items() if k not in ("world.mode", "world.eval_timeout_s")
+            k: v
+            for k, v in tracking.flatten(asdict(world), "world.").items()
+            if k not in ("world.mode", "world.eval_timeout_s")
         }
 
     ours = flat(job)
@@ -206,8 +208,9 @@ def blind(protocol: Protocol) -> Protocol:
     observation): none of an agent's observation options, no frames drawn. What they drive
     does not depend on those (the camera draws its weather and viewpoint all the same), so
     every agent of one protocol shares their rows."""
-    env = {k: v for k, v in protocol.env.items() if k not in inputs.ENV_ARGUMENTS}
-    return replace(protocol, env={**env, "pixels": False})
+    return replace(
+        protocol, env=replace(protocol.env, affordance_state=False, affordance_noise=(0.0, 0.0), pixels=False)
+    )
 
 
 def evaluation_key(policy: PolicySpec, protocol: Protocol) -> dict:
@@ -219,8 +222,8 @@ def evaluation_key(policy: PolicySpec, protocol: Protocol) -> dict:
         agent = Path(policy.agent)
         policy = replace(policy, agent=agent.name, step=policy.step or snapshot_steps(agent)[-1])
     else:  # the same records with or without frames (see blind)
-        protocol = replace(protocol, env={k: v for k, v in protocol.env.items() if k != "pixels"})
-    key = {"policy": asdict(policy), "protocol": asdict(protocol)}
+        protocol = replace(protocol, env=replace(protocol.env, pixels=True))
+    key = {"policy": asdict(policy), "protocol": {**asdict(protocol), "env": protocol.env.key()}}
     if not policy.noisy:  # the greedy evaluations' key as it was before the option
         del key["policy"]["noisy"]
     return key

@@ -20,6 +20,7 @@ from ia_bench.affordance.model import EncoderVariant
 from ia_bench.affordance.train import CHECKPOINT, TrainSpec
 from ia_bench.camera.spec import CameraSpec
 from ia_bench.config import ConfigError, conf_dir
+from ia_bench.env import EnvSpec
 from ia_bench.evaluation.suites import load_suite
 from ia_bench.pipeline import cache
 from ia_bench.pipeline.drive import drive, scenario_indices
@@ -60,12 +61,7 @@ def plan(cfg: DictConfig) -> list[Stage]:
         suite = load_suite(town.name)
         suite.validate(build_town(town), f"the suite of {town.name}")
         indices = scenario_indices(cfg, suite)
-        env = {
-            "town": asdict(town),
-            "traffic": asdict(traffic),
-            "world": {**asdict(world), "reward": asdict(world.reward)},
-            "camera": _container(cfg.camera),
-        }
+        env = EnvSpec(town, traffic, world, camera)
         stages.append(Stage("drive", lambda: drive(cfg, env, suite, indices)))
     if any(s in cfg.stages for s in ("collect", "pretrain", "train", "evaluate")):
         stages += _supervised_and_rl(cfg, camera)
@@ -158,32 +154,31 @@ def rl_config(cfg: DictConfig, encoder: Path | None, torso: str = "frozen") -> A
     rl, apex = _container(cfg.rl), _container(cfg.apex)
     if len(towns) > 1:
         rl["memory"], apex["actors"] = rl["memory_multi_town"], apex["actors"] * len(towns)
-    env = {
-        "town": asdict(towns[0]),
-        "traffic": asdict(TrafficSpec.from_dict(_container(cfg.traffic))),
-        "world": {**asdict(world), "reward": asdict(world.reward)},
-        "camera": _container(cfg.camera),
-        **_torso_env(cfg, torso),
-    }
+    env = EnvSpec(
+        towns[0],
+        TrafficSpec.from_dict(_container(cfg.traffic)),
+        world,
+        CameraSpec.from_dict(_container(cfg.camera)),
+    )
     config = ActorConfig(
-        env=env,
+        env=_torso_env(cfg, env, torso),
         encoder=None if encoder is None else str(encoder),
         actions=ActionSet.from_dict(_container(cfg.actions)),
         agent=AgentSpec.from_dict(rl),
         apex=ApexSpec.from_dict(apex),
         seed=int(cfg.seed),
         torso=torso,
-        towns=tuple(asdict(t) for t in towns) if len(towns) > 1 else (),
+        towns=tuple(towns) if len(towns) > 1 else (),
         state_grid=EncoderVariant.from_dict(_container(cfg.encoder)).state_grid,
     )
     config.validate()
     return config
 
 
-def _torso_env(cfg: DictConfig, torso: str) -> dict:
+def _torso_env(cfg: DictConfig, env: EnvSpec, torso: str) -> EnvSpec:
     noise = cfg.get("oracle_noise")
     try:
-        return inputs.env_arguments(torso, _container(noise) if OmegaConf.is_list(noise) else noise)
+        return inputs.torso_env(env, torso, _container(noise) if OmegaConf.is_list(noise) else noise)
     except ValueError as err:
         raise ConfigError(f"oracle_noise: {err}") from None
 
@@ -211,7 +206,8 @@ def agent_key(config: ActorConfig, encoder_key: str) -> dict:
     agent = {
         k: v for k, v in asdict(config.agent).items() if k not in ("device", "encoder_runtime", "memory_multi_town")
     }
-    env = {**config.env, "world": {k: v for k, v in config.env["world"].items() if k != "eval_timeout_s"}}
+    env = config.env.key()
+    del env["world"]["eval_timeout_s"]
     key = {
         "encoder": encoder_key,
         "env": env,
@@ -224,4 +220,4 @@ def agent_key(config: ActorConfig, encoder_key: str) -> dict:
     if config.torso in inputs.AFFORDANCE_TORSOS:
         key["affordance_width"] = inputs.AFFORDANCE_WIDTH
     # single-town keys as before multi-town training
-    return {**key, "towns": list(config.towns)} if config.towns else key
+    return {**key, "towns": [asdict(town) for town in config.towns]} if config.towns else key

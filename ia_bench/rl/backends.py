@@ -23,7 +23,6 @@ import numpy as np
 import torch
 
 from ia_bench.config import ConfigError
-from ia_bench.env import UrbanDrivingEnv
 from ia_bench.rl.actor import Actor, Report
 from ia_bench.rl.inputs import observer
 from ia_bench.rl.learner import make_network
@@ -34,7 +33,7 @@ def build_actor(config: ActorConfig, index: int, round_seed: int = 0, stream_sta
     """Actor ``index``; ``round_seed`` varies its env seeds across resumes of a run, whose
     streams continue at ``stream_starts`` (the replay's entries written so far)."""
     first = index * config.apex.envs_per_actor
-    envs = [UrbanDrivingEnv(**config.env_of(first + e)) for e in range(config.apex.envs_per_actor)]
+    envs = [config.env_of(first + e).make() for e in range(config.apex.envs_per_actor)]
     seed = int(np.random.SeedSequence([config.seed, index, round_seed]).generate_state(1)[0])
     return Actor(
         index,

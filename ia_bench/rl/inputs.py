@@ -28,6 +28,7 @@ embedding; ``state_size`` is that S.
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -37,7 +38,7 @@ from torch import nn
 from ia_bench.affordance.encoder import STATE_GRID, ResNet18Encoder
 from ia_bench.affordance.encoder import state_size as encoder_state_size
 from ia_bench.affordance.features import frozen_encoder
-from ia_bench.env import AFFORDANCE_STATE, affordance_vector, check_affordance_noise
+from ia_bench.env import AFFORDANCE_STATE, EnvSpec, affordance_vector, check_affordance_noise
 from ia_bench.sim.spec import WorldSpec
 from ia_bench.vocab import ENCODER_TORSOS, RL_TORSOS
 
@@ -160,25 +161,20 @@ def channels_first(stacks: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(stacks.transpose(0, 1, 4, 2, 3)).reshape(b, 3 * k, h, w)
 
 
-ENV_ARGUMENTS = ("affordance_state", "affordance_noise", "pixels")  # the UrbanDrivingEnv arguments env_arguments sets
-
-
-def env_arguments(torso: str, noise=(0.0, 0.0)) -> dict:
-    """The env arguments a torso needs: ``explicit`` the ground-truth affordances in the
-    observations, with ``noise`` where it is not 0 (``UrbanDrivingEnv``'s ``affordance_noise``),
-    and no camera frames, which it never reads;
-    the others none, so that their agents' keys do not change (and noise for them is an error,
-    not silently dropped)."""
+def torso_env(env: EnvSpec, torso: str, noise=(0.0, 0.0)) -> EnvSpec:
+    """``env`` as a torso's actors need it: for ``explicit`` the ground-truth affordances in the
+    observations, with ``noise`` (lateral m, rotation deg) on them, and no camera frames, which
+    it never reads; the others' as it is (noise for them is an error, not silently dropped)."""
     _check(torso)
-    noise = list(check_affordance_noise(noise))
+    noise = check_affordance_noise(noise)
     if torso != "explicit":
         if any(noise):
             raise ValueError(
                 f"the noise perturbs the explicit oracle's ground-truth affordances; the {torso!r} torso reads "
                 "none (use encoder=explicit, or leave the noise at [0, 0])"
             )
-        return {}
-    return {"affordance_state": True, "pixels": False, **({"affordance_noise": noise} if any(noise) else {})}
+        return env
+    return replace(env, affordance_state=True, affordance_noise=noise, pixels=False)
 
 
 def make_observer(torso: str, encoder=None, world: WorldSpec | None = None) -> Callable[[list[dict]], np.ndarray]:
@@ -213,7 +209,7 @@ def observer(config) -> Callable[[list[dict]], np.ndarray]:
     agent, encoder = config.agent, None
     if config.torso in ENCODER_TORSOS:
         encoder = frozen_encoder(config.encoder, agent.encoder_precision, agent.encoder_runtime, agent.torch_device)
-    return make_observer(config.torso, encoder, WorldSpec.from_dict(config.env.get("world") or {}))
+    return make_observer(config.torso, encoder, config.env.world)
 
 
 def _stacks(observations: list[dict]) -> np.ndarray:

@@ -21,9 +21,11 @@ from pathlib import Path
 from ia_bench import sealed
 from ia_bench.affordance.encoder import STATE_GRID
 from ia_bench.config import ConfigError
+from ia_bench.env import EnvSpec
 from ia_bench.rl.actions import ActionSet
 from ia_bench.rl.networks import ConditionalIQN
 from ia_bench.rl.spec import ActorConfig, AgentSpec, ApexSpec
+from ia_bench.sim.spec import TownSpec
 
 CHECKPOINT = "checkpoint.pt"
 CONFIG = "config.json"
@@ -64,14 +66,14 @@ def load_config(folder: Path) -> ActorConfig:
         else str(_cache_root(folder) / d["encoder"])
     )
     return ActorConfig(
-        env=d["env"],
+        env=EnvSpec.from_dict(d["env"]),
         encoder=encoder,
         actions=ActionSet.from_dict(d["actions"]),
         agent=AgentSpec.from_dict(d["agent"]),
         apex=ApexSpec.from_dict(d["apex"]),
         seed=d["seed"],
         torso=d.get("torso", "frozen"),
-        towns=tuple(d.get("towns", ())),
+        towns=tuple(TownSpec.from_dict(town) for town in d.get("towns", ())),
         state_grid=d.get("state_grid", STATE_GRID),
     )  # folders from before these fields: their defaults
 

@@ -8,7 +8,7 @@ scales (``conf/scale/``) shrink the sizes, never the algorithm.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -23,9 +23,11 @@ from ia_bench.affordance.runtime import (
     resolve_device,
 )
 from ia_bench.config import ConfigError, check_field, spec_from_dict
+from ia_bench.env import EnvSpec
 from ia_bench.precision import AUTO, PRECISIONS, resolve_precision
 from ia_bench.rl import inputs
 from ia_bench.rl.actions import ActionSet
+from ia_bench.sim.spec import TownSpec
 from ia_bench.vocab import ENCODER_TORSOS, RL_TORSOS
 
 OPTIMISERS = ("radam", "adam")
@@ -187,28 +189,27 @@ class ApexSpec:
 class ActorConfig:
     """Everything an actor process needs to build itself (picklable, for Ray)."""
 
-    env: dict  # UrbanDrivingEnv keyword arguments: town, traffic, world, camera
+    env: EnvSpec  # the actors' envs: town, traffic, world in training mode, camera, the torso's observation
     encoder: str | None  # the frozen encoder's checkpoint (torsos "frozen", "predicted"); None for the others
     actions: ActionSet
     agent: AgentSpec
     apex: ApexSpec
     seed: int
     torso: str = "frozen"  # ia_bench.rl.inputs: the frozen encoder's features or heads, the ground truth, or pixels
-    towns: tuple[
-        dict, ...
-    ] = ()  # multi-town training (the paper's Table 3): TownSpec dicts dealt over the envs; () is env["town"] alone
+    # multi-town training (the paper's Table 3): the towns dealt over the envs; () is env.town alone
+    towns: tuple[TownSpec, ...] = ()
     state_grid: int = STATE_GRID  # the ResNet-18's state grid (the encoder variant's), frozen or trained by RL
 
-    def env_of(self, stream: int) -> dict:
-        """The env keyword arguments of replay stream ``stream`` (one env of one actor): in
-        multi-town training the towns are dealt round-robin, so each town gets the same share."""
+    def env_of(self, stream: int) -> EnvSpec:
+        """The env of replay stream ``stream`` (one env of one actor): in multi-town training
+        the towns are dealt round-robin, so each town gets the same share."""
         if not self.towns:
             return self.env
-        return {**self.env, "town": self.towns[stream % len(self.towns)]}
+        return replace(self.env, town=self.towns[stream % len(self.towns)])
 
     @property
     def resolution(self) -> int:
-        return int(self.env["camera"]["resolution"])
+        return self.env.camera.resolution
 
     @property
     def state_size(self) -> int:
