@@ -32,6 +32,7 @@ SWEEP_COMMAND = "python -m ia_bench -m --config-dir sweeps --config-name table1_
 ALL_INTERS = {1: 61.9, 2: 58.0, 3: 70.0}  # encoder=all, Table 1's baseline
 NOSEG_INTERS = {1: 58.0, 2: 40.0, 3: 75.0}
 NOTL_INTERS = {1: 10.0, 2: 20.0, 3: 30.0, 4: 100.0}  # an outlier seed: IQM 25 != mean 40
+ORACLE_TL = {1: 99.6, 2: 99.7}  # encoder=explicit at the mini scale, the oracle gate's
 STEPS = 1000
 CURVES = {
     1: {0: 5.0, 300: 10.0, 500: 20.0, 700: 30.0, 1000: 40.0},  # half: the point at 500; all: at 1000
@@ -140,6 +141,10 @@ def store(tmp_path_factory):
     )
     # trained on its town
     _job(table3, None, _tags("all", 1, eval_suite="unseen_us", train_towns=None), _urban("agent", 33.0))
+    oracle = experiment_id("oracle_gate", uri)
+    for seed, tl in ORACLE_TL.items():
+        references = {**_urban("autopilot", 100.0, 100.0, 100.0), **_urban("random", 0.1 * seed, 30.0, 70.0)}
+        _job(oracle, None, _tags("explicit", seed, scale="mini"), {**_urban("agent", 100.0, tl, 93.0), **references})
     return uri
 
 
@@ -199,6 +204,15 @@ def test_reference_rows_and_osc_read_the_baseline_runs(report):
     assert random_policy["seeds"] == _seeds({s: float(s) for s in ALL_INTERS})
     osc = _cell(report[0], "table2", "steer27", "osc")  # the highway loop's Osc. where a run has it
     assert osc["seeds"] == "1:0.9;2:1.2;3:0.6"
+
+
+def test_the_oracle_table_reads_the_explicit_jobs_and_the_bounds_of_their_own_evaluations(report):
+    oracle = _cell(report[0], "oracle", "explicit", "tl", scale="mini")
+    assert (oracle["n"], oracle["seeds"]) == (2, _seeds(ORACLE_TL))
+    random_policy = _cell(report[0], "oracle", "random_policy", "inters", scale="mini")
+    assert random_policy["seeds"] == "1:0.1;2:0.2"  # not the mini all job's, which has no reference rows
+    assert _cell(report[0], "table1", "random_policy", "inters", scale="mini")["n"] == 0
+    assert _cell(report[0], "oracle", "predicted", "inters", scale="mini")["n"] == 0
 
 
 def test_old_runs_without_towns_tags_count_as_evaluated_on_their_town(report):
@@ -294,7 +308,7 @@ def test_outputs_and_report_pages(report):
     for name in figures:
         assert (folder / f"{name}.png").stat().st_size > 0 and (folder / f"{name}.pdf").stat().st_size > 0
     tables = sorted(p.stem for p in folder.glob("*.md"))
-    assert len(tables) == 7
+    assert len(tables) == 8
     for table in tables:
         assert {r"\toprule", r"\midrule", r"\bottomrule"} <= set((folder / f"{table}.tex").read_text().split())
         assert "scale" in pd.read_csv(folder / f"{table}.csv").columns

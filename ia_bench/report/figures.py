@@ -96,7 +96,8 @@ def figure7(runs: Runs) -> Figure:
                     )
             _finish(axes[i, j], f"scale={scale}", label)
     fig.suptitle(
-        "Figure 7: the protocol over training (mean, min-max band over seeds; dashed: RL from pixels; dotted: controls)"
+        "Figure 7: the protocol over training\n"
+        "(mean, min-max band over seeds; dashed: RL from pixels; dotted: controls)"
     )
     return fig
 

@@ -156,6 +156,19 @@ TABLES: tuple[Table, ...] = (
         baseline="multi",
     ),
     Table(
+        "oracle",
+        "The oracle gate (not a paper table): the RL design on the ground-truth affordances, and on the heads'",
+        (
+            Row("explicit", "Oracle: ground-truth affordances", {"encoder": "explicit"}),
+            Row("predicted", "Control: the all encoder's heads", {"encoder": "predicted"}),
+            # the bounds from the oracle's own evaluations (the protocol's seeds are the job's)
+            Row("autopilot", "Autopilot (reference)", {"encoder": "explicit"}, policy="autopilot"),
+            Row("random_policy", "Random policy (reference)", {"encoder": "explicit"}, policy="random"),
+        ),
+        (INTERS, TL, PED, OSC),
+        baseline="explicit",
+    ),
+    Table(
         "stability",
         "Stability over seeds: Inters. at half and all of the run's rl.steps (paper: 10M and 20M)",
         encoder_rows({"notl": "No TL state", "noseg": "No segmentation", "all": "All affordances"}),
