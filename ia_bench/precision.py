@@ -6,6 +6,8 @@ The supervised phase, the frozen encoder of the RL actors and the benchmarks all
 
 from __future__ import annotations
 
+import argparse
+
 import torch
 
 PRECISIONS = {"fp32": None, "bf16": torch.bfloat16}
@@ -27,3 +29,8 @@ def resolve_precision(precision: str, device: str = "cpu") -> str:
         getattr(torch.cpu, name, lambda: False)() for name in ("_is_avx512_bf16_supported", "_is_amx_tile_supported")
     )
     return "bf16" if any(native) else "fp32"
+
+
+def add_precision_argument(parser: argparse.ArgumentParser, help: str, default: str | None = None) -> None:
+    """``--precision``, one of ``PRECISIONS`` or ``auto`` (the tools resolve it as the stages do)."""
+    parser.add_argument("--precision", choices=[*sorted(PRECISIONS), AUTO], default=default, help=help)

@@ -15,6 +15,17 @@ from ia_bench.pipeline import termination
 from ia_bench.precision import resolve_precision
 
 ROOT = Path(__file__).resolve().parents[1]
+# The smallest dataset a whole pipeline trains on: two 10-step episodes of town02, no test towns.
+TINY_DATASET = (
+    "dataset.towns=[town02]",
+    "dataset.test_towns=[]",
+    "dataset.shards=1",
+    "dataset.episodes_per_shard=2",
+    "dataset.episode_steps=10",
+    "dataset.warmup_steps=5",
+    "dataset.validation_every=2",
+    "dataset.workers=1",
+)
 
 
 def app(cwd: Path, *overrides: str, env: dict | None = None, timeout: int = 300) -> subprocess.CompletedProcess:
@@ -163,14 +174,7 @@ def test_the_whole_pipeline_trains_evaluates_and_logs_to_mlflow(tmp_path):
     small = (
         "encoder=random",
         "town=town02",
-        "dataset.towns=[town02]",
-        "dataset.test_towns=[]",
-        "dataset.shards=1",
-        "dataset.episodes_per_shard=2",
-        "dataset.episode_steps=10",
-        "dataset.warmup_steps=5",
-        "dataset.validation_every=2",
-        "dataset.workers=1",
+        *TINY_DATASET,
         "rl.steps=400",
         "rl.encoder_precision=auto",
     )

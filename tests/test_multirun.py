@@ -14,20 +14,13 @@ import time
 import mlflow
 import pandas as pd
 import pytest
-from test_app import app
+from test_app import TINY_DATASET, app
 
 from ia_bench.rl.snapshots import trained_steps
 
 TINY = (
     "town=town02",
-    "dataset.towns=[town02]",
-    "dataset.test_towns=[]",
-    "dataset.shards=1",
-    "dataset.episodes_per_shard=2",
-    "dataset.episode_steps=10",
-    "dataset.warmup_steps=5",
-    "dataset.validation_every=2",
-    "dataset.workers=1",
+    *TINY_DATASET,
     "pretrain.epochs=1",
     "rl.steps=300",
     "rl.snapshot_every=100",

@@ -27,7 +27,7 @@ from tqdm import tqdm
 from ia_bench.affordance.dataset import MANIFEST, load
 from ia_bench.affordance.train import CHECKPOINT, TrainSpec, encoder_folder, evaluate, load_model
 from ia_bench.camera.spec import CameraSpec
-from ia_bench.precision import AUTO, PRECISIONS
+from ia_bench.precision import add_precision_argument
 from ia_bench.vocab import Manoeuvre
 
 METRICS = (
@@ -102,9 +102,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--split", choices=("all", "train", "validation"), default="all", help="which of each dataset's episodes"
     )
-    parser.add_argument(
-        "--precision", choices=[*sorted(PRECISIONS), AUTO], default="fp32", help="the heads' (as pretrain.precision)"
-    )
+    add_precision_argument(parser, "the heads' (as pretrain.precision)", "fp32")
     parser.add_argument("--csv", type=Path, help="also write the table here")
     args = parser.parse_args(argv)
     for folder in args.data:

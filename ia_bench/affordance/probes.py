@@ -64,7 +64,7 @@ from ia_bench import sealed
 from ia_bench.affordance.dataset import load_splits
 from ia_bench.affordance.features import FrozenEncoder
 from ia_bench.affordance.train import CHECKPOINT, OUTPUTS, encoder_folder, read_signature
-from ia_bench.precision import AUTO, PRECISIONS, resolve_precision
+from ia_bench.precision import PRECISIONS, add_precision_argument, resolve_precision
 from ia_bench.vocab import SemanticClass
 
 OBSTACLE_AHEAD_M = 15.0
@@ -368,11 +368,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--test", type=Path, help="a test dataset (the unseen towns': the run's test_dataset_key) to score on too"
     )
-    parser.add_argument(
-        "--precision",
-        choices=[*sorted(PRECISIONS), AUTO],
-        default="fp32",
-        help="the features' (the mini scale trains and probes in auto's: bf16 where the CPU computes in it)",
+    add_precision_argument(
+        parser, "the features' (the mini scale trains and probes in auto's: bf16 where the CPU computes in it)", "fp32"
     )
     parser.add_argument("--samples", type=int, default=BOOTSTRAP_SAMPLES, help="bootstrap draws")
     parser.add_argument(

@@ -23,7 +23,7 @@ from ia_bench.config import ConfigError, conf_dir
 from ia_bench.evaluation.perception import Augmentation, measure
 from ia_bench.evaluation.policies import AgentPolicy
 from ia_bench.pipeline.evaluate import plan_evaluation
-from ia_bench.precision import AUTO, PRECISIONS
+from ia_bench.precision import add_precision_argument
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -39,11 +39,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--encoder", type=encoder_folder, help="the heads to measure (default: the agent's own encoder)"
     )
-    parser.add_argument(
-        "--precision",
-        choices=[*sorted(PRECISIONS), AUTO],
-        help="the heads' (default: the agent's rl.encoder_precision)",
-    )
+    add_precision_argument(parser, "the heads' (default: the agent's rl.encoder_precision)")
     parser.add_argument("--csv", type=Path, help="also write every frame's ground truth and reading here")
     parser.add_argument(
         "--by-command", action="store_true", help="a row per driver and navigation command (where the route turns)"
