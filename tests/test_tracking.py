@@ -7,6 +7,7 @@ import multiprocessing
 import os
 import socket
 import subprocess
+import sys
 
 import mlflow
 
@@ -84,3 +85,26 @@ def test_a_rerun_served_from_the_cache_is_tagged_and_counted_once_by_the_report(
     ]
     assert served == ["false", "true"]
     assert len(runs.load(uri, ["ia_bench"]).jobs) == 1  # one job, run twice
+
+
+def test_two_app_jobs_started_at_once_on_a_fresh_store_both_finish_into_it(tmp_path):
+    """The app itself, twice at once, on a store neither has created (the experiment, the
+    schema): before the lock, one of two such jobs died in MLflow's migration
+    (``duplicate column name: step``)."""
+    command = [sys.executable, "-m", "ia_bench", "stages=[drive]", "town=town02", "world.eval_timeout_s=5"]
+    environment = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"} | {"OMP_NUM_THREADS": "1"}
+    jobs = [
+        subprocess.Popen(
+            [*command, f"seed={seed}"], cwd=tmp_path, env=environment, stdout=subprocess.PIPE, stderr=subprocess.PIPE
+        )
+        for seed in (1, 2)
+    ]
+    outcomes = []
+    for job in jobs:
+        _, err = job.communicate(timeout=300)
+        outcomes.append((job.returncode, err.decode()))
+    assert all(code == 0 for code, _ in outcomes), outcomes
+    assert not any("OperationalError" in err or "database is locked" in err for _, err in outcomes)
+    mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    finished = mlflow.search_runs(experiment_names=["ia_bench"])
+    assert sorted(finished["tags.seed"]) == ["1", "2"] and (finished["status"] == "FINISHED").all()
