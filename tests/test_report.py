@@ -55,6 +55,7 @@ def _tags(encoder="all", seed=1, scale="smoke", reward="full", actions="steer27"
         "train_towns": "town05",
         "eval_suite": "town05",
         "ia_bench.run": "job",
+        "encoder_key": f"key-{encoder}-{scale}",  # one encoder per variant and scale, whatever the RL seed
         **extra,
     }
     return {k: v for k, v in tags.items() if v is not None}
@@ -206,6 +207,22 @@ def test_reference_rows_and_osc_read_the_baseline_runs(report):
     assert osc["seeds"] == "1:0.9;2:1.2;3:0.6"
 
 
+def test_a_table_beside_the_papers_numbers_at_another_scale_says_so(report):
+    banner = "Scale smoke, mini: not the paper's"
+    assert banner in (report[0] / "table1.md").read_text() and banner in (report[0] / "table1.tex").read_text()
+    assert "not the paper's" not in (report[0] / "resources.md").read_text()  # no paper's numbers beside it
+
+
+def test_probes_count_each_encoder_once_and_only_the_heads_it_has(report):
+    miou = _cell(report[0], "probes", "all", "val_miou")
+    assert (miou["n"], miou["seeds"]) == (1, "key-all-smoke:0.53")  # the latest of the 3 seeds' runs of one encoder
+    assert not _cell(report[0], "probes", "noseg", "val_miou")["applies"]  # no decoder
+    probes = (report[0] / "probes.md").read_text().splitlines()
+    lines = {line.split(" | ")[1]: line for line in probes if line.startswith("| smoke |")}
+    # noseg has no decoder (mIoU), notl no light-state head; all has both
+    assert (lines["noseg"].count("n/a"), lines["notl"].count("n/a"), lines["all"].count("n/a")) == (2, 2, 0)
+
+
 def test_the_oracle_table_reads_the_explicit_jobs_and_the_bounds_of_their_own_evaluations(report):
     oracle = _cell(report[0], "oracle", "explicit", "tl", scale="mini")
     assert (oracle["n"], oracle["seeds"]) == (2, _seeds(ORACLE_TL))
@@ -336,6 +353,8 @@ def test_metadata_counts_runs_and_quotes_the_sweep(store):
     assert described["runs"].startswith(f"{finished} finished, 1 failed")
     assert described["sweep command(s)"] == SWEEP_COMMAND
     assert described["git commit(s)"] == "abc123" and described["scale(s)"] == "mini, smoke"
+    everything = metadata(load(store, None))["experiments"]  # MLflow's Default holds no run: not listed
+    assert everything == "oracle_gate, table1_encoders, table3_generalisation"
 
 
 def test_report_logged_to_the_sweep_parent_run(store, report):

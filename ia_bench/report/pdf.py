@@ -12,10 +12,11 @@ from pathlib import Path
 from matplotlib.backends.backend_pdf import PdfPages
 from matplotlib.figure import Figure
 
-from ia_bench.report.render import NOTE, sections
+from ia_bench.report.render import notes, sections
 from ia_bench.report.tables import Result
 
 A4_LANDSCAPE = (11.69, 8.27)
+NOTE_LINE = 0.017  # a line of the 8 pt note, in page fractions (8.27 in high)
 
 
 def metadata_page(metadata: dict[str, str]) -> Figure:
@@ -38,10 +39,11 @@ def metadata_page(metadata: dict[str, str]) -> Figure:
 def table_page(result: Result) -> Figure:
     fig = Figure(figsize=A4_LANDSCAPE)
     fig.text(0.03, 0.95, result.table.title, fontsize=13, weight="bold")
-    fig.text(0.03, 0.915, textwrap.fill(NOTE, 160), fontsize=8, va="top")
+    note = textwrap.wrap(notes(result), 160)
+    fig.text(0.03, 0.915, "\n".join(note), fontsize=8, va="top")
     shown = sections(result)
-    line = min(0.032, 0.8 / sum(len(grid) + 3 for _, grid in shown))  # one grid line's height, in page fractions
-    top = 0.88
+    top = 0.9 - NOTE_LINE * len(note)
+    line = min(0.032, (top - 0.05) / sum(len(grid) + 3 for _, grid in shown))  # a grid line's height (page fraction)
     for heading, grid in shown:
         height = line * (len(grid) + 1)
         ax = fig.add_axes((0.03, top - height, 0.94, height))

@@ -3,7 +3,8 @@
 The display grid is made once (:func:`display`) so that the Markdown, LaTeX and PDF versions
 of a table cannot disagree: a cell reads ``mean ± std (n=seeds) [95% CI]``, "no runs" where
 no run finished, "no value (k runs)" where runs finished without the metric (e.g. no light
-was met, or the stage did not run), and the paper's value sits in the next column.
+was met, or the stage did not run), "n/a" where the encoder has no head to measure, and the
+paper's value sits in the next column.
 """
 
 from __future__ import annotations
@@ -22,11 +23,25 @@ NOTE = (
 )
 
 
+def notes(result: Result) -> str:
+    """The statistics note, and a warning where a scale other than the paper's is shown beside
+    the paper's numbers."""
+    others = [s for s in dict.fromkeys(result.cells["scale"]) if s != "paper"]
+    if not others or result.cells["published"].isna().all():
+        return NOTE
+    return (
+        f"{NOTE} Scale {', '.join(others)}: not the paper's (fewer steps, a smaller camera and network); "
+        "its (paper) columns orient, they are not a comparison."
+    )
+
+
 def _number(value: float, digits: int) -> str:
     return f"{value:.{digits}f}"
 
 
 def cell_text(cell: pd.Series, digits: int) -> str:
+    if not cell["applies"]:
+        return "n/a"  # the encoder has no such head
     if cell["n"] == 0:
         return "no runs" if cell["runs"] == 0 else f"no value ({cell['runs']} runs)"
     mean = _number(cell["mean"], digits)
@@ -94,7 +109,7 @@ def write_csv(result: Result, folder: Path) -> list[Path]:
 
 
 def write_markdown(result: Result, path: Path) -> None:
-    text = [f"## {result.table.title}", "", NOTE, ""]
+    text = [f"## {result.table.title}", "", notes(result), ""]
     for heading, grid in sections(result):
         if heading:
             text += [f"{heading}:", ""]
@@ -127,7 +142,7 @@ def _tex(text: object) -> str:
 def write_latex(result: Result, path: Path) -> None:
     """Booktabs tabulars (``\\usepackage{booktabs}``) in one table float, captioned with the title
     and the statistics note."""
-    text = [r"\begin{table}[ht]", r"\centering", rf"\caption{{{_tex(result.table.title)}. {_tex(NOTE)}}}"]
+    text = [r"\begin{table}[ht]", r"\centering", rf"\caption{{{_tex(result.table.title)}. {_tex(notes(result))}}}"]
     for heading, grid in sections(result):
         if heading:
             text += [r"\par\medskip", rf"{_tex(heading)}\par"]

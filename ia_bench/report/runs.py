@@ -32,6 +32,7 @@ AXES = (
     "train_towns",
     "eval_suite",
     "git_commit",
+    "encoder_key",
 )
 
 
@@ -146,9 +147,10 @@ def metadata(runs: Runs) -> dict[str, str]:
     def unique(column: str) -> str:
         return ", ".join(sorted(runs.jobs[column].dropna().astype(str).unique())) or "none"
 
-    commands = runs.parents.sort_values("start_time")["sweep_command"].dropna().tolist()
+    commands = list(dict.fromkeys(runs.parents.sort_values("start_time")["sweep_command"].dropna()))  # each once
+    holding = set(runs.jobs["experiment"]) | set(runs.parents["experiment"])  # not MLflow's empty Default
     return {
-        "experiments": ", ".join(runs.experiments) or "none",
+        "experiments": ", ".join(e for e in runs.experiments if e in holding) or "none",
         "tracking URI": runs.store.uri,
         "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
         "git commit(s)": unique("git_commit"),

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
+from ia_bench.affordance.model import EncoderVariant
 from ia_bench.report.published import published
 from ia_bench.report.runs import Runs
 from ia_bench.report.stats import probability_of_improvement, summarize
@@ -67,6 +68,12 @@ class Column:
     at: float | None = None
     digits: int = 1
     higher_is_better: bool = True
+    head: str | None = None  # the EncoderVariant head it measures (segmentation, light_state): n/a for rows without
+
+    def applies(self, row: Row) -> bool:
+        """Whether the row's encoder has the head the column measures (rows not of one encoder: yes)."""
+        encoder = row.select.get("encoder")
+        return self.head is None or not isinstance(encoder, str) or getattr(EncoderVariant.preset(encoder), self.head)
 
     def names(self, policy: str) -> list[str]:
         return [m.format(policy=policy) for m in self.metrics]
@@ -87,6 +94,8 @@ class Table:
     rows: tuple[Row, ...]
     columns: tuple[Column, ...]
     baseline: str | None = None  # the row compared to every other agent row (probability of improvement)
+    # what a cell keeps one value of: the job's seed, or the encoder (its measures do not depend on the RL seed)
+    unit: str = "seed"
 
 
 @dataclass
@@ -195,25 +204,26 @@ TABLES: tuple[Table, ...] = (
     ),
     Table(
         "probes",
-        "Supervised phase: linear probes of the frozen features, segmentation and light state",
+        "Supervised phase: linear probes of the frozen features, segmentation and light state (one value per encoder)",
         encoder_rows(
             {e: e for e in ("random", "notl", "noseg", "all", "one_in_one_out", "four_in_one_out", "unet_skip")}
         ),
         tuple(
-            Column(m, m.replace("_", " "), (m,), digits=3)
-            for m in (
-                "probe_light_state",
-                "probe_obstacle_ahead",
-                "probe_obstacle_in_view",
-                "test_probe_light_state",
-                "test_probe_obstacle_ahead",
-                "test_probe_obstacle_in_view",
-                "val_miou",
-                "test_miou",
-                "val_light_state_acc",
-                "test_light_state_acc",
+            Column(m, m.replace("_", " "), (m,), digits=3, head=head)
+            for m, head in (
+                ("probe_light_state", None),
+                ("probe_obstacle_ahead", None),
+                ("probe_obstacle_in_view", None),
+                ("test_probe_light_state", None),
+                ("test_probe_obstacle_ahead", None),
+                ("test_probe_obstacle_in_view", None),
+                ("val_miou", "segmentation"),
+                ("test_miou", "segmentation"),
+                ("val_light_state_acc", "light_state"),
+                ("test_light_state_acc", "light_state"),
             )
         ),
+        unit="encoder_key",
     ),
     Table(
         "resources",
@@ -245,14 +255,17 @@ def run_value(runs: Runs, run: pd.Series, column: Column, policy: str) -> float:
     return float("nan")
 
 
-def cell(runs: Runs, row: Row, column: Column, scale: str) -> tuple[dict[int, float], int]:
-    """``{seed: value}`` of a cell (the latest finished run per seed that has the column's
-    metric), and how many finished runs the cell's criteria matched, with the metric or not."""
+def cell(runs: Runs, row: Row, column: Column, scale: str, unit: str = "seed") -> tuple[dict, int]:
+    """``{unit: value}`` of a cell (the latest finished run per seed, or per encoder, that has
+    the column's metric), and how many finished runs the cell's criteria matched, with the
+    metric or not."""
     jobs = select(runs.jobs[runs.jobs["scale"] == scale], {**DEFAULTS, **row.select, **column.select})
     values = [run_value(runs, run, column, row.policy) for _, run in jobs.iterrows()]
-    found = pd.DataFrame({"seed": jobs["seed"], "start_time": jobs["start_time"], "value": values}).dropna()
-    kept = found.sort_values("start_time").groupby("seed").tail(1)
-    return dict(zip(kept["seed"].astype(int), kept["value"], strict=True)), len(jobs)
+    units = jobs[unit] if unit == "seed" else jobs[unit].fillna(jobs["run_id"])  # untagged runs: each its own
+    found = pd.DataFrame({"unit": units, "start_time": jobs["start_time"], "value": values}).dropna()
+    kept = found.sort_values("start_time").groupby("unit").tail(1)
+    keys = kept["unit"].astype(int) if unit == "seed" else kept["unit"]
+    return dict(zip(keys, kept["value"], strict=True)), len(jobs)
 
 
 def scales(runs: Runs) -> list[str]:
@@ -266,7 +279,7 @@ def build(table: Table, runs: Runs) -> Result:
     for scale in scales(runs):
         for row in table.rows:
             for column in table.columns:
-                values, matched = cell(runs, row, column, scale)
+                values, matched = cell(runs, row, column, scale, table.unit) if column.applies(row) else ({}, 0)
                 per_seed[scale, row.key, column.key] = values
                 ref = published(table.key, row.key, column.key)
                 cells.append(
@@ -280,6 +293,7 @@ def build(table: Table, runs: Runs) -> Result:
                         "metric": "|".join(column.names(row.policy)) + (f"@{column.at}xrl.steps" if column.at else ""),
                         **summarize(values),
                         "runs": matched,
+                        "applies": column.applies(row),
                         "published": ref.mean,
                         "published_std": ref.std,
                         "published_n": ref.n,
