@@ -17,6 +17,7 @@ from __future__ import annotations
 import importlib.util
 import shutil
 import tempfile
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -86,7 +87,9 @@ def quantized_path(checkpoint: str | Path) -> Path:
 def _converted(module: nn.Module, shape: tuple[int, ...]):
     import openvino as ov
 
-    with torch.no_grad():
+    with torch.no_grad(), warnings.catch_warnings():
+        # the trunk's odd-size pad branches on the frame's size, fixed for an encoder: the trace holds for it
+        warnings.filterwarnings("ignore", category=torch.jit.TracerWarning)
         return ov.convert_model(module.eval(), example_input=torch.zeros(2, *shape), input=[(-1, *shape)])
 
 
