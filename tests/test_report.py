@@ -24,9 +24,10 @@ import pytest
 
 from ia_bench.pipeline.tracking import experiment_id
 from ia_bench.report.__main__ import main
-from ia_bench.report.figures import figure7
+from ia_bench.report.figures import figure7, samples
 from ia_bench.report.runs import load, metadata
 from ia_bench.report.stats import bootstrap_ci
+from ia_bench.vocab import SemanticClass
 
 SWEEP_COMMAND = "python -m ia_bench -m --config-dir sweeps --config-name table1_encoders"
 ALL_INTERS = {1: 61.9, 2: 58.0, 3: 70.0}  # encoder=all, Table 1's baseline
@@ -317,6 +318,13 @@ def test_generalisation_rows_by_training_towns_and_eval_suite(report):
 
 def _pdf_pages(path):
     return len(re.findall(rb"/Type\s*/Page(?![a-zA-Z])", path.read_bytes()))
+
+
+def test_the_sample_grid_names_each_label_colour(store):
+    grid = samples(load(store, None))
+    assert [text.get_text() for text in grid.legends[0].get_texts()] == [
+        c.name.lower().replace("_", " ") for c in SemanticClass
+    ]
 
 
 def test_outputs_and_report_pages(report):

@@ -16,9 +16,12 @@ import numpy as np
 import pandas as pd
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
+from matplotlib.patches import Patch
 
+from ia_bench.camera.samples import LABEL_RGB
 from ia_bench.report.runs import Runs
 from ia_bench.report.tables import DEFAULTS, scales, select
+from ia_bench.vocab import SemanticClass
 
 FROZEN = ("random", "notl", "noseg", "all", "one_in_one_out", "four_in_one_out", "unet_skip")
 RL_ONLY = ("dqn84", "dqn", "resnet_scratch")  # Figure 7's encoders trained by RL alone (dashed)
@@ -148,8 +151,17 @@ def samples(runs: Runs) -> Figure | None:
                     f"Supervised phase samples: RGB | true labels | predicted labels\n"
                     f"encoder={run['encoder']}, scale={run['scale']}, seed={run['seed']}, run {run['run_id'][:8]}"
                 )
+                fig.legend(handles=_label_legend(), loc="outside lower center", ncols=3, frameon=False)
                 return fig
     return None
+
+
+def _label_legend() -> list[Patch]:
+    """The label colours of the sample grid, one patch per semantic class."""
+    return [
+        Patch(facecolor=np.array(LABEL_RGB[c]) / 255, edgecolor="black", label=c.name.lower().replace("_", " "))
+        for c in SemanticClass
+    ]
 
 
 def figures(runs: Runs) -> list[tuple[str, Figure]]:

@@ -68,7 +68,7 @@ class Runs:
 
 
 def load(uri: str, experiments: list[str] | None) -> Runs:
-    """Every run of the named experiments (all experiments of the store when None)."""
+    """Every run of the named experiments (when None, every experiment of the store that holds a run)."""
     try:
         store = Store(uri)
     except NotAStore as error:
@@ -82,6 +82,8 @@ def load(uri: str, experiments: list[str] | None) -> Runs:
         )
     raw = store.runs([known[n] for n in names])
     raw["experiment"] = raw["experiment_id"].map({i: n for n, i in known.items()})
+    if experiments is None:  # every experiment that holds a run (not MLflow's empty Default)
+        names = [n for n in names if n in set(raw["experiment"])]
     sweep = _tag(raw, RUN_KIND) == "sweep"
     jobs, parents = raw[~sweep], raw[sweep]
     finished = jobs[jobs["status"] == "FINISHED"].sort_values("start_time")
@@ -148,9 +150,8 @@ def metadata(runs: Runs) -> dict[str, str]:
         return ", ".join(sorted(runs.jobs[column].dropna().astype(str).unique())) or "none"
 
     commands = list(dict.fromkeys(runs.parents.sort_values("start_time")["sweep_command"].dropna()))  # each once
-    holding = set(runs.jobs["experiment"]) | set(runs.parents["experiment"])  # not MLflow's empty Default
     return {
-        "experiments": ", ".join(e for e in runs.experiments if e in holding) or "none",
+        "experiments": ", ".join(runs.experiments) or "none",
         "tracking URI": runs.store.uri,
         "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
         "git commit(s)": unique("git_commit"),
