@@ -6,6 +6,7 @@ import json
 import subprocess
 import sys
 
+import mlflow
 import numpy as np
 import pytest
 from conftest import CROSS
@@ -21,6 +22,7 @@ from ia_bench.affordance.dataset import (
     streamed_stacks,
 )
 from ia_bench.config import ConfigError
+from ia_bench.pipeline.supervised import collect_stage
 from ia_bench.sim.idm import FAR
 from ia_bench.vocab import SemanticClass
 
@@ -103,6 +105,24 @@ def test_a_corrupt_shard_is_detected_and_rewritten_identically(dataset, tmp_path
     assert pending_shards(copy, SPEC) == ([1], [1])  # what the collect stage announces as repaired
     again = collect(copy, SPEC)
     assert again["shards"]["1"]["sha256"] == manifest["shards"]["1"]["sha256"]  # same seed, same shard
+    assert np.array_equal(load(copy)["images"], load(folder)["images"])
+
+
+def test_the_collect_stage_says_and_tags_that_it_repaired_a_damaged_shard(dataset, tmp_path, capsys):
+    """Not "from the cache" with ``cache_collect=hit``, as a truncated shard was once rebuilt."""
+    folder, manifest = dataset
+    copy = tmp_path / "copy"
+    copy.mkdir()
+    for path in folder.iterdir():
+        (copy / path.name).write_bytes(path.read_bytes())
+    shard = copy / manifest["shards"]["1"]["file"]
+    shard.write_bytes(shard.read_bytes()[:100])
+    mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    with mlflow.start_run() as run:
+        collect_stage({"dataset": (SPEC, copy)}, workers=1)
+    said = capsys.readouterr().err
+    assert f"{copy.name} repaired (shards [1] missing or failing their digest: written again)" in said
+    assert mlflow.get_run(run.info.run_id).data.tags["cache_collect"] == "repaired"
     assert np.array_equal(load(copy)["images"], load(folder)["images"])
 
 
