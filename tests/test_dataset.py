@@ -92,12 +92,17 @@ def test_streamed_stacks_read_as_the_loaded_split(dataset):
     assert np.array_equal(streamed_stacks(folder, "validation")[:], validation) and len(validation) > 0
 
 
-def test_a_corrupt_shard_is_detected_and_rewritten_identically(dataset, tmp_path):
-    folder, manifest = dataset
-    copy = tmp_path / "copy"
+def _copied(folder, copy):
+    """The dataset ``folder`` copied file by file to ``copy``, to damage without touching the original."""
     copy.mkdir()
     for path in folder.iterdir():
         (copy / path.name).write_bytes(path.read_bytes())
+    return copy
+
+
+def test_a_corrupt_shard_is_detected_and_rewritten_identically(dataset, tmp_path):
+    folder, manifest = dataset
+    copy = _copied(folder, tmp_path / "copy")
     shard = copy / manifest["shards"]["1"]["file"]
     shard.write_bytes(shard.read_bytes()[: shard.stat().st_size // 2])  # a half-written file
     with pytest.raises(ConfigError, match="shard-00001.npz: missing or corrupt"):
@@ -111,10 +116,7 @@ def test_a_corrupt_shard_is_detected_and_rewritten_identically(dataset, tmp_path
 def test_the_collect_stage_says_and_tags_that_it_repaired_a_damaged_shard(dataset, tmp_path, capsys):
     """Not "from the cache" with ``cache_collect=hit``, as a truncated shard was once rebuilt."""
     folder, manifest = dataset
-    copy = tmp_path / "copy"
-    copy.mkdir()
-    for path in folder.iterdir():
-        (copy / path.name).write_bytes(path.read_bytes())
+    copy = _copied(folder, tmp_path / "copy")
     shard = copy / manifest["shards"]["1"]["file"]
     shard.write_bytes(shard.read_bytes()[:100])
     mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
@@ -128,10 +130,7 @@ def test_the_collect_stage_says_and_tags_that_it_repaired_a_damaged_shard(datase
 
 def test_a_shard_is_hashed_once_a_process_until_its_file_is_written(dataset, tmp_path, monkeypatch):
     folder, manifest = dataset
-    copy = tmp_path / "copy"
-    copy.mkdir()
-    for path in folder.iterdir():
-        (copy / path.name).write_bytes(path.read_bytes())
+    copy = _copied(folder, tmp_path / "copy")
     hashed, digest = [], sealed._digest
     monkeypatch.setattr(sealed, "_digest", lambda path: hashed.append(path.name) or digest(path))
     load(copy)
