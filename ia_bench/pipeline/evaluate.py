@@ -35,7 +35,7 @@ from ia_bench.evaluation.suites import Suite, load_suite
 from ia_bench.pipeline import cache, termination, tracking
 from ia_bench.rl.actions import ActionSet
 from ia_bench.rl.snapshots import load_config, snapshot_steps
-from ia_bench.sim.spec import TrafficSpec, WorldSpec, town_spec
+from ia_bench.sim.spec import TownSpec, TrafficSpec, WorldSpec, town_spec
 from ia_bench.sim.town import build_town
 from ia_bench.vocab import CAMERA_TORSOS
 
@@ -83,7 +83,7 @@ def plan_evaluation(cfg: DictConfig, agent_folder: Path, trained_env: EnvSpec | 
         world["eval_timeout_s"] = float(e.timeout_s)
     # the agent's eyes and, for an oracle, its ground truth (noise and all); the job's camera without an agent
     eyes = EnvSpec(
-        town_spec(str(cfg.town.name)),
+        TownSpec.from_dict(OmegaConf.to_container(cfg.town, resolve=True)),  # each protocol's suite sets its own
         TrafficSpec.from_dict(OmegaConf.to_container(cfg.traffic, resolve=True)),
         WorldSpec.from_dict(world),
         CameraSpec.from_dict(OmegaConf.to_container(cfg.camera, resolve=True)),

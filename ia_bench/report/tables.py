@@ -279,7 +279,8 @@ def build(table: Table, runs: Runs) -> Result:
     for scale in scales(runs):
         for row in table.rows:
             for column in table.columns:
-                values, matched = cell(runs, row, column, scale, table.unit) if column.applies(row) else ({}, 0)
+                applies = column.applies(row)
+                values, matched = cell(runs, row, column, scale, table.unit) if applies else ({}, 0)
                 per_seed[scale, row.key, column.key] = values
                 ref = published(table.key, row.key, column.key)
                 cells.append(
@@ -293,7 +294,7 @@ def build(table: Table, runs: Runs) -> Result:
                         "metric": "|".join(column.names(row.policy)) + (f"@{column.at}xrl.steps" if column.at else ""),
                         **summarize(values),
                         "runs": matched,
-                        "applies": column.applies(row),
+                        "applies": applies,
                         "published": ref.mean,
                         "published_std": ref.std,
                         "published_n": ref.n,
