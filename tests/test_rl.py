@@ -398,6 +398,20 @@ def test_a_killed_run_resumes_from_its_checkpoint(encoder_path, tmp_path, capsys
     assert "needs the snapshots near steps [200]" in capsys.readouterr().err
 
 
+def test_a_run_resumed_with_its_replay_learns_on_without_refilling_it(encoder_path, tmp_path):
+    def config(steps: int) -> ActorConfig:
+        plain = _config(encoder_path, steps=steps)
+        return dataclasses.replace(plain, agent=dataclasses.replace(plain.agent, checkpoint_replay=True))
+
+    _run(config(200), tmp_path)  # "killed" after its checkpoint at 200
+    before = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
+    logs = _run(config(400), tmp_path)
+    resumed = torch.load(tmp_path / "checkpoint.pt", weights_only=False)["progress"]
+    assert resumed.resumes == 1 and resumed.learning_began == before["progress"].learning_began < 200
+    assert logs[0][0] == 250 and logs[0][1]["replay_size"] > 200  # the saved transitions, and the new round's
+    assert "loss" in logs[0][1]  # learning from the first round on
+
+
 def test_a_cache_copied_elsewhere_reads_its_own_encoder(encoder_path, tmp_path):
     root = tmp_path / "cache"
     encoder = root / "encoder" / "e0" / "checkpoint.pt"
