@@ -18,6 +18,7 @@ from ia_bench.evaluation.benchmark import (
     ROUTE_KINDS,
     benchmark_tasks,
     density_counts,
+    draw_routes,
     load_routes,
     road_length_km,
     success_metrics,
@@ -103,6 +104,24 @@ def test_the_route_files_hold_each_kinds_routes_drivable_to_their_goals():
             assert all(ROUTE_KINDS[kind].accepts(s.orders) and s.goal_s is not None for s in scenarios)
         assert all(o == Manoeuvre.STRAIGHT for s in routes["straight"] for o in s.orders)
         assert all(sum(o != Manoeuvre.STRAIGHT for o in s.orders) == 1 for s in routes["one_turn"])
+
+
+def test_the_route_files_are_what_the_generator_draws_from_seed_0():
+    """A file edited by hand, or a generator changed without a new version, fails here."""
+    for name in ("town01", "town02"):
+        town, rng = build_town(town_spec(name)), np.random.default_rng(0)
+        drawn = {kind: tuple(draw_routes(town, spec, rng)) for kind, spec in ROUTE_KINDS.items()}
+        assert drawn == load_routes(town)[1]
+
+
+def test_a_route_found_on_the_last_allowed_draw_is_kept(monkeypatch):
+    town = build_town(town_spec("town02"))
+    routes = load_routes(town)[1]
+    straight, turn = (replace(routes[k][0], goal_s=None) for k in ("straight", "one_turn"))
+    draws = iter([straight] * 199 + [turn])  # 200 draws allowed for one route: only the last one turns
+    monkeypatch.setattr("ia_bench.evaluation.benchmark.random_scenario", lambda *args: next(draws))
+    (drawn,) = draw_routes(town, ROUTE_KINDS["one_turn"], np.random.default_rng(0), count=1)
+    assert (drawn.start, drawn.orders) == (turn.start, turn.orders) and drawn.goal_s is not None
 
 
 def test_each_task_is_its_routes_at_its_density_scaled_by_road_length():

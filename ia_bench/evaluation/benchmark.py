@@ -205,8 +205,6 @@ def draw_routes(town: Town, kind: RouteKind, rng: np.random.Generator, count: in
     """``count`` distinct routes of ``kind``, each with a goal 30-70% along its last road."""
     routes: list[Scenario] = []
     for _ in range(200 * count):
-        if len(routes) == count:
-            return routes
         scenario = random_scenario(town, rng, int(rng.integers(kind.orders[0], kind.orders[1] + 1)))
         if not kind.accepts(scenario.orders) or any(
             (r.start, r.orders) == (scenario.start, scenario.orders) for r in routes
@@ -215,6 +213,8 @@ def draw_routes(town: Town, kind: RouteKind, rng: np.random.Generator, count: in
         last = scenario.plan(town).legs[-1]
         goal = round(float(last.s_begin + rng.uniform(0.3, 0.7) * (last.s_end - last.s_begin)), 1)
         routes.append(replace(scenario, goal_s=goal))
+        if len(routes) == count:
+            return routes
     raise RuntimeError(f"could not draw {count} distinct routes of {kind} in town {town.spec.name}")
 
 
