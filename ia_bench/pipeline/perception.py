@@ -15,14 +15,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from hydra import compose, initialize_config_dir
 from hydra.errors import HydraException
 
 from ia_bench.affordance.train import CHECKPOINT, encoder_folder
-from ia_bench.config import ConfigError, conf_dir
+from ia_bench.config import ConfigError
 from ia_bench.evaluation.perception import Augmentation, measure
 from ia_bench.evaluation.policies import AgentPolicy
-from ia_bench.pipeline.evaluate import URBAN, plan_evaluation
+from ia_bench.pipeline.evaluate import URBAN
+from ia_bench.pipeline.stages import agent_evaluation
 from ia_bench.precision import add_precision_argument
 
 
@@ -48,17 +48,8 @@ def main(argv: list[str] | None = None) -> None:
     if not (args.agent / "config.json").is_file():
         parser.error(f"{args.agent}: no config.json; not an agent folder")
     try:
-        with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-            cfg = compose(
-                "config",
-                overrides=[
-                    *args.overrides,
-                    "stages=[evaluate]",
-                    "evaluate.policies=[agent]",
-                    f"evaluate.agent={args.agent}",
-                ],
-            )
-        protocol = plan_evaluation(cfg, args.agent, None).protocols[URBAN]
+        cfg, plan = agent_evaluation(args.agent, args.overrides)
+        protocol = plan.protocols[URBAN]
         augmentation = Augmentation(float(cfg.dataset.lateral_augment_m), float(cfg.dataset.yaw_augment_deg))
         agent = AgentPolicy(args.agent, cfg.evaluate.step, str(cfg.evaluate.bagging), bool(cfg.evaluate.noisy))
         table, frames = measure(

@@ -24,7 +24,7 @@ from ia_bench.env import EnvSpec
 from ia_bench.evaluation.suites import load_suite
 from ia_bench.pipeline import cache
 from ia_bench.pipeline.drive import drive, scenario_indices
-from ia_bench.pipeline.evaluate import evaluate_stage, plan_evaluation
+from ia_bench.pipeline.evaluate import EvaluationPlan, evaluate_stage, plan_evaluation
 from ia_bench.pipeline.reinforce import train_stage
 from ia_bench.pipeline.supervised import collect_spec, collect_stage, pretrain_stage
 from ia_bench.rl import inputs
@@ -129,6 +129,17 @@ def composed_rl_config(overrides: list[str], encoder: Path | None) -> ActorConfi
     with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
         cfg = compose("config", overrides=list(overrides))
     return rl_config(cfg, encoder, EncoderVariant.from_dict(_container(cfg.encoder)).rl_torso)
+
+
+def agent_evaluation(agent: Path, overrides: list[str]) -> tuple[DictConfig, EvaluationPlan]:
+    """The evaluate stage's config and plan for the trained agent in ``agent`` alone, the app's
+    config composed with ``overrides`` (for tools outside a Hydra job)."""
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        cfg = compose(
+            "config",
+            overrides=[*overrides, "stages=[evaluate]", "evaluate.policies=[agent]", f"evaluate.agent={agent}"],
+        )
+    return cfg, plan_evaluation(cfg, agent, None)
 
 
 def _torso_key(variant: EncoderVariant) -> str:
