@@ -130,26 +130,24 @@ def sigterm_once(
 
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGKILL])
 def test_a_job_killed_in_the_train_stage_resumes_from_its_checkpoint(tmp_path, signum):
-    """SIGTERM (or SIGKILL) once the agent's first checkpoint is written: the run ends KILLED
-    (SIGKILL: the job cannot say so; its rerun marks it); the same command then finds the
-    dataset and encoder done, resumes the agent and finishes it."""
-    process, stderr = sigterm_once(
-        tmp_path,
-        "agent/*/checkpoint.pt",
-        ["stages=[collect,pretrain,train]", *TINY, "rl.steps=600", "rl.checkpoint_every=100"],
-        wait=240,
-        settle=0.0,
-        exit_within=60,
-        signum=signum,
-    )
+    """SIGTERM (or SIGKILL) once the agent has trained a while: the run ends KILLED (SIGKILL: the
+    job cannot say so; its rerun marks it); the same command then finds the dataset and encoder
+    done, resumes the agent and finishes it. A SIGTERM checkpoints where it stopped, before any
+    periodic checkpoint was due; a SIGKILL resumes from the last periodic one."""
+    if signum == signal.SIGTERM:
+        appears, every = "agent/*/snapshot-*.pt", ["rl.checkpoint_every=100000"]
+    else:
+        appears, every = "agent/*/checkpoint.pt", ["rl.checkpoint_every=100"]
+    overrides = ["stages=[collect,pretrain,train]", *TINY, "rl.steps=600", *every]
+    process, stderr = sigterm_once(tmp_path, appears, overrides, wait=240, settle=0.0, exit_within=60, signum=signum)
     if signum == signal.SIGTERM:
         assert process.returncode == 143 and "train: SIGTERM" in stderr and "Traceback" not in stderr, stderr[-3000:]
     else:
         assert process.returncode == -signal.SIGKILL
     killed_at = trained_steps(next((tmp_path / ".ia_bench_cache").glob("agent/*")))
-    assert 0 < killed_at < 600
+    assert (100 if signum == signal.SIGTERM else 1) <= killed_at < 600  # SIGTERM: at or past its first snapshot
 
-    resumed = app(tmp_path, "stages=[collect,pretrain,train]", *TINY, "rl.steps=600", "rl.checkpoint_every=100")
+    resumed = app(tmp_path, *overrides)
     assert resumed.returncode == 0, resumed.stderr
     mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
     first, second = mlflow.search_runs(experiment_names=["ia_bench"], order_by=["start_time ASC"]).to_dict("records")

@@ -29,7 +29,6 @@ PIXEL_STACK_BYTES = int(np.prod(inputs.state_shape("dqn", 288)))
 
 
 def _log_round(metrics: dict[str, float], step: int) -> None:
-    termination.check()  # a SIGTERM whose exception Python dropped ends the run here, at the next round
     mlflow.log_metrics(metrics, step=step)
 
 
@@ -60,7 +59,9 @@ def train_stage(config: ActorConfig, folder: Path, data_folder: Path | None = No
     with cache.locked(folder):  # parallel jobs wanting this agent (e.g. one per evaluation suite) wait for it
         done = trained_steps(folder)
         cache.announce("train", folder, done >= config.agent.steps, done > 0)
-        progress = train(config, folder, _log_round)
+        with termination.deferred():  # a SIGTERM ends the loop at its round's end, checkpointed there
+            progress = train(config, folder, _log_round, stop=termination.requested)
+        termination.check()
     snapshots = snapshot_steps(folder)
     for step in snapshots:
         mlflow.log_artifact(str(snapshot_path(folder, step)), "snapshots")

@@ -52,8 +52,11 @@ def train(
     folder: str | Path,
     log: Callable[[dict[str, float], int], None] = lambda metrics, step: None,
     progress_bar: bool = True,
+    stop: Callable[[], bool] = lambda: False,
 ) -> Progress:
-    """Train (or resume) the agent in ``folder``: checkpoint, snapshots; ``log(metrics, actor_steps)`` per round."""
+    """Train (or resume) the agent in ``folder``: checkpoint, snapshots; ``log(metrics, actor_steps)``
+    per round. Once ``stop()`` holds (a SIGTERM), the loop checkpoints at the end of its round and
+    returns: the next call resumes there."""
     agent, apex = config.agent, config.apex
     folder = Path(folder)
     checkpoint = Checkpoint(folder, config)
@@ -108,8 +111,11 @@ def train(
                 if progress.actor_steps // agent.snapshot_every > len(progress.snapshots):
                     progress.snapshots.append(progress.actor_steps)
                     save_snapshot(folder, progress.actor_steps, learner.online, config)
-                if progress.actor_steps >= agent.steps or checkpoint.due(progress.actor_steps):
+                stopping = stop()
+                if progress.actor_steps >= agent.steps or checkpoint.due(progress.actor_steps) or stopping:
                     checkpoint.save(learner, replay, progress)
+                if stopping:
+                    return progress
             if free_running and learning:  # the learner as fast as it can while the actors play
                 learned.append(learner.update(_beta(agent, progress.actor_steps)))
     finally:

@@ -16,6 +16,7 @@ from __future__ import annotations
 import contextlib
 import multiprocessing
 import os
+import signal
 import traceback
 from collections.abc import Callable
 
@@ -89,7 +90,10 @@ def _worker(
 ) -> None:
     """A ProcessBackend actor: (weights, steps) in, its round's Report out, until None; an
     exception goes back as its traceback, for the learner's process to raise. Its process
-    yields the cores to the learner's (``ACTOR_NICENESS``): the learner sets the loop's pace."""
+    yields the cores to the learner's (``ACTOR_NICENESS``): the learner sets the loop's pace. It
+    ignores SIGTERM: the learner's process ends it, after checkpointing on a SIGTERM of its own
+    (one sent to the whole process group included)."""
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     os.nice(ACTOR_NICENESS)
     torch.set_num_threads(threads)
     try:
@@ -176,7 +180,7 @@ class ProcessBackend:
                 connection.send(None)
             process.join(timeout=5)
             if process.is_alive():
-                process.terminate()
+                process.kill()  # it ignores SIGTERM
         torch.set_num_threads(self._learner_threads)
 
 
