@@ -12,7 +12,6 @@ overrides), and an encoder's lateral-distance and rotation heads read every fram
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 from hydra.errors import HydraException
@@ -22,19 +21,13 @@ from ia_bench.config import ConfigError
 from ia_bench.evaluation.perception import Augmentation, measure
 from ia_bench.evaluation.policies import AgentPolicy
 from ia_bench.pipeline.evaluate import URBAN
-from ia_bench.pipeline.stages import agent_evaluation
+from ia_bench.pipeline.stages import agent_evaluation, agent_tool_parser
 from ia_bench.precision import add_precision_argument
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(
-        prog="python -m ia_bench.pipeline.perception",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    parser.add_argument("agent", type=Path, help="a trained agent's folder (.ia_bench_cache/agent/<key>)")
-    parser.add_argument(
-        "overrides", nargs="*", help="the app's overrides (scale=mini town=town05 evaluate.scenarios=[0,1] ...)"
+    parser = agent_tool_parser(
+        "python -m ia_bench.pipeline.perception", __doc__, "scale=mini town=town05 evaluate.scenarios=[0,1]"
     )
     parser.add_argument(
         "--encoder", type=encoder_folder, help="the heads to measure (default: the agent's own encoder)"
@@ -45,8 +38,6 @@ def main(argv: list[str] | None = None) -> None:
         "--by-command", action="store_true", help="a row per driver and navigation command (where the route turns)"
     )
     args = parser.parse_args(argv)
-    if not (args.agent / "config.json").is_file():
-        parser.error(f"{args.agent}: no config.json; not an agent folder")
     try:
         cfg, plan = agent_evaluation(args.agent, args.overrides)
         protocol = plan.protocols[URBAN]

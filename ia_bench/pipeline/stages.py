@@ -7,6 +7,7 @@ dataset (towns, camera, sizes, seed), the encoder (dataset, variant, training), 
 
 from __future__ import annotations
 
+import argparse
 import sys
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -140,6 +141,24 @@ def agent_evaluation(agent: Path, overrides: list[str]) -> tuple[DictConfig, Eva
             overrides=[*overrides, "stages=[evaluate]", "evaluate.policies=[agent]", f"evaluate.agent={agent}"],
         )
     return cfg, plan_evaluation(cfg, agent, None)
+
+
+def agent_tool_parser(prog: str, description: str, overrides_example: str) -> argparse.ArgumentParser:
+    """The command line of a tool that drives a trained agent through its evaluation: the
+    agent's folder, then the app's overrides (:func:`agent_evaluation`)."""
+    parser = argparse.ArgumentParser(
+        prog=prog, description=description, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("agent", type=agent_folder, help="a trained agent's folder (.ia_bench_cache/agent/<key>)")
+    parser.add_argument("overrides", nargs="*", help=f"the app's overrides ({overrides_example} ...)")
+    return parser
+
+
+def agent_folder(text: str) -> Path:
+    folder = Path(text)
+    if not (folder / "config.json").is_file():
+        raise argparse.ArgumentTypeError(f"{folder}: no config.json; not an agent folder")
+    return folder
 
 
 def _torso_key(variant: EncoderVariant) -> str:

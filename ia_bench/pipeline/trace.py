@@ -20,7 +20,7 @@ from hydra.errors import HydraException
 from ia_bench.config import ConfigError
 from ia_bench.evaluation.trace import standstills, trace
 from ia_bench.pipeline.evaluate import URBAN
-from ia_bench.pipeline.stages import agent_evaluation
+from ia_bench.pipeline.stages import agent_evaluation, agent_tool_parser
 
 LAST_S = 3.0  # the last seconds shown of each episode...
 LAST_EVERY = 5  # ...every this many decisions (0.5 s at 10 Hz)
@@ -34,19 +34,11 @@ def episode(text: str) -> tuple[int, int]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(
-        prog="python -m ia_bench.pipeline.trace",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    parser.add_argument("agent", type=Path, help="a trained agent's folder (.ia_bench_cache/agent/<key>)")
-    parser.add_argument("overrides", nargs="*", help="the app's overrides (scale=mini seed=1 ...)")
+    parser = agent_tool_parser("python -m ia_bench.pipeline.trace", __doc__, "scale=mini seed=1")
     parser.add_argument("--episodes", nargs="+", type=episode, default=[(0, 0)], help="scenario:run (default 0:0)")
     parser.add_argument("--standstill-s", type=float, default=10.0, help="the shortest standstill shown (s)")
     parser.add_argument("--csv", type=Path, help="also write every decision's ground truth here")
     args = parser.parse_args(argv)
-    if not (args.agent / "config.json").is_file():
-        parser.error(f"{args.agent}: no config.json; not an agent folder")
     try:
         _, plan = agent_evaluation(args.agent, args.overrides)
         protocol = plan.protocols[URBAN]
