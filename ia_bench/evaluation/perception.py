@@ -25,7 +25,7 @@ from tqdm import tqdm
 from ia_bench.affordance.features import FrozenEncoder, frozen_encoder
 from ia_bench.config import ConfigError
 from ia_bench.env import UrbanDrivingEnv
-from ia_bench.evaluation.episode import Policy, run_episode
+from ia_bench.evaluation.episode import Policy
 from ia_bench.evaluation.policies import AgentPolicy, AutopilotPolicy
 from ia_bench.evaluation.protocol import Protocol
 from ia_bench.precision import resolve_precision
@@ -65,7 +65,7 @@ def drive(env: UrbanDrivingEnv, driver: Policy, heads: FrozenEncoder, protocol: 
                 }
             )
 
-        run_episode(env, driver, protocol.suite.scenarios[index], seed, index, run, watch=read)
+        protocol.drive(env, driver, index, run, seed, watch=read)
     return pd.DataFrame(rows)
 
 

@@ -21,8 +21,8 @@ from tqdm import tqdm
 
 from ia_bench.camera.overlay import write_mp4
 from ia_bench.config import ConfigError
-from ia_bench.env import EnvSpec
-from ia_bench.evaluation.episode import run_episode
+from ia_bench.env import EnvSpec, UrbanDrivingEnv
+from ia_bench.evaluation.episode import EpisodeRecord, Policy, run_episode
 from ia_bench.evaluation.policies import PolicySpec
 from ia_bench.evaluation.suites import Suite
 
@@ -57,6 +57,36 @@ class Protocol:
             for run in range(self.runs)
         ]
 
+    def drive(
+        self,
+        env: UrbanDrivingEnv,
+        policy: Policy,
+        index: int,
+        run: int,
+        seed: int,
+        frames: list | None = None,
+        watch: Callable[[dict, dict], None] | None = None,
+    ) -> EpisodeRecord:
+        """Episode (``index``, ``run``) driven as this protocol drives it: the suite's time limit,
+        what a time-up is called, whether a collision ends it. ``frames``: the human views of its
+        first ``video_s``; ``watch``: see :func:`run_episode`. Every caller (the evaluate stage,
+        the trace, the perception check) goes through here, so none drives a different episode."""
+        max_steps, time_up = self.suite.time_limit(index, env.world.spec.dt)
+        return run_episode(
+            env,
+            policy,
+            self.suite.scenarios[index],
+            seed,
+            index,
+            run,
+            max_steps,
+            frames,
+            int(self.video_s / env.world.spec.dt),
+            watch=watch,
+            time_up=time_up,
+            collision_ends=self.suite.collision_ends,
+        )
+
 
 _worker: dict = {}
 
@@ -67,23 +97,8 @@ def _start_worker(policy: PolicySpec, env: EnvSpec, filming: bool) -> None:
 
 
 def _episode(protocol: Protocol, index: int, run: int, seed: int, video: str | None) -> dict:
-    env, suite = _worker["env"], protocol.suite
-    dt = env.world.spec.dt
-    max_steps, time_up = suite.time_limit(index, dt)
     frames = [] if video else None
-    record = run_episode(
-        env,
-        _worker["policy"],
-        suite.scenarios[index],
-        seed,
-        index,
-        run,
-        max_steps,
-        frames,
-        int(protocol.video_s / dt),
-        time_up=time_up,
-        collision_ends=suite.collision_ends,
-    )
+    record = protocol.drive(_worker["env"], _worker["policy"], index, run, seed, frames)
     if video and frames:
         write_mp4(frames, video)
     return record.as_dict()

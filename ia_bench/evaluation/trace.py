@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from ia_bench.evaluation.episode import EpisodeRecord, Policy, run_episode
+from ia_bench.evaluation.episode import EpisodeRecord, Policy
 from ia_bench.evaluation.protocol import Protocol
 from ia_bench.vocab import Command, LightState
 
@@ -56,19 +56,7 @@ def trace(env, policy: Policy, protocol: Protocol, index: int, run: int) -> tupl
             }
         )
 
-    max_steps, time_up = protocol.suite.time_limit(index, env.world.spec.dt)
-    record = run_episode(
-        env,
-        policy,
-        protocol.suite.scenarios[index],
-        seeds[(index, run)],
-        index,
-        run,
-        max_steps,
-        watch=watch,
-        time_up=time_up,
-        collision_ends=protocol.suite.collision_ends,
-    )
+    record = protocol.drive(env, policy, index, run, seeds[(index, run)], watch=watch)
     return record, pd.DataFrame(rows)
 
 
