@@ -225,6 +225,22 @@ def test_the_reference_rows_drive_blind_and_are_shared_by_the_oracles_protocol_a
     assert blind(oracles).env == replace(pixel_agents.env, pixels=False)
 
 
+def test_the_benchmarks_suite_fields_key_only_the_benchmarks_evaluations():
+    """A goal, a time limit, a collision rule (the CARLA benchmark's) key its evaluations; a
+    town's suite, which has none, keeps the key its records were cached under before them."""
+    urban = _protocol(workers=1)
+    policy = PolicySpec("autopilot")
+    suite = evaluation_key(policy, urban)["protocol"]["suite"]
+    assert not {"time_limits_s", "collision_ends"} & set(suite)
+    assert all("goal_s" not in scenario for scenario in suite["scenarios"])
+    first = replace(urban.suite.scenarios[0], goal_s=40.0)
+    task = replace(urban.suite, scenarios=(first, *urban.suite.scenarios[1:]), time_limits_s=(60.0,) * 10)
+    for changed in (task, replace(urban.suite, collision_ends=True)):
+        assert evaluation_key(policy, replace(urban, suite=changed)) != evaluation_key(policy, urban)
+    keyed = evaluation_key(policy, replace(urban, suite=task))["protocol"]["suite"]
+    assert keyed["time_limits_s"] == (60.0,) * 10 and keyed["scenarios"][0]["goal_s"] == 40.0
+
+
 def test_bad_protocol_inputs_name_the_field():
     with pytest.raises(ConfigError, match="evaluate.scenarios: \\[12\\]"):
         Protocol(load_suite("town02"), EnvSpec.from_dict({"town": "town02"}), scenarios=(12,)).episodes()

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import yaml
 
-from ia_bench.config import ConfigError, conf_dir
+from ia_bench.config import ConfigError, conf_dir, identity_fields
 from ia_bench.sim.scenario import Scenario, scenario_suite
 from ia_bench.sim.spec import town_spec
 from ia_bench.sim.town import build_town
@@ -35,6 +35,13 @@ class Suite:
     duration_s: float | None = None  # None: until the route is complete (or off-road, or the time limit)
     time_limits_s: tuple[float, ...] | None = None  # per scenario, a goal-directed task's timeouts
     collision_ends: bool = False  # NoCrash: any collision ends (and fails) an episode
+
+    def key(self) -> dict:
+        """The suite as it keys its evaluations: the benchmark's fields (a task's time limits and
+        collision rule, its scenarios' goals) only where set, so that the urban suites' records
+        cached before them are read back."""
+        later = identity_fields(self, ("time_limits_s", "collision_ends"))
+        return {**later, "scenarios": [scenario.key() for scenario in self.scenarios]}
 
     @property
     def goal_directed(self) -> bool:

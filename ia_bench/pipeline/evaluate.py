@@ -236,7 +236,10 @@ def evaluation_key(policy: PolicySpec, protocol: Protocol) -> dict:
         policy = replace(policy, agent=agent.name, step=policy.step or snapshot_steps(agent)[-1])
     else:  # the same records with or without frames (see blind)
         protocol = replace(protocol, env=replace(protocol.env, pixels=True))
-    key = {"policy": asdict(policy), "protocol": {**asdict(protocol), "env": protocol.env.key()}}
+    key = {
+        "policy": asdict(policy),
+        "protocol": {**asdict(protocol), "suite": protocol.suite.key(), "env": protocol.env.key()},
+    }
     if not policy.noisy:  # the greedy evaluations' key as it was before the option
         del key["policy"]["noisy"]
     return key

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ia_bench.config import ConfigError
+from ia_bench.config import ConfigError, identity_fields
 from ia_bench.sim.route import Route
 from ia_bench.sim.town import ARM_NAMES, LaneKind, Town
 from ia_bench.vocab import Manoeuvre
@@ -48,6 +48,10 @@ class Scenario:
             orders,
             None if goal is None else float(goal),
         )
+
+    def key(self) -> dict:
+        """The scenario as it keys its evaluations: ``goal_s`` (the benchmark's) only where set."""
+        return identity_fields(self, ("goal_s",))
 
     def to_dict(self) -> dict:
         data = {"start": self.start, "lane": self.lane, "s": self.s, "orders": [o.name.lower() for o in self.orders]}
