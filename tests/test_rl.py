@@ -97,6 +97,25 @@ def test_noisy_layers_give_the_same_output_without_gradients_as_with():
     assert layer(x).requires_grad
 
 
+def test_a_pass_without_gradients_reuses_the_noisy_weights_the_gradient_pass_formed(monkeypatch):
+    """The learner's double-Q selection pass follows its gradient pass with the same noise and
+    weights: the (out, in) noisy weights are formed once for both, then again after a new draw."""
+    formed = []
+    noisy = NoisyLinear._noisy
+    monkeypatch.setattr(NoisyLinear, "_noisy", staticmethod(lambda *a: formed.append(1) or noisy(*a)))
+    layer = NoisyLinear(6, 3, std_init=0.5)
+    layer.reset_noise(torch.Generator().manual_seed(0))
+    x = torch.randn(4, 6)
+    with_grad = layer(x)
+    with torch.no_grad():
+        torch.testing.assert_close(layer(x), with_grad.detach())
+    assert len(formed) == 1
+    layer.reset_noise(torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        layer(x)
+    assert len(formed) == 2
+
+
 def test_noisy_weights_formed_without_gradients_follow_new_noise_and_new_weights():
     """The reused noisy weights are formed again after a noise draw, an optimiser step or a
     load_state_dict, never stale."""

@@ -43,15 +43,15 @@ def double_q_targets(
     online: ConditionalIQN,
     target: ConditionalIQN,
     batch: dict[str, torch.Tensor],
-    n_target: int,
-    k: int,
-    generator: torch.Generator | None,
+    select_taus: torch.Tensor,
+    target_taus: torch.Tensor,
 ) -> torch.Tensor:
-    """T_j = R + gamma^n (1 - done) Z_target(s', a*; tau'_j): (B, N')."""
-    b, device = batch["returns"].shape[0], batch["returns"].device
+    """T_j = R + gamma^n (1 - done) Z_target(s', a*; tau'_j): (B, N'), a* picked at the
+    ``select_taus`` (B, K), Z_target read at the ``target_taus`` (B, N')."""
+    b, n_target = target_taus.shape
     nxt = (batch["next_state"], batch["next_speed"], batch["next_steer"], batch["next_command"])
-    best = online.q_values(*nxt, sample_taus(b, k, generator, device)).argmax(dim=1)  # (B,) a*
-    z_next = target(*nxt, sample_taus(b, n_target, generator, device))  # (B, N', A)
+    best = online.q_values(*nxt, select_taus).argmax(dim=1)  # (B,) a*
+    z_next = target(*nxt, target_taus)  # (B, N', A)
     z_best = z_next.gather(2, best[:, None, None].expand(b, n_target, 1)).squeeze(2)  # (B, N')
     return batch["returns"][:, None] + batch["discounts"][:, None] * z_best  # discounts hold gamma^n (1 - done)
 
@@ -67,9 +67,10 @@ def iqn_loss(
     generator: torch.Generator | None,
 ) -> torch.Tensor:
     """The per-sample IQN loss (B,) of a replay batch (tensors as ``PrioritizedReplay.sample`` names them)."""
-    targets = double_q_targets(online, target, batch, n_target, k, generator)  # (B, N')
-    b = targets.shape[0]
-    taus = sample_taus(b, n, generator, targets.device)  # (B, N)
+    b, device = batch["returns"].shape[0], batch["returns"].device
+    select_taus, target_taus, taus = (sample_taus(b, m, generator, device) for m in (k, n_target, n))
+    # The gradient pass first: the selection pass then reuses the noisy weights it formed.
     z = online(batch["state"], batch["speed"], batch["steer"], batch["command"], taus)  # (B, N, A)
+    targets = double_q_targets(online, target, batch, select_taus, target_taus)  # (B, N')
     chosen = z.gather(2, batch["action"][:, None, None].expand(b, n, 1)).squeeze(2)  # (B, N): Z(s, a; tau_i)
     return quantile_huber_loss(chosen, taus, targets, kappa)

@@ -63,9 +63,10 @@ class NoisyLinear(nn.Module):
         if not self.training:
             return F.linear(x, self.weight_mu, self.bias_mu)
         if torch.is_grad_enabled():  # the learner's update: autograd through the noisy weights
-            return F.linear(
-                x, self._noisy(self.weight_mu, self.weight_sigma, self.epsilon_out, self.epsilon_in), self._noisy_bias()
-            )
+            weight = self._noisy(self.weight_mu, self.weight_sigma, self.epsilon_out, self.epsilon_in)
+            bias = self._noisy_bias()
+            self._cache, self._cache_key = (weight.detach(), bias.detach()), self._version_key()
+            return F.linear(x, weight, bias)
         return F.linear(x, *self._frozen_noisy())
 
     def _noisy_bias(self) -> torch.Tensor:
@@ -75,14 +76,19 @@ class NoisyLinear(nn.Module):
     def _noisy(mu: torch.Tensor, sigma: torch.Tensor, e_out: torch.Tensor, e_in: torch.Tensor) -> torch.Tensor:
         return torch.addcmul(mu, sigma, torch.outer(e_out, e_in))  # (out, in)
 
+    def _version_key(self) -> tuple:
+        """What the noisy weights are a function of: each tensor's storage and in-place version."""
+        tensors = (self.weight_mu, self.weight_sigma, self.bias_mu, self.bias_sigma, self.epsilon_in, self.epsilon_out)
+        return tuple((t.data_ptr(), t._version) for t in tensors)
+
     def _frozen_noisy(self) -> tuple[torch.Tensor, torch.Tensor]:
         """The noisy (weight, bias) without autograd, formed once per noise draw and weight
         change (tensor versions) and reused: an actor's passes between noise resets, the
-        learner's double-Q selection and target passes. Measured at 2048 -> 256 on one AVX2
-        core: the factorised form's second matmul made the two target passes 25 ms of a
-        56 ms update."""
-        tensors = (self.weight_mu, self.weight_sigma, self.bias_mu, self.bias_sigma, self.epsilon_in, self.epsilon_out)
-        key = tuple((t.data_ptr(), t._version) for t in tensors)
+        learner's target passes, and its double-Q selection pass, which reads the weights its
+        gradient pass formed (``iqn_loss`` runs that one first). Measured at 2048 -> 256 on one
+        AVX2 core: the factorised form's second matmul made the two target passes 25 ms of a
+        56 ms update; sharing the gradient pass's weights saved 8% more of it."""
+        key = self._version_key()
         if self._cache_key != key:
             self._cache = (
                 self._noisy(self.weight_mu, self.weight_sigma, self.epsilon_out, self.epsilon_in),
