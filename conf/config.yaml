@@ -33,7 +33,7 @@ dataset:
   towns: [town05, town02]  # the paper trains its encoder on a US and an EU town
   traffic: default
   # Viewpoint augmentation, mandatory for good RL (the paper); 2 m / 20 deg were no clear gain
-  # (docs/experiments/2026-12-15-evaluation-protocol.md).
+  # (docs/experiments/2026-12-15-evaluation-protocol.md), 3 m / 15 deg a loss (2026-12-22-pixel-agent-aug3.md).
   lateral_augment_m: 1.0
   yaw_augment_deg: 10.0
   warmup_steps: 20

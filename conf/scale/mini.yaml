@@ -10,8 +10,6 @@ encoder:
   lateral_weight: 20.0  # at the paper's 1 the lateral head learned nothing in ~3k updates
   state_grid: 2  # 2048 features: a learner update 52 ms against 170 at the paper's 8192
 dataset:
-  lateral_augment_m: 3.0  # at 1 m the heads read the agent's 2-3.6 m drift as -0.5 m, and it steered on into it (docs/experiments/2026-12-22-pixel-agent-drift.md)
-  yaw_augment_deg: 15.0  # the agent's heading reaches 14 deg on that drift, beyond 10
   shards: 160  # 800 episodes seen once: fewer, seen more often, and the encoder memorised their lights
   episodes_per_shard: 5
   episode_steps: 120
