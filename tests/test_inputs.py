@@ -164,3 +164,14 @@ def test_the_affordance_torsos_widen_the_nine_affordances_with_weights_rl_trains
             and (state >= 0).all()
             and sum(p.numel() for p in module.parameters()) > 0
         )
+
+
+def test_the_features_projection_maps_the_stored_features_to_its_width_with_weights_rl_trains():
+    """rl.state_projection P: the replay keeps the (512 g^2,) features; the IQN multiplies
+    ReLU(Linear_{512 g^2}->P) of them with its quantile embedding."""
+    assert inputs.state_size("frozen", 2, 256) == 256 and inputs.state_shape("frozen", 64, 2) == (2048,)
+    module = inputs.make_torso("frozen", 64, 2, 256)
+    state = module(torch.randn(3, 2048).half())
+    assert state.shape == (3, 256) and (state >= 0).all() and state.dtype == torch.float32
+    assert [p.shape for p in module.parameters()] == [(256, 2048), (256,)]
+    assert not any(True for _ in inputs.make_torso("frozen", 64, 2).parameters())  # 0: the paper's features

@@ -20,6 +20,7 @@ from ia_bench.config import ConfigError
 from ia_bench.env import EnvSpec
 from ia_bench.evaluation.check import drive
 from ia_bench.evaluation.check import main as check_main
+from ia_bench.rl import inputs
 from ia_bench.rl.actions import ActionSet
 from ia_bench.rl.apex import train
 from ia_bench.rl.inputs import make_torso
@@ -163,6 +164,21 @@ def test_stacked_snapshots_give_each_snapshots_own_q_values():
     )
     with pytest.raises(ValueError, match="torsos have weights of their own"):
         StackedIQN([pixels])
+
+
+@pytest.mark.parametrize("torso, projection", [("frozen", 16), ("explicit", 0)])
+def test_stacked_snapshots_stack_a_one_layer_torso_too(torso, projection):
+    """The frozen features' projection (rl.state_projection) and the affordances' widening differ
+    between snapshots: each snapshot's Q-values read its own torso's layer."""
+    torch.manual_seed(0)
+    size, stored = inputs.state_size(torso, 2, projection), inputs.state_shape(torso, 64, 2)
+    networks = [ConditionalIQN(5, size, 8, 6, 4, torso=make_torso(torso, 64, 2, projection)).eval() for _ in range(3)]
+    stacked = StackedIQN(networks)
+    x, speed, steer = torch.randn(4, *stored).half(), torch.rand(4, 4), torch.rand(4, 4)
+    command, taus = torch.tensor([3, 0, 3, 5]), torch.rand(4, 7)
+    with torch.no_grad():
+        expected = torch.stack([net.q_values(x, speed, steer, command, taus) for net in networks])  # (3, 4, 5)
+        torch.testing.assert_close(stacked.q_values(x, speed, steer, command, taus), expected)
 
 
 def test_each_sample_uses_its_own_commands_branch():
@@ -537,6 +553,17 @@ def test_the_explicit_oracle_learns_from_the_envs_ground_truth_affordances(tmp_p
     config = dataclasses.replace(config, env=dataclasses.replace(config.env, affordance_state=True))
     logs = _run(config, tmp_path)
     assert "loss" in logs[-1][1] and logs[-1][1]["replay_bytes_per_transition"] < 200
+    assert drive(tmp_path, 200, episodes=1, max_steps=20)[0].distance_m >= 0
+
+
+def test_an_agent_on_projected_features_learns_and_drives_its_bag(encoder_path, tmp_path):
+    """rl.state_projection: the replay holds the frozen features, the network projects them; its
+    snapshots load into the bagged greedy policy, which stacks their projections."""
+    config = _config(encoder_path, steps=200)
+    config = dataclasses.replace(config, agent=dataclasses.replace(config.agent, state_projection=32))
+    logs = _run(config, tmp_path)
+    assert "loss" in logs[-1][1] and logs[-1][1]["replay_bytes_per_transition"] > 8192 * 2
+    assert load_snapshot(tmp_path / "snapshot-000000000200.pt", config)[0]["torso.project.weight"].shape == (32, 8192)
     assert drive(tmp_path, 200, episodes=1, max_steps=20)[0].distance_m >= 0
 
 

@@ -82,6 +82,20 @@ def test_an_agents_key_holds_what_changes_its_training_and_not_where_it_runs():
     assert key("world.reward.stop_profile=kinematic") != key()
 
 
+def test_the_features_projection_is_keyed_only_where_set_and_only_for_the_frozen_features():
+    def config(*overrides):
+        return rl_config(composed("encoder=all", *overrides), "encoder.pt")
+
+    projected = config("rl.state_projection=512")
+    assert agent_key(config(), "k") == agent_key(config("rl.state_projection=0"), "k")  # the keys of earlier agents
+    assert agent_key(projected, "k") != agent_key(config(), "k")
+    assert (projected.state_size, projected.state_shape) == (512, config().state_shape)  # the replay keeps the features
+    with pytest.raises(ConfigError, match="rl.state_projection: projects the frozen encoder's features"):
+        rl_config(composed("encoder=explicit", "rl.state_projection=512"), None, "explicit")
+    with pytest.raises(ConfigError, match="rl.state_projection: must be >= 0"):
+        config("rl.state_projection=-1")
+
+
 @pytest.mark.parametrize("towns", ["[atlantis]", "[town02,town02]", "[]"])
 def test_bad_training_towns_name_the_field(towns):
     with pytest.raises(ConfigError, match="train_towns"):

@@ -254,18 +254,21 @@ def bench_scale(scale: str, args: argparse.Namespace, repeats: int, loop_s: floa
             stacks = np.random.default_rng(0).integers(0, 256, (64, 4, resolution, resolution, 3), dtype=np.uint8)
             quantize(load_model(encoder)[0].encoder, frames_tensor(stacks, 4).numpy(), quantized_path(encoder))
         runtime = frozen_encoder(encoder, agent.encoder_precision, agent.encoder_runtime).runtime
+        grid = config.state_grid
+        projected = f", projected to {agent.state_projection}" if agent.state_projection else ""
         print(
             f"[{scale}] head {agent.hidden}/{agent.branch_hidden}, "
             f"N = N' = {agent.n_taus}/{agent.n_target_taus}, K = {agent.k_taus}, "
             f"batch {agent.batch_size} every {agent.update_every} env steps, camera {resolution}x{resolution}, "
-            f"state {config.state_size} (512 x {config.state_grid} x {config.state_grid}), "
+            f"features {inputs.state_size('frozen', grid)} (512 x {grid} x {grid}){projected}, "
             f"encoder {agent.encoder_precision} on {runtime}, {apex.actors} actor(s) "
             f"x {apex.envs_per_actor} env(s), backend {apex.backend}, {learner_threads(apex)} learner thread(s)"
         )
 
         ours = median(lambda: learner_rate(config, args.updates))
-        paper_grid = replace(config, state_grid=PAPER_GRID)
-        wide = median(lambda: learner_rate(paper_grid, args.updates)) if config.state_grid != PAPER_GRID else ours
+        paper_grid = replace(config, state_grid=PAPER_GRID, agent=replace(agent, state_projection=0))
+        paper = (config.state_grid, agent.state_projection) == (PAPER_GRID, 0)
+        wide = ours if paper else median(lambda: learner_rate(paper_grid, args.updates))
         release = median(lambda: learner_rate(config, args.updates, released=True))
         print(
             f"learner updates/s [{scale}]: {ours:.2f} "

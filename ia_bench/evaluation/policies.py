@@ -33,6 +33,7 @@ from ia_bench.rl.snapshots import (
     snapshot_steps,
 )
 from ia_bench.sim.autopilot import Autopilot
+from ia_bench.vocab import PIXEL_TORSOS
 
 BAGGING = ("q_mean", "release", "none")
 BAG_SIZE = 3
@@ -95,9 +96,9 @@ class AgentPolicy:
             network.load_state_dict(load_snapshot(snapshot_path(folder, s), config)[0])
             self.networks.append(network)
         self.members, self.bagging, self.actions, self.noisy = members, bagging, config.actions, noisy
-        trained_torso = any(True for _ in self.networks[0].torso.parameters())  # RL from pixels: a torso per snapshot
+        pixels = config.torso in PIXEL_TORSOS  # RL from pixels: a convolutional torso per snapshot
         # the bag's mean weights in one pass
-        self.stacked = None if trained_torso or noisy else StackedIQN(self.networks)
+        self.stacked = None if pixels or noisy else StackedIQN(self.networks)
         self.observe = observer(config)
         self.taus = torch.linspace(0.0, 1.0, config.agent.k_taus + 2)[1:-1][None]  # (1, K)
         self.reset(None, 0)

@@ -233,16 +233,13 @@ def agent_key(config: ActorConfig, encoder_key: str) -> dict:
     own) do not. The backend does: the process backend's actors play one round staler than the
     inline one's, so the two train different agents from one seed."""
     apex = {k: v for k, v in asdict(config.apex).items() if k not in ("ray_address", "actor_threads")}
-    agent = {
-        k: v for k, v in asdict(config.agent).items() if k not in ("device", "encoder_runtime", "memory_multi_town")
-    }
     env = config.env.key()
     del env["world"]["eval_timeout_s"]
     key = {
         "encoder": encoder_key,
         "env": env,
         "actions": asdict(config.actions),
-        "agent": agent,
+        "agent": config.agent.key(),
         "apex": apex,
         "seed": config.seed,
     }

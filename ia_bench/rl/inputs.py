@@ -2,7 +2,8 @@
 
 * ``frozen`` (implicit affordances, the paper's method): actors run the frozen encoder and
   store its (512 g^2,) features in float16 (8192 at the paper's grid g = 4); the torso only
-  casts them to float32.
+  casts them to float32 or, with ``rl.state_projection`` P (not in the paper), maps them to P
+  features with a layer RL trains (``ProjectedFeatureTorso``).
 * ``predicted`` (a control, not in the paper): actors run the frozen encoder and its FC heads,
   and store their affordances as the (9,) ``AFFORDANCE_STATE`` vector, as CAL (Sauer et al.
   2018) drives from explicit affordances; beside ``frozen``, it tells reading the features
@@ -72,10 +73,13 @@ def state_dtype(torso: str) -> np.dtype:
     return np.dtype(np.float16 if torso == "frozen" else np.float32 if torso in AFFORDANCE_TORSOS else np.uint8)
 
 
-def state_size(torso: str, grid: int = STATE_GRID) -> int:
+def state_size(torso: str, grid: int = STATE_GRID, projection: int = 0) -> int:
     """S, the torso's output size, which the IQN's quantile embedding matches (``grid``: the
-    ResNet-18's state grid, frozen or trained by RL)."""
+    ResNet-18's state grid, frozen or trained by RL; ``projection``: the frozen features' P, 0
+    for none)."""
     _check(torso)
+    if torso == "frozen" and projection:
+        return projection
     if torso in AFFORDANCE_TORSOS:
         return AFFORDANCE_WIDTH
     return DQN_GRID**2 * 64 if torso in ("dqn84", "dqn") else encoder_state_size(grid)
@@ -87,6 +91,24 @@ class FeatureTorso(nn.Module):
 
     def forward(self, state: torch.Tensor) -> torch.Tensor:
         return state.float()
+
+
+class ProjectedFeatureTorso(nn.Module):
+    """The frozen features (B, S) -> ReLU(Linear_S->P): (B, P), trained by RL. The quantile
+    product and the hidden layer after it run on B x N rows, three times an update (online,
+    target, the double-Q selection); this layer runs on B rows, so the learner's trunk costs
+    about P / S of the paper's, where the paper multiplies the features themselves."""
+
+    def __init__(self, features: int, width: int):
+        super().__init__()
+        self.project = nn.Linear(features, width)
+
+    @property
+    def layer(self) -> nn.Linear:
+        return self.project
+
+    def forward(self, state: torch.Tensor) -> torch.Tensor:
+        return torch.relu(self.project(state.float()))
 
 
 class AffordanceTorso(nn.Module):
@@ -101,8 +123,15 @@ class AffordanceTorso(nn.Module):
         super().__init__()
         self.embed = nn.Linear(len(AFFORDANCE_STATE), AFFORDANCE_WIDTH)
 
+    @property
+    def layer(self) -> nn.Linear:
+        return self.embed
+
     def forward(self, state: torch.Tensor) -> torch.Tensor:
         return torch.relu(self.embed(state.float()))
+
+
+LINEAR_TORSOS = (ProjectedFeatureTorso, AffordanceTorso)  # ReLU(layer(state)): one layer, which bagging stacks
 
 
 class NatureCNN(nn.Module):
@@ -136,10 +165,10 @@ class ResNetTorso(nn.Module):
         return self.encoder(pixels.float() / 255.0).flatten(1)
 
 
-def make_torso(torso: str, resolution: int, grid: int = STATE_GRID) -> nn.Module:
+def make_torso(torso: str, resolution: int, grid: int = STATE_GRID, projection: int = 0) -> nn.Module:
     _check(torso)
     if torso == "frozen":
-        return FeatureTorso()
+        return ProjectedFeatureTorso(encoder_state_size(grid), projection) if projection else FeatureTorso()
     if torso in AFFORDANCE_TORSOS:
         return AffordanceTorso()
     if torso == "resnet18":

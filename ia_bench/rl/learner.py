@@ -32,7 +32,7 @@ def make_network(config: ActorConfig) -> ConditionalIQN:
         agent.branch_hidden,
         agent.embedding,
         noisy_std=agent.noisy_std,
-        torso=make_torso(config.torso, config.resolution, config.state_grid),
+        torso=make_torso(config.torso, config.resolution, config.state_grid, agent.state_projection),
     )
 
 

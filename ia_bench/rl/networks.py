@@ -25,7 +25,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ia_bench.rl.inputs import FeatureTorso
+from ia_bench.rl.inputs import LINEAR_TORSOS, FeatureTorso
 from ia_bench.vocab import Command
 
 
@@ -172,19 +172,28 @@ class StackedIQN(nn.Module):
     """M trained ConditionalIQNs of one architecture, greedy (the noisy layers' mean weights),
     evaluated together for snapshot bagging, where every snapshot reads the same state: each
     layer is one batched matmul over the M snapshots instead of M forwards of small ops
-    (``python -m ia_bench.bench eval``). Only for torsos without weights (the frozen features,
-    the affordances): a torso trained by RL differs between snapshots."""
+    (``python -m ia_bench.bench eval``). For the torsos without weights (the frozen features) and
+    the one-layer torsos (``LINEAR_TORSOS``: the features' projection, the affordances'
+    widening), one more stacked layer; a convolutional torso differs between snapshots and runs
+    in each."""
 
     def __init__(self, networks: list[ConditionalIQN]):
         super().__init__()
         first = networks[0]
-        if any(True for _ in first.torso.parameters()):
+        one_layer_torso = isinstance(first.torso, LINEAR_TORSOS)
+        if not one_layer_torso and any(True for _ in first.torso.parameters()):
             raise ValueError("the snapshots' torsos have weights of their own: evaluate them one by one")
-        self.torso, self.history_tiles, self.speed_scale = first.torso, first.history_tiles, first.speed_scale
+        self.torso = FeatureTorso() if one_layer_torso else first.torso
+        self.history_tiles, self.speed_scale = first.history_tiles, first.speed_scale
         self.register_buffer("frequencies", first.frequencies.clone())
 
         def stacked(name: str, get) -> None:
             self.register_buffer(name, torch.stack([get(n).detach() for n in networks]))
+
+        self.one_layer_torso = one_layer_torso
+        if one_layer_torso:
+            stacked("projection_weight", lambda n: n.torso.layer.weight.T)  # (M, S_in, S)
+            stacked("projection_bias", lambda n: n.torso.layer.bias[None])  # (M, 1, S)
 
         stacked("tau_weight", lambda n: n.tau_embedding.weight.T)  # (M, E, S)
         stacked("tau_bias", lambda n: n.tau_embedding.bias[None])  # (M, 1, S)
@@ -216,8 +225,10 @@ class StackedIQN(nn.Module):
     ) -> torch.Tensor:
         """Every snapshot's Q(s, a), the mean of its Z over the K taus (B, K): (M, B, A)."""
         (b, k), m = taus.shape, self.tau_weight.shape[0]
-        state = self.torso(x)  # (B, S)
-        mixed = self._embedding(taus) * state.repeat_interleave(k, dim=0)  # (M, B K, S): state * phi(tau)
+        state = self.torso(x)[None]  # (1, B, S), or (1, B, S_in) before a one-layer torso
+        if self.one_layer_torso:  # (M, B, S)
+            state = F.relu(torch.baddbmm(self.projection_bias, state.expand(m, -1, -1), self.projection_weight))
+        mixed = self._embedding(taus) * state.repeat_interleave(k, dim=1)  # (M, B K, S): state * phi(tau)
         h = F.relu(torch.baddbmm(self.hidden_bias, mixed, self.hidden_weight))  # (M, B K, H)
         # (B, 80)
         history = torch.cat([speed / self.speed_scale, steer], dim=1).repeat_interleave(self.history_tiles, dim=1)

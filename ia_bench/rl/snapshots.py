@@ -35,11 +35,13 @@ NETWORK_FIELDS = ("hidden", "branch_hidden", "embedding")
 def signature(config) -> dict:
     """The architecture of a run's network: action set, torso, state size and layer sizes."""
     agent = asdict(config.agent)
+    projection = {"state_projection": agent["state_projection"]} if agent["state_projection"] else {}
     return {
         "actions": asdict(config.actions),
         "torso": config.torso,
         "state_size": config.state_size,
         **{k: agent[k] for k in NETWORK_FIELDS},
+        **projection,  # keyed where set: the signatures of earlier snapshots unchanged
     }
 
 

@@ -22,7 +22,7 @@ from ia_bench.affordance.runtime import (
     quantization_installed,
     resolve_device,
 )
-from ia_bench.config import ConfigError, check_field, spec_from_dict
+from ia_bench.config import ConfigError, check_field, identity_fields, spec_from_dict
 from ia_bench.env import EnvSpec
 from ia_bench.precision import AUTO, PRECISIONS, resolve_precision
 from ia_bench.rl import inputs
@@ -52,6 +52,9 @@ class AgentSpec:
     branch_hidden: int = 512  # each command branch's hidden layer
     embedding: int = 64  # cos(pi i tau), i = 1..64
     noisy_std: float = 0.1
+    # the frozen features through ReLU(Linear) trained by RL to this width before the quantile
+    # product (ia_bench.rl.inputs.ProjectedFeatureTorso); 0: the features themselves, the paper's
+    state_projection: int = 0
     # IQN
     n_taus: int = 64  # N, quantiles of Z(s, a) in the loss
     n_target_taus: int = 64  # N', quantiles of the target
@@ -113,6 +116,7 @@ class AgentSpec:
             "checkpoint_every",
         ):
             check_field(getattr(self, name) > 0, where, name, "must be > 0")
+        check_field(self.state_projection >= 0, where, "state_projection", "must be >= 0 (0: none)")
         check_field(0 < self.gamma <= 1, where, "gamma", "must be in (0, 1]")
         check_field(self.optimizer in OPTIMISERS, where, "optimizer", f"must be one of {list(OPTIMISERS)}")
         check_field(self.lr > 0 and self.adam_eps > 0, where, "lr", "lr and adam_eps must be > 0")
@@ -150,6 +154,16 @@ class AgentSpec:
     def torch_device(self) -> str:
         """``device`` resolved on this machine."""
         return resolve_device(self.device)
+
+    def key(self) -> dict:
+        """The fields that determine the agent this spec trains: not where it runs (the device,
+        the encoder's runtime) nor ``memory_multi_town`` (a multi-town run's ``memory`` holds
+        it); the fields added after agents were first keyed only where set."""
+        return {
+            k: v
+            for k, v in identity_fields(self, ("state_projection",)).items()
+            if k not in ("device", "encoder_runtime", "memory_multi_town")
+        }
 
 
 @dataclass(frozen=True)
@@ -214,7 +228,7 @@ class ActorConfig:
     @property
     def state_size(self) -> int:
         """S, what the torso gives the IQN head."""
-        return inputs.state_size(self.torso, self.state_grid)
+        return inputs.state_size(self.torso, self.state_grid, self.agent.state_projection)
 
     @property
     def state_shape(self) -> tuple[int, ...]:
@@ -232,6 +246,12 @@ class ActorConfig:
             where,
             "rl_torso",
             f"the {list(ENCODER_TORSOS)} torsos read a trained encoder; the others have none",
+        )
+        check_field(
+            not self.agent.state_projection or self.torso == "frozen",
+            "rl",
+            "state_projection",
+            f"projects the frozen encoder's features; the {self.torso!r} torso has none (leave it at 0)",
         )
         self.check_memory()
 
