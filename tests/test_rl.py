@@ -102,8 +102,8 @@ def test_a_pass_without_gradients_reuses_the_noisy_weights_the_gradient_pass_for
     """The learner's double-Q selection pass follows its gradient pass with the same noise and
     weights: the (out, in) noisy weights are formed once for both, then again after a new draw."""
     formed = []
-    noisy = NoisyLinear._noisy
-    monkeypatch.setattr(NoisyLinear, "_noisy", staticmethod(lambda *a: formed.append(1) or noisy(*a)))
+    form = NoisyLinear._formed
+    monkeypatch.setattr(NoisyLinear, "_formed", lambda self: formed.append(1) or form(self))
     layer = NoisyLinear(6, 3, std_init=0.5)
     layer.reset_noise(torch.Generator().manual_seed(0))
     x = torch.randn(4, 6)

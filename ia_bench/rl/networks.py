@@ -63,18 +63,15 @@ class NoisyLinear(nn.Module):
         if not self.training:
             return F.linear(x, self.weight_mu, self.bias_mu)
         if torch.is_grad_enabled():  # the learner's update: autograd through the noisy weights
-            weight = self._noisy(self.weight_mu, self.weight_sigma, self.epsilon_out, self.epsilon_in)
-            bias = self._noisy_bias()
+            weight, bias = self._formed()
             self._cache, self._cache_key = (weight.detach(), bias.detach()), self._version_key()
             return F.linear(x, weight, bias)
         return F.linear(x, *self._frozen_noisy())
 
-    def _noisy_bias(self) -> torch.Tensor:
-        return self.bias_mu + self.bias_sigma * self.epsilon_out
-
-    @staticmethod
-    def _noisy(mu: torch.Tensor, sigma: torch.Tensor, e_out: torch.Tensor, e_in: torch.Tensor) -> torch.Tensor:
-        return torch.addcmul(mu, sigma, torch.outer(e_out, e_in))  # (out, in)
+    def _formed(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The noisy weight (out, in) and bias (out,) of the current noise draw."""
+        weight = torch.addcmul(self.weight_mu, self.weight_sigma, torch.outer(self.epsilon_out, self.epsilon_in))
+        return weight, self.bias_mu + self.bias_sigma * self.epsilon_out
 
     def _version_key(self) -> tuple:
         """What the noisy weights are a function of: each tensor's storage and in-place version."""
@@ -90,11 +87,7 @@ class NoisyLinear(nn.Module):
         56 ms update; sharing the gradient pass's weights saved 8% more of it."""
         key = self._version_key()
         if self._cache_key != key:
-            self._cache = (
-                self._noisy(self.weight_mu, self.weight_sigma, self.epsilon_out, self.epsilon_in),
-                self._noisy_bias(),
-            )
-            self._cache_key = key
+            self._cache, self._cache_key = self._formed(), key
         return self._cache
 
 
