@@ -128,7 +128,12 @@ def sigterm_once(
     return process, stderr
 
 
-@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGKILL])
+@pytest.mark.parametrize(
+    "signum",
+    # SIGKILL's rerun marks and its resume from a periodic checkpoint are in the default suite
+    # already (the collect and pretrain stages' SIGKILL test, test_rl's resumed run): ~45 s more
+    [signal.SIGTERM, pytest.param(signal.SIGKILL, marks=pytest.mark.slow)],
+)
 def test_a_job_killed_in_the_train_stage_resumes_from_its_checkpoint(tmp_path, signum):
     """SIGTERM (or SIGKILL) once the agent has trained a while: the run ends KILLED (SIGKILL: the
     job cannot say so; its rerun marks it); the same command then finds the dataset and encoder
