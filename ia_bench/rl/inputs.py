@@ -93,11 +93,21 @@ class FeatureTorso(nn.Module):
         return state.float()
 
 
-class ProjectedFeatureTorso(nn.Module):
-    """The frozen features (B, S) -> ReLU(Linear_S->P): (B, P), trained by RL. The quantile
-    product and the hidden layer after it run on B x N rows, three times an update (online,
-    target, the double-Q selection); this layer runs on B rows, so the learner's trunk costs
-    about P / S of the paper's, where the paper multiplies the features themselves."""
+class OneLayerTorso(nn.Module):
+    """A stored state (B, S_in) -> ReLU(layer(state)): (B, S), the one layer trained by RL (and
+    stacked over the snapshots of a bag, ``StackedIQN``). Each subclass names its layer."""
+
+    layer: nn.Linear
+
+    def forward(self, state: torch.Tensor) -> torch.Tensor:
+        return torch.relu(self.layer(state.float()))
+
+
+class ProjectedFeatureTorso(OneLayerTorso):
+    """The frozen features (B, S) -> ReLU(Linear_S->P): (B, P). The quantile product and the
+    hidden layer after it run on B x N rows, three times an update (online, target, the
+    double-Q selection); this layer runs on B rows, so the learner's trunk costs about P / S of
+    the paper's, where the paper multiplies the features themselves."""
 
     def __init__(self, features: int, width: int):
         super().__init__()
@@ -107,31 +117,21 @@ class ProjectedFeatureTorso(nn.Module):
     def layer(self) -> nn.Linear:
         return self.project
 
-    def forward(self, state: torch.Tensor) -> torch.Tensor:
-        return torch.relu(self.project(state.float()))
 
-
-class AffordanceTorso(nn.Module):
-    """The (B, 9) affordance vector -> ReLU(Linear_9->512): (B, 512), trained by RL. The IQN gates
-    each state feature by the quantile embedding (``state * phi(tau)``); on the 9 affordances
-    themselves a quantile whose embedding is 0 on a feature cannot see it (measured on an oracle
-    after 300k steps: the 3 lowest of 8 quantiles blind to the red light, Q within 1 of the
-    same value on either side of the stop line), as a CNN's or the frozen encoder's wide features
-    never are."""
+class AffordanceTorso(OneLayerTorso):
+    """The (B, 9) affordance vector -> ReLU(Linear_9->512): (B, 512). The IQN gates each state
+    feature by the quantile embedding (``state * phi(tau)``); on the 9 affordances themselves a
+    quantile whose embedding is 0 on a feature cannot see it (measured on an oracle after 300k
+    steps: the 3 lowest of 8 quantiles blind to the red light, Q within 1 of the same value on
+    either side of the stop line), as a CNN's or the frozen encoder's wide features never are."""
 
     def __init__(self):
         super().__init__()
-        self.embed = nn.Linear(len(AFFORDANCE_STATE), AFFORDANCE_WIDTH)
+        self.embed = nn.Linear(len(AFFORDANCE_STATE), AFFORDANCE_WIDTH)  # its name: the snapshots' keys
 
     @property
     def layer(self) -> nn.Linear:
         return self.embed
-
-    def forward(self, state: torch.Tensor) -> torch.Tensor:
-        return torch.relu(self.embed(state.float()))
-
-
-LINEAR_TORSOS = (ProjectedFeatureTorso, AffordanceTorso)  # ReLU(layer(state)): one layer, which bagging stacks
 
 
 class NatureCNN(nn.Module):

@@ -25,7 +25,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ia_bench.rl.inputs import LINEAR_TORSOS, FeatureTorso
+from ia_bench.rl.inputs import FeatureTorso, OneLayerTorso
 from ia_bench.vocab import Command
 
 
@@ -166,14 +166,14 @@ class StackedIQN(nn.Module):
     evaluated together for snapshot bagging, where every snapshot reads the same state: each
     layer is one batched matmul over the M snapshots instead of M forwards of small ops
     (``python -m ia_bench.bench eval``). For the torsos without weights (the frozen features) and
-    the one-layer torsos (``LINEAR_TORSOS``: the features' projection, the affordances'
+    the one-layer torsos (``OneLayerTorso``: the features' projection, the affordances'
     widening), one more stacked layer; a convolutional torso differs between snapshots and runs
     in each."""
 
     def __init__(self, networks: list[ConditionalIQN]):
         super().__init__()
         first = networks[0]
-        one_layer_torso = isinstance(first.torso, LINEAR_TORSOS)
+        one_layer_torso = isinstance(first.torso, OneLayerTorso)
         if not one_layer_torso and any(True for _ in first.torso.parameters()):
             raise ValueError("the snapshots' torsos have weights of their own: evaluate them one by one")
         self.torso = FeatureTorso() if one_layer_torso else first.torso
