@@ -84,6 +84,23 @@ def test_noisy_layers_resample_their_noise_and_are_exact_in_eval():
     torch.testing.assert_close(layer(x), x @ layer.weight_mu.T + layer.bias_mu)
 
 
+def test_a_network_draws_each_noisy_layer_its_own_factorised_noise_from_its_generator():
+    """One draw split over every layer's (in, out) vectors: each layer gets its own slice, the
+    same seed the same noise, and e = f(x)^2 sgn(f(x)) is standard normal over all of them."""
+    net = ConditionalIQN(9, 64, hidden=32, branch_hidden=16)
+
+    def noise(seed: int) -> list[torch.Tensor]:
+        net.reset_noise(torch.Generator().manual_seed(seed))
+        return [v.clone() for layer in net.noisy_layers() for v in (layer.epsilon_in, layer.epsilon_out)]
+
+    first, again, other = noise(0), noise(0), noise(1)
+    assert all(torch.equal(a, b) for a, b in zip(first, again))
+    assert not any(torch.equal(a, b) for a, b in zip(first, other))
+    assert not torch.equal(net.branches[0][0].epsilon_in, net.branches[1][0].epsilon_in)  # same size, own slice
+    e = torch.cat([f * f.abs() for f in first])  # back to the normal draw
+    assert e.numel() > 1000 and abs(float(e.mean())) < 0.1 and abs(float(e.std()) - 1.0) < 0.1
+
+
 def test_noisy_layers_give_the_same_output_without_gradients_as_with():
     """Without autograd (actors, targets, the double-Q selection) the noisy weights are formed
     once and reused; with it, formed each call for the gradient (eq. 10-11): the same function."""
@@ -580,6 +597,31 @@ def test_an_actor_config_pairs_the_frozen_torso_with_an_encoder(encoder_path):
         _config(None, steps=100).validate()
     with pytest.raises(ConfigError, match="encoder.rl_torso"):
         _config(encoder_path, steps=100, torso="dqn").validate()
+
+
+@pytest.mark.parametrize("rectified", [True, False])
+def test_fused_radam_clips_the_gradients_norm_as_clip_grad_norm_does(rectified):
+    """The clip in the kernel's pass: torch's clip_grad_norm_ then torch's RAdam (or Adam, with
+    ``rectified=False``), within float32 rounding, on steps whose gradient norm is above the
+    limit and steps below it, through RAdam's momentum-only first steps."""
+    torch.manual_seed(0)
+    ours = [torch.nn.Parameter(torch.randn(50, 30)), torch.nn.Parameter(torch.randn(30))]
+    theirs = [torch.nn.Parameter(p.detach().clone()) for p in ours]
+    fused = FusedRAdam(ours, lr=1e-2, eps=3e-4, max_grad_norm=30.0, rectified=rectified)
+    kind = torch.optim.RAdam if rectified else torch.optim.Adam
+    reference = kind(theirs, lr=1e-2, eps=3e-4, foreach=True)
+    generator, clipped = torch.Generator().manual_seed(1), 0
+    for step in range(20):
+        size = 0.4 if step % 2 else 1.5  # a norm of ~16 or ~59 against the limit of 30
+        for a, b in zip(ours, theirs):
+            a.grad = size * torch.randn(a.shape, generator=generator)
+            b.grad = a.grad.clone()
+        clipped += float(torch.nn.utils.clip_grad_norm_(theirs, 30.0)) > 30.0
+        fused.step()
+        reference.step()
+        for a, b in zip(ours, theirs):
+            torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+    assert clipped == 10
 
 
 def test_fused_radam_takes_torch_radams_steps_and_state():

@@ -36,12 +36,12 @@ def make_network(config: ActorConfig) -> ConditionalIQN:
     )
 
 
-def make_optimiser(parameters, spec: AgentSpec) -> torch.optim.Optimizer:
-    """RAdam (the paper's) or Adam, each in one fused pass over the weights (``FusedRAdam``:
-    torch's RAdam runs op by op over the tensors on a CPU)."""
-    if spec.optimizer == "radam":
-        return FusedRAdam(parameters, lr=spec.lr, eps=spec.adam_eps)
-    return torch.optim.Adam(parameters, lr=spec.lr, eps=spec.adam_eps, fused=True)
+def make_optimiser(parameters, spec: AgentSpec) -> FusedRAdam:
+    """RAdam (the paper's) or Adam, each with the gradient clipping in one fused pass over the
+    weights (``FusedRAdam``: torch's RAdam runs op by op over the tensors on a CPU)."""
+    return FusedRAdam(
+        parameters, lr=spec.lr, eps=spec.adam_eps, max_grad_norm=spec.grad_clip, rectified=spec.optimizer == "radam"
+    )
 
 
 def as_tensors(batch: dict[str, np.ndarray], device: str = "cpu") -> dict[str, torch.Tensor]:
@@ -76,8 +76,7 @@ class Learner:
         loss = (batch["weights"] * losses).mean()  # importance-weighted (Schaul et al. 2016)
         self.optimiser.zero_grad(set_to_none=True)
         loss.backward()
-        torch.nn.utils.clip_grad_norm_(self.online.parameters(), spec.grad_clip)
-        self.optimiser.step()
+        self.optimiser.step()  # clips the gradients' norm to spec.grad_clip
         losses = losses.detach().cpu().numpy()  # (B,)
         self.replay.update_priorities(sample["slots"], losses)
         self.updates += 1
