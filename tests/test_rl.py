@@ -23,6 +23,7 @@ from ia_bench.evaluation.check import main as check_main
 from ia_bench.rl import inputs
 from ia_bench.rl.actions import ActionSet
 from ia_bench.rl.apex import train
+from ia_bench.rl.backends import ProcessBackend
 from ia_bench.rl.inputs import make_torso
 from ia_bench.rl.learner import Learner, as_tensors, make_network
 from ia_bench.rl.loss import iqn_loss, quantile_huber_loss
@@ -391,6 +392,17 @@ def test_the_process_backend_plays_beside_the_learner_and_is_deterministic(encod
     assert "loss" in first[-1][1] and first[-1][1]["loop_updates_per_s"] > 0
     weights = [load_snapshot(folder / "snapshot-000000000400.pt")[0] for folder in (tmp_path / "a", tmp_path / "b")]
     assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
+
+
+def test_closing_the_process_backend_lets_each_actor_play_out_its_round_and_exit(encoder_path):
+    """The loop ends with a round in flight: each actor plays it out, its report is read and
+    dropped, and it exits on its own after the None (exit code 0, not killed)."""
+    config = _config(encoder_path, steps=100, backend="process")
+    backend = ProcessBackend(config, 0, [0] * config.apex.streams)
+    weights = make_network(config).state_dict()
+    assert len(backend.rounds(lambda: weights, lambda: True)) == 2  # round 0's reports, round 1 started
+    backend.close()
+    assert [process.exitcode for process in backend.processes] == [0, 0]
 
 
 def test_a_run_this_machines_memory_cannot_hold_is_refused_naming_the_field(encoder_path):

@@ -17,6 +17,7 @@ import contextlib
 import multiprocessing
 import os
 import signal
+import time
 import traceback
 from collections.abc import Callable
 
@@ -60,6 +61,7 @@ def learner_threads(apex: ApexSpec) -> int:
 # Where actors and learner want more cores than there are, the learner runs first: the oracle's
 # mini loop on 2 AVX2 cores, 171-182 env steps/s at equal niceness, 201-211 at 5, 198-217 at 10-19.
 ACTOR_NICENESS = 5
+CLOSE_TIMEOUT_S = 60.0  # for the actors to play out their rounds in flight when the loop ends, then killed
 
 
 def _starts(written: list[int], apex: ApexSpec, index: int) -> list[int]:
@@ -175,12 +177,24 @@ class ProcessBackend:
         return reports
 
     def close(self) -> None:
-        for connection, process in zip(self.connections, self.processes):
+        """Ends the actors: each plays out its round in flight and takes the None after it. Its
+        report is read here and dropped: an actor blocks on sending it (a round's transitions
+        fill the pipe), and one never read would never see the None, only a kill."""
+        deadline = time.monotonic() + CLOSE_TIMEOUT_S
+        for connection in self.connections:
             with contextlib.suppress(BrokenPipeError, OSError):
                 connection.send(None)
-            process.join(timeout=5)
+        for connection, process in zip(self.connections, self.processes):
+            while process.is_alive() and time.monotonic() < deadline:
+                try:
+                    if connection.poll(0.05):
+                        connection.recv()  # the round in flight's report
+                except (EOFError, OSError):  # the actor has gone
+                    process.join(timeout=0.05)
             if process.is_alive():
                 process.kill()  # it ignores SIGTERM
+            process.join()
+            connection.close()
         torch.set_num_threads(self._learner_threads)
 
 
