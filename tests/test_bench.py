@@ -49,6 +49,9 @@ def test_bench_rl_prints_the_learner_actor_and_loop_lines_and_replay_memory():
             "--town",
             "town02",
             "apex.backend=process",
+            "rl.learn_start=64",  # the loop lines' replay fills in one round of 25 steps an actor
+            "apex.local_buffer=25",
+            "apex.sync_every=25",
         ],
         check=False,
         capture_output=True,
