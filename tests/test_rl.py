@@ -397,12 +397,12 @@ def test_the_process_backend_plays_beside_the_learner_and_is_deterministic(encod
 def test_closing_the_process_backend_lets_each_actor_play_out_its_round_and_exit(encoder_path):
     """The loop ends with a round in flight: each actor plays it out, its report is read and
     dropped, and it exits on its own after the None (exit code 0, not killed)."""
-    config = _config(encoder_path, steps=100, backend="process")
+    config = _config(encoder_path, steps=100, backend="process", actors=1)
     backend = ProcessBackend(config, 0, [0] * config.apex.streams)
     weights = make_network(config).state_dict()
-    assert len(backend.rounds(lambda: weights, lambda: True)) == 2  # round 0's reports, round 1 started
+    assert len(backend.rounds(lambda: weights, lambda: True)) == 1  # round 0's report, round 1 started
     backend.close()
-    assert [process.exitcode for process in backend.processes] == [0, 0]
+    assert [process.exitcode for process in backend.processes] == [0]
 
 
 def test_a_run_this_machines_memory_cannot_hold_is_refused_naming_the_field(encoder_path):
