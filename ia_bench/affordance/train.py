@@ -1,7 +1,9 @@
-"""Training the affordance model on a collected dataset, with a checkpoint every epoch.
+"""Training the affordance model on a collected dataset, with a checkpoint every epoch and
+every ``CHECKPOINT_EVERY_BATCHES`` batches within one.
 
-A killed run resumes from its last checkpoint; a checkpoint of another architecture
-(resolution or variant) is refused with a message naming the file, never overwritten.
+A killed run resumes from its last checkpoint, within its epoch where it was killed there; a
+checkpoint of another architecture (resolution or variant) is refused with a message naming
+the file, never overwritten.
 Validation metrics per epoch: each loss term, mIoU and per-class IoU, traffic-light
 presence and state accuracy, distance, lateral and rotation errors (SI units).
 
