@@ -90,10 +90,24 @@ def test_the_features_projection_is_keyed_only_where_set_and_only_for_the_frozen
     assert agent_key(config(), "k") == agent_key(config("rl.state_projection=0"), "k")  # the keys of earlier agents
     assert agent_key(projected, "k") != agent_key(config(), "k")
     assert (projected.state_size, projected.state_shape) == (512, config().state_shape)  # the replay keeps the features
-    with pytest.raises(ConfigError, match="rl.state_projection: projects the frozen encoder's features"):
-        rl_config(composed("encoder=explicit", "rl.state_projection=512"), None, "explicit")
     with pytest.raises(ConfigError, match="rl.state_projection: must be >= 0"):
         config("rl.state_projection=-1")
+
+
+@pytest.mark.parametrize(("encoder", "torso"), [("explicit", "explicit"), ("dqn84", "dqn84")])
+def test_the_frozen_encoders_fields_leave_a_torso_without_one_as_if_unset(encoder, torso):
+    """A scale may preset the frozen encoder's precision and the features' projection: the
+    oracle and the pixel torsos read no frozen encoder, and train and key as without them."""
+
+    def config(*overrides):
+        return rl_config(composed(f"encoder={encoder}", *overrides), None, torso)
+
+    preset = config("rl.state_projection=256", "rl.encoder_precision=int8")
+    assert (preset.agent.state_projection, preset.agent.encoder_precision) == (0, "fp32")
+    assert preset.state_size == config().state_size
+    assert agent_key(preset, "k") == agent_key(config(), "k")
+    predicted = rl_config(composed("encoder=predicted", "rl.state_projection=256"), "encoder.pt", "predicted")
+    assert predicted.agent.state_projection == 0  # the heads' affordances are not the features
 
 
 @pytest.mark.parametrize("towns", ["[atlantis]", "[town02,town02]", "[]"])

@@ -53,7 +53,8 @@ class AgentSpec:
     embedding: int = 64  # cos(pi i tau), i = 1..64
     noisy_std: float = 0.1
     # the frozen features through ReLU(Linear) trained by RL to this width before the quantile
-    # product (ia_bench.rl.inputs.ProjectedFeatureTorso); 0: the features themselves, the paper's
+    # product (ia_bench.rl.inputs.ProjectedFeatureTorso); 0: the features themselves, the paper's.
+    # The frozen torso's alone: the others have no features to project (ActorConfig).
     state_projection: int = 0
     # IQN
     n_taus: int = 64  # N, quantiles of Z(s, a) in the loss
@@ -80,7 +81,8 @@ class AgentSpec:
     snapshot_every: int = 1_000_000  # kept for bagging and curves
     checkpoint_every: int = 100_000  # resume point (network, optimiser, counters)
     checkpoint_replay: bool = False  # also save the replay (its size: memory x ~16 kB)
-    # the frozen encoder on the actors' CPU: fp32 | bf16 | int8 (OpenVINO) | auto (held resolved)
+    # the frozen encoder on the actors' CPU: fp32 | bf16 | int8 (OpenVINO) | auto (held resolved);
+    # torsos without a frozen encoder keep fp32 (ActorConfig)
     encoder_precision: str = "fp32"
     # where it runs (not in an agent's key): resolved by each process that builds a network or an encoder
     # the learner, the actors' networks and the frozen encoder: cpu | cuda | auto (the GPU where
@@ -214,6 +216,17 @@ class ActorConfig:
     towns: tuple[TownSpec, ...] = ()
     state_grid: int = STATE_GRID  # the ResNet-18's state grid (the encoder variant's), frozen or trained by RL
 
+    def __post_init__(self):
+        # The frozen encoder's fields are a scale's presets for the torsos that read one: the
+        # features' projection for "frozen", the encoder's precision for the encoder torsos. A
+        # torso without them keeps their defaults, trained and keyed as if they were unset.
+        agent = self.agent
+        if self.torso != "frozen":
+            agent = replace(agent, state_projection=0)
+        if self.torso not in ENCODER_TORSOS:
+            agent = replace(agent, encoder_precision=AgentSpec.encoder_precision)
+        object.__setattr__(self, "agent", agent)
+
     def env_of(self, stream: int) -> EnvSpec:
         """The env of replay stream ``stream`` (one env of one actor): in multi-town training
         the towns are dealt round-robin, so each town gets the same share."""
@@ -246,12 +259,6 @@ class ActorConfig:
             where,
             "rl_torso",
             f"the {list(ENCODER_TORSOS)} torsos read a trained encoder; the others have none",
-        )
-        check_field(
-            not self.agent.state_projection or self.torso == "frozen",
-            "rl",
-            "state_projection",
-            f"projects the frozen encoder's features; the {self.torso!r} torso has none (leave it at 0)",
         )
         self.check_memory()
 
