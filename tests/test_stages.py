@@ -90,6 +90,8 @@ def test_the_features_projection_is_keyed_only_where_set_and_only_for_the_frozen
     assert agent_key(config(), "k") == agent_key(config("rl.state_projection=0"), "k")  # the keys of earlier agents
     assert agent_key(projected, "k") != agent_key(config(), "k")
     assert (projected.state_size, projected.state_shape) == (512, config().state_shape)  # the replay keeps the features
+    predicted = rl_config(composed("encoder=predicted", "rl.state_projection=256"), "encoder.pt", "predicted")
+    assert predicted.agent.state_projection == 0  # the heads' affordances are not the features
     with pytest.raises(ConfigError, match="rl.state_projection: must be >= 0"):
         config("rl.state_projection=-1")
 
@@ -106,8 +108,6 @@ def test_the_frozen_encoders_fields_leave_a_torso_without_one_as_if_unset(encode
     assert (preset.agent.state_projection, preset.agent.encoder_precision) == (0, "fp32")
     assert preset.state_size == config().state_size
     assert agent_key(preset, "k") == agent_key(config(), "k")
-    predicted = rl_config(composed("encoder=predicted", "rl.state_projection=256"), "encoder.pt", "predicted")
-    assert predicted.agent.state_projection == 0  # the heads' affordances are not the features
 
 
 @pytest.mark.parametrize("towns", ["[atlantis]", "[town02,town02]", "[]"])
