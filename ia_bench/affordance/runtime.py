@@ -101,7 +101,8 @@ def quantize(module: nn.Module, calibration: np.ndarray, xml: Path) -> Path:
 
     model = _converted(module, calibration.shape[1:])
     batches = [calibration[i : i + 8] for i in range(0, len(calibration), 8)]
-    quantized = nncf.quantize(model, nncf.Dataset(batches), subset_size=len(calibration))
+    # NNCF's subset counts the dataset's items, here batches of 8: every stack is calibrated on
+    quantized = nncf.quantize(model, nncf.Dataset(batches), subset_size=len(batches))
     xml.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=xml.parent) as tmp:
         ov.save_model(quantized, Path(tmp) / xml.name, compress_to_fp16=False)
