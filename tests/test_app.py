@@ -12,7 +12,7 @@ import mlflow
 import pytest
 
 from ia_bench.pipeline import termination
-from ia_bench.precision import resolve_precision
+from ia_bench.rl.spec import AgentSpec
 
 ROOT = Path(__file__).resolve().parents[1]
 # The smallest dataset a whole pipeline trains on: two 10-step episodes of town02, no test towns.
@@ -195,9 +195,8 @@ def test_the_whole_pipeline_trains_evaluates_and_logs_to_mlflow(tmp_path):
         and run["params.world.reward.angle_term"] == "False"
     )
     assert run["metrics.train_actor_steps"] == 400 and run["metrics.replay_size"] > 200
-    assert run["params.rl.encoder_precision"] == "auto" and run["tags.rl_encoder_precision"] == resolve_precision(
-        "auto"
-    )
+    resolved = AgentSpec(encoder_precision="auto").encoder_precision  # int8 on an AVX2 CPU, where OpenVINO is
+    assert run["params.rl.encoder_precision"] == "auto" and run["tags.rl_encoder_precision"] == resolved
     history = mlflow.MlflowClient().get_metric_history(run["run_id"], "replay_size")
     assert [m.step for m in history] == list(range(100, 401, 100))
     snapshots = {a.path for a in mlflow.MlflowClient().list_artifacts(run["run_id"], "snapshots")}

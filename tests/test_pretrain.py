@@ -241,7 +241,7 @@ def test_auto_precision_is_bf16_only_where_the_cpu_computes_in_it_and_is_held_re
     expected = "bf16" if native else "fp32"
     spec = TrainSpec.from_dict({"precision": "auto"})
     assert spec.precision == expected and spec.trained_by(EncoderVariant.preset("all"))["precision"] == expected
-    assert AgentSpec.from_dict({"encoder_precision": "auto"}).encoder_precision == expected
+    assert AgentSpec.from_dict({"encoder_precision": "auto", "encoder_runtime": "torch"}).encoder_precision == expected
     assert TrainSpec(precision="bf16").precision == "bf16"  # a precision set by name runs as set
     with pytest.raises(ConfigError, match="pretrain.precision: must be one of .* or auto"):
         TrainSpec.from_dict({"precision": "bf17"})

@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from ia_bench import sealed
+from ia_bench.affordance import runtime as runtime_module
 from ia_bench.affordance.features import FrozenEncoder, frozen_encoder
 from ia_bench.affordance.model import AffordanceModel, EncoderVariant, frames_tensor
 from ia_bench.affordance.runtime import quantize, quantized_path, resolve_runtime
@@ -83,3 +84,23 @@ def test_the_int8_encoder_is_quantized_reproducibly_sealed_and_near_fp32(model, 
         frozen_encoder(checkpoint, "int8")
     with pytest.raises(ConfigError, match="rl.encoder_precision: 'int8' runs on OpenVINO"):
         AgentSpec.from_dict({"encoder_precision": "int8", "encoder_runtime": "torch"})
+
+
+@pytest.mark.parametrize(
+    ("native", "quantizable", "runtime", "expected"),
+    [
+        (True, True, "auto", "bf16"),
+        (False, True, "auto", "int8"),
+        (False, True, "torch", "fp32"),
+        (False, False, "auto", "fp32"),
+    ],
+)
+def test_the_frozen_encoders_auto_is_int8_where_openvino_quantizes_and_the_cpu_has_no_bf16(
+    monkeypatch, native, quantizable, runtime, expected
+):
+    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: native)
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: False)
+    monkeypatch.setattr(runtime_module, "quantization_installed", lambda: quantizable)
+    spec = AgentSpec(encoder_precision="auto", encoder_runtime=runtime, device="cpu")
+    assert spec.encoder_precision == expected and spec.key()["encoder_precision"] == expected  # held resolved
+    assert AgentSpec(encoder_precision="fp32", device="cpu").encoder_precision == "fp32"  # a setting by name as set

@@ -17,14 +17,16 @@ from ia_bench.affordance.encoder import STATE_GRID
 from ia_bench.affordance.runtime import (
     INSTALL,
     INT8,
+    RUNTIMES,
     check_device,
     check_runtime,
     quantization_installed,
     resolve_device,
+    resolve_encoder_precision,
 )
 from ia_bench.config import ConfigError, check_field, identity_fields, spec_from_dict
 from ia_bench.env import EnvSpec
-from ia_bench.precision import AUTO, PRECISIONS, resolve_precision
+from ia_bench.precision import AUTO, PRECISIONS
 from ia_bench.rl import inputs
 from ia_bench.rl.actions import ActionSet
 from ia_bench.sim.spec import TownSpec
@@ -81,8 +83,9 @@ class AgentSpec:
     snapshot_every: int = 1_000_000  # kept for bagging and curves
     checkpoint_every: int = 100_000  # resume point (network, optimiser, counters)
     checkpoint_replay: bool = False  # also save the replay (its size: memory x ~16 kB)
-    # the frozen encoder on the actors' CPU: fp32 | bf16 | int8 (OpenVINO) | auto (held resolved);
-    # torsos without a frozen encoder keep fp32 (ActorConfig)
+    # the frozen encoder on the actors' CPU: fp32 | bf16 | int8 (OpenVINO) | auto (bf16 where the
+    # hardware computes in it, else int8 where OpenVINO can, else fp32; held resolved); torsos
+    # without a frozen encoder keep fp32 (ActorConfig)
     encoder_precision: str = "fp32"
     # where it runs (not in an agent's key): resolved by each process that builds a network or an encoder
     # the learner, the actors' networks and the frozen encoder: cpu | cuda | auto (the GPU where
@@ -94,7 +97,12 @@ class AgentSpec:
     def __post_init__(self):
         usable = self.device == AUTO or self.device == "cpu" or (self.device == "cuda" and torch.cuda.is_available())
         device = resolve_device(self.device) if usable else "cpu"  # validate names a bad device
-        object.__setattr__(self, "encoder_precision", resolve_precision(self.encoder_precision, device))
+        runtime = (
+            self.encoder_runtime if self.encoder_runtime in (*RUNTIMES, AUTO) else "torch"
+        )  # validate names a bad one
+        object.__setattr__(
+            self, "encoder_precision", resolve_encoder_precision(self.encoder_precision, device, runtime)
+        )
 
     @classmethod
     def from_dict(cls, data: dict, where: str = "rl") -> AgentSpec:
