@@ -96,13 +96,11 @@ class AgentSpec:
 
     def __post_init__(self):
         usable = self.device == AUTO or self.device == "cpu" or (self.device == "cuda" and torch.cuda.is_available())
-        device = resolve_device(self.device) if usable else "cpu"  # validate names a bad device
-        runtime = (
-            self.encoder_runtime if self.encoder_runtime in (*RUNTIMES, AUTO) else "torch"
-        )  # validate names a bad one
-        object.__setattr__(
-            self, "encoder_precision", resolve_encoder_precision(self.encoder_precision, device, runtime)
-        )
+        # a bad device or runtime resolves as the CPU or torch here: validate names it
+        device = resolve_device(self.device) if usable else "cpu"
+        runtime = self.encoder_runtime if self.encoder_runtime in (*RUNTIMES, AUTO) else "torch"
+        precision = resolve_encoder_precision(self.encoder_precision, device, runtime)
+        object.__setattr__(self, "encoder_precision", precision)
 
     @classmethod
     def from_dict(cls, data: dict, where: str = "rl") -> AgentSpec:
