@@ -276,7 +276,7 @@ class UrbanDrivingEnv(gym.Env):
         return affordance_vector(affordances, self.world.spec)
 
     def _info(self, result: StepResult) -> dict:
-        affordances = asdict(result.affordances)
+        affordances = dict(vars(result.affordances))  # flat scalars: asdict deep-copies each one, at 2% of a step
         affordances["command"] = int(result.affordances.command)
         affordances["lateral_distance"], affordances["rotation"] = viewpoint_affordances(
             affordances["lateral_distance"], affordances["rotation"], self.viewpoint

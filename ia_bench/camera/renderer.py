@@ -128,11 +128,16 @@ class Camera:
         d = xy - position
         return np.flatnonzero(d[:, 0] ** 2 + d[:, 1] ** 2 < self.radius_m**2)
 
-    def _fill(self, rgb, labels, corners: np.ndarray, colour, label: int) -> None:
-        """One polygon, given in image pixels, into the sample grid's RGB and labels."""
-        poly = _fixed_point(self._to_samples(corners))
-        cv2.fillConvexPoly(rgb, poly, colour, cv2.LINE_8, 4)
-        cv2.fillConvexPoly(labels, poly, int(label), cv2.LINE_8, 4)
+    def _polygons(self, corners: np.ndarray) -> np.ndarray:
+        """Polygons' corners (..., 4, 2) in image pixels -> the sample grid's, fixed point: all
+        of a frame's in one pass (per polygon, these small ops cost more than the fills)."""
+        return _fixed_point(self._to_samples(corners))
+
+    @staticmethod
+    def _fill(rgb, labels, polygon: np.ndarray, colour, label: int) -> None:
+        """One polygon (``_polygons``) into the sample grid's RGB and labels."""
+        cv2.fillConvexPoly(rgb, polygon, colour, cv2.LINE_8, 4)
+        cv2.fillConvexPoly(labels, polygon, int(label), cv2.LINE_8, 4)
 
     def _boxes(self, centres, headings, lengths, widths, position, heading) -> np.ndarray:
         """Image corners (K, 4, 2) of oriented rectangles, built in pixel space: a heading
@@ -167,20 +172,19 @@ class Camera:
             position,
             heading,
         )
-        for box, colour in zip(boxes[:k1], (traffic.color[cars] % len(VEHICLE_COLOURS)).tolist()):
-            self._fill(rgb, labels, box, VEHICLE_COLOURS[colour], C.MOVING_OBSTACLE)
-        for box, colour in zip(boxes[k1:k2], (peds.ids[walkers] % len(PEDESTRIAN_COLOURS)).tolist()):
-            self._fill(rgb, labels, box, PEDESTRIAN_COLOURS[colour], C.MOVING_OBSTACLE)
+        polygons = self._polygons(boxes)
+        for polygon, colour in zip(polygons[:k1], (traffic.color[cars] % len(VEHICLE_COLOURS)).tolist()):
+            self._fill(rgb, labels, polygon, VEHICLE_COLOURS[colour], C.MOVING_OBSTACLE)
+        for polygon, colour in zip(polygons[k1:k2], (peds.ids[walkers] % len(PEDESTRIAN_COLOURS)).tolist()):
+            self._fill(rgb, labels, polygon, PEDESTRIAN_COLOURS[colour], C.MOVING_OBSTACLE)
         housings = boxes[k2:]
         centres = housings.mean(axis=1, keepdims=True)
-        lamps = []
-        for state, housing, lamp in zip(
-            lights.state[poles].tolist(), housings, centres + (housings - centres) * (LAMP_SIZE_M / LIGHT_SIZE_M)
-        ):
+        lamps = centres + (housings - centres) * (LAMP_SIZE_M / LIGHT_SIZE_M)
+        colours = [LAMP_RGB[state] for state in lights.state[poles].tolist()]
+        for housing, lamp, colour in zip(polygons[k2:], self._polygons(lamps), colours):
             self._fill(rgb, labels, housing, HOUSING_RGB, C.TRAFFIC_LIGHT)
-            self._fill(rgb, labels, lamp, LAMP_RGB[state], C.TRAFFIC_LIGHT)
-            lamps.append((lamp, LAMP_RGB[state]))
-        return lamps
+            self._fill(rgb, labels, lamp, colour, C.TRAFFIC_LIGHT)
+        return list(zip(lamps, colours))
 
 
 def _fixed_point(corners: np.ndarray) -> np.ndarray:
