@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import multiprocessing
+import multiprocessing.connection
 import os
 import signal
 import time
@@ -114,11 +115,13 @@ class ProcessBackend:
     """Each actor in its own process (``apex.actor_threads`` torch threads each), the learner in
     this one, overlapped and still deterministic for a seed:
 
-        call k:  wait for every actor's round k - 1;  start round k with the current weights;
-                 return round k - 1's reports     (the learner then trains on them while round k plays)
+        call k:  as each actor's round k - 1 arrives, start its round k with the current weights;
+                 return round k - 1's reports, in the actors' order  (the learner then trains on
+                 them while round k plays)
 
     so round k always plays with the weights that learned from rounds 0 .. k - 2, whatever the
-    timing: one round staler than inline, which Ape-X's actors are anyway. The actors are
+    timing: one round staler than inline, which Ape-X's actors are anyway. An actor done first
+    plays on while the others finish, rather than idling at a barrier. The actors are
     spawned (not forked: torch's thread pools do not survive a fork). While they run, the
     learner's torch threads are the cores the actors leave (at least one): threads beyond the
     cores wait on each other (measured on 2 AVX2 cores beside a 2-thread job: the mini learner
@@ -161,20 +164,25 @@ class ProcessBackend:
             )
         return payload
 
-    def _start(self, weights: dict) -> None:
-        for connection in self.connections:
-            connection.send((weights, self.apex.sync_every))
-        self._in_flight = True
+    def _start(self, i: int, weights: dict) -> None:
+        self.connections[i].send((weights, self.apex.sync_every))
 
     def rounds(self, weights: Callable[[], dict], may_run: Callable[[], bool], block: bool = True) -> list[Report]:
-        """Every actor's last round, the next one started first (``may_run`` always holds: the
-        learner is never more than one round behind)."""
+        """Every actor's last round, each actor's next one started as its report arrives
+        (``may_run`` always holds: the learner is never more than one round behind)."""
         current = weights()
         if not self._in_flight:  # the first call: round 0, with the initial weights, before anything else
-            self._start(current)
-        reports = [self._receive(i, "report") for i in range(len(self.connections))]
-        self._start(current)
-        return reports
+            for i in range(len(self.connections)):
+                self._start(i, current)
+            self._in_flight = True
+        reports: dict[int, Report] = {}
+        while len(reports) < len(self.connections):
+            waiting = [c for i, c in enumerate(self.connections) if i not in reports]
+            for connection in multiprocessing.connection.wait(waiting):
+                i = self.connections.index(connection)
+                reports[i] = self._receive(i, "report")
+                self._start(i, current)
+        return [reports[i] for i in range(len(self.connections))]
 
     def close(self) -> None:
         """Ends the actors: each plays out its round in flight and takes the None after it. Its
