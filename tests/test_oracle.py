@@ -1,7 +1,7 @@
 """The RL design's test, independent of pixels: the oracle (``encoder=explicit``, the ground-truth
 affordances) trained briefly at the mini scale crosses far more of town05's intersections than
-a random policy. Measured on 2 AVX2 cores: 50k steps, ~4 min of RL; the 50k snapshot alone crossed
-53% of 3 scenarios' intersections in 120 s where random crossed none."""
+a random policy. 102k steps: ~6k updates at the mini scale's one every 16 env steps (at 51k, half
+of them, it crossed 6.7%); the whole test 5 min 22 s on 2 AVX2 cores (2026-12-24)."""
 
 from __future__ import annotations
 
@@ -17,9 +17,9 @@ def test_the_oracle_learns_to_cross_intersections_far_beyond_random(tmp_path):
         "stages=[train,evaluate]",
         "scale=mini",
         "encoder=explicit",
-        "rl.steps=51000",
-        "rl.snapshot_every=17000",
-        "rl.checkpoint_every=17000",
+        "rl.steps=102000",
+        "rl.snapshot_every=34000",
+        "rl.checkpoint_every=34000",
         "evaluate.scenarios=[0,1,2]",
         "evaluate.runs=1",
         "evaluate.timeout_s=300",

@@ -1,7 +1,8 @@
 # @package _global_
 # The mini scale: each encoder in about an hour, the oracle in under an hour, on 2 CPU cores.
 # Every value below was chosen by measurement: docs/experiments/2026-12-14-supervised-phase.md
-# (the encoder, the dataset), 2026-12-19-rl-loop-speed.md (the RL loop, the learning check).
+# (the encoder, the dataset), 2026-12-19-rl-loop-speed.md (the RL loop, the learning check),
+# 2026-12-24-learning-check-ratio.md (the replay ratio, the projection, the schedule).
 defaults:
   - override /apex: process  # actors in processes beside the learner: both cores busy
 camera:
@@ -28,12 +29,13 @@ rl:  # a smaller head and schedule; the learning rate 4x the paper's for ~100x f
   n_target_taus: 8
   k_taus: 8
   lr: 2.0e-4
-  update_every: 8  # 4 samples per env step: the learning check met on 2 seeds at this ratio
+  update_every: 16  # 2 samples per env step: the learning check and the oracle gate met on 2 seeds at this ratio
   memory: 100000
   memory_multi_town: 200000
   learn_start: 2000
-  target_update: 8000  # actor steps: 1,000 updates between target syncs (the paper's: 8,000)
-  steps: 550000  # the oracle stops at red lights by then, within the hour (docs/experiments/2026-12-20-oracle-red-lights.md)
+  target_update: 16000  # actor steps: 1,000 updates between target syncs (the paper's: 8,000)
+  steps: 800000  # the oracle's gate met by then on 2 seeds, in 42 min of RL (docs/experiments/2026-12-24-learning-check-ratio.md)
+  state_projection: 256  # the features through a 2048 -> 256 layer RL trains: the learner ~1.8x faster than without them
   snapshot_every: 25000
   checkpoint_every: 25000
   encoder_precision: auto
