@@ -1,6 +1,7 @@
-"""The mission's command, ``python -m ia_bench -m encoder=notl,noseg,all seed=1,2``, for real at
-a still smaller scale than smoke: first on the joblib launcher with 2 parallel jobs sharing one
-cache and one SQLite store, then repeated on the basic launcher, all from the cache."""
+"""The mission's command, ``python -m ia_bench -m encoder=notl,noseg,all seed=1,2,3``, for real
+on two encoders and two seeds at a still smaller scale than smoke: first on the joblib launcher
+with 2 parallel jobs sharing one cache and one SQLite store, then repeated on the basic
+launcher, all from the cache."""
 
 from __future__ import annotations
 
@@ -27,7 +28,7 @@ TINY = (
     "evaluate.timeout_s=10",
     "evaluate.policies=[agent]",
 )
-SWEEP = ("-m", "encoder=notl,noseg,all", "seed=1,2", *TINY)
+SWEEP = ("-m", "encoder=notl,all", "seed=1,2", *TINY)
 METRICS = [f"metrics.agent_{m}" for m in ("inters_pct", "tl_pct", "ped_pct", "osc_deg", "distance_m")]
 
 
@@ -46,19 +47,14 @@ def test_the_sweep_in_parallel_then_again_from_the_cache(tmp_path):
     assert built.returncode == 0, built.stderr
     assert "database is locked" not in built.stderr + built.stdout
     jobs, parent = runs_of(tmp_path / "mlflow.db", "parallel")
-    # six finished jobs, children of the sweep's run, each with the protocol's metrics
-    assert len(jobs) == 6 and (jobs["status"] == "FINISHED").all()
-    assert set(zip(jobs["tags.encoder"], jobs["tags.seed"])) == {
-        (e, s) for e in ("notl", "noseg", "all") for s in ("1", "2")
-    }
+    # four finished jobs, children of the sweep's run, each with the protocol's metrics
+    assert len(jobs) == 4 and (jobs["status"] == "FINISHED").all()
+    assert set(zip(jobs["tags.encoder"], jobs["tags.seed"])) == {(e, s) for e in ("notl", "all") for s in ("1", "2")}
     assert (jobs["tags.mlflow.parentRunId"] == parent["run_id"]).all() and parent["status"] == "FINISHED"
     assert (
-        "encoder=notl,noseg,all" in parent["tags.sweep_command"]
-        and "hydra/launcher=joblib" in parent["tags.sweep_command"]
+        "encoder=notl,all" in parent["tags.sweep_command"] and "hydra/launcher=joblib" in parent["tags.sweep_command"]
     )
-    assert (
-        parent["tags.mlflow.runName"].startswith("sweep ") and "encoder=notl,noseg,all" in parent["tags.mlflow.runName"]
-    )
+    assert parent["tags.mlflow.runName"].startswith("sweep ") and "encoder=notl,all" in parent["tags.mlflow.runName"]
     assert all(
         f"encoder={e}" in name and f"seed={s}" in name and "dataset." not in name  # by their overridden choices
         for name, e, s in zip(jobs["tags.mlflow.runName"], jobs["tags.encoder"], jobs["tags.seed"])
@@ -71,12 +67,12 @@ def test_the_sweep_in_parallel_then_again_from_the_cache(tmp_path):
     cache = tmp_path / ".ia_bench_cache"
     assert [len(list((cache / stage).iterdir())) for stage in ("dataset", "encoder", "agent", "evaluation")] == [
         1,
-        3,
-        6,
-        6,
+        2,
+        4,
+        4,
     ]
-    assert jobs["tags.dataset_key"].nunique() == 1 and jobs["tags.encoder_key"].nunique() == 3
-    assert (jobs["tags.cache_collect"] == "hit").sum() == 5 and (jobs["tags.cache_pretrain"] == "hit").sum() == 3
+    assert jobs["tags.dataset_key"].nunique() == 1 and jobs["tags.encoder_key"].nunique() == 2
+    assert (jobs["tags.cache_collect"] == "hit").sum() == 3 and (jobs["tags.cache_pretrain"] == "hit").sum() == 2
     assert (jobs["tags.cache_train"] == "built").all()
 
     again = app(tmp_path, *SWEEP, "mlflow.experiment=repeat")

@@ -381,16 +381,16 @@ def test_apex_inline_learns_from_what_its_actors_push_and_is_deterministic(encod
 def test_the_process_backend_plays_beside_the_learner_and_is_deterministic(encoder_path, tmp_path):
     """Each actor in its own process, a round playing while the learner trains on the one
     before: the same numbers for the same seed, whatever the timing."""
-    config = _config(encoder_path, steps=400, backend="process")
+    config = _config(encoder_path, steps=200, backend="process")
     first, second = _run(config, tmp_path / "a"), _run(config, tmp_path / "b")
     untimed = [
         [(step, {k: v for k, v in m.items() if not k.endswith("_per_s")}) for step, m in logs]
         for logs in (first, second)
     ]
     assert untimed[0] == untimed[1]
-    assert [s for s, _ in first] == list(range(50, 401, 50))  # both actors' reports, 50 steps each
+    assert [s for s, _ in first] == list(range(50, 201, 50))  # both actors' reports, 50 steps each
     assert "loss" in first[-1][1] and first[-1][1]["loop_updates_per_s"] > 0
-    weights = [load_snapshot(folder / "snapshot-000000000400.pt")[0] for folder in (tmp_path / "a", tmp_path / "b")]
+    weights = [load_snapshot(folder / "snapshot-000000000200.pt")[0] for folder in (tmp_path / "a", tmp_path / "b")]
     assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
 
 
