@@ -6,6 +6,13 @@ import re
 import subprocess
 import sys
 
+import numpy as np
+import pytest
+
+from ia_bench.affordance.features import frozen_encoder
+from ia_bench.affordance.runtime import quantization_installed, quantized_path
+from ia_bench.bench.rl import save_random_encoder, stage_config
+
 
 def test_bench_sim_prints_rates_and_ratio():
     done = subprocess.run(
@@ -107,3 +114,17 @@ def test_bench_eval_prints_the_bagging_overhead():
     overhead = [line for line in done.stdout.splitlines() if line.strip().startswith("bagging overhead:")]
     assert len(overhead) == 1 and overhead[0].strip().endswith("%")
     assert "protocol env steps/s with the bagged agent" in done.stdout
+
+
+@pytest.mark.skipif(not quantization_installed(), reason="needs OpenVINO and NNCF")
+def test_the_benches_random_encoder_has_its_int8_model_where_the_config_runs_int8(tmp_path):
+    """The mini scale's `auto` is int8 on a CPU without bf16: `bench eval`'s agent must find the
+    quantized model its encoder runs, as `bench rl`'s does."""
+    int8, fp32 = tmp_path / "int8" / "encoder.pt", tmp_path / "fp32" / "encoder.pt"
+    for path in (int8, fp32):
+        path.parent.mkdir()
+    save_random_encoder(int8, stage_config("smoke", "town02", int8, ("rl.encoder_precision=int8",)))
+    encoder = frozen_encoder(int8, "int8")
+    assert encoder.features(np.zeros((1, 4, 64, 64, 3), np.uint8)).shape == (1, encoder.state_size)
+    save_random_encoder(fp32, stage_config("smoke", "town02", fp32))
+    assert fp32.is_file() and not quantized_path(fp32).exists()

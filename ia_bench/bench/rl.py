@@ -92,11 +92,16 @@ def stage_config(scale: str, town: str, encoder: Path, overrides: tuple[str, ...
     return composed_rl_config([f"scale={scale}", f"town={town}", "encoder=all", *overrides], encoder)
 
 
-def save_random_encoder(path: Path, config: ActorConfig) -> None:
-    """A random frozen ResNet-18 of the config's input and grid at ``path`` (the paper's random baseline)."""
-    save_model(
-        path, AffordanceModel(config.resolution, replace(EncoderVariant.preset("random"), state_grid=config.state_grid))
-    )
+def save_random_encoder(path: Path, config: ActorConfig, int8: bool | None = None) -> None:
+    """A random frozen ResNet-18 of the config's input and grid at ``path`` (the paper's random
+    baseline); with ``int8`` (by default: where the config's encoder runs in int8) its int8
+    model beside it, calibrated on random stacks (its speed does not depend on them)."""
+    model = AffordanceModel(config.resolution, replace(EncoderVariant.preset("random"), state_grid=config.state_grid))
+    save_model(path, model)
+    if config.agent.encoder_precision == INT8 if int8 is None else int8:
+        size = config.resolution
+        stacks = np.random.default_rng(0).integers(0, 256, (64, 4, size, size, 3), dtype=np.uint8)
+        quantize(load_model(path)[0].encoder, frames_tensor(stacks, 4).numpy(), quantized_path(path))
 
 
 def released_forward(net: ConditionalIQN, state, speed, steer, command, taus) -> torch.Tensor:
@@ -248,11 +253,7 @@ def bench_scale(scale: str, args: argparse.Namespace, repeats: int, loop_s: floa
         encoder = Path(tmp) / "encoder.pt"
         config = stage_config(scale, args.town, encoder, tuple(args.overrides))
         agent, apex, resolution = config.agent, config.apex, config.resolution
-        save_random_encoder(encoder, config)
-        # the int8 encoder, calibrated on random stacks (its speed does not depend on them)
-        if quantization_installed():
-            stacks = np.random.default_rng(0).integers(0, 256, (64, 4, resolution, resolution, 3), dtype=np.uint8)
-            quantize(load_model(encoder)[0].encoder, frames_tensor(stacks, 4).numpy(), quantized_path(encoder))
+        save_random_encoder(encoder, config, int8=quantization_installed())  # int8 timed wherever it runs
         runtime = frozen_encoder(encoder, agent.encoder_precision, agent.encoder_runtime).runtime
         grid = config.state_grid
         projected = f", projected to {agent.state_projection}" if agent.state_projection else ""
