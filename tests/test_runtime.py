@@ -3,6 +3,10 @@ and the int8 encoder is quantized reproducibly near them."""
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 import torch
@@ -104,3 +108,13 @@ def test_the_frozen_encoders_auto_is_int8_where_openvino_quantizes_and_the_cpu_h
     spec = AgentSpec(encoder_precision="auto", encoder_runtime=runtime, device="cpu")
     assert spec.encoder_precision == expected and spec.key()["encoder_precision"] == expected  # held resolved
     assert AgentSpec(encoder_precision="fp32", device="cpu").encoder_precision == "fp32"  # a setting by name as set
+
+
+@pytest.mark.parametrize("set_by_user, expected", [(None, "1"), ("0", "0")])
+def test_openvinos_telemetry_is_off_unless_the_environment_says_otherwise(set_by_user, expected):
+    environment = {k: v for k, v in os.environ.items() if k != "OPENVINO_TELEMETRY_OPTOUT"}
+    if set_by_user is not None:
+        environment["OPENVINO_TELEMETRY_OPTOUT"] = set_by_user
+    code = "import os, ia_bench.affordance.runtime; print(os.environ['OPENVINO_TELEMETRY_OPTOUT'])"
+    done = subprocess.run([sys.executable, "-c", code], env=environment, capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == expected

@@ -15,6 +15,7 @@ its own dataset (:func:`quantize`), kept sealed in the encoder's cache folder
 from __future__ import annotations
 
 import importlib.util
+import os
 import shutil
 import tempfile
 import warnings
@@ -26,6 +27,12 @@ from torch import nn
 
 from ia_bench import sealed
 from ia_bench.precision import AUTO, resolve_precision
+
+# OpenVINO and NNCF send a telemetry event over HTTPS, from a thread, at each model conversion: a
+# fresh SSL context each time (the certificate bundle parsed) and a DNS lookup that an offline
+# machine waits out. Measured on a CARLA-benchmark smoke job (2 AVX2 cores): 21% of its CPU
+# samples, its CPU time 57-68 s without against 75-84 s with. Off, unless the environment says.
+os.environ.setdefault("OPENVINO_TELEMETRY_OPTOUT", "1")
 
 RUNTIMES = ("torch", "openvino")
 DEVICES = ("cpu", "cuda")
