@@ -49,7 +49,7 @@ from ia_bench.affordance.runtime import (
     quantize,
     quantized_path,
 )
-from ia_bench.affordance.train import load_model, save_model
+from ia_bench.affordance.train import save_model
 from ia_bench.pipeline.stages import composed_rl_config
 from ia_bench.rl import inputs
 from ia_bench.rl.apex import train
@@ -98,10 +98,10 @@ def save_random_encoder(path: Path, config: ActorConfig, int8: bool | None = Non
     model beside it, calibrated on random stacks (its speed does not depend on them)."""
     model = AffordanceModel(config.resolution, replace(EncoderVariant.preset("random"), state_grid=config.state_grid))
     save_model(path, model)
-    if config.agent.encoder_precision == INT8 if int8 is None else int8:
+    if (config.agent.encoder_precision == INT8) if int8 is None else int8:
         size = config.resolution
         stacks = np.random.default_rng(0).integers(0, 256, (64, 4, size, size, 3), dtype=np.uint8)
-        quantize(load_model(path)[0].encoder, frames_tensor(stacks, 4).numpy(), quantized_path(path))
+        quantize(model.encoder, frames_tensor(stacks, 4).numpy(), quantized_path(path))
 
 
 def released_forward(net: ConditionalIQN, state, speed, steer, command, taus) -> torch.Tensor:
