@@ -25,14 +25,19 @@ class CorruptFile(RuntimeError):
     """A cache file that does not match its recorded digest, or has none; the message names it."""
 
 
+def identity(path: Path) -> tuple:
+    """What tells a file from the one that was at ``path`` before it was replaced or written."""
+    stat = path.stat()
+    return str(path.resolve()), stat.st_ino, stat.st_size, stat.st_mtime_ns, stat.st_ctime_ns
+
+
 def sha256(path: Path) -> str:
     """``path``'s sha256, hashed again only if the file was replaced or written since this
     process last hashed it (a dataset's shards are read every epoch)."""
-    stat = path.stat()
-    identity = (str(path.resolve()), stat.st_ino, stat.st_size, stat.st_mtime_ns, stat.st_ctime_ns)
-    if identity not in _HASHED:
-        _HASHED[identity] = _digest(path)
-    return _HASHED[identity]
+    key = identity(path)
+    if key not in _HASHED:
+        _HASHED[key] = _digest(path)
+    return _HASHED[key]
 
 
 def _digest(path: Path) -> str:

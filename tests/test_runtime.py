@@ -90,6 +90,20 @@ def test_the_int8_encoder_is_quantized_reproducibly_sealed_and_near_fp32(model, 
         AgentSpec.from_dict({"encoder_precision": "int8", "encoder_runtime": "torch"})
 
 
+def test_a_frozen_encoder_is_built_once_per_process_until_its_checkpoint_is_replaced(model, tmp_path):
+    checkpoint = tmp_path / "checkpoint.pt"
+    save_model(checkpoint, model)
+    first = frozen_encoder(checkpoint, "fp32")
+    assert frozen_encoder(tmp_path / "." / "checkpoint.pt", "fp32") is first  # the same file, however named
+    assert frozen_encoder(checkpoint, "bf16") is not first
+    other = AffordanceModel(64, EncoderVariant(state_grid=2, conditional_lane=True)).eval()
+    save_model(checkpoint, other)
+    stacks = np.random.default_rng(0).integers(0, 256, (2, 4, 64, 64, 3), dtype=np.uint8)
+    replaced = frozen_encoder(checkpoint, "fp32")
+    assert replaced is not first
+    np.testing.assert_array_equal(replaced.features(stacks), FrozenEncoder(other).features(stacks))
+
+
 @pytest.mark.parametrize(
     ("native", "quantizable", "runtime", "expected"),
     [

@@ -6,13 +6,16 @@ before any RL, what each encoder variant's features know.
 
 from __future__ import annotations
 
+import contextlib
 import copy
+import functools
 from pathlib import Path
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
+from ia_bench import sealed
 from ia_bench.affordance.model import (
     LIGHT_RANGE_M,
     ROTATION_SCALE,
@@ -34,7 +37,25 @@ def frozen_encoder(
     checkpoint: str | Path, precision: str, runtime: str = "torch", device: str = "cpu"
 ) -> FrozenEncoder:
     """The frozen encoder saved at ``checkpoint`` in ``precision``: fp32 or bf16 in ``runtime``, or
-    int8, its quantized model beside it (``runtime.quantized_path``) on OpenVINO."""
+    int8, its quantized model beside it (``runtime.quantized_path``) on OpenVINO.
+
+    Built once per process for the same files (``sealed.identity``: a file replaced or rewritten
+    is built anew): a job's in-process actors and its evaluation's policies each ask for it, and
+    each build loads the checkpoint and compiles it for OpenVINO (0.8-1.0 s of an AVX2 core for
+    the smoke job's encoder, three times in its one process)."""
+    checkpoint = Path(checkpoint).resolve()
+    files = [checkpoint, *(quantized_path(checkpoint).with_suffix(s) for s in (".xml", ".bin") if precision == INT8)]
+    with contextlib.suppress(FileNotFoundError):  # a missing file: FrozenEncoder's error, not cached
+        return _built(tuple(sealed.identity(f) for f in files), precision, runtime, device)
+    return _build(checkpoint, precision, runtime, device)
+
+
+@functools.lru_cache(maxsize=2)
+def _built(files: tuple[tuple, ...], precision: str, runtime: str, device: str) -> FrozenEncoder:
+    return _build(Path(files[0][0]), precision, runtime, device)
+
+
+def _build(checkpoint: Path, precision: str, runtime: str, device: str) -> FrozenEncoder:
     if precision == INT8:
         return FrozenEncoder(checkpoint, None, "openvino", device, quantized=quantized_path(checkpoint))
     return FrozenEncoder(checkpoint, PRECISIONS[precision], runtime, device)
