@@ -177,7 +177,13 @@ class StackedIQN(nn.Module):
     (``python -m ia_bench.bench eval``). For the torsos without weights (the frozen features) and
     the one-layer torsos (``OneLayerTorso``: the features' projection, the affordances'
     widening), one more stacked layer; a convolutional torso differs between snapshots and runs
-    in each."""
+    in each.
+
+    At a decision the encoder's pass has just evicted the heads' weights from the caches, so a
+    bag's extra cost is mostly their reads: the one-layer torsos' M layers (6 MB at the mini
+    scale's 2048 -> 256 projection) run as one matmul over their concatenated weights, one stream
+    of them: the overhead 13.8 -> 9.8% at the mini scale (``python -m ia_bench.bench eval``,
+    medians of 3, one AVX2 core)."""
 
     def __init__(self, networks: list[ConditionalIQN]):
         super().__init__()
@@ -193,9 +199,9 @@ class StackedIQN(nn.Module):
             self.register_buffer(name, torch.stack([get(n).detach() for n in networks]))
 
         self.one_layer_torso = one_layer_torso
-        if one_layer_torso:
-            stacked("projection_weight", lambda n: n.torso.layer.weight.T)  # (M, S_in, S)
-            stacked("projection_bias", lambda n: n.torso.layer.bias[None])  # (M, 1, S)
+        if one_layer_torso:  # the M layers as one (M S, S_in): they all read the same state
+            self.register_buffer("projection_weight", torch.cat([n.torso.layer.weight.detach() for n in networks]))
+            self.register_buffer("projection_bias", torch.cat([n.torso.layer.bias.detach() for n in networks]))
 
         stacked("tau_weight", lambda n: n.tau_embedding.weight.T)  # (M, E, S)
         stacked("tau_bias", lambda n: n.tau_embedding.bias[None])  # (M, 1, S)
@@ -227,9 +233,12 @@ class StackedIQN(nn.Module):
     ) -> torch.Tensor:
         """Every snapshot's Q(s, a), the mean of its Z over the K taus (B, K): (M, B, A)."""
         (b, k), m = taus.shape, self.tau_weight.shape[0]
-        state = self.torso(x)[None]  # (1, B, S), or (1, B, S_in) before a one-layer torso
-        if self.one_layer_torso:  # (M, B, S)
-            state = F.relu(torch.baddbmm(self.projection_bias, state.expand(m, -1, -1), self.projection_weight))
+        state = self.torso(x)  # (B, S), or (B, S_in) before a one-layer torso
+        if self.one_layer_torso:
+            projected = F.relu(F.linear(state, self.projection_weight, self.projection_bias))  # (B, M S)
+            state = projected.reshape(b, m, -1).transpose(0, 1)  # (M, B, S)
+        else:
+            state = state[None]  # (1, B, S)
         mixed = self._embedding(taus) * state.repeat_interleave(k, dim=1)  # (M, B K, S): state * phi(tau)
         h = F.relu(torch.baddbmm(self.hidden_bias, mixed, self.hidden_weight))  # (M, B K, H)
         # (B, 80)
