@@ -263,7 +263,8 @@ def evaluate(
         name: [0, 0] for name in LIGHT_TYPES if name != "none"
     }  # frames with that light, their state read right
     state_confusion = np.zeros((2, 2))  # (true red/green, predicted red/green) where a light is present
-    for start in range(0, n, batch_size):
+    # a split of the mini scale's takes minutes: a bar, gone once done
+    for start in tqdm(range(0, n, batch_size), desc=f"measure {prefix or 'split'}", unit="batch", leave=False):
         idx = np.arange(start, min(n, start + batch_size))
         batch = batch_tensors(arrays, idx, variant, spec.device, spec.memory_format)
         with spec.autocast():
