@@ -182,8 +182,8 @@ class StackedIQN(nn.Module):
     At a decision the encoder's pass has just evicted the heads' weights from the caches, so a
     bag's extra cost is mostly their reads: the one-layer torsos' M layers (6 MB at the mini
     scale's 2048 -> 256 projection) run as one matmul over their concatenated weights, one stream
-    of them: the overhead 13.8 -> 9.8% at the mini scale (``python -m ia_bench.bench eval``,
-    medians of 3, one AVX2 core)."""
+    of them: the overhead from ~14% to ~10% at the mini scale (``python -m ia_bench.bench eval``,
+    one AVX2 core)."""
 
     def __init__(self, networks: list[ConditionalIQN]):
         super().__init__()
