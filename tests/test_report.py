@@ -28,7 +28,7 @@ from ia_bench.report.__main__ import main
 from ia_bench.report.figures import figure7, samples
 from ia_bench.report.runs import load, metadata
 from ia_bench.report.stats import bootstrap_ci
-from ia_bench.report.tables import TABLES
+from ia_bench.report.tables import TABLES, build, table_named
 from ia_bench.vocab import SemanticClass
 
 SWEEP_COMMAND = "python -m ia_bench -m --config-dir sweeps --config-name table1_encoders"
@@ -446,5 +446,59 @@ def test_help_from_the_command_line():
         [sys.executable, "-m", "ia_bench.report", "--help"], check=False, capture_output=True, text=True, timeout=60
     )
     assert done.returncode == 0
-    for option in ("--experiment", "--tables", "--out", "--tracking-uri", "--log-to-mlflow"):
+    for option in ("--experiment", "--tables", "--out", "--tracking-uri", "--archive", "--log-to-mlflow"):
         assert option in done.stdout
+
+
+def _store_runs(uri, experiment=None):
+    client = mlflow.MlflowClient(uri)
+    return client.search_runs([e.experiment_id for e in client.search_experiments() if experiment in (None, e.name)])
+
+
+def test_an_archive_regenerates_every_table_and_the_sample_grid_without_its_store(store, report, tmp_path):
+    archive, from_archive = tmp_path / "runs", tmp_path / "from_archive"
+    load(store, None, archive)  # archives every run it reads
+    held = _store_runs(store)
+    assert sorted(p.parent.name for p in archive.glob("*/*/run.json")) == sorted(r.info.run_id for r in held)
+    absent = tmp_path / "absent.db"
+    assert main(["--tracking-uri", f"sqlite:///{absent}", "--archive", str(archive), "--out", str(from_archive)]) == 0
+    assert not absent.exists()
+    tables = sorted(p.name for p in report[0].glob("*.csv"))  # the report of the store itself
+    assert tables and sorted(p.name for p in from_archive.glob("*.csv")) == tables
+    for name in tables:
+        assert (from_archive / name).read_text() == (report[0] / name).read_text(), name
+    assert (from_archive / "samples_grid.png").stat().st_size > 0 and (from_archive / "figure7.png").stat().st_size > 0
+    described = metadata(load(f"sqlite:///{absent}", ["table1_encoders"], archive))
+    assert described["runs"] == metadata(load(store, ["table1_encoders"]))["runs"]
+    assert described["tracking URI"] == f"archive {archive}"
+
+
+def test_a_later_store_adds_its_runs_to_the_archived_ones_and_the_stores_copy_of_a_run_counts(store, tmp_path):
+    archive = tmp_path / "runs"
+
+    def inters(uri, row):
+        cells = build(table_named("table1"), load(uri, ["table1_encoders"], archive)).cells
+        return cells[(cells["row"] == row) & (cells["column"] == "inters") & (cells["scale"] == "smoke")].iloc[0]
+
+    load(store, ["table1_encoders"], archive)
+    seed2 = next(
+        p
+        for p in archive.glob("table1_encoders/*/run.json")
+        if '"encoder":"all"' in p.read_text() and '"seed":"2"' in p.read_text()
+    )
+    edited = seed2.read_text().replace(f'"agent_inters_pct":{ALL_INTERS[2]}', '"agent_inters_pct":0.0')
+    assert edited != seed2.read_text()
+    seed2.write_text(edited)  # the store still holds the run: its values count, and are archived again
+    later = f"sqlite:///{tmp_path / 'later.db'}"  # a new machine's store: none of the archived runs
+    mlflow.set_tracking_uri(later)
+    try:
+        table1 = experiment_id("table1_encoders", later)
+        for seed, value in ((1, 3.0), (2, 5.0)):
+            _job(table1, None, _tags("random", seed), _urban("agent", value))
+    finally:
+        mlflow.set_tracking_uri(store)
+    assert inters(store, "all")["seeds"] == _seeds(ALL_INTERS)
+    assert f'"agent_inters_pct":{ALL_INTERS[2]}' in seed2.read_text()
+    assert inters(later, "random")["seeds"] == _seeds({1: 3.0, 2: 5.0})
+    assert inters(later, "all")["seeds"] == _seeds(ALL_INTERS)  # from the archive alone
+    assert len(list(archive.glob("table1_encoders/*/run.json"))) == len(_store_runs(store, "table1_encoders")) + 2

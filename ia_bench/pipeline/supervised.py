@@ -30,6 +30,7 @@ from ia_bench.affordance.probes import SCORES, as_metrics, linear_scores, save_s
 from ia_bench.affordance.train import CHECKPOINT, OUTPUTS, TrainSpec, confusion_and_samples, evaluate, load_model, train
 from ia_bench.camera.samples import colour_labels
 from ia_bench.pipeline import cache, termination
+from ia_bench.pipeline.tracking import SAMPLE_GRID
 from ia_bench.precision import PRECISIONS
 from ia_bench.sim.spec import town_spec, traffic_spec
 from ia_bench.vocab import SemanticClass
@@ -154,7 +155,7 @@ def train_and_measure(
         partial / "confusion.csv"
     )
     torch.save({k: v.half() for k, v in model.encoder.state_dict().items()}, partial / "encoder.pt")
-    cv2.imwrite(str(partial / "samples.png"), cv2.cvtColor(sample_grid(shown), cv2.COLOR_RGB2BGR))
+    cv2.imwrite(str(partial / SAMPLE_GRID), cv2.cvtColor(sample_grid(shown), cv2.COLOR_RGB2BGR))
     test_key = test_folder.name if test_folder is not None else None
     save_scores(partial / SCORES, probed, {"validation": data_folder.name, "test": test_key}, spec.precision)
     summary = json.dumps({"history": history, "metrics": metrics, "test_dataset_key": test_key}, indent=1)

@@ -43,6 +43,13 @@ def parser() -> argparse.ArgumentParser:
         help="default: $MLFLOW_TRACKING_URI if set, else sqlite:///<cwd>/mlflow.db (as the app)",
     )
     p.add_argument(
+        "--archive",
+        type=Path,
+        metavar="DIR",
+        help="a folder of runs kept as text (one run.json per run, e.g. reports/mini/runs): read beside the "
+        "store, which may be absent, and where every run read from the store is archived first",
+    )
+    p.add_argument(
         "--log-to-mlflow",
         action="store_true",
         help="also log the report folder as artifacts of each experiment's latest sweep parent run",
@@ -76,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
         )
         return 2
     try:
-        store = runs.load(tracking_uri(args.tracking_uri), args.experiment)
+        store = runs.load(tracking_uri(args.tracking_uri), args.experiment, args.archive)
     except runs.ReportError as err:
         print(f"ia_bench.report: {err}", file=sys.stderr)
         return 2

@@ -19,6 +19,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
 from ia_bench.camera.samples import LABEL_RGB
+from ia_bench.pipeline.tracking import SAMPLE_GRID
 from ia_bench.report.runs import Runs
 from ia_bench.report.tables import DEFAULTS, scales, select
 from ia_bench.vocab import SemanticClass
@@ -139,7 +140,7 @@ def samples(runs: Runs) -> Figure | None:
     ]
     with tempfile.TemporaryDirectory(prefix="ia_bench_report_") as tmp:
         for _, run in order.iterrows():
-            path = runs.artifact(run["run_id"], "samples.png", Path(tmp))
+            path = runs.artifact(run["run_id"], SAMPLE_GRID, Path(tmp))
             if path is not None:
                 image = matplotlib.image.imread(path)
                 height, width = image.shape[:2]

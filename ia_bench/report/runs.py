@@ -19,6 +19,7 @@ from pathlib import Path
 import pandas as pd
 
 from ia_bench.pipeline.tracking import JOB_KEY, RUN_KIND, NotAStore, Store
+from ia_bench.report.archive import Archive
 
 AXES = (
     "encoder",
@@ -45,58 +46,85 @@ class ReportError(Exception):
 class Runs:
     """The selected experiments' runs: ``jobs`` (finished job runs: ``run_id``, ``experiment``,
     ``start_time``, ``seed``, ``rl_steps``, the :data:`AXES`, then the final metrics by bare
-    name), ``parents`` (sweep runs) and the counts of jobs that did not finish."""
+    name), ``parents`` (sweep runs) and the counts of jobs that did not finish. ``store`` is
+    None when they come from an ``archive`` alone."""
 
-    store: Store
+    store: Store | None
+    archive: Archive | None
     experiments: list[str]
     jobs: pd.DataFrame
     parents: pd.DataFrame
     failed: int
     unfinished: int
+    archived: frozenset[str] = frozenset()  # the runs read from the archive (none the store holds)
     _histories: dict[tuple[str, str], pd.DataFrame] = field(default_factory=dict, repr=False)
 
     def history(self, run_id: str, key: str) -> pd.DataFrame:
         """A run's metric series (``step``, ``value``, ``timestamp``), fetched once."""
         if (run_id, key) not in self._histories:
             self._histories[run_id, key] = pd.DataFrame(
-                self.store.metric_history(run_id, key), columns=["step", "value", "timestamp"]
+                self._source(run_id).metric_history(run_id, key), columns=["step", "value", "timestamp"]
             )
         return self._histories[run_id, key]
 
     def artifact(self, run_id: str, path: str, folder: Path) -> Path | None:
         """Download one root artifact of a run into ``folder``; None when the run has none of that name."""
-        return self.store.artifact(run_id, path, folder)
+        return self._source(run_id).artifact(run_id, path, folder)
+
+    def _source(self, run_id: str) -> Store | Archive:
+        """Where a run was read from: the store, unless only the archive holds it (Archive's docstring)."""
+        return self.archive if run_id in self.archived else self.store
 
 
-def load(uri: str, experiments: list[str] | None) -> Runs:
-    """Every run of the named experiments (when None, every experiment of the store that holds a run)."""
+def load(uri: str, experiments: list[str] | None, archive: Path | None = None) -> Runs:
+    """Every run of the named experiments (when None, every experiment that holds a run), from
+    the store at ``uri`` and the runs archived in ``archive`` (when given: every run read from
+    the store is archived there first; with no store at ``uri``, the archive alone is read)."""
     try:
         store = Store(uri)
     except NotAStore as error:
-        raise ReportError(str(error)) from None
-    known = store.experiments()
-    names = sorted(known) if experiments is None else experiments
-    unknown = [n for n in names if n not in known]
+        if archive is None:
+            raise ReportError(str(error)) from None
+        store = None
+    kept = Archive(archive) if archive is not None else None
+    known = store.experiments() if store is not None else {}
+    both = sorted(set(known) | set(kept.experiments() if kept is not None else {}))
+    names = both if experiments is None else experiments
+    unknown = [n for n in names if n not in both]
     if unknown:
-        raise ReportError(
-            f"no experiment named {', '.join(map(repr, unknown))} in {uri} (known: {', '.join(sorted(known))})"
-        )
-    raw = store.runs([known[n] for n in names])
-    raw["experiment"] = raw["experiment_id"].map({i: n for n, i in known.items()})
+        where = uri if kept is None else f"{uri if store is not None else 'no store'} or {kept.folder}"
+        raise ReportError(f"no experiment named {', '.join(map(repr, unknown))} in {where} (known: {', '.join(both)})")
+    sources = []
+    if store is not None:
+        ids = [known[n] for n in names if n in known]
+        fresh = store.runs(ids) if ids else pd.DataFrame(columns=["run_id", "experiment_id", "status", "start_time"])
+        if kept is not None:
+            kept.save(store, {i: n for n, i in known.items()}, fresh)
+        fresh["experiment"] = fresh["experiment_id"].map({i: n for n, i in known.items()})
+        sources.append(fresh)
+    if kept is not None:
+        old = kept.runs(names)
+        old = old[~old["run_id"].isin(set(sources[0]["run_id"]) if sources else set())]  # the store's copy counts
+        old["experiment"] = old["experiment_id"]
+        sources.append(old)
+    raw = pd.concat(sources, ignore_index=True)
+    raw["start_time"] = pd.to_datetime(raw["start_time"], utc=True)
     if experiments is None:  # every experiment that holds a run (not MLflow's empty Default)
         names = [n for n in names if n in set(raw["experiment"])]
     sweep = _tag(raw, RUN_KIND) == "sweep"
     jobs, parents = raw[~sweep], raw[sweep]
-    finished = jobs[jobs["status"] == "FINISHED"].sort_values("start_time")
+    finished = jobs[jobs["status"] == "FINISHED"].sort_values(["start_time", "run_id"])
     key = _tag(finished, JOB_KEY).fillna(finished["run_id"])  # runs from before the tag: each its own
     finished = finished[~key.duplicated(keep="last")]  # a job run again (a cached rerun) counts once: its latest run
     return Runs(
         store,
+        kept,
         names,
         _tidy(finished),
         _parents(parents),
         failed=int((jobs["status"] == "FAILED").sum()),
         unfinished=int((~jobs["status"].isin(["FINISHED", "FAILED"])).sum()),
+        archived=frozenset(sources[-1]["run_id"]) if kept is not None else frozenset(),
     )
 
 
@@ -154,7 +182,7 @@ def metadata(runs: Runs) -> dict[str, str]:
     commands = list(dict.fromkeys(runs.parents.sort_values("start_time")["sweep_command"].dropna()))  # each once
     return {
         "experiments": ", ".join(runs.experiments) or "none",
-        "tracking URI": runs.store.uri,
+        "tracking URI": " + ".join(source.uri for source in (runs.store, runs.archive) if source is not None),
         "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
         "git commit(s)": unique("git_commit"),
         "scale(s)": unique("scale"),
@@ -167,9 +195,11 @@ def metadata(runs: Runs) -> dict[str, str]:
 
 
 def log_report(runs: Runs, folder: Path) -> list[str]:
-    """Log the report folder as artifacts (under ``report/``) of each experiment's latest sweep parent run."""
+    """Log the report folder as artifacts (under ``report/``) of each experiment's latest sweep
+    parent run in the store (an archived run is not the store's to write)."""
     logged = []
-    for _, latest in runs.parents.sort_values("start_time").groupby("experiment").tail(1).iterrows():
+    parents = runs.parents[~runs.parents["run_id"].isin(runs.archived)]
+    for _, latest in parents.sort_values("start_time").groupby("experiment").tail(1).iterrows():
         runs.store.log_artifacts(latest["run_id"], folder, "report")
         logged.append(latest["run_id"])
     return logged
