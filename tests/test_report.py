@@ -468,9 +468,11 @@ def test_an_archive_regenerates_every_table_and_the_sample_grid_without_its_stor
     for name in tables:
         assert (from_archive / name).read_text() == (report[0] / name).read_text(), name
     assert (from_archive / "samples_grid.png").stat().st_size > 0 and (from_archive / "figure7.png").stat().st_size > 0
-    described = metadata(load(f"sqlite:///{absent}", ["table1_encoders"], archive))
-    assert described["runs"] == metadata(load(store, ["table1_encoders"]))["runs"]
-    assert described["tracking URI"] == f"archive {archive}"
+    archived = load(f"sqlite:///{absent}", ["table1_encoders"], archive)
+    assert metadata(archived)["runs"] == metadata(load(store, ["table1_encoders"]))["runs"]
+    assert metadata(archived)["tracking URI"] == f"archive {archive}"
+    with pytest.raises(KeyError, match="a series the archive does not keep"):  # the report reads only curves
+        archived.history(archived.jobs["run_id"].iloc[0], "agent_inters_pct")
 
 
 def test_a_later_store_adds_its_runs_to_the_archived_ones_and_the_stores_copy_of_a_run_counts(store, tmp_path):

@@ -304,7 +304,7 @@ def _curves(agent: PolicySpec, protocol: Protocol, root: Path) -> None:
     for step in snapshot_steps(Path(agent.agent)):
         records, _ = cached_evaluation(replace(agent, step=step), protocol, f"curve@{step}", root)
         result = aggregate(records)
-        mlflow.log_metrics({f"curve_{k}": result[k] for k in REPORTED}, step=step)
+        mlflow.log_metrics({f"{tracking.CURVE}{k}": result[k] for k in REPORTED}, step=step)
 
 
 def _print_row(name: str, scores: dict[str, float], trained_under: dict[str, str]) -> None:

@@ -36,6 +36,7 @@ from omegaconf import DictConfig, OmegaConf
 RUN_KIND = "ia_bench.run"
 SQLITE = "sqlite:///"
 JOB_KEY = "ia_bench.job_key"  # the tag of what makes a job's numbers (job_key)
+CURVE = "curve_"  # the prefix of the evaluation's series over actor steps (curve_inters_pct, ...)
 SAMPLE_GRID = "samples.png"  # the supervised stage's root artifact: RGB | true | predicted labels
 SERVED_FROM_CACHE = "ia_bench.served_from_cache"  # "true" on a job whose every stage was a cache hit
 

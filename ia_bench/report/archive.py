@@ -3,16 +3,18 @@
 A campaign spans sessions and machines, and its store (an SQLite file in the launch folder)
 does not always survive them. ``python -m ia_bench.report --archive DIR`` writes every run it
 reads from the store into DIR, one folder per run (``<experiment>/<run_id>/run.json``: its
-status, start time, tags, params, final metrics and every metric's series, plus the artifacts
-the report reads), and reads DIR's runs beside the store's: committed, DIR regenerates the
-report's CSVs on a fresh clone with no store at all, and a later session's store adds its runs
-to those of the lost one. A run in both counts as the store has it (it may have finished since).
+status, start time, tags, params, final metrics and the series the report reads, plus the
+artifacts it reads; the RL rounds' other series, ~2.5 MB a run, stay in the store), and reads
+DIR's runs beside the store's: committed, DIR regenerates the report's CSVs on a fresh clone
+with no store at all, and a later session's store adds its runs to those of the lost one. A
+run in both counts as the store has it (it may have finished since).
 """
 
 from __future__ import annotations
 
 import json
 import shutil
+from collections.abc import Callable
 from pathlib import Path
 
 import pandas as pd
@@ -61,18 +63,22 @@ class Archive:
         return run_id in self._runs
 
     def metric_history(self, run_id: str, key: str) -> list[tuple[int, float, int]]:
-        """A run's metric series: (step, value, timestamp in ms) per logged point."""
-        return [tuple(point) for point in self._run(run_id)["history"].get(key, [])]
+        """A run's metric series: (step, value, timestamp in ms) per logged point; a series the
+        run logged but the archive did not keep is an error, not an empty curve."""
+        run = self._run(run_id)
+        if key not in run["history"] and key in run["metrics"]:
+            raise KeyError(f"{self.folder}: run {run_id} logged {key!r}, a series the archive does not keep")
+        return [tuple(point) for point in run["history"].get(key, [])]
 
     def artifact(self, run_id: str, path: str, folder: Path) -> Path | None:
         """A copy of one archived root artifact in ``folder``; None when the run has none of that name."""
         source = self._runs[run_id].parent / path
         return Path(shutil.copy(source, folder / path)) if source.is_file() else None
 
-    def save(self, store: Store, experiments: dict[str, str], raw: pd.DataFrame) -> int:
+    def save(self, store: Store, experiments: dict[str, str], raw: pd.DataFrame, kept: Callable[[str], bool]) -> int:
         """Archive the store's runs in ``raw`` (a frame of :meth:`Store.runs`) under their
-        experiments' names (``experiments``: {id: name}), replacing what DIR held of them;
-        returns how many."""
+        experiments' names (``experiments``: {id: name}) with the series whose names ``kept``
+        accepts, replacing what DIR held of them; returns how many."""
         for row in raw.itertuples():
             run = store.client.get_run(row.run_id)
             folder = self.folder / experiments[row.experiment_id] / row.run_id
@@ -83,7 +89,9 @@ class Archive:
                 "tags": run.data.tags,
                 "params": run.data.params,
                 "metrics": run.data.metrics,
-                "history": {key: store.metric_history(row.run_id, key) for key in sorted(run.data.metrics)},
+                "history": {
+                    key: store.metric_history(row.run_id, key) for key in sorted(run.data.metrics) if kept(key)
+                },
             }
             (folder / RUN_FILE).write_text(json.dumps(record, sort_keys=True, separators=(",", ":")) + "\n")
             for name in ARTIFACTS:

@@ -19,8 +19,8 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
 from ia_bench.camera.samples import LABEL_RGB
-from ia_bench.pipeline.tracking import SAMPLE_GRID
-from ia_bench.report.runs import Runs
+from ia_bench.pipeline.tracking import CURVE, SAMPLE_GRID
+from ia_bench.report.runs import TRAINING, Runs
 from ia_bench.report.tables import DEFAULTS, scales, select
 from ia_bench.vocab import SemanticClass
 
@@ -36,7 +36,6 @@ CURVES = (
     ("tl_pct", "TL (%)"),
     ("ped_pct", "Ped. (%)"),
 )  # the paper's figure: Inters. alone
-TRAINING = ("episode_return", "loss")
 VARIANT_AXES = ("encoder", "reward", "actions", "train_towns", "traffic")
 BINS = 50  # training curves are logged at irregular steps: averaged in this many bins of the run's length
 
@@ -93,7 +92,7 @@ def figure7(runs: Runs) -> Figure:
                     style = "--" if encoder in RL_ONLY else ":" if encoder in CONTROLS else "-"
                     _band(
                         axes[i, j],
-                        [_series(runs, r, f"curve_{metric}") for r in chosen["run_id"]],
+                        [_series(runs, r, f"{CURVE}{metric}") for r in chosen["run_id"]],
                         encoder,
                         linestyle=style,
                         marker=".",

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from ia_bench.pipeline.tracking import JOB_KEY, RUN_KIND, NotAStore, Store
+from ia_bench.pipeline.tracking import CURVE, JOB_KEY, RUN_KIND, NotAStore, Store
 from ia_bench.report.archive import Archive
 
 AXES = (
@@ -36,6 +36,15 @@ AXES = (
     "git_commit",
     "encoder_key",
 )
+
+
+TRAINING = ("episode_return", "loss")  # the RL rounds' series the training curves draw
+
+
+def reported_series(key: str) -> bool:
+    """Whether the report reads a metric's series (an archive keeps these only): the evaluation's
+    curves (Figure 7, the stability table) and the training curves."""
+    return key.startswith(CURVE) or key in TRAINING
 
 
 class ReportError(Exception):
@@ -99,7 +108,7 @@ def load(uri: str, experiments: list[str] | None, archive: Path | None = None) -
         ids = [known[n] for n in names if n in known]
         fresh = store.runs(ids) if ids else pd.DataFrame(columns=["run_id", "experiment_id", "status", "start_time"])
         if kept is not None:
-            kept.save(store, {i: n for n, i in known.items()}, fresh)
+            kept.save(store, {i: n for n, i in known.items()}, fresh, reported_series)
         fresh["experiment"] = fresh["experiment_id"].map({i: n for n, i in known.items()})
         sources.append(fresh)
     if kept is not None:
