@@ -26,7 +26,7 @@ from ia_bench.evaluation.benchmark import BENCHMARKS
 from ia_bench.pipeline.tracking import experiment_id
 from ia_bench.report.__main__ import main
 from ia_bench.report.figures import figure7, samples
-from ia_bench.report.runs import load, metadata
+from ia_bench.report.runs import ReportError, load, metadata
 from ia_bench.report.stats import bootstrap_ci
 from ia_bench.report.tables import TABLES, build, table_named
 from ia_bench.vocab import SemanticClass
@@ -497,6 +497,7 @@ def test_a_later_store_adds_its_runs_to_the_archived_ones_and_the_stores_copy_of
         table1 = experiment_id("table1_encoders", later)
         for seed, value in ((1, 3.0), (2, 5.0)):
             _job(table1, None, _tags("random", seed), _urban("agent", value))
+        _job(experiment_id("team/table1", later), None, _tags("random", 3), _urban("agent", 7.0))
     finally:
         mlflow.set_tracking_uri(store)
     assert inters(store, "all")["seeds"] == _seeds(ALL_INTERS)
@@ -504,3 +505,5 @@ def test_a_later_store_adds_its_runs_to_the_archived_ones_and_the_stores_copy_of
     assert inters(later, "random")["seeds"] == _seeds({1: 3.0, 2: 5.0})
     assert inters(later, "all")["seeds"] == _seeds(ALL_INTERS)  # from the archive alone
     assert len(list(archive.glob("table1_encoders/*/run.json"))) == len(_store_runs(store, "table1_encoders")) + 2
+    with pytest.raises(ReportError, match="'team/table1': a name that is not a plain folder name"):
+        load(later, ["team/table1"], archive)

@@ -103,6 +103,9 @@ def load(uri: str, experiments: list[str] | None, archive: Path | None = None) -
     if unknown:
         where = uri if kept is None else f"{uri if store is not None else 'no store'} or {kept.folder}"
         raise ReportError(f"no experiment named {', '.join(map(repr, unknown))} in {where} (known: {', '.join(both)})")
+    unfit = [n for n in names if kept is not None and Path(n).name != n]  # a folder of the archive each
+    if unfit:
+        raise ReportError(f"experiment {unfit[0]!r}: a name that is not a plain folder name cannot be archived")
     sources = []
     if store is not None:
         ids = [known[n] for n in names if n in known]
