@@ -59,9 +59,6 @@ class Archive:
             )
         return pd.DataFrame(rows, columns=["run_id", "experiment_id", "status", "start_time"] if not rows else None)
 
-    def holds(self, run_id: str) -> bool:
-        return run_id in self._runs
-
     def metric_history(self, run_id: str, key: str) -> list[tuple[int, float, int]]:
         """A run's metric series: (step, value, timestamp in ms) per logged point; a series the
         run logged but the archive did not keep is an error, not an empty curve."""
@@ -75,10 +72,10 @@ class Archive:
         source = self._runs[run_id].parent / path
         return Path(shutil.copy(source, folder / path)) if source.is_file() else None
 
-    def save(self, store: Store, experiments: dict[str, str], raw: pd.DataFrame, kept: Callable[[str], bool]) -> int:
+    def save(self, store: Store, experiments: dict[str, str], raw: pd.DataFrame, kept: Callable[[str], bool]) -> None:
         """Archive the store's runs in ``raw`` (a frame of :meth:`Store.runs`) under their
         experiments' names (``experiments``: {id: name}) with the series whose names ``kept``
-        accepts, replacing what DIR held of them; returns how many."""
+        accepts, replacing what DIR held of them."""
         for row in raw.itertuples():
             run = store.client.get_run(row.run_id)
             folder = self.folder / experiments[row.experiment_id] / row.run_id
@@ -98,7 +95,6 @@ class Archive:
                 store.artifact(row.run_id, name, folder)
             self._runs[row.run_id] = folder / RUN_FILE
             self._read.pop(row.run_id, None)
-        return len(raw)
 
     def _run(self, run_id: str) -> dict:
         if run_id not in self._read:
