@@ -90,7 +90,9 @@ class Archive:
                     key: store.metric_history(row.run_id, key) for key in sorted(run.data.metrics) if kept(key)
                 },
             }
-            (folder / RUN_FILE).write_text(json.dumps(record, sort_keys=True, separators=(",", ":")) + "\n")
+            partial = folder / f"{RUN_FILE}.partial"  # renamed when whole: a killed report leaves no half a run
+            partial.write_text(json.dumps(record, sort_keys=True, separators=(",", ":")) + "\n")
+            partial.replace(folder / RUN_FILE)
             for name in ARTIFACTS:
                 store.artifact(row.run_id, name, folder)
             self._runs[row.run_id] = folder / RUN_FILE
