@@ -22,6 +22,7 @@ import pandas as pd
 from ia_bench.pipeline.tracking import SAMPLE_GRID, Store
 
 RUN_FILE = "run.json"
+RUN_COLUMNS = ["run_id", "experiment_id", "status", "start_time"]  # of Store.runs, even with no run
 ARTIFACTS = (SAMPLE_GRID,)  # the root artifacts the report reads (figures.samples)
 
 
@@ -57,7 +58,7 @@ class Archive:
                     **{f"metrics.{k}": v for k, v in run["metrics"].items()},
                 }
             )
-        return pd.DataFrame(rows, columns=["run_id", "experiment_id", "status", "start_time"] if not rows else None)
+        return pd.DataFrame(rows, columns=None if rows else RUN_COLUMNS)
 
     def metric_history(self, run_id: str, key: str) -> list[tuple[int, float, int]]:
         """A run's metric series: (step, value, timestamp in ms) per logged point; a series the

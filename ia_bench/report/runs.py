@@ -19,7 +19,7 @@ from pathlib import Path
 import pandas as pd
 
 from ia_bench.pipeline.tracking import CURVE, JOB_KEY, RUN_KIND, NotAStore, Store
-from ia_bench.report.archive import Archive
+from ia_bench.report.archive import RUN_COLUMNS, Archive
 
 AXES = (
     "encoder",
@@ -106,20 +106,16 @@ def load(uri: str, experiments: list[str] | None, archive: Path | None = None) -
     unfit = [n for n in names if kept is not None and Path(n).name != n]  # a folder of the archive each
     if unfit:
         raise ReportError(f"experiment {unfit[0]!r}: a name that is not a plain folder name cannot be archived")
-    sources = []
-    if store is not None:
-        ids = [known[n] for n in names if n in known]
-        fresh = store.runs(ids) if ids else pd.DataFrame(columns=["run_id", "experiment_id", "status", "start_time"])
-        if kept is not None:
-            kept.save(store, {i: n for n, i in known.items()}, fresh, reported_series)
-        fresh["experiment"] = fresh["experiment_id"].map({i: n for n, i in known.items()})
-        sources.append(fresh)
-    if kept is not None:
-        old = kept.runs(names)
-        old = old[~old["run_id"].isin(set(sources[0]["run_id"]) if sources else set())]  # the store's copy counts
-        old["experiment"] = old["experiment_id"]
-        sources.append(old)
-    raw = pd.concat(sources, ignore_index=True)
+    name_of = {i: n for n, i in known.items()}
+    ids = [known[n] for n in names if n in known]
+    fresh = store.runs(ids) if ids else pd.DataFrame(columns=RUN_COLUMNS)  # no store: no experiment known
+    if kept is not None and store is not None:
+        kept.save(store, name_of, fresh, reported_series)
+    fresh["experiment"] = fresh["experiment_id"].map(name_of)
+    old = kept.runs(names) if kept is not None else pd.DataFrame(columns=RUN_COLUMNS)
+    old = old[~old["run_id"].isin(fresh["run_id"])]  # a run in both counts as the store has it
+    old["experiment"] = old["experiment_id"]
+    raw = pd.concat([fresh, old], ignore_index=True)
     raw["start_time"] = pd.to_datetime(raw["start_time"], utc=True)
     if experiments is None:  # every experiment that holds a run (not MLflow's empty Default)
         names = [n for n in names if n in set(raw["experiment"])]
@@ -136,7 +132,7 @@ def load(uri: str, experiments: list[str] | None, archive: Path | None = None) -
         _parents(parents),
         failed=int((jobs["status"] == "FAILED").sum()),
         unfinished=int((~jobs["status"].isin(["FINISHED", "FAILED"])).sum()),
-        archived=frozenset(sources[-1]["run_id"]) if kept is not None else frozenset(),
+        archived=frozenset(old["run_id"]),
     )
 
 
