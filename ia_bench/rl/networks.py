@@ -183,7 +183,9 @@ class StackedIQN(nn.Module):
     bag's extra cost is mostly their reads: the one-layer torsos' M layers (6 MB at the mini
     scale's 2048 -> 256 projection) run as one matmul over their concatenated weights, one stream
     of them: the overhead from ~14% to ~10% at the mini scale (``python -m ia_bench.bench eval``,
-    one AVX2 core)."""
+    one AVX2 core). The branch's work per snapshot is cut where the algebra allows: its history's
+    part once per sample instead of once per tau, and its last layer, linear, on the mean of the
+    K taus' hidden rows: the overhead 14.0 -> 12.6% (medians, one AVX512-BF16 EPYC core)."""
 
     def __init__(self, networks: list[ConditionalIQN]):
         super().__init__()
@@ -207,8 +209,10 @@ class StackedIQN(nn.Module):
         stacked("tau_bias", lambda n: n.tau_embedding.bias[None])  # (M, 1, S)
         stacked("hidden_weight", lambda n: n.hidden.weight_mu.T)  # (M, S, H)
         stacked("hidden_bias", lambda n: n.hidden.bias_mu[None])  # (M, 1, H)
-        for c in range(len(first.branches)):
-            stacked(f"branch{c}_w1", lambda n, c=c: n.branches[c][0].weight_mu.T)  # (M, H + 80, H_b)
+        h = first.hidden.outputs
+        for c in range(len(first.branches)):  # the first layer's weights split: on h, and on the history
+            stacked(f"branch{c}_w1h", lambda n, c=c: n.branches[c][0].weight_mu.T[:h])  # (M, H, H_b)
+            stacked(f"branch{c}_w1x", lambda n, c=c: n.branches[c][0].weight_mu.T[h:])  # (M, 80, H_b)
             stacked(f"branch{c}_b1", lambda n, c=c: n.branches[c][0].bias_mu[None])  # (M, 1, H_b)
             stacked(f"branch{c}_w2", lambda n, c=c: n.branches[c][2].weight_mu.T)  # (M, H_b, A)
             stacked(f"branch{c}_b2", lambda n, c=c: n.branches[c][2].bias_mu[None])  # (M, 1, A)
@@ -239,19 +243,19 @@ class StackedIQN(nn.Module):
             state = projected.reshape(b, m, -1).transpose(0, 1)  # (M, B, S)
         else:
             state = state[None]  # (1, B, S)
-        mixed = self._embedding(taus) * state.repeat_interleave(k, dim=1)  # (M, B K, S): state * phi(tau)
-        h = F.relu(torch.baddbmm(self.hidden_bias, mixed, self.hidden_weight))  # (M, B K, H)
+        phi = self._embedding(taus).view(m, b, k, -1)  # (M, B, K, S)
+        mixed = (phi * state[:, :, None, :]).view(m, b * k, -1)  # (M, B K, S): state * phi(tau)
+        h = F.relu(torch.baddbmm(self.hidden_bias, mixed, self.hidden_weight)).view(m, b, k, -1)  # (M, B, K, H)
         # (B, 80)
         history = torch.cat([speed / self.speed_scale, steer], dim=1).repeat_interleave(self.history_tiles, dim=1)
-        # (M, B, K, H + 80)
-        z = torch.cat([h, history.repeat_interleave(k, dim=0).expand(m, -1, -1)], dim=2).reshape(m, b, k, -1)
-        q = z.new_zeros(m, b, self.branch2_b2.shape[-1])  # (M, B, A)
+        q = h.new_empty(m, b, self.branch2_b2.shape[-1])  # (M, B, A)
         for c in torch.unique(command).tolist():
             rows = (command == c).nonzero(as_tuple=True)[0]
-            zc = z[:, rows].reshape(m, -1, z.shape[-1])  # (M, B_c K, H + 80)
-            # (M, B_c K, H_b)
-            hidden = F.relu(torch.baddbmm(getattr(self, f"branch{c}_b1"), zc, getattr(self, f"branch{c}_w1")))
-            # (M, B_c K, A)
-            quantiles = torch.baddbmm(getattr(self, f"branch{c}_b2"), hidden, getattr(self, f"branch{c}_w2"))
-            q[:, rows] = quantiles.reshape(m, len(rows), k, -1).mean(dim=2)
+            w1h, w1x, b1, w2, b2 = (getattr(self, f"branch{c}_{name}") for name in ("w1h", "w1x", "b1", "w2", "b2"))
+            # W_1 [h, history] + b_1 = W_1h h + (W_1x history + b_1): the history's part once per sample, not per tau
+            from_history = torch.baddbmm(b1, history[rows].expand(m, -1, -1), w1x)  # (M, B_c, H_b)
+            from_h = torch.bmm(h[:, rows].flatten(1, 2), w1h).view(m, len(rows), k, -1)  # (M, B_c, K, H_b)
+            hidden = F.relu(from_h + from_history[:, :, None])  # (M, B_c, K, H_b)
+            # Q = mean_k (W_2 hidden_k + b_2) = W_2 (mean_k hidden_k) + b_2: the last layer on one row per sample
+            q[:, rows] = torch.baddbmm(b2, hidden.mean(dim=2), w2)  # (M, B_c, A)
         return q
