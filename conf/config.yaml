@@ -94,6 +94,7 @@ evaluate:
   noisy: false  # true: the agent's noisy layers sampled as its actors sampled them (the authors' test); false: their mean
   curves: false  # also every snapshot's bag on the suite: curve_<metric> over actor steps (Figure 7)
   curve_runs: 1
+  curve_at: null  # fractions of rl.steps (e.g. [0.5, 1.0]: the stability study's); null: every snapshot
   agent: null  # an agent folder (.ia_bench_cache/agent/<key>) to evaluate instead of this job's
   step: null  # the actor step of the snapshot the agent's bag ends at (evaluate.curves gives them all); null: the last
   workers: 2  # episode worker processes

@@ -6,17 +6,19 @@ from __future__ import annotations
 import re
 from dataclasses import replace
 
+import mlflow
 import numpy as np
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
+from test_app import app
 
 from ia_bench.affordance.model import EncoderVariant
 from ia_bench.config import ConfigError, conf_dir
 from ia_bench.evaluation.policies import AgentPolicy, PolicySpec
 from ia_bench.pipeline import cache
-from ia_bench.pipeline.evaluate import URBAN, evaluation_key, plan_evaluation, reads_pixels
+from ia_bench.pipeline.evaluate import URBAN, curve_steps, evaluation_key, plan_evaluation, reads_pixels
 from ia_bench.pipeline.stages import agent_key, plan, rl_config
 from ia_bench.rl.backends import build_actor
 from ia_bench.rl.learner import make_network
@@ -196,9 +198,9 @@ def test_oracle_noise_on_an_agent_without_the_oracle_is_refused():
         rl_config(composed("encoder=dqn84", "oracle_noise=[0.5,3]"), None, "dqn84")
 
 
-def three_snapshots(tmp_path):
+def three_snapshots(tmp_path, *overrides: str):
     """(config, folder) of an oracle agent with random snapshots at steps 10, 20 and 30."""
-    config = rl_config(composed("encoder=explicit", "rl.snapshot_every=10"), None, "explicit")
+    config = rl_config(composed("encoder=explicit", "rl.snapshot_every=10", *overrides), None, "explicit")
     folder = tmp_path / "agent"
     folder.mkdir()
     save_config(folder, config)
@@ -271,3 +273,51 @@ def test_evaluate_step_picks_the_bag_an_existing_agent_is_evaluated_at(tmp_path)
         plan_evaluation(
             composed("encoder=explicit", "stages=[train,evaluate]", "evaluate.step=2000000"), folder, config.env
         )
+
+
+def test_curve_at_picks_the_bags_the_report_reads_at_those_fractions_of_the_training(tmp_path):
+    """``evaluate.curve_at``: for each fraction f, the last snapshot at or before f x rl.steps
+    (the point the stability table reads at f), once; a fraction outside (0, 1], or one before
+    the first snapshot, is named before any episode."""
+    _, folder = three_snapshots(tmp_path, "rl.steps=30")
+    assert curve_steps(folder, None) == [10, 20, 30]
+    assert curve_steps(folder, (0.5, 1.0)) == [10, 30]  # 15 -> the snapshot at 10
+    assert curve_steps(folder, (0.7, 0.9)) == [20]  # 21 and 27 -> both at 20, evaluated once
+    with pytest.raises(ConfigError, match=re.escape("evaluate.curve_at: 0.2 x rl.steps=30 is step 6, before")):
+        curve_steps(folder, (0.2,))
+    for bad in ("[0.0]", "[0.5,1.5]", "[]", "[half]", "0.5"):
+        with pytest.raises(ConfigError, match=re.escape("evaluate.curve_at: a list of fractions")):
+            cfg = composed(
+                "encoder=explicit", "stages=[evaluate]", f"evaluate.agent={folder}", f"evaluate.curve_at={bad}"
+            )
+            plan_evaluation(cfg, tmp_path / "unused", None)
+
+
+def test_the_curves_at_their_fractions_are_logged_and_the_last_is_the_rows_evaluation(tmp_path):
+    """The app with ``evaluate.curve_at=[0.5,1.0]`` logs curve_<metric> at the bags of steps 10
+    and 30 only; with ``curve_runs`` equal to ``runs``, the point at the end is the row's own
+    evaluation, read from the cache: two evaluations in all, not three."""
+    _, folder = three_snapshots(tmp_path, "rl.steps=30")
+    done = app(
+        tmp_path,
+        "encoder=explicit",
+        "stages=[evaluate]",
+        "town=town02",
+        f"evaluate.agent={folder}",
+        "evaluate.policies=[agent]",
+        "evaluate.highway=false",
+        "evaluate.scenarios=[0]",
+        "evaluate.runs=1",
+        "evaluate.workers=1",
+        "evaluate.timeout_s=5",
+        "evaluate.curves=true",
+        "evaluate.curve_at=[0.5,1.0]",
+        "evaluate.curve_runs=1",
+        env={"OMP_NUM_THREADS": "1"},
+    )
+    assert done.returncode == 0, done.stderr
+    mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    (run_id,) = mlflow.search_runs(experiment_names=["ia_bench"])["run_id"]
+    history = mlflow.MlflowClient().get_metric_history(run_id, "curve_inters_pct")
+    assert sorted(m.step for m in history) == [10, 30]
+    assert len(list((tmp_path / ".ia_bench_cache").glob("evaluation/*/records.csv"))) == 2

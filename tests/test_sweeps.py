@@ -48,6 +48,9 @@ def test_each_sweep_file_launches_its_tables_jobs(tmp_path, sweep):
     assert len(runs) == len(expected) and set(got) == expected
     if sweep in ("stability_seeds", "figure7_curves"):
         assert (runs["params.evaluate.curves"] == "True").all()
+    if sweep == "stability_seeds":  # the two points only, the last one the rows' own evaluation
+        assert (runs["params.evaluate.curve_at"] == "[0.5, 1.0]").all()
+        assert (runs["params.evaluate.curve_runs"] == runs["params.evaluate.runs"]).all()
     if sweep == "table4_carla_benchmark":  # trained in town01 under the train weathers, as the paper's
         assert (runs["tags.town"] == "town01").all() and (runs["params.camera.weathers"] == "train").all()
 

@@ -4,7 +4,9 @@ Per policy (``evaluate.policies``: ``agent``, ``autopilot``, ``random``) and sui
 and with ``evaluate.highway`` town04's loop for Osc.): the per-episode records as a CSV
 artifact (``eval/<policy>-<suite>.csv``) and the aggregate as metrics ``<policy>_<metric>``
 (``highway_<policy>_<metric>`` on the loop). With ``evaluate.curves``, every snapshot's bag is
-evaluated too: the metric series ``curve_<metric>`` over actor steps, the data of Figure 7.
+evaluated too: the metric series ``curve_<metric>`` over actor steps, the data of Figure 7;
+with ``evaluate.curve_at``, only the bags at those fractions of ``rl.steps`` (the stability study's
+half and end of training).
 
 Each (policy, protocol) pair's records are a cache entry (``evaluation/<key>``): a rerun, or
 another job evaluating the same agent on the same protocol, reads them instead of driving.
@@ -53,6 +55,7 @@ class EvaluationPlan:
     policies: tuple[PolicySpec, ...]
     protocols: dict[str, Protocol]  # its metrics' names (URBAN, HIGHWAY, a benchmark task's) -> protocol
     curves: Protocol | None  # every snapshot's bag on this protocol, or None
+    curve_at: tuple[float, ...] | None  # the curves' points as fractions of rl.steps; None: every snapshot
     cache: Path  # the cache root: evaluation/<key> holds each (policy, protocol)'s records
     # world options of the agent's training unlike this job's
     agent_trained_under: dict[str, str] = field(default_factory=dict)
@@ -157,7 +160,21 @@ def plan_evaluation(cfg: DictConfig, agent_folder: Path, trained_env: EnvSpec | 
         if "agent" not in kinds:
             raise ConfigError("evaluate.curves: needs the agent among evaluate.policies")
         curves = replace(protocol(urban, scenarios, int(e.curve_runs)), video_s=0.0)
-    return EvaluationPlan(policies, protocols, curves, cache.cache_root(cfg.cache_dir), trained_under)
+    curve_at = None if e.curve_at is None else _fractions(e.curve_at)
+    return EvaluationPlan(policies, protocols, curves, curve_at, cache.cache_root(cfg.cache_dir), trained_under)
+
+
+def _fractions(values) -> tuple[float, ...]:
+    """``evaluate.curve_at``: a non-empty list of fractions of rl.steps in (0, 1]."""
+    try:
+        fractions = tuple(float(v) for v in values)
+    except (TypeError, ValueError):
+        fractions = ()
+    if not fractions or not all(0.0 < f <= 1.0 for f in fractions):
+        raise ConfigError(
+            f"evaluate.curve_at: a list of fractions of rl.steps in (0, 1], e.g. [0.5, 1.0]; got {values!r}"
+        )
+    return fractions
 
 
 def trained_otherwise(trained: WorldSpec, job: WorldSpec) -> dict[str, str]:
@@ -212,7 +229,8 @@ def evaluate_stage(plan: EvaluationPlan) -> dict[str, float]:
             _print_row(name, scores, plan.agent_trained_under if policy.kind == "agent" else {})
     mlflow.log_metrics(metrics)
     if plan.curves is not None:
-        _curves(plan.policies[[p.kind for p in plan.policies].index("agent")], plan.curves, plan.cache)
+        agent = plan.policies[[p.kind for p in plan.policies].index("agent")]
+        _curves(agent, plan.curves, curve_steps(Path(agent.agent), plan.curve_at), plan.cache)
     return metrics
 
 
@@ -299,9 +317,29 @@ def _driven(partial: Path) -> list[dict]:
     return kept
 
 
-def _curves(agent: PolicySpec, protocol: Protocol, root: Path) -> None:
-    """Every snapshot's bag on the protocol: ``curve_<metric>`` at its actor step."""
-    for step in snapshot_steps(Path(agent.agent)):
+def curve_steps(folder: Path, fractions: tuple[float, ...] | None) -> list[int]:
+    """The snapshots whose bags make an agent's curves: every one, or for each fraction f the
+    last at or before f x its rl.steps, the point the report reads at f."""
+    steps = snapshot_steps(folder)
+    if fractions is None:
+        return steps
+    total = load_config(folder).agent.steps
+    wanted = set()
+    for f in fractions:
+        step = round(f * total)
+        before = [s for s in steps if s <= step]
+        if not before:
+            raise ConfigError(
+                f"evaluate.curve_at: {f} x rl.steps={total} is step {step}, "
+                f"before the agent's first snapshot ({steps[0]})"
+            )
+        wanted.add(before[-1])
+    return sorted(wanted)
+
+
+def _curves(agent: PolicySpec, protocol: Protocol, steps: list[int], root: Path) -> None:
+    """The bags ending at ``steps`` on the protocol: ``curve_<metric>`` at each actor step."""
+    for step in steps:
         records, _ = cached_evaluation(replace(agent, step=step), protocol, f"curve@{step}", root)
         result = aggregate(records)
         mlflow.log_metrics({f"{tracking.CURVE}{k}": result[k] for k in REPORTED}, step=step)
