@@ -98,4 +98,5 @@ evaluate:
   agent: null  # an agent folder (.ia_bench_cache/agent/<key>) to evaluate instead of this job's
   step: null  # the actor step of the snapshot the agent's bag ends at (evaluate.curves gives them all); null: the last
   workers: 2  # episode worker processes
+  episodes_per_worker: 4  # an agent's episodes a worker drives in lockstep: x1.16 env steps/s for a stopped agent's (int8, one core)
   video_s: 0.0  # film the first episode of each policy this long (eval/<policy>-<suite>.mp4)

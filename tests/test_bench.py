@@ -114,6 +114,8 @@ def test_bench_eval_prints_the_bagging_overhead():
     overhead = [line for line in done.stdout.splitlines() if line.strip().startswith("bagging overhead:")]
     assert len(overhead) == 1 and overhead[0].strip().endswith("%")
     assert "protocol env steps/s with the bagged agent" in done.stdout
+    (lockstep,) = [line for line in done.stdout.splitlines() if "episodes one at a time:" in line]
+    assert "in lockstep:" in lockstep and lockstep.strip().endswith(")")
 
 
 @pytest.mark.skipif(not quantization_installed(), reason="needs OpenVINO and NNCF")

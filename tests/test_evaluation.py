@@ -9,19 +9,23 @@ import mlflow
 import numpy as np
 import pandas as pd
 import pytest
+import torch
 from conftest import CROSS
 
 import ia_bench.evaluation.protocol as protocol_module
+from ia_bench.bench.rl import save_random_encoder, stage_config
 from ia_bench.config import ConfigError
 from ia_bench.env import EnvSpec, UrbanDrivingEnv
 from ia_bench.evaluation.episode import run_episode
 from ia_bench.evaluation.metrics import aggregate
-from ia_bench.evaluation.policies import PolicySpec, bag, bagged_control
+from ia_bench.evaluation.policies import BAG_SIZE, AgentPolicy, PolicySpec, bag, bagged_control
 from ia_bench.evaluation.protocol import Protocol, evaluate
 from ia_bench.evaluation.suites import Suite, load_suite
 from ia_bench.pipeline import cache, termination
 from ia_bench.pipeline.evaluate import blind, cached_evaluation, evaluation_key, trained_otherwise
 from ia_bench.rl.actions import ActionSet
+from ia_bench.rl.learner import make_network
+from ia_bench.rl.snapshots import save_config, save_snapshot
 from ia_bench.sealed import CorruptFile
 from ia_bench.sim.scenario import Scenario
 from ia_bench.sim.spec import WorldSpec, town_spec
@@ -248,6 +252,9 @@ def test_bad_protocol_inputs_name_the_field():
         PolicySpec("human")
     with pytest.raises(ConfigError, match="evaluate.bagging"):
         PolicySpec("agent", "x", bagging="vote")
+    for bad in (0, 2.5, True):
+        with pytest.raises(ConfigError, match="evaluate.episodes_per_worker: an integer >= 1"):
+            Protocol(load_suite("town02"), EnvSpec.from_dict({"town": "town02"}), episodes_per_worker=bad).episodes()
 
 
 @pytest.mark.slow  # Ray's start and its workers' imports
@@ -272,8 +279,8 @@ def test_the_first_episode_is_filmed_on_request():
 def test_a_dropped_sigterm_ends_an_evaluation_at_its_next_episode_which_then_resumes(
     tmp_path, monkeypatch, sigterm_dropped
 ):
-    episodes, episode = [], protocol_module._episode
-    monkeypatch.setattr(protocol_module, "_episode", lambda *job: episodes.append(job) or episode(*job))
+    episodes, driven = [], protocol_module._episodes  # the groups driven: one episode each for a random policy
+    monkeypatch.setattr(protocol_module, "_episodes", lambda *job: episodes.append(job) or driven(*job))
     mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
     policy = PolicySpec("random", actions=ActionSet.preset("steer9"))
     with mlflow.start_run(), pytest.raises(termination.Terminated):
@@ -326,3 +333,51 @@ def test_an_agent_trained_under_other_world_options_says_which():
         "world.reward.stop_profile": "kinematic"
     }  # not the mode, nor the time limit
     assert trained_otherwise(job, job) == {}
+
+
+def _random_int8_agent(folder) -> AgentPolicy:
+    """A greedy bag of 3 random snapshots on a random frozen encoder in int8, at the smoke sizes."""
+    encoder = folder / "encoder.pt"
+    config = stage_config("smoke", "town02", encoder, ("rl.encoder_precision=int8",))
+    save_random_encoder(encoder, config)
+    save_config(folder, config)
+    for k in range(1, BAG_SIZE + 1):
+        torch.manual_seed(k)
+        save_snapshot(folder, k * config.agent.snapshot_every, make_network(config), config)
+    return AgentPolicy(folder)
+
+
+def test_an_agents_episodes_in_lockstep_get_the_records_they_get_one_at_a_time(tmp_path):
+    """evaluate.episodes_per_worker: a worker drives a greedy agent's episodes together, its
+    frozen encoder once a step on all their observations, and every record is the one that
+    episode gets driven alone; the evaluation's cache key does not change with it."""
+    policy = _random_int8_agent(tmp_path)
+    base = replace(_protocol(workers=1), env=replace(policy.config.env, world=_protocol(1).env.world), runs=3)
+    spec = PolicySpec("agent", str(tmp_path))
+    alone, _ = evaluate(spec, base)
+    together, _ = evaluate(spec, replace(base, episodes_per_worker=3))
+    timing = ["wall_s", "steps_per_s"]
+    pd.testing.assert_frame_equal(alone.drop(columns=timing), together.drop(columns=timing))
+    assert evaluation_key(spec, base) == evaluation_key(spec, replace(base, episodes_per_worker=3))
+    assert [len(g) for g in protocol_module.groups_of(spec, replace(base, episodes_per_worker=2), [0, 1, 2])] == [2, 1]
+    assert [
+        len(g)
+        for g in protocol_module.groups_of(PolicySpec("autopilot"), replace(base, episodes_per_worker=2), [0, 1, 2])
+    ] == [1, 1, 1]
+
+
+def test_act_together_reads_one_by_one_where_a_batch_would_change_a_row(tmp_path, capsys):
+    """Where the observer does not give a batch what it gives each row alone, the controls are
+    still each episode's own: the observations are read one by one from then on, and it says so."""
+    policy = _random_int8_agent(tmp_path)
+    envs = [policy.config.env.make() for _ in range(3)]
+    observations = [env.reset(seed=seed)[0] for seed, env in enumerate(envs)]
+    alone = [policy.act(o) for o in observations]
+    exact = policy.observe
+    policy.observe = lambda batch: exact(batch) + (len(batch) > 1)  # a batch shifts every feature
+    assert all(np.array_equal(a, t) for a, t in zip(alone, policy.act_together(observations)))
+    assert "read one by one" in capsys.readouterr().err
+    assert all(np.array_equal(a, t) for a, t in zip(alone, policy.act_together(observations)))
+    policy.observe = exact
+    with pytest.raises(ValueError, match="noisy agent"):
+        AgentPolicy(tmp_path, noisy=True).act_together(observations)

@@ -8,7 +8,9 @@ encoder: speed does not depend on the weights) acts on real observations of ``--
 * bagged: 3 snapshots (``bagging=q_mean``), sharing the encoder; the overhead is the extra
   time per decision against the baseline (the paper: under 10%).
 
-Then the protocol's env steps/s with the bagged agent driving. Medians of ``--repeats``.
+Then the protocol's env steps/s with the bagged agent driving, and one worker's through 4
+episodes, one at a time against in lockstep (``evaluate.episodes_per_worker``). Medians of
+``--repeats``.
 """
 
 from __future__ import annotations
@@ -29,6 +31,8 @@ from ia_bench.evaluation.episode import run_episode
 from ia_bench.evaluation.policies import BAG_SIZE, AgentPolicy
 from ia_bench.rl.learner import make_network
 from ia_bench.rl.snapshots import save_config, save_snapshot
+
+LOCKSTEP = 4  # the episodes driven together, as evaluate.episodes_per_worker
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -92,6 +96,43 @@ def run(args: argparse.Namespace) -> None:
             )
             print(f"  decision, 1 snapshot: {1000 * one:.1f} ms; {BAG_SIZE} snapshots bagged: {1000 * three:.1f} ms")
             print(f"  bagging overhead: {100 * (three - one) / one:.1f}%")
-            env = replace(single.config.env, world=replace(single.config.env.world, mode="eval")).make()
-            record = run_episode(env, bagged, None, seed=1, max_steps=args.decisions)
+            env = replace(single.config.env, world=replace(single.config.env.world, mode="eval"))
+            record = run_episode(env.make(), bagged, None, seed=1, max_steps=args.decisions)
             print(f"  protocol env steps/s with the bagged agent (one process, one thread): {record.steps_per_s:.1f}")
+            alone, together = lockstep_rates(bagged, env, args.decisions)
+            print(
+                f"  env steps/s of {LOCKSTEP} episodes one at a time: {alone:.1f}; in lockstep: {together:.1f} "
+                f"(x{together / alone:.2f})"
+            )
+
+
+def lockstep_rates(policy: AgentPolicy, env: EnvSpec, decisions: int, blocks: int = 8) -> tuple[float, float]:
+    """Medians of env steps/s of ``LOCKSTEP`` episodes driven by ``policy`` one step of each
+    at a time (``act``) and together (``act_together``, as ``evaluate.episodes_per_worker``
+    drives them), in alternating blocks of ``decisions`` steps (which goes first alternates)."""
+    envs = [env.make() for _ in range(LOCKSTEP)]
+    seen = [e.reset(seed=k)[0] for k, e in enumerate(envs)]
+
+    def advance(k: int, control: np.ndarray) -> None:
+        seen[k], _, terminated, truncated, _ = envs[k].step(control)
+        if terminated or truncated:  # a random agent leaves the road: the next episode
+            seen[k] = envs[k].reset()[0]
+
+    def alone(steps: int) -> None:
+        for _ in range(steps):
+            for k in range(LOCKSTEP):
+                advance(k, policy.act(seen[k]))
+
+    def together(steps: int) -> None:
+        for _ in range(steps):
+            for k, control in enumerate(policy.act_together(seen)):
+                advance(k, control)
+
+    alone(2), together(2)  # warm-up
+    rates = {alone: [], together: []}
+    for block in range(blocks):
+        for drive in (alone, together) if block % 2 == 0 else (together, alone):
+            start = time.perf_counter()
+            drive(decisions // LOCKSTEP)
+            rates[drive].append(LOCKSTEP * (decisions // LOCKSTEP) / (time.perf_counter() - start))
+    return statistics.median(rates[alone]), statistics.median(rates[together])

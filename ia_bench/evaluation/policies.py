@@ -14,6 +14,7 @@ so a bag costs three small heads more than one agent. Two ways to average, by ``
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -101,6 +102,7 @@ class AgentPolicy:
         self.stacked = None if pixels or noisy else StackedIQN(self.networks)
         self.observe = observer(config)
         self.taus = torch.linspace(0.0, 1.0, config.agent.k_taus + 2)[1:-1][None]  # (1, K)
+        self._batch_exact, self._checked_batches = True, set()  # act_together's check of the observer
         self.reset(None, 0)
 
     def reset(self, env: UrbanDrivingEnv, seed: int) -> None:
@@ -115,25 +117,67 @@ class AgentPolicy:
     @torch.no_grad()
     def q_values(self, observation: dict) -> np.ndarray:
         """(M, A): every snapshot's Q-values on one observation, the frozen encoder run once."""
-        state = torch.from_numpy(self.observe([observation]))
+        return self._q_values(self.observe([observation]), observation)
+
+    @torch.no_grad()
+    def _q_values(self, state: np.ndarray, observation: dict) -> np.ndarray:
+        """(M, A) on one observation whose stored state (1, ...) is ``state``."""
         rest = (
             torch.from_numpy(observation["speed"][None]),
             torch.from_numpy(observation["steer"][None]),
             torch.tensor([observation["command"]]),
             self.taus,
         )
+        state = torch.from_numpy(state)
         if self.stacked is not None:
             return self.stacked.q_values(state, *rest)[:, 0].numpy()
         return torch.cat([network.q_values(state, *rest) for network in self.networks]).numpy()
 
     def act(self, observation: dict) -> np.ndarray:
-        control = bagged_control(
-            self.q_values(observation), self.actions, float(observation["steer"][-1]), self.bagging
-        )
+        return self._control(self.q_values(observation), observation)
+
+    def _control(self, q: np.ndarray, observation: dict) -> np.ndarray:
+        control = bagged_control(q, self.actions, float(observation["steer"][-1]), self.bagging)
         self.decisions += 1
         if self.decisions % self.config.agent.update_every == 0:
             self._draw_noise()
         return control
+
+    @property
+    def shareable(self) -> bool:
+        """Whether one instance may drive several episodes at once (``act_together``): greedy,
+        its weights the only state an episode reads; the noisy test draws each episode's noise."""
+        return not self.noisy
+
+    @torch.no_grad()
+    def act_together(self, observations: list[dict]) -> list[np.ndarray]:
+        """The controls of several episodes' observations, each the one ``act`` gives it alone:
+        the frozen encoder runs once on all of them where it gives each row what it gives it
+        alone (checked on the first call of each batch size, bitwise; else one by one from then
+        on), and the heads one row at a time, for a batch of rows rounds otherwise (~5e-6 in
+        Q), the rows after the first reading the weights the first left in the caches."""
+        if not self.shareable:
+            raise ValueError("a noisy agent draws each episode's noise: drive its episodes one at a time")
+        states = self._states(observations)
+        return [self._control(self._q_values(s[None], o), o) for s, o in zip(states, observations)]
+
+    def _states(self, observations: list[dict]) -> np.ndarray:
+        if len(observations) == 1 or not self._batch_exact:
+            return np.concatenate([self.observe([o]) for o in observations])
+        together = self.observe(observations)
+        if len(observations) not in self._checked_batches:
+            alone = np.concatenate([self.observe([o]) for o in observations])
+            if not np.array_equal(together, alone):
+                self._batch_exact = False
+                print(
+                    f"ia_bench: evaluate: the agent's observer does not give a batch of {len(observations)} what it "
+                    "gives each alone; its episodes' observations are read one by one",
+                    file=sys.stderr,
+                    flush=True,
+                )
+                return alone
+            self._checked_batches.add(len(observations))
+        return together
 
 
 class AutopilotPolicy:

@@ -121,6 +121,7 @@ def plan_evaluation(cfg: DictConfig, agent_folder: Path, trained_env: EnvSpec | 
             float(e.video_s),
             backend,
             cfg.apex.ray_address,
+            e.episodes_per_worker,
         )
 
     urban = _suite(str(e.suite) if e.suite else str(cfg.town.name))
@@ -247,7 +248,8 @@ def blind(protocol: Protocol) -> Protocol:
 def evaluation_key(policy: PolicySpec, protocol: Protocol) -> dict:
     """What fixes a policy's records on a protocol: the policy (an agent by its cache key and
     the snapshot its bag ends at), the suite's content, the env, the runs, the seed and the
-    film; not the workers nor where they run (each episode is seeded on its own)."""
+    film; not the workers, how many episodes each drives at once, nor where they run (each
+    episode is seeded on its own)."""
     protocol = replace(protocol, workers=0, backend="", ray_address=None)
     if policy.kind == "agent":
         agent = Path(policy.agent)
@@ -258,6 +260,7 @@ def evaluation_key(policy: PolicySpec, protocol: Protocol) -> dict:
         "policy": asdict(policy),
         "protocol": {**asdict(protocol), "suite": protocol.suite.key(), "env": protocol.env.key()},
     }
+    del key["protocol"]["episodes_per_worker"]  # how the episodes are dealt, as the workers: the same records
     if not policy.noisy:  # the greedy evaluations' key as it was before the option
         del key["policy"]["noisy"]
     return key
