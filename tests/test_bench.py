@@ -113,6 +113,8 @@ def test_bench_eval_prints_the_bagging_overhead():
     assert done.returncode == 0, done.stderr
     overhead = [line for line in done.stdout.splitlines() if line.strip().startswith("bagging overhead:")]
     assert len(overhead) == 1 and overhead[0].strip().endswith("%")
+    (in_lockstep,) = [line for line in done.stdout.splitlines() if line.strip().startswith("in lockstep (4 episodes)")]
+    assert in_lockstep.strip().endswith("%")
     assert "protocol env steps/s with the bagged agent" in done.stdout
     (lockstep,) = [line for line in done.stdout.splitlines() if "episodes one at a time:" in line]
     assert "in lockstep:" in lockstep and lockstep.strip().endswith(")")

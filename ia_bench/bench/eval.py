@@ -6,7 +6,8 @@ encoder: speed does not depend on the weights) acts on real observations of ``--
 
 * baseline: one snapshot (``bagging=none``): the frozen encoder and one head per step;
 * bagged: 3 snapshots (``bagging=q_mean``), sharing the encoder; the overhead is the extra
-  time per decision against the baseline (the paper: under 10%).
+  time per decision against the baseline (the paper: under 10%), alone and, as the protocol's
+  workers now decide, for 4 episodes in lockstep.
 
 Then the protocol's env steps/s with the bagged agent driving, and one worker's through 4
 episodes, one at a time against in lockstep (``evaluate.episodes_per_worker``). Medians of
@@ -63,19 +64,28 @@ def observations(env: EnvSpec, count: int) -> list[dict]:
     return out
 
 
-def paired_seconds(single: AgentPolicy, bagged: AgentPolicy, seen: list[dict]) -> tuple[float, float]:
+def paired_seconds(
+    single: AgentPolicy, bagged: AgentPolicy, seen: list[dict], together: int = 1
+) -> tuple[float, float]:
     """Seconds per decision (the encoder, the heads and the bagging) of both policies over
     ``seen``, each observation timed for one then the other (which goes first alternates), so
     that the machine's drift falls on both alike: timed one after the other, the same policy
-    differed by more than the overhead measured."""
-    single.act(seen[0]), bagged.act(seen[0])  # warm-up
+    differed by more than the overhead measured. With ``together`` > 1, the observations
+    ``together`` at a time, as a worker's episodes in lockstep (``act_together``)."""
+    groups = [seen[k : k + together] for k in range(0, len(seen) - together + 1, together)]
+
+    def act(policy: AgentPolicy, group: list[dict]) -> None:
+        policy.act(group[0]) if together == 1 else policy.act_together(group)
+
+    act(single, groups[0]), act(bagged, groups[0])  # warm-up
     spent = {id(single): 0.0, id(bagged): 0.0}
-    for i, observation in enumerate(seen):
+    for i, group in enumerate(groups):
         for policy in (single, bagged) if i % 2 == 0 else (bagged, single):
             start = time.perf_counter()
-            policy.act(observation)
+            act(policy, group)
             spent[id(policy)] += time.perf_counter() - start
-    return spent[id(single)] / len(seen), spent[id(bagged)] / len(seen)
+    decisions = together * len(groups)
+    return spent[id(single)] / decisions, spent[id(bagged)] / decisions
 
 
 def run(args: argparse.Namespace) -> None:
@@ -96,6 +106,12 @@ def run(args: argparse.Namespace) -> None:
             )
             print(f"  decision, 1 snapshot: {1000 * one:.1f} ms; {BAG_SIZE} snapshots bagged: {1000 * three:.1f} ms")
             print(f"  bagging overhead: {100 * (three - one) / one:.1f}%")
+            timed = [paired_seconds(single, bagged, seen, LOCKSTEP) for _ in range(args.repeats)]
+            one, three = (statistics.median(t) for t in zip(*timed))
+            print(
+                f"  in lockstep ({LOCKSTEP} episodes): a decision {1000 * one:.2f} ms, bagged {1000 * three:.2f} ms; "
+                f"overhead {100 * (three - one) / one:.1f}%"
+            )
             env = replace(single.config.env, world=replace(single.config.env.world, mode="eval"))
             record = run_episode(env.make(), bagged, None, seed=1, max_steps=args.decisions)
             print(f"  protocol env steps/s with the bagged agent (one process, one thread): {record.steps_per_s:.1f}")
