@@ -279,12 +279,25 @@ def test_curve_at_picks_the_bags_the_report_reads_at_those_fractions_of_the_trai
     """``evaluate.curve_at``: for each fraction f, the last snapshot at or before f x rl.steps
     (the point the stability table reads at f), once; a fraction outside (0, 1], or one before
     the first snapshot, is named before any episode."""
-    _, folder = three_snapshots(tmp_path, "rl.steps=30")
+    config, folder = three_snapshots(tmp_path, "rl.steps=30")
     assert curve_steps(folder, None) == [10, 20, 30]
     assert curve_steps(folder, (0.5, 1.0)) == [10, 30]  # 15 -> the snapshot at 10
     assert curve_steps(folder, (0.7, 0.9)) == [20]  # 21 and 27 -> both at 20, evaluated once
     with pytest.raises(ConfigError, match=re.escape("evaluate.curve_at: 0.2 x rl.steps=30 is step 6, before")):
         curve_steps(folder, (0.2,))
+    with pytest.raises(ConfigError, match=re.escape("evaluate.curve_at: [0.01] x rl.steps=1000 is before the first")):
+        cfg = composed(
+            "encoder=explicit",
+            "rl.steps=1000",
+            "rl.snapshot_every=100",
+            "evaluate.curves=true",
+            "evaluate.curve_at=[0.01,1]",
+        )
+        plan_evaluation(cfg, tmp_path / "unused", config.env)  # this job's agent, to be trained: named before it is
+    with pytest.raises(
+        ConfigError, match=re.escape("evaluate.curve_at: the points of the curves; set evaluate.curves")
+    ):
+        plan_evaluation(composed("encoder=explicit", "evaluate.curve_at=[0.5]"), tmp_path / "unused", config.env)
     for bad in ("[0.0]", "[0.5,1.5]", "[]", "[half]", "0.5"):
         with pytest.raises(ConfigError, match=re.escape("evaluate.curve_at: a list of fractions")):
             cfg = composed(

@@ -162,6 +162,15 @@ def plan_evaluation(cfg: DictConfig, agent_folder: Path, trained_env: EnvSpec | 
             raise ConfigError("evaluate.curves: needs the agent among evaluate.policies")
         curves = replace(protocol(urban, scenarios, int(e.curve_runs)), video_s=0.0)
     curve_at = None if e.curve_at is None else _fractions(e.curve_at)
+    if curve_at is not None and not e.curves:
+        raise ConfigError("evaluate.curve_at: the points of the curves; set evaluate.curves=true too")
+    if curve_at is not None and "agent" in kinds and not trained_before:  # this job's snapshots, before its training
+        early = [f for f in curve_at if round(f * cfg.rl.steps) < cfg.rl.snapshot_every]
+        if early:
+            raise ConfigError(
+                f"evaluate.curve_at: {early} x rl.steps={cfg.rl.steps} is before the first snapshot "
+                f"(rl.snapshot_every={cfg.rl.snapshot_every})"
+            )
     return EvaluationPlan(policies, protocols, curves, curve_at, cache.cache_root(cfg.cache_dir), trained_under)
 
 
