@@ -143,12 +143,6 @@ class AgentPolicy:
             self._draw_noise()
         return control
 
-    @property
-    def shareable(self) -> bool:
-        """Whether one instance may drive several episodes at once (``act_together``): greedy,
-        its weights the only state an episode reads; the noisy test draws each episode's noise."""
-        return not self.noisy
-
     @torch.no_grad()
     def act_together(self, observations: list[dict]) -> list[np.ndarray]:
         """The controls of several episodes' observations, each the one ``act`` gives it alone:
@@ -156,7 +150,7 @@ class AgentPolicy:
         alone (checked on the first call of each batch size, bitwise; else one by one from then
         on), and the heads one row at a time, for a batch of rows rounds otherwise (~5e-6 in
         Q), the rows after the first reading the weights the first left in the caches."""
-        if not self.shareable:
+        if self.noisy:  # greedy, the weights are the only state an episode reads
             raise ValueError("a noisy agent draws each episode's noise: drive its episodes one at a time")
         states = self._states(observations)
         return [self._control(self._q_values(s[None], o), o) for s, o in zip(states, observations)]

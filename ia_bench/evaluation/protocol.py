@@ -113,7 +113,7 @@ class Protocol:
 _worker: dict = {}
 
 
-def _start_worker(policy: PolicySpec, env: EnvSpec, filming: bool, envs: int = 1) -> None:
+def _start_worker(policy: PolicySpec, env: EnvSpec, filming: bool, envs: int) -> None:
     torch.set_num_threads(1)  # one core per worker process
     mode = "rgb_array" if filming else None
     _worker.update(policy=policy.build(), envs=[env.make(render_mode=mode) for _ in range(envs)])
