@@ -119,6 +119,8 @@ def store(tmp_path_factory):
                 "curve_inters_pct": CURVES[seed],
                 "curve_tl_pct": {s: 100.0 - v for s, v in CURVES.get(seed, {}).items()},
                 "curve_ped_pct": {s: v / 2 for s, v in CURVES.get(seed, {}).items()},
+                # seed 1's snapshots know their hours of RL (1000 steps in 1 h), seed 2's do not
+                **({"curve_rl_wall_s": {s: 3.6 * s for s in CURVES[seed]}} if seed == 1 else {}),
                 "episode_return": {100: 1.0, 600: 2.0},
                 "loss": {100: 0.5, 600: 0.2},
             }
@@ -318,15 +320,26 @@ def test_stability_reads_the_curve_at_or_before_each_checkpoint(report):
 
 def test_figure7_draws_inters_tl_and_ped_of_every_snapshot_over_the_seeds(store):
     fig = figure7(load(store, ["table1_encoders"]))
-    smoke = {ax.get_ylabel(): ax for ax in fig.axes if ax.get_title() == "scale=smoke"}
-    assert list(smoke) == ["Inters. (%)", "TL (%)", "Ped. (%)"]
+    smoke = {(ax.get_ylabel(), ax.get_xlabel()): ax for ax in fig.axes if ax.get_title() == "scale=smoke"}
+    assert [y for y, x in smoke if x == "actor steps"] == ["Inters. (%)", "TL (%)", "Ped. (%)"]
     for label, of in (("Inters. (%)", lambda v: v), ("TL (%)", lambda v: 100.0 - v), ("Ped. (%)", lambda v: v / 2)):
-        (line,) = [line for line in smoke[label].lines if line.get_label().startswith("all ")]
+        (line,) = [line for line in smoke[label, "actor steps"].lines if line.get_label().startswith("all ")]
         assert line.get_label() == "all (n=2)"
         steps, values = line.get_data()
         assert (steps[0], steps[-1]) == (0, 1000)
         assert values[0] == pytest.approx((of(CURVES[1][0]) + of(CURVES[2][0])) / 2)  # both seeds at step 0
         assert values[-1] == pytest.approx(of(CURVES[1][1000]))  # seed 2 ends at 900: seed 1 alone
+
+
+def test_figure7_draws_inters_over_the_hours_of_rl_of_the_agents_that_recorded_them(store):
+    fig = figure7(load(store, ["table1_encoders"]))
+    (wall,) = [ax for ax in fig.axes if ax.get_title() == "scale=smoke" and ax.get_xlabel() == "hours of RL"]
+    assert wall.get_ylabel() == "Inters. (%)"
+    (line,) = [line for line in wall.lines if line.get_label().startswith("all ")]
+    assert line.get_label() == "all (n=1)"  # seed 2's snapshots have no wall time: not drawn here
+    hours, values = line.get_data()
+    assert hours.tolist() == pytest.approx([3.6 * s / 3600 for s in CURVES[1]])
+    assert values.tolist() == list(CURVES[1].values())
 
 
 def test_generalisation_rows_by_training_towns_and_eval_suite(report):

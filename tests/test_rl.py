@@ -30,7 +30,7 @@ from ia_bench.rl.loss import iqn_loss, quantile_huber_loss
 from ia_bench.rl.networks import ConditionalIQN, NoisyLinear, StackedIQN
 from ia_bench.rl.optim import FusedRAdam
 from ia_bench.rl.replay import PrioritizedReplay
-from ia_bench.rl.snapshots import load_config, load_snapshot
+from ia_bench.rl.snapshots import load_config, load_snapshot, snapshot_wall_s
 from ia_bench.rl.spec import ActorConfig, AgentSpec, ApexSpec
 from ia_bench.vocab import Command
 
@@ -456,6 +456,14 @@ def test_a_killed_run_resumes_from_its_checkpoint(encoder_path, tmp_path, capsys
     assert (
         torch.load(tmp_path / "checkpoint.pt", weights_only=False)["learner"]["updates"] > state["learner"]["updates"]
     )
+    # the wall time summed over the two segments, the snapshots' their own
+    first, second = (snapshot_wall_s(tmp_path / f"snapshot-{s:012d}.pt") for s in (200, 400))
+    assert 0 < first <= state["progress"].wall_s < second <= resumed.wall_s
+    old = torch.load(tmp_path / "checkpoint.pt", weights_only=False)  # as a run begun before wall time was kept
+    del vars(old["progress"])["wall_s"]
+    sealed.save_torch(old, tmp_path / "checkpoint.pt")
+    _run(_config(encoder_path, steps=600), tmp_path)
+    assert snapshot_wall_s(tmp_path / "snapshot-000000000600.pt") is None  # unknown, not counted from the resume
     (tmp_path / "snapshot-000000000200.pt").unlink()  # a gap: the learning check's bag at 400 refuses before driving
     with pytest.raises(SystemExit):
         check_main([str(tmp_path), "--bagging", "q_mean"])

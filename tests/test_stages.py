@@ -199,14 +199,15 @@ def test_oracle_noise_on_an_agent_without_the_oracle_is_refused():
 
 
 def three_snapshots(tmp_path, *overrides: str):
-    """(config, folder) of an oracle agent with random snapshots at steps 10, 20 and 30."""
+    """(config, folder) of an oracle agent with random snapshots at steps 10, 20 and 30, taken
+    after 2 s of RL a step, the first as by a run begun before wall times were kept."""
     config = rl_config(composed("encoder=explicit", "rl.snapshot_every=10", *overrides), None, "explicit")
     folder = tmp_path / "agent"
     folder.mkdir()
     save_config(folder, config)
     for step in (10, 20, 30):
         torch.manual_seed(step)
-        save_snapshot(folder, step, make_network(config), config)
+        save_snapshot(folder, step, make_network(config), config, None if step == 10 else 2.0 * step)
     return config, folder
 
 
@@ -333,4 +334,6 @@ def test_the_curves_at_their_fractions_are_logged_and_the_last_is_the_rows_evalu
     (run_id,) = mlflow.search_runs(experiment_names=["ia_bench"])["run_id"]
     history = mlflow.MlflowClient().get_metric_history(run_id, "curve_inters_pct")
     assert sorted(m.step for m in history) == [10, 30]
+    wall = mlflow.MlflowClient().get_metric_history(run_id, "curve_rl_wall_s")
+    assert [(m.step, m.value) for m in wall] == [(30, 60.0)]  # the snapshot at 10 has no wall time
     assert len(list((tmp_path / ".ia_bench_cache").glob("evaluation/*/records.csv"))) == 2

@@ -37,7 +37,7 @@ from ia_bench.evaluation.protocol import Protocol, evaluate
 from ia_bench.evaluation.suites import Suite, load_suite
 from ia_bench.pipeline import cache, termination, tracking
 from ia_bench.rl.actions import ActionSet
-from ia_bench.rl.snapshots import load_config, snapshot_steps
+from ia_bench.rl.snapshots import load_config, snapshot_path, snapshot_steps, snapshot_wall_s
 from ia_bench.sim.spec import TownSpec, TrafficSpec, WorldSpec, town_spec
 from ia_bench.sim.town import build_town
 from ia_bench.vocab import CAMERA_TORSOS
@@ -350,11 +350,16 @@ def curve_steps(folder: Path, fractions: tuple[float, ...] | None) -> list[int]:
 
 
 def _curves(agent: PolicySpec, protocol: Protocol, steps: list[int], root: Path) -> None:
-    """The bags ending at ``steps`` on the protocol: ``curve_<metric>`` at each actor step."""
+    """The bags ending at ``steps`` on the protocol: ``curve_<metric>`` at each actor step, and
+    ``curve_rl_wall_s``, the seconds the train loop had run by then, where the snapshot knows."""
     for step in steps:
         records, _ = cached_evaluation(replace(agent, step=step), protocol, f"curve@{step}", root)
         result = aggregate(records)
-        mlflow.log_metrics({f"{tracking.CURVE}{k}": result[k] for k in REPORTED}, step=step)
+        curve = {k: result[k] for k in REPORTED}
+        wall_s = snapshot_wall_s(snapshot_path(Path(agent.agent), step))
+        if wall_s is not None:
+            curve[tracking.RL_WALL] = wall_s
+        mlflow.log_metrics({f"{tracking.CURVE}{k}": v for k, v in curve.items()}, step=step)
 
 
 def _print_row(name: str, scores: dict[str, float], trained_under: dict[str, str]) -> None:

@@ -70,5 +70,7 @@ def train_stage(config: ActorConfig, folder: Path, data_folder: Path | None = No
         "train_snapshots": float(len(snapshots)),
         "replay_pixel_stack_bytes": float(PIXEL_STACK_BYTES),
     }
+    if progress.wall_s is not None:  # the RL phase's wall time, its segments summed
+        metrics["train_wall_s"] = progress.wall_s
     mlflow.log_metrics(metrics)
     return metrics

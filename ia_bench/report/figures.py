@@ -19,7 +19,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
 from ia_bench.camera.samples import LABEL_RGB
-from ia_bench.pipeline.tracking import CURVE, SAMPLE_GRID
+from ia_bench.pipeline.tracking import CURVE, RL_WALL, SAMPLE_GRID
 from ia_bench.report.runs import TRAINING, Runs
 from ia_bench.report.tables import DEFAULTS, scales, select
 from ia_bench.vocab import SemanticClass
@@ -49,6 +49,15 @@ def _latest_per_seed(jobs: pd.DataFrame) -> pd.DataFrame:
     return jobs.sort_values("start_time").groupby("seed").tail(1)
 
 
+def _over_wall_time(runs: Runs, run_id: str, metric: str) -> pd.DataFrame:
+    """A run's curve of ``metric`` with, as its ``step``, the hours of RL its snapshots had had
+    (``curve_rl_wall_s``); empty for an agent begun before they were recorded."""
+    values = _series(runs, run_id, f"{CURVE}{metric}")
+    wall = _series(runs, run_id, f"{CURVE}{RL_WALL}").rename(columns={"value": "wall_s"})
+    joined = values.merge(wall, on="step")
+    return pd.DataFrame({"step": joined["wall_s"] / 3600.0, "value": joined["value"]})
+
+
 def _band(ax: Axes, series: list[pd.DataFrame], label: str, **style) -> None:
     """The mean over seeds with the seeds' min-max as a band; each seed is interpolated onto
     the union of the seeds' steps within its own range, so a mean never mixes seeds logged at
@@ -62,8 +71,8 @@ def _band(ax: Axes, series: list[pd.DataFrame], label: str, **style) -> None:
     ax.fill_between(steps, np.nanmin(grid, axis=0), np.nanmax(grid, axis=0), color=line.get_color(), alpha=0.2)
 
 
-def _finish(ax: Axes, title: str, ylabel: str) -> None:
-    ax.set(title=title, xlabel="actor steps", ylabel=ylabel)
+def _finish(ax: Axes, title: str, ylabel: str, xlabel: str = "actor steps") -> None:
+    ax.set(title=title, xlabel=xlabel, ylabel=ylabel)
     if ax.lines:
         ax.legend(fontsize=7)
     else:
@@ -76,28 +85,30 @@ def _having(jobs: pd.DataFrame, metric: str) -> pd.DataFrame:
 
 def figure7(runs: Runs) -> Figure:
     """Inters., TL and Ped. of every snapshot's bag against actor steps, per encoder (the
-    paper's Figure 7 has the Inters. row), a row per metric and a column per scale."""
+    paper's Figure 7 has the Inters. row), a row per metric and a column per scale; and
+    Inters. against the hours of RL (the paper: the RL-only encoders take longer per step),
+    the supervised phase not counted."""
     shown = scales(runs)
-    fig = Figure(figsize=(max(5.5 * len(shown), 9.0), 3.4 * len(CURVES)), layout="constrained")
+    rows = [(metric, label, False) for metric, label in CURVES] + [(CURVES[0][0], CURVES[0][1], True)]
+    fig = Figure(figsize=(max(5.5 * len(shown), 9.0), 3.4 * len(rows)), layout="constrained")
     encoders = FROZEN + RL_ONLY + CONTROLS
     jobs = _having(
         select(runs.jobs, {**DEFAULTS, "encoder": lambda j: j["encoder"].isin(encoders)}), "curve_inters_pct"
     )
-    axes = fig.subplots(len(CURVES), len(shown), squeeze=False)
-    for i, (metric, label) in enumerate(CURVES):
+    axes = fig.subplots(len(rows), len(shown), squeeze=False)
+    for i, (metric, label, over_wall_time) in enumerate(rows):
         for j, scale in enumerate(shown):
             for encoder in encoders:
                 chosen = _latest_per_seed(jobs[(jobs["scale"] == scale) & (jobs["encoder"] == encoder)])
-                if len(chosen):
+                if over_wall_time:
+                    series = [_over_wall_time(runs, r, metric) for r in chosen["run_id"]]
+                else:
+                    series = [_series(runs, r, f"{CURVE}{metric}") for r in chosen["run_id"]]
+                series = [s for s in series if len(s)]
+                if series:
                     style = "--" if encoder in RL_ONLY else ":" if encoder in CONTROLS else "-"
-                    _band(
-                        axes[i, j],
-                        [_series(runs, r, f"{CURVE}{metric}") for r in chosen["run_id"]],
-                        encoder,
-                        linestyle=style,
-                        marker=".",
-                    )
-            _finish(axes[i, j], f"scale={scale}", label)
+                    _band(axes[i, j], series, encoder, linestyle=style, marker=".")
+            _finish(axes[i, j], f"scale={scale}", label, "hours of RL" if over_wall_time else "actor steps")
     fig.suptitle(
         "Figure 7: the protocol over training\n"
         "(mean, min-max band over seeds; dashed: RL from pixels; dotted: controls)"

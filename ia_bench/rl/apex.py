@@ -39,6 +39,9 @@ class Progress:
     updates_before: int = 0  # learner updates by then (nonzero after a resume without the replay)
     snapshots: list[int] = field(default_factory=list)
     resumes: int = 0
+    # seconds the train loop has run, summed over its segments (a pause between them not
+    # counted); None for a run begun before it was recorded
+    wall_s: float | None = 0.0
 
     def learner_progress(self, updates: int, update_every: int) -> int:
         """The learner's progress in actor steps (all of them before learning begins: no waiting)."""
@@ -57,6 +60,7 @@ def train(
     """Train (or resume) the agent in ``folder``: checkpoint, snapshots; ``log(metrics, actor_steps)``
     per round. Once ``stop()`` holds (a SIGTERM), the loop checkpoints at the end of its round and
     returns: the next call resumes there."""
+    began = time.perf_counter()  # this segment's wall time counts from here: the resume's load included
     agent, apex = config.agent, config.apex
     folder = Path(folder)
     checkpoint = Checkpoint(folder, config)
@@ -74,6 +78,7 @@ def train(
     torch.manual_seed(config.seed)
     learner = Learner(make_network(config), replay, agent, config.seed)
     progress = checkpoint.restore(learner, replay) or Progress()
+    wall_before = progress.wall_s
     if progress.actor_steps >= agent.steps:  # finished: no actors to start
         return progress
     backend = BACKENDS[apex.backend](config, progress.resumes, replay.written.tolist())
@@ -97,6 +102,8 @@ def train(
                     replay.add(chunk.stream, chunk.first_step, chunk.entries)
                     replay.set_priorities(chunk.stream, chunk.steps, chunk.losses)
                 progress.actor_steps += report.steps
+                if wall_before is not None:
+                    progress.wall_s = wall_before + time.perf_counter() - began
                 if progress.learning_began is None and len(replay) >= agent.learn_start:
                     progress.learning_began, progress.updates_before = progress.actor_steps, learner.updates
                 if not free_running:
@@ -110,7 +117,7 @@ def train(
                 bar.set_postfix_str(f"{rate.updates_per_s:.1f} updates/s", refresh=False)
                 if progress.actor_steps // agent.snapshot_every > len(progress.snapshots):
                     progress.snapshots.append(progress.actor_steps)
-                    save_snapshot(folder, progress.actor_steps, learner.online, config)
+                    save_snapshot(folder, progress.actor_steps, learner.online, config, progress.wall_s)
                 stopping = stop()
                 if progress.actor_steps >= agent.steps or checkpoint.due(progress.actor_steps) or stopping:
                     checkpoint.save(learner, replay, progress)

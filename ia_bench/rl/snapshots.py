@@ -2,7 +2,7 @@
 and a checkpoint to resume from.
 
     config.json                the run's ActorConfig (world, encoder, actions, agent, actors, seed)
-    snapshot-000001000000.pt   online weights at actor step 1M, with the network's signature
+    snapshot-000001000000.pt   online weights at actor step 1M, the network's signature, the seconds of RL by then
     checkpoint.pt              learner (networks, optimiser, generator), counters, [replay]
 
 Both are sealed (``ia_bench.sealed``): written to a temporary name and renamed, so that a
@@ -94,9 +94,12 @@ def snapshot_steps(folder: Path) -> list[int]:
     return sorted(int(p.stem.split("-")[1]) for p in Path(folder).glob("snapshot-*.pt"))
 
 
-def save_snapshot(folder: Path, step: int, network: ConditionalIQN, config) -> Path:
+def save_snapshot(folder: Path, step: int, network: ConditionalIQN, config, wall_s: float | None = None) -> Path:
+    """The online weights at actor ``step``, with the seconds the train loop had run by then
+    (``wall_s``, None where unknown): Figure 7's axis of wall time."""
     path = snapshot_path(folder, step)
-    sealed.save_torch({"step": step, "signature": signature(config), "network": network.state_dict()}, path)
+    state = {"step": step, "signature": signature(config), "network": network.state_dict(), "wall_s": wall_s}
+    sealed.save_torch(state, path)
     return path
 
 
@@ -111,6 +114,12 @@ def load_snapshot(path: Path, config=None) -> tuple[dict, dict]:
             f"{path}: a snapshot of another network ({state['signature']}); this run's is {signature(config)}"
         )
     return state["network"], state["signature"]
+
+
+def snapshot_wall_s(path: Path) -> float | None:
+    """The seconds the train loop had run when it took the snapshot at ``path``; None for a
+    run begun before they were recorded."""
+    return sealed.load_torch(Path(path), mmap=True).get("wall_s")  # mmap: the weights stay on disk
 
 
 def trained_steps(folder: Path) -> int:
@@ -150,6 +159,8 @@ class Checkpoint:
             )
         learner.load_state_dict(state["learner"])
         progress = state["progress"]
+        if "wall_s" not in vars(progress):  # a run begun before its wall time was recorded: unknown
+            progress.wall_s = None
         progress.resumes += 1
         if "replay" in state:
             replay.load_state_dict(state["replay"])
