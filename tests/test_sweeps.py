@@ -48,6 +48,8 @@ def test_each_sweep_file_launches_its_tables_jobs(tmp_path, sweep):
     assert len(runs) == len(expected) and set(got) == expected
     if sweep in ("stability_seeds", "figure7_curves"):
         assert (runs["params.evaluate.curves"] == "True").all()
+    if sweep == "figure7_curves":  # every eighth of the training
+        assert (runs["params.evaluate.curve_at"] == str([k / 8 for k in range(1, 9)])).all()
     if sweep == "stability_seeds":  # the two points only, the last one the rows' own evaluation
         assert (runs["params.evaluate.curve_at"] == "[0.5, 1.0]").all()
         assert (runs["params.evaluate.curve_runs"] == runs["params.evaluate.runs"]).all()
