@@ -137,6 +137,7 @@ def store(tmp_path_factory):
                 **_urban("random", float(seed)),
                 **osc[seed],
                 "val_miou": 0.5 + seed / 100,
+                "train_wall_s": 1000.0 * seed,
             },
             series,
             samples=grid if seed == 1 else None,
@@ -233,6 +234,10 @@ def test_a_table_beside_the_papers_numbers_at_another_scale_says_so(report):
     banner = "Scale smoke, mini: not the paper's"
     assert banner in (report[0] / "table1.md").read_text() and banner in (report[0] / "table1.tex").read_text()
     assert "not the paper's" not in (report[0] / "resources.md").read_text()  # no paper's numbers beside it
+
+
+def test_resources_read_the_rl_phases_wall_time(report):
+    assert _cell(report[0], "resources", "all", "rl_wall")["seeds"] == _seeds({s: 1000.0 * s for s in ALL_INTERS})
 
 
 def test_probes_count_each_encoder_once_and_only_the_heads_it_has(report):
