@@ -39,8 +39,8 @@ class Progress:
     updates_before: int = 0  # learner updates by then (nonzero after a resume without the replay)
     snapshots: list[int] = field(default_factory=list)
     resumes: int = 0
-    # seconds the train loop has run, summed over its segments (a pause between them not
-    # counted); None for a run begun before it was recorded
+    # seconds the train loop has run, summed over its segments from their checkpoints (a pause
+    # between them, and the rounds a kill lost, not counted); None for a run begun before it was recorded
     wall_s: float | None = 0.0
 
     def learner_progress(self, updates: int, update_every: int) -> int:
