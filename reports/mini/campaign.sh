@@ -1,0 +1,34 @@
+#!/usr/bin/env bash
+# The mini scale's campaign (the paper's tables), one sweep a step, in order. Every step resumes
+# from the cache; a step done leaves a marker in $CAMPAIGN_DONE, so a restart goes on where the
+# last one stopped (a killed step resumes from its checkpoints). The pins make each stage's key
+# the same on either CPU kind. Run it in the background from the repository root:
+#   nohup setsid bash reports/mini/campaign.sh > campaign.log 2>&1 &
+# then, per table, the report: python -m ia_bench.report --archive reports/mini/runs --experiment <e> --out reports/mini
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+done_dir=${CAMPAIGN_DONE:-.ia_bench_cache/campaign}
+mkdir -p "$done_dir"
+pins=(scale=mini rl.checkpoint_replay=true pretrain.precision=fp32 rl.encoder_precision=int8)
+
+step() {
+  local name=$1
+  shift
+  [[ -e $done_dir/$name ]] && return 0
+  echo "$(date -u +%FT%TZ) $name: python -m ia_bench -m --config-dir sweeps $* ${pins[*]}"
+  python -m ia_bench -m --config-dir sweeps "$@" "${pins[@]}"
+  touch "$done_dir/$name"
+  echo "$(date -u +%FT%TZ) $name: done"
+}
+
+for seed in 1 2 3; do
+  step "table1_seed$seed" --config-name table1_encoders "seed=$seed"
+done
+step figure7 --config-name figure7_curves seed=2 encoder=all,notl,noseg,random,dqn84,dqn  # seed 2: the first whose snapshots know their wall time
+step table2 --config-name table2_reward_actions seed=1,2
+step stability --config-name stability_seeds seed=1,2,3
+step table3 --config-name table3_generalisation seed=1,2
+step supplementary --config-name supplementary_temporal seed=1
+step table4 --config-name table4_carla_benchmark seed=1
+step oracle --config-name config 'stages=[train,evaluate]' encoder=explicit seed=1,2 mlflow.experiment=oracle_mini
+step figure7_resnet --config-name figure7_curves seed=2 encoder=resnet_scratch  # ~11 h of learner: last
