@@ -6,6 +6,10 @@ from __future__ import annotations
 import dataclasses
 import json
 import shutil
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -443,6 +447,34 @@ def test_a_device_or_runtime_this_machine_lacks_is_a_config_error(monkeypatch):
     assert (
         AgentSpec.from_dict({"encoder_runtime": "auto"}).encoder_runtime == "auto"
     )  # resolved where it runs: torch here
+
+
+# reads the clock every 10 ms for 2.5 s of wall time, then prints the wall and the running seconds
+STOPPED_CHILD = """
+import time
+from ia_bench.rl.clock import RunClock
+clock = RunClock()
+with clock.counting():
+    print("ready", flush=True)
+    while time.perf_counter() - clock.began < 2.5:
+        running = clock.seconds()
+        time.sleep(0.01)
+print(time.perf_counter() - clock.began, running, flush=True)
+"""
+
+
+def test_the_loop_clock_leaves_out_the_time_its_process_stood_stopped():
+    child = subprocess.Popen([sys.executable, "-c", STOPPED_CHILD], stdout=subprocess.PIPE, text=True)
+    assert child.stdout.readline() == "ready\n"
+    time.sleep(0.3)
+    stopped_at = time.perf_counter()
+    child.send_signal(signal.SIGSTOP)
+    time.sleep(1.0)
+    child.send_signal(signal.SIGCONT)
+    stopped = time.perf_counter() - stopped_at
+    wall, running = map(float, child.stdout.readline().split())
+    assert child.wait(timeout=30) == 0
+    assert stopped - 0.05 <= wall - running <= stopped + 0.5  # the pause, and at most a reading's gap more
 
 
 def test_a_killed_run_resumes_from_its_checkpoint(encoder_path, tmp_path, capsys):

@@ -13,7 +13,7 @@ learner updates as fast as it can while the actors play, and no actor ever waits
 
 from __future__ import annotations
 
-import time
+import contextlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,6 +24,7 @@ from tqdm import tqdm
 
 from ia_bench.rl.actor import Report
 from ia_bench.rl.backends import BACKENDS
+from ia_bench.rl.clock import RunClock
 from ia_bench.rl.learner import Learner, make_network
 from ia_bench.rl.replay import PrioritizedReplay
 from ia_bench.rl.snapshots import Checkpoint, save_config, save_snapshot
@@ -40,7 +41,8 @@ class Progress:
     snapshots: list[int] = field(default_factory=list)
     resumes: int = 0
     # seconds the train loop has run, summed over its segments from their checkpoints (a pause
-    # between them, and the rounds a kill lost, not counted); None for a run begun before it was recorded
+    # between them or a SIGSTOP within one, and the rounds a kill lost, not counted); None for a
+    # run begun before it was recorded
     wall_s: float | None = 0.0
 
     def learner_progress(self, updates: int, update_every: int) -> int:
@@ -60,7 +62,7 @@ def train(
     """Train (or resume) the agent in ``folder``: checkpoint, snapshots; ``log(metrics, actor_steps)``
     per round. Once ``stop()`` holds (a SIGTERM), the loop checkpoints at the end of its round and
     returns: the next call resumes there."""
-    began = time.perf_counter()  # this segment's wall time counts from here: the resume's load included
+    clock = RunClock()  # this segment's wall time counts from here: the resume's load included
     agent, apex = config.agent, config.apex
     folder = Path(folder)
     checkpoint = Checkpoint(folder, config)
@@ -83,7 +85,7 @@ def train(
         return progress
     backend = BACKENDS[apex.backend](config, progress.resumes, replay.written.tolist())
     bar = tqdm(total=agent.steps, initial=progress.actor_steps, desc="train", unit="step", disable=not progress_bar)
-    rate = _WallRate(progress.actor_steps, learner.updates)
+    rate = _WallRate(clock, progress.actor_steps, learner.updates)
 
     free_running = apex.backend == "ray" and not apex.synchronised
     learned: list[dict[str, float]] = []  # the learner's updates since the last logged round
@@ -94,7 +96,7 @@ def train(
             or progress.learner_progress(learner.updates, agent.update_every) + apex.lag > progress.actor_steps
         )
 
-    try:
+    with clock.counting(), contextlib.closing(backend), bar:  # on the way out: the bar, the actors, the handler
         while progress.actor_steps < agent.steps:
             learning = progress.learning_began is not None
             for report in backend.rounds(learner.weights, may_run, block=not (free_running and learning)):
@@ -103,7 +105,7 @@ def train(
                     replay.set_priorities(chunk.stream, chunk.steps, chunk.losses)
                 progress.actor_steps += report.steps
                 if wall_before is not None:
-                    progress.wall_s = wall_before + time.perf_counter() - began
+                    progress.wall_s = wall_before + clock.seconds()
                 if progress.learning_began is None and len(replay) >= agent.learn_start:
                     progress.learning_began, progress.updates_before = progress.actor_steps, learner.updates
                 if not free_running:
@@ -125,22 +127,20 @@ def train(
                     return progress
             if free_running and learning:  # the learner as fast as it can while the actors play
                 learned.append(learner.update(_beta(agent, progress.actor_steps)))
-    finally:
-        bar.close()
-        backend.close()
     return progress
 
 
 class _WallRate:
-    """The loop's env steps/s and learner updates/s by the wall clock (actors and learner
+    """The loop's env steps/s and learner updates/s by its clock (actors and learner
     together), over the run so far and since the last report."""
 
-    def __init__(self, steps: int, updates: int):
-        self.start = self.last = (time.perf_counter(), steps, updates)
+    def __init__(self, clock: RunClock, steps: int, updates: int):
+        self.clock = clock
+        self.start = self.last = (clock.seconds(), steps, updates)
         self.updates_per_s = 0.0
 
     def metrics(self, steps: int, updates: int) -> dict[str, float]:
-        now = time.perf_counter()
+        now = self.clock.seconds()
         t0, _, u0 = self.start
         t1, s1, u1 = self.last
         self.last = (now, steps, updates)
