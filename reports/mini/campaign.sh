@@ -21,12 +21,18 @@ step() {
   echo "$(date -u +%FT%TZ) $name: done"
 }
 
-for seed in 1 2 3; do
+# The studies that read a Table 1 agent's snapshots (the stability study's bag at half the
+# training, Figure 7's curves) run beside its seed's table, while the cache holds them: a new
+# machine starts with an empty cache, and a lost agent is trained again. CAMPAIGN_SEEDS orders
+# the seeds (a machine that lost a done seed's agents may take it last, e.g. "2 3 1").
+for seed in ${CAMPAIGN_SEEDS:-1 2 3}; do
   step "table1_seed$seed" --config-name table1_encoders "seed=$seed"
+  step "stability_seed$seed" --config-name stability_seeds "seed=$seed"
+  if [[ $seed == 2 ]]; then  # seed 2: the first whose snapshots know their wall time
+    step figure7 --config-name figure7_curves seed=2 encoder=all,notl,noseg,random,dqn84,dqn
+  fi
 done
-step figure7 --config-name figure7_curves seed=2 encoder=all,notl,noseg,random,dqn84,dqn  # seed 2: the first whose snapshots know their wall time
 step table2 --config-name table2_reward_actions seed=1,2
-step stability --config-name stability_seeds seed=1,2,3
 step table3 --config-name table3_generalisation seed=1,2
 step supplementary --config-name supplementary_temporal seed=1
 step table4 --config-name table4_carla_benchmark seed=1
