@@ -135,6 +135,8 @@ def test_supervised_phase_collects_once_and_trains_each_encoder(tmp_path):
     assert runs.set_index("tags.encoder").loc[["all", "random"], "tags.cache_collect"].tolist() == ["built", "hit"]
     assert runs["tags.test_dataset_key"].nunique() == 1 and runs["metrics.test_miou_static"].notna().all()
     assert runs["tags.encoder_key"].nunique() == 2 and runs["tags.pretrain_precision"].eq("fp32").all()
+    wall = runs.set_index("tags.encoder")["metrics.pretrain_wall_s"]
+    assert wall["all"] > 0 and wall["random"] == 0  # the encoder's training seconds; the random one has none
     for run_id in runs["run_id"]:
         assert {"encoder.pt", "samples.png", "confusion.csv", "probes.npz"} <= {
             a.path for a in mlflow.MlflowClient().list_artifacts(run_id)

@@ -12,7 +12,7 @@ from ia_bench.pipeline import schema
 
 # docs/architecture.md's import rule, bottom first: a module imports only from its own room and those below
 LAYERS = (
-    ("vocab", "sealed", "config", "precision"),
+    ("vocab", "sealed", "config", "precision", "clock"),
     ("sim",),
     ("camera",),
     ("env",),

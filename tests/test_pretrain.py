@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import itertools
 import math
+import shutil
+import time
 from dataclasses import replace
 
 import numpy as np
@@ -435,6 +437,33 @@ def test_a_run_killed_within_an_epoch_resumes_at_its_last_batch_checkpoint(data,
     # epoch 1's first two batches are not redone
     assert per_epoch >= 3 and batches == list(range(2, spec.epochs * per_epoch))
     assert resumed == uninterrupted
+
+
+def test_a_checkpoint_keeps_the_trainings_seconds_summed_over_its_segments(data, tmp_path, monkeypatch):
+    """Resumed, a run's seconds go on from the killed run's; resumed from a checkpoint of before
+    they were kept, they stay unknown rather than count the last segment alone."""
+    variant = EncoderVariant.preset("noseg")
+    monkeypatch.setattr(training, "CHECKPOINT_EVERY_BATCHES", 2)
+    save = training.save_model
+
+    def killed_after_first_checkpoint(*args, **kwargs):
+        save(*args, **kwargs)
+        raise KeyboardInterrupt
+
+    with monkeypatch.context() as patch:
+        patch.setattr(training, "save_model", killed_after_first_checkpoint)
+        with pytest.raises(KeyboardInterrupt):
+            train(*data, tmp_path / "killed", 64, variant, FAST)
+    killed = sealed.load_torch(tmp_path / "killed" / CHECKPOINT)
+    shutil.copytree(tmp_path / "killed", tmp_path / "older")
+    sealed.save_torch({k: v for k, v in killed.items() if k != "wall_s"}, tmp_path / "older" / CHECKPOINT)
+    began = time.perf_counter()
+    train(*data, tmp_path / "killed", 64, variant, FAST)
+    segment = time.perf_counter() - began
+    train(*data, tmp_path / "older", 64, variant, FAST)
+    resumed, older = (sealed.load_torch(tmp_path / n / CHECKPOINT)["wall_s"] for n in ("killed", "older"))
+    assert killed["wall_s"] > 0 and segment < resumed <= killed["wall_s"] + segment  # more than its last segment
+    assert older is None
 
 
 def test_a_dropped_sigterm_stops_the_pretrain_stage_at_its_next_checkpoint(

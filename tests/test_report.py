@@ -25,7 +25,7 @@ import pytest
 from ia_bench.evaluation.benchmark import BENCHMARKS
 from ia_bench.pipeline.tracking import experiment_id
 from ia_bench.report.__main__ import main
-from ia_bench.report.figures import figure7, samples
+from ia_bench.report.figures import HOURS, figure7, samples
 from ia_bench.report.runs import ReportError, load, metadata
 from ia_bench.report.stats import bootstrap_ci
 from ia_bench.report.tables import TABLES, build, table_named
@@ -137,6 +137,7 @@ def store(tmp_path_factory):
                 **_urban("random", float(seed)),
                 **osc[seed],
                 "val_miou": 0.5 + seed / 100,
+                "pretrain_wall_s": 1800.0,  # the encoder's training, half an hour
                 "train_wall_s": 1000.0 * seed,
             },
             series,
@@ -236,8 +237,9 @@ def test_a_table_beside_the_papers_numbers_at_another_scale_says_so(report):
     assert "not the paper's" not in (report[0] / "resources.md").read_text()  # no paper's numbers beside it
 
 
-def test_resources_read_the_rl_phases_wall_time(report):
+def test_resources_read_the_encoders_and_the_rl_phases_wall_time(report):
     assert _cell(report[0], "resources", "all", "rl_wall")["seeds"] == _seeds({s: 1000.0 * s for s in ALL_INTERS})
+    assert _cell(report[0], "resources", "all", "pretrain_wall")["seeds"] == _seeds(dict.fromkeys(ALL_INTERS, 1800.0))
 
 
 def test_probes_count_each_encoder_once_and_only_the_heads_it_has(report):
@@ -336,15 +338,30 @@ def test_figure7_draws_inters_tl_and_ped_of_every_snapshot_over_the_seeds(store)
         assert values[-1] == pytest.approx(of(CURVES[1][1000]))  # seed 2 ends at 900: seed 1 alone
 
 
-def test_figure7_draws_inters_over_the_hours_of_rl_of_the_agents_that_recorded_them(store):
-    fig = figure7(load(store, ["table1_encoders"]))
-    (wall,) = [ax for ax in fig.axes if ax.get_title() == "scale=smoke" and ax.get_xlabel() == "hours of RL"]
+def _hours_axis(fig):
+    (wall,) = [ax for ax in fig.axes if ax.get_title() == "scale=smoke" and ax.get_xlabel() == HOURS]
     assert wall.get_ylabel() == "Inters. (%)"
-    (line,) = [line for line in wall.lines if line.get_label().startswith("all ")]
-    assert line.get_label() == "all (n=1)"  # seed 2's snapshots have no wall time: not drawn here
-    hours, values = line.get_data()
-    assert hours.tolist() == pytest.approx([3.6 * s / 3600 for s in CURVES[1]])
+    return {line.get_label(): line.get_data() for line in wall.lines}
+
+
+def test_figure7_draws_inters_over_the_hours_of_the_supervised_phase_and_rl_where_recorded(store):
+    lines = _hours_axis(figure7(load(store, ["table1_encoders"])))
+    hours, values = lines["all (n=1)"]  # seed 2's snapshots have no wall time: not drawn here
+    assert hours.tolist() == pytest.approx([(1800.0 + 3.6 * s) / 3600 for s in CURVES[1]])  # its encoder's, then RL's
     assert values.tolist() == list(CURVES[1].values())
+
+
+def test_figure7_over_hours_leaves_out_an_encoder_of_unknown_training_time_not_one_without_training(tmp_path):
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    mlflow.set_tracking_uri(uri)
+    figure = experiment_id("figure7_curves", uri)
+    series = {"curve_inters_pct": {500: 1.0, 1000: 2.0}, "curve_rl_wall_s": {500: 900.0, 1000: 1800.0}}
+    _job(figure, None, _tags("notl", 1), _urban("agent", 2.0), series)  # trained before its time was kept
+    _job(figure, None, _tags("dqn", 1), _urban("agent", 2.0), series)  # RL alone: no supervised phase
+    _job(figure, None, _tags("noseg", 1), {**_urban("agent", 2.0), "pretrain_wall_s": 3600.0}, series)
+    lines = _hours_axis(figure7(load(uri, ["figure7_curves"])))
+    assert sorted(lines) == ["dqn (n=1)", "noseg (n=1)"]
+    assert lines["dqn (n=1)"][0].tolist() == [0.25, 0.5] and lines["noseg (n=1)"][0].tolist() == [1.25, 1.5]
 
 
 def test_generalisation_rows_by_training_towns_and_eval_suite(report):

@@ -452,7 +452,7 @@ def test_a_device_or_runtime_this_machine_lacks_is_a_config_error(monkeypatch):
 # reads the clock every 10 ms for 2.5 s of wall time, then prints the wall and the running seconds
 STOPPED_CHILD = """
 import time
-from ia_bench.rl.clock import RunClock
+from ia_bench.clock import RunClock
 clock = RunClock()
 with clock.counting():
     print("ready", flush=True)

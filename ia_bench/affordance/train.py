@@ -33,6 +33,7 @@ from ia_bench.affordance.model import (
     affordance_loss,
     frames_tensor,
 )
+from ia_bench.clock import RunClock
 from ia_bench.config import ConfigError, check_field, identity_fields, spec_from_dict
 from ia_bench.precision import AUTO, PRECISIONS, resolve_precision
 from ia_bench.sim.world import LIGHT_TYPES
@@ -396,9 +397,15 @@ def train(
     model = AffordanceModel(resolution, variant)
     history: list[dict[str, float]] = []
     state, position = None, None
+    clock = RunClock()  # this segment's training time counts from here
+    wall_before = 0.0  # the seconds of the segments before: None where a checkpoint of before they were kept
     if path.exists():
         model, state = load_model(path, resolution, variant)
-        history, position = state["history"], state.get("position")
+        history, position, wall_before = state["history"], state.get("position"), state.get("wall_s")
+
+    def wall_s() -> float | None:
+        return None if wall_before is None else wall_before + clock.seconds()
+
     model.to(spec.device, memory_format=spec.memory_format)  # before the optimiser: it updates these tensors
     # fused: one pass over the ~50M weights, most of them the FC heads' 8192 x 1024 layers
     # (measured on 2 cores: 35 ms a step, against 160 ms for the per-tensor loop)
@@ -419,53 +426,55 @@ def train(
     )
     if light_weights is not None:
         light_weights = light_weights.to(spec.device)
-    for epoch in range(len(history), epochs):
-        model.train()
-        order = torch.randperm(n, generator=torch.Generator().manual_seed(spec.seed * 1000 + epoch)).numpy()
-        batches = range(0, n, spec.batch_size)
-        # Killed within this epoch: its seeded order and the step's learning rate are those of
-        # an unbroken run, so skipping the batches done resumes it exactly.
-        done, running = (
-            (position["batches"], position["running"]) if position and position["epoch"] == epoch else (0, 0.0)
-        )
-        bar = tqdm(
-            total=len(batches),
-            initial=done,
-            desc=f"pretrain {variant.name} epoch {epoch + 1}/{epochs}",
-            unit="batch",
-            leave=False,
-        )
-        for i in range(done, len(batches)):
-            start = batches[i]
-            for group in optimiser.param_groups:
-                group["lr"] = spec.learning_rate(epoch * len(batches) + i, epochs * len(batches))
-            batch = batch_tensors(
-                train_arrays, order[start : start + spec.batch_size], variant, spec.device, spec.memory_format
+    with clock.counting():  # a SIGSTOP between batches is not training time
+        for epoch in range(len(history), epochs):
+            model.train()
+            order = torch.randperm(n, generator=torch.Generator().manual_seed(spec.seed * 1000 + epoch)).numpy()
+            batches = range(0, n, spec.batch_size)
+            # Killed within this epoch: its seeded order and the step's learning rate are those of
+            # an unbroken run, so skipping the batches done resumes it exactly.
+            done, running = (
+                (position["batches"], position["running"]) if position and position["epoch"] == epoch else (0, 0.0)
             )
-            with spec.autocast():
-                out = model(batch["frames"], batch["command"])
-            loss = affordance_loss(
-                {k: v.float() for k, v in out.items()}, batch, variant, class_weights, light_weights
-            )["total"]
-            optimiser.zero_grad(set_to_none=True)
-            loss.backward()
-            optimiser.step()
-            running += loss.item()
-            bar.update()
-            if (i + 1) % CHECKPOINT_EVERY_BATCHES == 0 and i + 1 < len(batches):
-                save_model(path, model, optimiser, history, {"epoch": epoch, "batches": i + 1, "running": running})
-                checkpointed()
-        bar.close()
-        history.append(
-            {"epoch": epoch + 1, "train_loss": running / len(batches), **evaluate(model, val_arrays, spec=spec)}
-        )
-        # The last epoch's checkpoint is the encoder: no run resumes from it, so it leaves out
-        # Adam's two moments (two thirds of its bytes: 575 MB -> 190 MB at 64x64, measured).
-        save_model(path, model, optimiser if epoch + 1 < epochs else None, history)
-        checkpointed()
+            bar = tqdm(
+                total=len(batches),
+                initial=done,
+                desc=f"pretrain {variant.name} epoch {epoch + 1}/{epochs}",
+                unit="batch",
+                leave=False,
+            )
+            for i in range(done, len(batches)):
+                start = batches[i]
+                for group in optimiser.param_groups:
+                    group["lr"] = spec.learning_rate(epoch * len(batches) + i, epochs * len(batches))
+                batch = batch_tensors(
+                    train_arrays, order[start : start + spec.batch_size], variant, spec.device, spec.memory_format
+                )
+                with spec.autocast():
+                    out = model(batch["frames"], batch["command"])
+                loss = affordance_loss(
+                    {k: v.float() for k, v in out.items()}, batch, variant, class_weights, light_weights
+                )["total"]
+                optimiser.zero_grad(set_to_none=True)
+                loss.backward()
+                optimiser.step()
+                running += loss.item()
+                bar.update()
+                if (i + 1) % CHECKPOINT_EVERY_BATCHES == 0 and i + 1 < len(batches):
+                    position = {"epoch": epoch, "batches": i + 1, "running": running}
+                    save_model(path, model, optimiser, history, position, wall_s())
+                    checkpointed()
+            bar.close()
+            history.append(
+                {"epoch": epoch + 1, "train_loss": running / len(batches), **evaluate(model, val_arrays, spec=spec)}
+            )
+            # The last epoch's checkpoint is the encoder: no run resumes from it, so it leaves out
+            # Adam's two moments (two thirds of its bytes: 575 MB -> 190 MB at 64x64, measured).
+            save_model(path, model, optimiser if epoch + 1 < epochs else None, history, wall_s=wall_s())
+            checkpointed()
     if not path.exists():  # the random encoder: its frozen initial weights
         history.append({"epoch": 0, **evaluate(model, val_arrays, spec=spec)})
-        save_model(path, model, None, history)
+        save_model(path, model, None, history, wall_s=0.0)  # no supervised phase
     return history
 
 
@@ -475,9 +484,12 @@ def save_model(
     optimiser: torch.optim.Optimizer | None = None,
     history: list | None = None,
     position: dict | None = None,
+    wall_s: float | None = None,
 ) -> None:
     """A checkpoint ``load_model`` reads (and ``train`` resumes from, given the optimiser; at
-    ``position``, ``{"epoch", "batches", "running"}``, where it stopped within an epoch)."""
+    ``position``, ``{"epoch", "batches", "running"}``, where it stopped within an epoch), with
+    the training's seconds so far (``wall_s``, its segments summed; None where unknown): the
+    supervised phase's share of Figure 7's hours."""
     weights = {
         k: v.cpu().contiguous() for k, v in model.state_dict().items()
     }  # in the default layout, whatever training's
@@ -487,6 +499,7 @@ def save_model(
             "optimizer": optimiser.state_dict() if optimiser else None,
             "history": history or [],
             "position": position,
+            "wall_s": wall_s,
             "signature": _signature(model.resolution, model.variant),
         },
         Path(path),

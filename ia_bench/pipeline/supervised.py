@@ -138,8 +138,10 @@ def train_and_measure(
     # Trained: the probes read the training split's stacks once, in order, so they stream
     # from disk, and the 12.7 GB in memory at the mini scale make room for the features.
     train_arrays["images"] = streamed_stacks(data_folder, "train")
-    model, _ = load_model(folder / CHECKPOINT, resolution, variant)
+    model, state = load_model(folder / CHECKPOINT, resolution, variant)
     metrics = {k: float(v) for k, v in history[-1].items() if k != "epoch"}
+    if state.get("wall_s") is not None:  # the training's seconds (unknown for an encoder trained before they were kept)
+        metrics["pretrain_wall_s"] = float(state["wall_s"])
     splits = {"validation": val_arrays}
     if test_folder is not None:
         splits["test"] = load(test_folder, "all")

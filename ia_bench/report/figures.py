@@ -26,6 +26,8 @@ from ia_bench.vocab import SemanticClass
 
 FROZEN = ("random", "notl", "noseg", "all", "one_in_one_out", "four_in_one_out", "unet_skip")
 RL_ONLY = ("dqn84", "dqn", "resnet_scratch")  # Figure 7's encoders trained by RL alone (dashed)
+UNSUPERVISED = ("random", *RL_ONLY)  # no supervised phase: their hours are RL's alone
+PRETRAIN_WALL = "pretrain_wall_s"  # the job's encoder's training seconds (the pretrain stage's metric)
 CONTROLS = (
     "explicit",
     "predicted",
@@ -37,6 +39,7 @@ CURVES = (
     ("ped_pct", "Ped. (%)"),
 )  # the paper's figure: Inters. alone
 VARIANT_AXES = ("encoder", "reward", "actions", "train_towns", "traffic")
+HOURS = "hours of training (supervised, then RL)"
 BINS = 50  # training curves are logged at irregular steps: averaged in this many bins of the run's length
 
 
@@ -49,13 +52,18 @@ def _latest_per_seed(jobs: pd.DataFrame) -> pd.DataFrame:
     return jobs.sort_values("start_time").groupby("seed").tail(1)
 
 
-def _over_wall_time(runs: Runs, run_id: str, metric: str) -> pd.DataFrame:
-    """A run's curve of ``metric`` with, as its ``step``, the hours of RL its snapshots had had
-    (``curve_rl_wall_s``); empty for an agent begun before they were recorded."""
-    values = _series(runs, run_id, f"{CURVE}{metric}")
-    wall = _series(runs, run_id, f"{CURVE}{RL_WALL}").rename(columns={"value": "wall_s"})
+def _over_wall_time(runs: Runs, job: pd.Series, metric: str) -> pd.DataFrame:
+    """A job's curve of ``metric`` with, as its ``step``, the hours of training its snapshots
+    had had: its encoder's supervised phase (``pretrain_wall_s``; none for an encoder without
+    one), then their RL (``curve_rl_wall_s``). Empty where either is unknown: an agent begun
+    before its RL time was recorded, an encoder trained before its time was."""
+    supervised_s = 0.0 if job["encoder"] in UNSUPERVISED else job.get(PRETRAIN_WALL, np.nan)
+    if pd.isna(supervised_s):
+        return pd.DataFrame({"step": [], "value": []})
+    values = _series(runs, job["run_id"], f"{CURVE}{metric}")
+    wall = _series(runs, job["run_id"], f"{CURVE}{RL_WALL}").rename(columns={"value": "wall_s"})
     joined = values.merge(wall, on="step")
-    return pd.DataFrame({"step": joined["wall_s"] / 3600.0, "value": joined["value"]})
+    return pd.DataFrame({"step": (supervised_s + joined["wall_s"]) / 3600.0, "value": joined["value"]})
 
 
 def _band(ax: Axes, series: list[pd.DataFrame], label: str, **style) -> None:
@@ -86,8 +94,9 @@ def _having(jobs: pd.DataFrame, metric: str) -> pd.DataFrame:
 def figure7(runs: Runs) -> Figure:
     """Inters., TL and Ped. of every snapshot's bag against actor steps, per encoder (the
     paper's Figure 7 has the Inters. row), a row per metric and a column per scale; and
-    Inters. against the hours of RL (the paper: the RL-only encoders take longer per step),
-    the supervised phase not counted."""
+    Inters. against the hours of training, the supervised phase included, as the paper
+    compares them (its RL-only encoders took 50% and 200% longer "even considering the time
+    used for the supervised phase")."""
     shown = scales(runs)
     rows = [(metric, label, False) for metric, label in CURVES] + [(CURVES[0][0], CURVES[0][1], True)]
     fig = Figure(figsize=(max(5.5 * len(shown), 9.0), 3.4 * len(rows)), layout="constrained")
@@ -101,14 +110,14 @@ def figure7(runs: Runs) -> Figure:
             for encoder in encoders:
                 chosen = _latest_per_seed(jobs[(jobs["scale"] == scale) & (jobs["encoder"] == encoder)])
                 if over_wall_time:
-                    series = [_over_wall_time(runs, r, metric) for r in chosen["run_id"]]
+                    series = [_over_wall_time(runs, job, metric) for _, job in chosen.iterrows()]
                 else:
                     series = [_series(runs, r, f"{CURVE}{metric}") for r in chosen["run_id"]]
                 series = [s for s in series if len(s)]
                 if series:
                     style = "--" if encoder in RL_ONLY else ":" if encoder in CONTROLS else "-"
                     _band(axes[i, j], series, encoder, linestyle=style, marker=".")
-            _finish(axes[i, j], f"scale={scale}", label, "hours of RL" if over_wall_time else "actor steps")
+            _finish(axes[i, j], f"scale={scale}", label, HOURS if over_wall_time else "actor steps")
     fig.suptitle(
         "Figure 7: the protocol over training\n"
         "(mean, min-max band over seeds; dashed: RL from pixels; dotted: controls)"

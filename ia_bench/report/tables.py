@@ -289,13 +289,15 @@ TABLES: tuple[Table, ...] = (
     ),
     Table(
         "resources",
-        "Resources: replay memory per transition against a pixel stack, throughput, the RL phase's wall time",
+        "Resources: replay memory per transition against a pixel stack, throughput, the encoder's and the RL"
+        " phase's wall time",
         encoder_rows({e: e for e in ("all", "notl", "noseg", "random", "dqn84", "dqn", "resnet_scratch")}),
         (
             Column("replay_bytes", "replay B/transition", ("replay_bytes_per_transition",), digits=0),
             Column("pixel_bytes", "pixel stack B", ("replay_pixel_stack_bytes",), digits=0),
             Column("actor_rate", "actor steps/s", ("actor_steps_per_s",)),
             Column("learner_rate", "learner updates/s", ("learner_updates_per_s",), digits=2),
+            Column("pretrain_wall", "encoder training (s)", ("pretrain_wall_s",), digits=0, higher_is_better=False),
             Column("rl_wall", "RL wall time (s)", ("train_wall_s",), digits=0, higher_is_better=False),
         ),
     ),

@@ -22,9 +22,9 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from ia_bench.clock import RunClock
 from ia_bench.rl.actor import Report
 from ia_bench.rl.backends import BACKENDS
-from ia_bench.rl.clock import RunClock
 from ia_bench.rl.learner import Learner, make_network
 from ia_bench.rl.replay import PrioritizedReplay
 from ia_bench.rl.snapshots import Checkpoint, save_config, save_snapshot

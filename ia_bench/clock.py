@@ -1,11 +1,12 @@
-"""The train loop's clock: wall seconds, less the time its process stood stopped.
+"""The training loops' clock: wall seconds, less the time their process stood stopped.
 
-Figure 7 puts agents side by side over hours of RL, so a run's seconds must be the loop's
-own. A job stopped by SIGSTOP (a campaign paused for a benchmark, a job suspended from its
-shell) and continued later would otherwise count the pause as training: the monotonic clock
-runs on while a process is stopped. The process cannot see the stop itself, only the SIGCONT
-that ends it, so a pause is counted from the loop's last reading before it (the end of the
-round it was in; at most one round's work is dropped with it) to the SIGCONT.
+Figure 7 puts agents side by side over hours of training (the encoder's supervised phase, then
+RL), so a run's seconds must be the loop's own. A job stopped by SIGSTOP (a campaign paused
+for a benchmark, a job suspended from its shell) and continued later would otherwise count the
+pause as training: the monotonic clock runs on while a process is stopped. The process cannot
+see the stop itself, only the SIGCONT that ends it, so a pause is counted from the loop's last
+reading before it (the end of the round or batch it was in; at most that much work is dropped
+with it) to the SIGCONT.
 """
 
 from __future__ import annotations
