@@ -1,6 +1,7 @@
 # Figure 7: Inters. over training for frozen encoders (implicit affordances) and for encoders
 # trained by RL alone from pixels (DQN at 84x84, DQN at full size, ResNet-18), the bag at every
-# eighth of the training evaluated (curve_inters_pct, over actor steps and hours of RL):
+# eighth of the training evaluated (curve_inters_pct, over actor steps and over hours of training:
+# the encoder's supervised phase, then RL):
 #   python -m ia_bench -m --config-dir sweeps --config-name figure7_curves [scale=mini]
 defaults:
   - config
