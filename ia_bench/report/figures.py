@@ -26,7 +26,7 @@ from ia_bench.vocab import SemanticClass
 
 FROZEN = ("random", "notl", "noseg", "all", "one_in_one_out", "four_in_one_out", "unet_skip")
 RL_ONLY = ("dqn84", "dqn", "resnet_scratch")  # Figure 7's encoders trained by RL alone (dashed)
-UNSUPERVISED = ("random", *RL_ONLY)  # no supervised phase: their hours are RL's alone
+UNSUPERVISED = ("random", "explicit", *RL_ONLY)  # no supervised phase (explicit: the ground truth): RL's hours alone
 PRETRAIN_WALL = "pretrain_wall_s"  # the job's encoder's training seconds (the pretrain stage's metric)
 CONTROLS = (
     "explicit",
