@@ -410,12 +410,9 @@ def test_a_killed_run_resumes_from_its_last_epoch(data, uninterrupted, tmp_path,
     assert all(p.is_contiguous() for p in load_model(tmp_path / "killed" / CHECKPOINT)[0].parameters())
 
 
-def test_a_run_killed_within_an_epoch_resumes_at_its_last_batch_checkpoint(data, uninterrupted, tmp_path, monkeypatch):
-    """The mini preset trains one epoch: killed after a mid-epoch checkpoint, a run redoes
-    none of the batches before it and ends where an uninterrupted run does (one that never
-    checkpointed within an epoch: the checkpoints change nothing)."""
-    variant, spec = EncoderVariant.preset("noseg"), RESUMED
-    monkeypatch.setattr(training, "CHECKPOINT_EVERY_BATCHES", 2)  # the first after batch 2 of epoch 1
+def _kill_after_first_batch_checkpoint(data, folder, variant, spec, monkeypatch) -> None:
+    """Train with a checkpoint every 2 batches, killed just after the first (batch 2 of epoch 1)."""
+    monkeypatch.setattr(training, "CHECKPOINT_EVERY_BATCHES", 2)
     save = training.save_model
 
     def killed_after_first_checkpoint(*args, **kwargs):
@@ -425,7 +422,15 @@ def test_a_run_killed_within_an_epoch_resumes_at_its_last_batch_checkpoint(data,
     with monkeypatch.context() as patch:
         patch.setattr(training, "save_model", killed_after_first_checkpoint)
         with pytest.raises(KeyboardInterrupt):
-            train(*data, tmp_path / "killed", 64, variant, spec)
+            train(*data, folder, 64, variant, spec)
+
+
+def test_a_run_killed_within_an_epoch_resumes_at_its_last_batch_checkpoint(data, uninterrupted, tmp_path, monkeypatch):
+    """The mini preset trains one epoch: killed after a mid-epoch checkpoint, a run redoes
+    none of the batches before it and ends where an uninterrupted run does (one that never
+    checkpointed within an epoch: the checkpoints change nothing)."""
+    variant, spec = EncoderVariant.preset("noseg"), RESUMED
+    _kill_after_first_batch_checkpoint(data, tmp_path / "killed", variant, spec, monkeypatch)
     position = torch.load(tmp_path / "killed" / CHECKPOINT, weights_only=False)["position"]
     assert (position["epoch"], position["batches"]) == (0, 2)
     batches, learning_rate = [], TrainSpec.learning_rate  # asked once per training batch
@@ -443,17 +448,7 @@ def test_a_checkpoint_keeps_the_trainings_seconds_summed_over_its_segments(data,
     """Resumed, a run's seconds go on from the killed run's; resumed from a checkpoint of before
     they were kept, they stay unknown rather than count the last segment alone."""
     variant = EncoderVariant.preset("noseg")
-    monkeypatch.setattr(training, "CHECKPOINT_EVERY_BATCHES", 2)
-    save = training.save_model
-
-    def killed_after_first_checkpoint(*args, **kwargs):
-        save(*args, **kwargs)
-        raise KeyboardInterrupt
-
-    with monkeypatch.context() as patch:
-        patch.setattr(training, "save_model", killed_after_first_checkpoint)
-        with pytest.raises(KeyboardInterrupt):
-            train(*data, tmp_path / "killed", 64, variant, FAST)
+    _kill_after_first_batch_checkpoint(data, tmp_path / "killed", variant, FAST, monkeypatch)
     killed = sealed.load_torch(tmp_path / "killed" / CHECKPOINT)
     shutil.copytree(tmp_path / "killed", tmp_path / "older")
     sealed.save_torch({k: v for k, v in killed.items() if k != "wall_s"}, tmp_path / "older" / CHECKPOINT)
