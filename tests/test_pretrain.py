@@ -450,15 +450,17 @@ def test_a_checkpoint_keeps_the_trainings_seconds_summed_over_its_segments(data,
     variant = EncoderVariant.preset("noseg")
     _kill_after_first_batch_checkpoint(data, tmp_path / "killed", variant, FAST, monkeypatch)
     killed = sealed.load_torch(tmp_path / "killed" / CHECKPOINT)
+    assert killed["wall_s"] > 0
     shutil.copytree(tmp_path / "killed", tmp_path / "older")
     sealed.save_torch({k: v for k, v in killed.items() if k != "wall_s"}, tmp_path / "older" / CHECKPOINT)
+    before_s = 1000.0  # as if the first segment had run that long: the sum stands out from the last segment alone
+    sealed.save_torch({**killed, "wall_s": before_s}, tmp_path / "killed" / CHECKPOINT)
     began = time.perf_counter()
     train(*data, tmp_path / "killed", 64, variant, FAST)
     segment = time.perf_counter() - began
     train(*data, tmp_path / "older", 64, variant, FAST)
     resumed, older = (sealed.load_torch(tmp_path / n / CHECKPOINT)["wall_s"] for n in ("killed", "older"))
-    assert killed["wall_s"] > 0 and segment < resumed <= killed["wall_s"] + segment  # more than its last segment
-    assert older is None
+    assert before_s < resumed <= before_s + segment and older is None
 
 
 def test_a_dropped_sigterm_stops_the_pretrain_stage_at_its_next_checkpoint(
