@@ -460,6 +460,7 @@ def train(
                 optimiser.step()
                 running += loss.item()
                 bar.update()
+                clock.seconds()  # a reading a batch: a SIGSTOP then drops at most this batch's work from the time
                 if (i + 1) % CHECKPOINT_EVERY_BATCHES == 0 and i + 1 < len(batches):
                     position = {"epoch": epoch, "batches": i + 1, "running": running}
                     save_model(path, model, optimiser, history, position, wall_s())
