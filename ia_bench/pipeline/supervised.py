@@ -30,7 +30,7 @@ from ia_bench.affordance.probes import SCORES, as_metrics, linear_scores, save_s
 from ia_bench.affordance.train import CHECKPOINT, OUTPUTS, TrainSpec, confusion_and_samples, evaluate, load_model, train
 from ia_bench.camera.samples import colour_labels
 from ia_bench.pipeline import cache, termination
-from ia_bench.pipeline.tracking import SAMPLE_GRID
+from ia_bench.pipeline.tracking import PRETRAIN_WALL, SAMPLE_GRID
 from ia_bench.precision import PRECISIONS
 from ia_bench.sim.spec import town_spec, traffic_spec
 from ia_bench.vocab import SemanticClass
@@ -141,7 +141,7 @@ def train_and_measure(
     model, state = load_model(folder / CHECKPOINT, resolution, variant)
     metrics = {k: float(v) for k, v in history[-1].items() if k != "epoch"}
     if state.get("wall_s") is not None:  # the training's seconds (unknown for an encoder trained before they were kept)
-        metrics["pretrain_wall_s"] = float(state["wall_s"])
+        metrics[PRETRAIN_WALL] = float(state["wall_s"])
     splits = {"validation": val_arrays}
     if test_folder is not None:
         splits["test"] = load(test_folder, "all")

@@ -37,6 +37,7 @@ RUN_KIND = "ia_bench.run"
 SQLITE = "sqlite:///"
 JOB_KEY = "ia_bench.job_key"  # the tag of what makes a job's numbers (job_key)
 CURVE = "curve_"  # the prefix of the evaluation's series over actor steps (curve_inters_pct, ...)
+PRETRAIN_WALL = "pretrain_wall_s"  # the job's encoder's training seconds, summed over its segments
 RL_WALL = "rl_wall_s"  # a curve's point's x in wall time (curve_rl_wall_s): the seconds of RL by its snapshot
 SAMPLE_GRID = "samples.png"  # the supervised stage's root artifact: RGB | true | predicted labels
 SERVED_FROM_CACHE = "ia_bench.served_from_cache"  # "true" on a job whose every stage was a cache hit

@@ -19,7 +19,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
 from ia_bench.camera.samples import LABEL_RGB
-from ia_bench.pipeline.tracking import CURVE, RL_WALL, SAMPLE_GRID
+from ia_bench.pipeline.tracking import CURVE, PRETRAIN_WALL, RL_WALL, SAMPLE_GRID
 from ia_bench.report.runs import TRAINING, Runs
 from ia_bench.report.tables import DEFAULTS, scales, select
 from ia_bench.vocab import SemanticClass
@@ -27,7 +27,6 @@ from ia_bench.vocab import SemanticClass
 FROZEN = ("random", "notl", "noseg", "all", "one_in_one_out", "four_in_one_out", "unet_skip")
 RL_ONLY = ("dqn84", "dqn", "resnet_scratch")  # Figure 7's encoders trained by RL alone (dashed)
 UNSUPERVISED = ("random", "explicit", *RL_ONLY)  # no supervised phase (explicit: the ground truth): RL's hours alone
-PRETRAIN_WALL = "pretrain_wall_s"  # the job's encoder's training seconds (the pretrain stage's metric)
 CONTROLS = (
     "explicit",
     "predicted",

@@ -20,6 +20,7 @@ import pandas as pd
 
 from ia_bench.affordance.model import EncoderVariant
 from ia_bench.evaluation.benchmark import BENCHMARKS
+from ia_bench.pipeline.tracking import PRETRAIN_WALL
 from ia_bench.report.published import published
 from ia_bench.report.runs import Runs
 from ia_bench.report.stats import probability_of_improvement, summarize
@@ -297,7 +298,7 @@ TABLES: tuple[Table, ...] = (
             Column("pixel_bytes", "pixel stack B", ("replay_pixel_stack_bytes",), digits=0),
             Column("actor_rate", "actor steps/s", ("actor_steps_per_s",)),
             Column("learner_rate", "learner updates/s", ("learner_updates_per_s",), digits=2),
-            Column("pretrain_wall", "encoder training (s)", ("pretrain_wall_s",), digits=0, higher_is_better=False),
+            Column("pretrain_wall", "encoder training (s)", (PRETRAIN_WALL,), digits=0, higher_is_better=False),
             Column("rl_wall", "RL wall time (s)", ("train_wall_s",), digits=0, higher_is_better=False),
         ),
     ),
