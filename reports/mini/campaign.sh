@@ -29,9 +29,10 @@ for seed in ${CAMPAIGN_SEEDS:-1 2 3}; do
   step "table1_seed$seed" --config-name table1_encoders "seed=$seed"
   step "stability_seed$seed" --config-name stability_seeds "seed=$seed"
   if [[ $seed == 2 ]]; then  # seed 2: the first whose snapshots know their wall time
-    step figure7 --config-name figure7_curves seed=2 encoder=all,notl,noseg,random,dqn84,dqn
+    step figure7 --config-name figure7_curves seed=2 encoder=all,notl,noseg,random
   fi
 done
+step figure7_rl_only --config-name figure7_curves seed=2 encoder=dqn84,dqn  # read no Table 1 agent: after the seeds
 step table2 --config-name table2_reward_actions seed=1,2
 step table3 --config-name table3_generalisation seed=1,2
 step supplementary --config-name supplementary_temporal seed=1
