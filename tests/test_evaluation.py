@@ -368,7 +368,7 @@ def test_an_agents_episodes_in_lockstep_get_the_records_they_get_one_at_a_time(t
 
 def test_act_together_reads_one_by_one_where_a_batch_would_change_a_row(tmp_path, capsys):
     """Where the observer does not give a batch what it gives each row alone, the controls are
-    still each episode's own: the observations are read one by one from then on, and it says so."""
+    still each episode's own: the episodes are decided one by one from then on, and it says so."""
     policy = _random_int8_agent(tmp_path)
     envs = [policy.config.env.make() for _ in range(3)]
     observations = [env.reset(seed=seed)[0] for seed, env in enumerate(envs)]
@@ -376,7 +376,7 @@ def test_act_together_reads_one_by_one_where_a_batch_would_change_a_row(tmp_path
     exact = policy.observe
     policy.observe = lambda batch: exact(batch) + (len(batch) > 1)  # a batch shifts every feature
     assert all(np.array_equal(a, t) for a, t in zip(alone, policy.act_together(observations)))
-    assert "read one by one" in capsys.readouterr().err
+    assert "decided one by one" in capsys.readouterr().err
     assert all(np.array_equal(a, t) for a, t in zip(alone, policy.act_together(observations)))
     policy.observe = exact
     with pytest.raises(ValueError, match="noisy agent"):

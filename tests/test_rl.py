@@ -203,6 +203,24 @@ def test_stacked_snapshots_stack_a_one_layer_torso_too(torso, projection):
         torch.testing.assert_close(stacked.q_values(x, speed, steer, command, taus), expected)
 
 
+@pytest.mark.parametrize("batch", [2, 4, 6, 9])
+def test_a_stacked_row_gets_what_it_gets_alone_in_any_batch(batch):
+    """The protocol decides a worker's episodes together: each row's Q-values are bitwise those
+    of the row alone, at the mini scale's sizes (2048 features projected to 256, 8 taus)."""
+    torch.manual_seed(0)
+    size, stored = inputs.state_size("frozen", 2, 256), inputs.state_shape("frozen", 64, 2)
+    torso = [make_torso("frozen", 64, 2, 256) for _ in range(3)]
+    networks = [ConditionalIQN(27, size, 256, 128, torso=t).eval() for t in torso]
+    stacked = StackedIQN(networks)
+    x, speed, steer = torch.randn(batch, *stored).half(), torch.rand(batch, 4), torch.rand(batch, 4)
+    command, taus = torch.randint(len(Command), (batch,)), torch.rand(1, 8).expand(batch, -1)
+    with torch.no_grad():
+        together = stacked.q_values(x, speed, steer, command, taus)  # (3, B, 27)
+        for i in range(batch):
+            alone = stacked.q_values(x[i : i + 1], speed[i : i + 1], steer[i : i + 1], command[i : i + 1], taus[:1])
+            assert torch.equal(together[:, i : i + 1], alone), i
+
+
 def test_each_sample_uses_its_own_commands_branch():
     torch.manual_seed(0)
     net = ConditionalIQN(actions=4, state_size=12, hidden=8, branch_hidden=6, embedding=4).eval()

@@ -102,7 +102,7 @@ class AgentPolicy:
         self.stacked = None if pixels or noisy else StackedIQN(self.networks)
         self.observe = observer(config)
         self.taus = torch.linspace(0.0, 1.0, config.agent.k_taus + 2)[1:-1][None]  # (1, K)
-        self._batch_exact, self._checked_batches = True, set()  # act_together's check of the observer
+        self._batch_exact, self._checked_batches = True, set()  # act_together's check of a batch
         self.reset(None, 0)
 
     def reset(self, env: UrbanDrivingEnv, seed: int) -> None:
@@ -117,21 +117,24 @@ class AgentPolicy:
     @torch.no_grad()
     def q_values(self, observation: dict) -> np.ndarray:
         """(M, A): every snapshot's Q-values on one observation, the frozen encoder run once."""
-        return self._q_values(self.observe([observation]), observation)
+        return self._q_values(self.observe([observation]), [observation])[:, 0]
 
     @torch.no_grad()
-    def _q_values(self, state: np.ndarray, observation: dict) -> np.ndarray:
-        """(M, A) on one observation whose stored state (1, ...) is ``state``."""
+    def _q_values(self, states: np.ndarray, observations: list[dict]) -> np.ndarray:
+        """(M, N, A) on N observations whose stored states (N, ...) are ``states``: the bag's
+        stacked heads on all rows at once (each row's values its own alone, ``StackedIQN``),
+        the networks of a pixel torso one row at a time."""
         rest = (
-            torch.from_numpy(observation["speed"][None]),
-            torch.from_numpy(observation["steer"][None]),
-            torch.tensor([observation["command"]]),
-            self.taus,
+            torch.from_numpy(np.stack([o["speed"] for o in observations])),
+            torch.from_numpy(np.stack([o["steer"] for o in observations])),
+            torch.tensor([o["command"] for o in observations]),
+            self.taus.expand(len(observations), -1),
         )
-        state = torch.from_numpy(state)
+        states = torch.from_numpy(states)
         if self.stacked is not None:
-            return self.stacked.q_values(state, *rest)[:, 0].numpy()
-        return torch.cat([network.q_values(state, *rest) for network in self.networks]).numpy()
+            return self.stacked.q_values(states, *rest).numpy()
+        rows = [[t[i : i + 1] for t in (states, *rest)] for i in range(len(observations))]
+        return torch.stack([torch.cat([n.q_values(*row) for row in rows]) for n in self.networks]).numpy()
 
     def act(self, observation: dict) -> np.ndarray:
         return self._control(self.q_values(observation), observation)
@@ -146,30 +149,32 @@ class AgentPolicy:
     @torch.no_grad()
     def act_together(self, observations: list[dict]) -> list[np.ndarray]:
         """The controls of several episodes' observations, each the one ``act`` gives it alone:
-        the frozen encoder runs once on all of them where it gives each row what it gives it
-        alone (checked on the first call of each batch size, bitwise; else one by one from then
-        on), and the heads one row at a time, for a batch of rows rounds otherwise (~5e-6 in
-        Q), the rows after the first reading the weights the first left in the caches."""
+        the frozen encoder and the heads run once on all of them where that gives each row
+        what it gets alone (checked bitwise on the first call of each batch size; else one by
+        one from then on)."""
         if self.noisy:  # greedy, the weights are the only state an episode reads
             raise ValueError("a noisy agent draws each episode's noise: drive its episodes one at a time")
-        states = self._states(observations)
-        return [self._control(self._q_values(s[None], o), o) for s, o in zip(states, observations)]
+        q = self._batch_q_values(observations)  # (M, N, A)
+        return [self._control(q[:, i], o) for i, o in enumerate(observations)]
 
-    def _states(self, observations: list[dict]) -> np.ndarray:
+    def _batch_q_values(self, observations: list[dict]) -> np.ndarray:
+        def alone() -> np.ndarray:
+            return np.stack([self.q_values(o) for o in observations], axis=1)
+
         if len(observations) == 1 or not self._batch_exact:
-            return np.concatenate([self.observe([o]) for o in observations])
-        together = self.observe(observations)
+            return alone()
+        together = self._q_values(self.observe(observations), observations)
         if len(observations) not in self._checked_batches:
-            alone = np.concatenate([self.observe([o]) for o in observations])
-            if not np.array_equal(together, alone):
+            one_by_one = alone()
+            if not np.array_equal(together, one_by_one):
                 self._batch_exact = False
                 print(
-                    f"ia_bench: evaluate: the agent's observer does not give a batch of {len(observations)} what it "
-                    "gives each alone; its episodes' observations are read one by one",
+                    f"ia_bench: evaluate: the agent does not give a batch of {len(observations)} observations the "
+                    "Q-values it gives each alone; its episodes are decided one by one",
                     file=sys.stderr,
                     flush=True,
                 )
-                return alone
+                return one_by_one
             self._checked_batches.add(len(observations))
         return together
 

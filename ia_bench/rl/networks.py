@@ -170,6 +170,10 @@ class ConditionalIQN(nn.Module):
         return self(x, speed, steer, command, taus).mean(dim=1)
 
 
+BLOCK_ROWS = 4  # StackedIQN's rows per matmul: evaluate.episodes_per_worker's default, so that a worker's
+# episodes read the weights once a step
+
+
 class StackedIQN(nn.Module):
     """M trained ConditionalIQNs of one architecture, greedy (the noisy layers' mean weights),
     evaluated together for snapshot bagging, where every snapshot reads the same state: each
@@ -185,7 +189,11 @@ class StackedIQN(nn.Module):
     of them: the overhead from ~14% to ~10% at the mini scale (``python -m ia_bench.bench eval``,
     one AVX2 core). The branch's work per snapshot is cut where the algebra allows: its history's
     part once per sample instead of once per tau, and its last layer, linear, on the mean of the
-    K taus' hidden rows: the overhead 14.0 -> 12.6% (medians, one AVX512-BF16 EPYC core)."""
+    K taus' hidden rows: the overhead 14.0 -> 12.6% (medians, one AVX512-BF16 EPYC core).
+
+    The protocol's workers decide for several episodes at once (``AgentPolicy.act_together``),
+    which may not change a row's rounding: a block of rows reads the M projections' weights once,
+    where a row alone read them again each time (6 MB a row at the mini scale)."""
 
     def __init__(self, networks: list[ConditionalIQN]):
         super().__init__()
@@ -235,27 +243,45 @@ class StackedIQN(nn.Module):
     def q_values(
         self, x: torch.Tensor, speed: torch.Tensor, steer: torch.Tensor, command: torch.Tensor, taus: torch.Tensor
     ) -> torch.Tensor:
-        """Every snapshot's Q(s, a), the mean of its Z over the K taus (B, K): (M, B, A)."""
+        """Every snapshot's Q(s, a), the mean of its Z over the K taus (B, K): (M, B, A). A row's
+        values are those it gets alone, bit for bit, whatever the batch: the layers run on blocks
+        of ``BLOCK_ROWS`` rows, zero-padded (a matmul's rounding depends on its shape, not on the
+        other rows), the branches on one row at a time."""
+        b = len(x)
+        pad = -b % BLOCK_ROWS
+
+        def padded(t: torch.Tensor) -> torch.Tensor:
+            return torch.cat([t, t.new_zeros(pad, *t.shape[1:])]) if pad else t
+
+        x, speed, steer, taus = padded(x), padded(speed), padded(steer), padded(taus)
+        blocks = [
+            self._block_q_values(*(t[r : r + BLOCK_ROWS] for t in (x, speed, steer, taus)), command[r : r + BLOCK_ROWS])
+            for r in range(0, b, BLOCK_ROWS)
+        ]
+        return torch.cat(blocks, dim=1)  # (M, B, A)
+
+    def _block_q_values(
+        self, x: torch.Tensor, speed: torch.Tensor, steer: torch.Tensor, taus: torch.Tensor, command: torch.Tensor
+    ) -> torch.Tensor:
+        """(M, R, A) for the first R = len(command) of a block's ``BLOCK_ROWS`` rows."""
         (b, k), m = taus.shape, self.tau_weight.shape[0]
-        state = self.torso(x)  # (B, S), or (B, S_in) before a one-layer torso
+        state = self.torso(x)  # (b, S), or (b, S_in) before a one-layer torso
         if self.one_layer_torso:
-            projected = F.relu(F.linear(state, self.projection_weight, self.projection_bias))  # (B, M S)
-            state = projected.reshape(b, m, -1).transpose(0, 1)  # (M, B, S)
+            projected = F.relu(F.linear(state, self.projection_weight, self.projection_bias))  # (b, M S)
+            state = projected.reshape(b, m, -1).transpose(0, 1)  # (M, b, S)
         else:
-            state = state[None]  # (1, B, S)
-        phi = self._embedding(taus).view(m, b, k, -1)  # (M, B, K, S)
-        mixed = (phi * state[:, :, None, :]).view(m, b * k, -1)  # (M, B K, S): state * phi(tau)
-        h = F.relu(torch.baddbmm(self.hidden_bias, mixed, self.hidden_weight)).view(m, b, k, -1)  # (M, B, K, H)
-        # (B, 80)
+            state = state[None]  # (1, b, S)
+        phi = self._embedding(taus).view(m, b, k, -1)  # (M, b, K, S)
+        mixed = (phi * state[:, :, None, :]).view(m, b * k, -1)  # (M, b K, S): state * phi(tau)
+        h = F.relu(torch.baddbmm(self.hidden_bias, mixed, self.hidden_weight)).view(m, b, k, -1)  # (M, b, K, H)
+        # (b, 80)
         history = torch.cat([speed / self.speed_scale, steer], dim=1).repeat_interleave(self.history_tiles, dim=1)
-        q = h.new_empty(m, b, self.branch2_b2.shape[-1])  # (M, B, A)
-        for c in torch.unique(command).tolist():
-            rows = (command == c).nonzero(as_tuple=True)[0]
+        q = h.new_empty(m, len(command), self.branch2_b2.shape[-1])  # (M, R, A)
+        for r, c in enumerate(command.tolist()):  # each row through its command's branch
             w1h, w1x, b1, w2, b2 = (getattr(self, f"branch{c}_{name}") for name in ("w1h", "w1x", "b1", "w2", "b2"))
-            # W_1 [h, history] + b_1 = W_1h h + (W_1x history + b_1): the history's part once per sample, not per tau
-            from_history = torch.baddbmm(b1, history[rows].expand(m, -1, -1), w1x)  # (M, B_c, H_b)
-            from_h = torch.bmm(h[:, rows].flatten(1, 2), w1h).view(m, len(rows), k, -1)  # (M, B_c, K, H_b)
-            hidden = F.relu(from_h + from_history[:, :, None])  # (M, B_c, K, H_b)
+            # W_1 [h, history] + b_1 = W_1h h + (W_1x history + b_1): the history's part once per row, not per tau
+            from_history = torch.baddbmm(b1, history[r : r + 1].expand(m, -1, -1), w1x)  # (M, 1, H_b)
+            hidden = F.relu(torch.bmm(h[:, r], w1h) + from_history)  # (M, K, H_b)
             # Q = mean_k (W_2 hidden_k + b_2) = W_2 (mean_k hidden_k) + b_2: the last layer on one row per sample
-            q[:, rows] = torch.baddbmm(b2, hidden.mean(dim=2), w2)  # (M, B_c, A)
+            q[:, r] = torch.baddbmm(b2, hidden.mean(dim=1, keepdim=True), w2)[:, 0]  # (M, A)
         return q
