@@ -10,6 +10,7 @@ import subprocess
 import sys
 
 import mlflow
+from test_app import app
 
 from ia_bench.pipeline import tracking
 from ia_bench.report import runs
@@ -57,12 +58,29 @@ def test_a_killed_jobs_run_left_running_is_marked_killed_when_the_job_runs_again
     other_job = client.create_run(
         experiment, tags={tracking.JOB_KEY: "k2", "host": host, "pid": str(_dead_pid())}
     ).info.run_id
-    assert tracking.end_stale_runs(experiment, "k1") == [killed]
+    assert tracking.end_stale_runs(experiment, tracking.JOB_KEY, "k1") == [killed]
     assert (
         client.get_run(killed).info.status == "KILLED"
         and "died without ending the run" in client.get_run(killed).data.tags["error"]
     )
     assert [client.get_run(r).info.status for r in (alive, elsewhere, other_job)] == ["RUNNING"] * 3
+
+
+def test_a_sweep_whose_process_died_is_marked_killed_by_the_next_multirun(tmp_path):
+    """A sweep's parent run left RUNNING by a process that died without a word (SIGKILL, the end
+    of a machine's session) is ended KILLED when a multirun starts on the same host; one alive
+    is left. Through the real app: its Hydra callback, a sweep of two jobs that compose only."""
+    experiment = tracking.experiment_id("ia_bench", f"sqlite:///{tmp_path / 'mlflow.db'}")
+    client, host = mlflow.MlflowClient(), socket.gethostname()
+    sweep = {tracking.RUN_KIND: "sweep", "host": host}
+    dead = client.create_run(experiment, tags={**sweep, "pid": str(_dead_pid())}).info.run_id
+    alive = client.create_run(experiment, tags={**sweep, "pid": str(os.getpid())}).info.run_id
+    done = app(tmp_path, "-m", "stages=[]", "seed=1,2")
+    assert done.returncode == 0, done.stderr
+    assert client.get_run(dead).info.status == "KILLED" and client.get_run(alive).info.status == "RUNNING"
+    sweeps = client.search_runs([experiment], f"tags.`{tracking.RUN_KIND}` = 'sweep'")
+    (new,) = [r for r in sweeps if r.info.run_id not in (dead, alive)]
+    assert new.info.status == "FINISHED" and new.data.tags["host"] == host and new.data.tags["pid"].isdigit()
 
 
 def test_a_rerun_served_from_the_cache_is_tagged_and_counted_once_by_the_report(tmp_path):

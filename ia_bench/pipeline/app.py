@@ -73,7 +73,7 @@ def run_name(overrides: list[str], choices: dict[str, str]) -> str:
 def _job_run(cfg: DictConfig, name: str) -> mlflow.ActiveRun:
     """The job's MLflow run: a child of the multirun's sweep run when there is one."""
     experiment = tracking.experiment_id(cfg.mlflow.experiment, tracking.tracking_uri(cfg.mlflow.tracking_uri))
-    tracking.end_stale_runs(experiment, tracking.job_key(cfg))  # this job's earlier run, killed without a word
+    tracking.end_stale_runs(experiment, tracking.JOB_KEY, tracking.job_key(cfg))  # its earlier run, killed silently
     return mlflow.start_run(experiment_id=experiment, run_name=name, parent_run_id=os.environ.get(SWEEP_RUN))
 
 

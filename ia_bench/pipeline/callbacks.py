@@ -5,7 +5,9 @@ submitit, Ray) from racing to create it in a shared store. The parent run is tag
 ``ia_bench.run=sweep`` with the exact command line; each job's run names it as its parent
 (``mlflow.parentRunId``), found through the ``IA_BENCH_SWEEP_RUN`` environment variable that
 the launchers' workers inherit. The parent ends FINISHED with the multirun, or FAILED when the
-multirun stops on a failed job (Hydra then skips ``on_multirun_end``; an exit hook ends it).
+multirun stops on a failed job (Hydra then skips ``on_multirun_end``; an exit hook ends it),
+or KILLED by the next multirun on its host if its process died without a word (SIGKILL, the end
+of a machine's session).
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ class MlflowSweep(Callback):
         uri = tracking.tracking_uri(config.mlflow.tracking_uri)
         experiment = tracking.experiment_id(config.mlflow.experiment, uri)
         self.client = MlflowClient(uri)
+        tracking.end_stale_runs(experiment, tracking.RUN_KIND, "sweep")  # sweeps killed without a word
         name = kwargs.get("config_name") or "config"
         swept = " ".join(config.hydra.overrides.task)  # a sweep from the command line: its overrides name it
         run = self.client.create_run(
@@ -47,6 +50,7 @@ class MlflowSweep(Callback):
                 "sweep_name": name,
                 "sweep_command": sweep_command(),
                 "git_commit": tracking.git_commit(),
+                **tracking.process_tags(),
             },
         )
         self.run_id = run.info.run_id

@@ -110,11 +110,17 @@ def job_key(cfg: DictConfig) -> str:
     return hashlib.sha256(json.dumps(resolved, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def end_stale_runs(experiment: str, key: str) -> list[str]:
-    """Mark KILLED the RUNNING runs of job ``key`` whose process on this host is gone (a job
-    killed with SIGKILL never ends its run); a run still alive, or on another host, is left."""
+def process_tags() -> dict[str, str]:
+    """Where a run's process lives (its host and pid), for ``end_stale_runs``."""
+    return {"host": socket.gethostname(), "pid": str(os.getpid())}
+
+
+def end_stale_runs(experiment: str, tag: str, value: str) -> list[str]:
+    """Mark KILLED the RUNNING runs tagged ``tag`` = ``value`` whose process on this host is
+    gone: a job or a sweep killed with SIGKILL, or with the session of its machine, never ends
+    its run. A run still alive, or on another host, is left."""
     client, stale = mlflow.MlflowClient(), []
-    running = client.search_runs([experiment], f"tags.`{JOB_KEY}` = '{key}' and attributes.status = 'RUNNING'")
+    running = client.search_runs([experiment], f"tags.`{tag}` = '{value}' and attributes.status = 'RUNNING'")
     for run in running:
         tags = run.data.tags
         if tags.get("host") == socket.gethostname() and tags.get("pid", "").isdigit() and not _alive(int(tags["pid"])):
@@ -164,8 +170,7 @@ def log_config(cfg: DictConfig, choices: dict[str, str]) -> None:
             "git_commit": git_commit(),
             RUN_KIND: "job",
             JOB_KEY: job_key(cfg),
-            "host": socket.gethostname(),
-            "pid": str(os.getpid()),
+            **process_tags(),
             "train_towns": ",".join(sorted(cfg.get("train_towns") or [cfg.town.name])),
             "eval_suite": eval_suite(cfg),
             "eval_weathers": str(cfg.evaluate.weathers),
