@@ -4,8 +4,8 @@ evaluation mode only going off-road (or the time limit) ends an episode, infract
 counted. Episodes run in worker processes (``backend="processes"``) or Ray actors
 (``backend="ray"``, on this machine or a cluster), each of which builds its own envs and policy
 once. A worker drives an agent's episodes ``episodes_per_worker`` at a time, in lockstep, its
-frozen encoder run once a step on all their observations (``AgentPolicy.act_together``: each
-control the one that episode alone gets). Same seed, same records, with any number of workers,
+frozen encoder and the bag's heads run once a step on all their observations
+(``AgentPolicy.act_together``: each control the one that episode alone gets). Same seed, same records, with any number of workers,
 of episodes per worker, and either backend (but the records' wall times: an episode's runs from
 its reset to its end, its worker shared with the episodes beside it).
 """
