@@ -5,9 +5,10 @@ counted. Episodes run in worker processes (``backend="processes"``) or Ray actor
 (``backend="ray"``, on this machine or a cluster), each of which builds its own envs and policy
 once. A worker drives an agent's episodes ``episodes_per_worker`` at a time, in lockstep, its
 frozen encoder and the bag's heads run once a step on all their observations
-(``AgentPolicy.act_together``: each control the one that episode alone gets). Same seed, same records, with any number of workers,
-of episodes per worker, and either backend (but the records' wall times: an episode's runs from
-its reset to its end, its worker shared with the episodes beside it).
+(``AgentPolicy.act_together``: each control the one that episode alone gets). Same seed, same
+records, with any number of workers, of episodes per worker, and either backend (but the
+records' wall times: an episode's runs from its reset to its end, its worker shared with the
+episodes beside it).
 """
 
 from __future__ import annotations
