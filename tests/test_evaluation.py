@@ -13,7 +13,7 @@ import torch
 from conftest import CROSS
 
 import ia_bench.evaluation.protocol as protocol_module
-from ia_bench.bench.rl import save_random_encoder, stage_config
+from ia_bench.bench.rl import composed_rl_config, save_random_encoder, stage_config
 from ia_bench.config import ConfigError
 from ia_bench.env import EnvSpec, UrbanDrivingEnv
 from ia_bench.evaluation.episode import run_episode
@@ -364,6 +364,22 @@ def test_an_agents_episodes_in_lockstep_get_the_records_they_get_one_at_a_time(t
         len(g)
         for g in protocol_module.groups_of(PolicySpec("autopilot"), replace(base, episodes_per_worker=2), [0, 1, 2])
     ] == [1, 1, 1]
+
+
+def test_a_pixel_agents_episodes_decided_together_get_the_controls_each_gets_alone(tmp_path):
+    """Figure 7's RL-only torsos differ between snapshots, so the bag is not stacked: its
+    networks decide one row at a time, and a batch of observations gets each its own control."""
+    config = composed_rl_config(["scale=smoke", "town=town02", "encoder=dqn84"], None)
+    save_config(tmp_path, config)
+    for k in range(1, BAG_SIZE + 1):
+        torch.manual_seed(k)
+        save_snapshot(tmp_path, k * config.agent.snapshot_every, make_network(config), config)
+    policy = AgentPolicy(tmp_path)
+    observations = [config.env.make().reset(seed=seed)[0] for seed in range(3)]
+    alone = np.stack([policy.q_values(o) for o in observations], axis=1)  # (M, 3, A)
+    assert policy.stacked is None and not np.array_equal(alone[:, 0], alone[:, 1])  # the rows differ
+    assert np.array_equal(policy._batch_q_values(observations), alone) and policy._batch_exact
+    assert len(policy.act_together(observations)) == 3
 
 
 def test_act_together_reads_one_by_one_where_a_batch_would_change_a_row(tmp_path, capsys):
