@@ -245,25 +245,24 @@ class StackedIQN(nn.Module):
     ) -> torch.Tensor:
         """Every snapshot's Q(s, a), the mean of its Z over the K taus (B, K): (M, B, A). A row's
         values are those it gets alone, bit for bit, whatever the batch: the layers run on blocks
-        of ``BLOCK_ROWS`` rows, zero-padded (a matmul's rounding depends on its shape, not on the
-        other rows), the branches on one row at a time."""
+        of ``BLOCK_ROWS`` rows, the last padded with copies of its last row (a matmul's rounding
+        depends on its shape, not on the other rows; the copies keep a block's taus those of the
+        others, so that phi(tau) stays cached), the branches on one row at a time."""
         b = len(x)
         pad = -b % BLOCK_ROWS
 
         def padded(t: torch.Tensor) -> torch.Tensor:
-            return torch.cat([t, t.new_zeros(pad, *t.shape[1:])]) if pad else t
+            return torch.cat([t, t[-1:].expand(pad, *t.shape[1:])]) if pad else t
 
         x, speed, steer, taus = padded(x), padded(speed), padded(steer), padded(taus)
-        blocks = [
-            self._block_q_values(*(t[r : r + BLOCK_ROWS] for t in (x, speed, steer, taus)), command[r : r + BLOCK_ROWS])
-            for r in range(0, b, BLOCK_ROWS)
-        ]
+        rows = [slice(r, r + BLOCK_ROWS) for r in range(0, b, BLOCK_ROWS)]
+        blocks = [self._block_q_values(x[r], speed[r], steer[r], command[r], taus[r]) for r in rows]
         return torch.cat(blocks, dim=1)  # (M, B, A)
 
     def _block_q_values(
-        self, x: torch.Tensor, speed: torch.Tensor, steer: torch.Tensor, taus: torch.Tensor, command: torch.Tensor
+        self, x: torch.Tensor, speed: torch.Tensor, steer: torch.Tensor, command: torch.Tensor, taus: torch.Tensor
     ) -> torch.Tensor:
-        """(M, R, A) for the first R = len(command) of a block's ``BLOCK_ROWS`` rows."""
+        """(M, R, A) for the R = len(command) real rows of a block of ``BLOCK_ROWS`` rows."""
         (b, k), m = taus.shape, self.tau_weight.shape[0]
         state = self.torso(x)  # (b, S), or (b, S_in) before a one-layer torso
         if self.one_layer_torso:
