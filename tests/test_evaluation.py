@@ -13,7 +13,7 @@ import torch
 from conftest import CROSS
 
 import ia_bench.evaluation.protocol as protocol_module
-from ia_bench.bench.rl import composed_rl_config, save_random_encoder, stage_config
+from ia_bench.bench.rl import save_random_encoder, stage_config
 from ia_bench.config import ConfigError
 from ia_bench.env import EnvSpec, UrbanDrivingEnv
 from ia_bench.evaluation.episode import run_episode
@@ -23,6 +23,7 @@ from ia_bench.evaluation.protocol import Protocol, evaluate
 from ia_bench.evaluation.suites import Suite, load_suite
 from ia_bench.pipeline import cache, termination
 from ia_bench.pipeline.evaluate import blind, cached_evaluation, evaluation_key, trained_otherwise
+from ia_bench.pipeline.stages import composed_rl_config
 from ia_bench.rl.actions import ActionSet
 from ia_bench.rl.learner import make_network
 from ia_bench.rl.snapshots import save_config, save_snapshot
