@@ -12,6 +12,7 @@ import pytest
 from ia_bench.affordance.features import frozen_encoder
 from ia_bench.affordance.runtime import quantization_installed, quantized_path
 from ia_bench.bench.rl import save_random_encoder, stage_config
+from ia_bench.pipeline.stages import composed_config
 
 
 def test_bench_sim_prints_rates_and_ratio():
@@ -113,7 +114,10 @@ def test_bench_eval_prints_the_bagging_overhead():
     assert done.returncode == 0, done.stderr
     overhead = [line for line in done.stdout.splitlines() if line.strip().startswith("bagging overhead:")]
     assert len(overhead) == 1 and overhead[0].strip().endswith("%")
-    (in_lockstep,) = [line for line in done.stdout.splitlines() if line.strip().startswith("in lockstep (4 episodes)")]
+    together = composed_config(["scale=smoke"]).evaluate.episodes_per_worker  # the protocol's, not a copy of it
+    (in_lockstep,) = [
+        line for line in done.stdout.splitlines() if line.strip().startswith(f"in lockstep ({together} episodes)")
+    ]
     assert in_lockstep.strip().endswith("%")
     assert "protocol env steps/s with the bagged agent" in done.stdout
     (lockstep,) = [line for line in done.stdout.splitlines() if "episodes one at a time:" in line]

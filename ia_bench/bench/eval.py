@@ -7,11 +7,10 @@ encoder: speed does not depend on the weights) acts on real observations of ``--
 * baseline: one snapshot (``bagging=none``): the frozen encoder and one head per step;
 * bagged: 3 snapshots (``bagging=q_mean``), sharing the encoder; the overhead is the extra
   time per decision against the baseline (the paper: under 10%), alone and, as the protocol's
-  workers now decide, for 4 episodes in lockstep.
+  workers now decide, for ``evaluate.episodes_per_worker`` episodes in lockstep (the scale's config).
 
-Then the protocol's env steps/s with the bagged agent driving, and one worker's through 4
-episodes, one at a time against in lockstep (``evaluate.episodes_per_worker``). Medians of
-``--repeats``.
+Then the protocol's env steps/s with the bagged agent driving, and one worker's through as many
+episodes, one at a time against in lockstep. Medians of ``--repeats``.
 """
 
 from __future__ import annotations
@@ -30,10 +29,9 @@ from ia_bench.bench.rl import save_random_encoder, stage_config
 from ia_bench.env import EnvSpec
 from ia_bench.evaluation.episode import run_episode
 from ia_bench.evaluation.policies import BAG_SIZE, AgentPolicy
+from ia_bench.pipeline.stages import composed_config
 from ia_bench.rl.learner import make_network
 from ia_bench.rl.snapshots import save_config, save_snapshot
-
-LOCKSTEP = 4  # the episodes driven together, as evaluate.episodes_per_worker
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -96,6 +94,7 @@ def run(args: argparse.Namespace) -> None:
             random_agent(folder, scale, args.town)
             single, bagged = AgentPolicy(folder, bagging="none"), AgentPolicy(folder, bagging="q_mean")
             seen = observations(single.config.env, args.decisions)
+            lockstep = int(composed_config([f"scale={scale}"]).evaluate.episodes_per_worker)
             timed = [paired_seconds(single, bagged, seen) for _ in range(args.repeats)]
             one, three = (statistics.median(t) for t in zip(*timed))
             agent = single.config.agent
@@ -106,27 +105,29 @@ def run(args: argparse.Namespace) -> None:
             )
             print(f"  decision, 1 snapshot: {1000 * one:.1f} ms; {BAG_SIZE} snapshots bagged: {1000 * three:.1f} ms")
             print(f"  bagging overhead: {100 * (three - one) / one:.1f}%")
-            timed = [paired_seconds(single, bagged, seen, LOCKSTEP) for _ in range(args.repeats)]
+            timed = [paired_seconds(single, bagged, seen, lockstep) for _ in range(args.repeats)]
             one, three = (statistics.median(t) for t in zip(*timed))
             print(
-                f"  in lockstep ({LOCKSTEP} episodes): a decision {1000 * one:.2f} ms, bagged {1000 * three:.2f} ms; "
+                f"  in lockstep ({lockstep} episodes): a decision {1000 * one:.2f} ms, bagged {1000 * three:.2f} ms; "
                 f"overhead {100 * (three - one) / one:.1f}%"
             )
             env = replace(single.config.env, world=replace(single.config.env.world, mode="eval"))
             record = run_episode(env.make(), bagged, None, seed=1, max_steps=args.decisions)
             print(f"  protocol env steps/s with the bagged agent (one process, one thread): {record.steps_per_s:.1f}")
-            alone, together = lockstep_rates(bagged, env, args.decisions)
+            alone, together = lockstep_rates(bagged, env, args.decisions, lockstep)
             print(
-                f"  env steps/s of {LOCKSTEP} episodes one at a time: {alone:.1f}; in lockstep: {together:.1f} "
+                f"  env steps/s of {lockstep} episodes one at a time: {alone:.1f}; in lockstep: {together:.1f} "
                 f"(x{together / alone:.2f})"
             )
 
 
-def lockstep_rates(policy: AgentPolicy, env: EnvSpec, decisions: int, blocks: int = 8) -> tuple[float, float]:
-    """Medians of env steps/s of ``LOCKSTEP`` episodes driven by ``policy`` one step of each
+def lockstep_rates(
+    policy: AgentPolicy, env: EnvSpec, decisions: int, lockstep: int, blocks: int = 8
+) -> tuple[float, float]:
+    """Medians of env steps/s of ``lockstep`` episodes driven by ``policy`` one step of each
     at a time (``act``) and together (``act_together``, as ``evaluate.episodes_per_worker``
     drives them), in alternating blocks of ``decisions`` steps (which goes first alternates)."""
-    envs = [env.make() for _ in range(LOCKSTEP)]
+    envs = [env.make() for _ in range(lockstep)]
     seen = [e.reset(seed=k)[0] for k, e in enumerate(envs)]
 
     def advance(k: int, control: np.ndarray) -> None:
@@ -136,7 +137,7 @@ def lockstep_rates(policy: AgentPolicy, env: EnvSpec, decisions: int, blocks: in
 
     def alone(steps: int) -> None:
         for _ in range(steps):
-            for k in range(LOCKSTEP):
+            for k in range(lockstep):
                 advance(k, policy.act(seen[k]))
 
     def together(steps: int) -> None:
@@ -149,6 +150,6 @@ def lockstep_rates(policy: AgentPolicy, env: EnvSpec, decisions: int, blocks: in
     for block in range(blocks):
         for drive in (alone, together) if block % 2 == 0 else (together, alone):
             start = time.perf_counter()
-            drive(decisions // LOCKSTEP)
-            rates[drive].append(LOCKSTEP * (decisions // LOCKSTEP) / (time.perf_counter() - start))
+            drive(decisions // lockstep)
+            rates[drive].append(lockstep * (decisions // lockstep) / (time.perf_counter() - start))
     return statistics.median(rates[alone]), statistics.median(rates[together])

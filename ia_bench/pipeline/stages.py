@@ -124,22 +124,24 @@ def _supervised_and_rl(cfg: DictConfig, camera: CameraSpec) -> list[Stage]:
     return stages
 
 
+def composed_config(overrides: list[str]) -> DictConfig:
+    """The app's config composed with ``overrides``, as a job sees it (for benchmarks and tools
+    outside a Hydra job)."""
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        return compose("config", overrides=list(overrides))
+
+
 def composed_rl_config(overrides: list[str], encoder: Path | None) -> ActorConfig:
     """The train stage's ActorConfig of the app's config composed with ``overrides``, reading
-    ``encoder`` (for benchmarks and tools outside a Hydra job)."""
-    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        cfg = compose("config", overrides=list(overrides))
+    ``encoder``."""
+    cfg = composed_config(overrides)
     return rl_config(cfg, encoder, EncoderVariant.from_dict(_container(cfg.encoder)).rl_torso)
 
 
 def agent_evaluation(agent: Path, overrides: list[str]) -> tuple[DictConfig, EvaluationPlan]:
     """The evaluate stage's config and plan for the trained agent in ``agent`` alone, the app's
     config composed with ``overrides`` (for tools outside a Hydra job)."""
-    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        cfg = compose(
-            "config",
-            overrides=[*overrides, "stages=[evaluate]", "evaluate.policies=[agent]", f"evaluate.agent={agent}"],
-        )
+    cfg = composed_config([*overrides, "stages=[evaluate]", "evaluate.policies=[agent]", f"evaluate.agent={agent}"])
     return cfg, plan_evaluation(cfg, agent, None)
 
 
