@@ -12,7 +12,6 @@ import pytest
 from ia_bench.affordance.features import frozen_encoder
 from ia_bench.affordance.runtime import quantization_installed, quantized_path
 from ia_bench.bench.rl import save_random_encoder, stage_config
-from ia_bench.pipeline.stages import composed_config
 
 
 def test_bench_sim_prints_rates_and_ratio():
@@ -97,6 +96,7 @@ def test_bench_eval_prints_the_bagging_overhead():
             "-m",
             "ia_bench.bench",
             "eval",
+            "evaluate.episodes_per_worker=2",  # an app override: the lockstep the bench times is the config's
             "--scales",
             "smoke",
             "--decisions",
@@ -114,13 +114,10 @@ def test_bench_eval_prints_the_bagging_overhead():
     assert done.returncode == 0, done.stderr
     overhead = [line for line in done.stdout.splitlines() if line.strip().startswith("bagging overhead:")]
     assert len(overhead) == 1 and overhead[0].strip().endswith("%")
-    together = composed_config(["scale=smoke"]).evaluate.episodes_per_worker  # the protocol's, not a copy of it
-    (in_lockstep,) = [
-        line for line in done.stdout.splitlines() if line.strip().startswith(f"in lockstep ({together} episodes)")
-    ]
+    (in_lockstep,) = [line for line in done.stdout.splitlines() if line.strip().startswith("in lockstep (2 episodes)")]
     assert in_lockstep.strip().endswith("%")
     assert "protocol env steps/s with the bagged agent" in done.stdout
-    (lockstep,) = [line for line in done.stdout.splitlines() if "episodes one at a time:" in line]
+    (lockstep,) = [line for line in done.stdout.splitlines() if "env steps/s of 2 episodes one at a time:" in line]
     assert "in lockstep:" in lockstep and lockstep.strip().endswith(")")
 
 

@@ -10,7 +10,9 @@ encoder: speed does not depend on the weights) acts on real observations of ``--
   workers now decide, for ``evaluate.episodes_per_worker`` episodes in lockstep (the scale's config).
 
 Then the protocol's env steps/s with the bagged agent driving, and one worker's through as many
-episodes, one at a time against in lockstep. Medians of ``--repeats``.
+episodes, one at a time against in lockstep. Medians of ``--repeats``. The app's overrides apply
+to every scale (``python -m ia_bench.bench eval rl.encoder_precision=int8 --scales mini``: the
+path an AVX2 CPU's ``auto`` takes, timed on any CPU).
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ia_bench.bench.rl import save_random_encoder, stage_config
+from ia_bench.bench.rl import add_scales_and_overrides, save_random_encoder, scales_and_overrides, stage_config
 from ia_bench.env import EnvSpec
 from ia_bench.evaluation.episode import run_episode
 from ia_bench.evaluation.policies import BAG_SIZE, AgentPolicy
@@ -35,16 +37,16 @@ from ia_bench.rl.snapshots import save_config, save_snapshot
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--scales", nargs="+", default=["mini", "paper"])
+    add_scales_and_overrides(parser, "rl.encoder_precision=int8 evaluate.episodes_per_worker=8")
     parser.add_argument("--town", default="town05")
     parser.add_argument("--decisions", type=int, default=100, help="observations timed per repeat, for both policies")
     parser.add_argument("--repeats", type=int, default=3)
 
 
-def random_agent(folder: Path, scale: str, town: str) -> None:
+def random_agent(folder: Path, scale: str, town: str, overrides: tuple[str, ...] = ()) -> None:
     """An agent folder of 3 random snapshots on a random frozen encoder, at a scale's sizes."""
     encoder = folder / "encoder.pt"
-    config = stage_config(scale, town, encoder)
+    config = stage_config(scale, town, encoder, overrides)
     config = replace(config, agent=replace(config.agent, snapshot_every=100))
     save_random_encoder(encoder, config)
     save_config(folder, config)
@@ -88,13 +90,14 @@ def paired_seconds(
 
 def run(args: argparse.Namespace) -> None:
     torch.set_num_threads(1)  # as in an evaluation worker process
-    for scale in args.scales:
+    scales, overrides = scales_and_overrides(args)
+    for scale in scales:
         with tempfile.TemporaryDirectory() as tmp:
             folder = Path(tmp)
-            random_agent(folder, scale, args.town)
+            random_agent(folder, scale, args.town, overrides)
             single, bagged = AgentPolicy(folder, bagging="none"), AgentPolicy(folder, bagging="q_mean")
             seen = observations(single.config.env, args.decisions)
-            lockstep = int(composed_config([f"scale={scale}"]).evaluate.episodes_per_worker)
+            lockstep = int(composed_config([f"scale={scale}", *overrides]).evaluate.episodes_per_worker)
             timed = [paired_seconds(single, bagged, seen) for _ in range(args.repeats)]
             one, three = (statistics.median(t) for t in zip(*timed))
             agent = single.config.agent

@@ -70,11 +70,21 @@ PAPER_GRID = 4
 WARM_UP = 20  # actor steps before timing (first calls, lazy allocations)
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "overrides", nargs="*", help="the app's overrides on every scale (apex.envs_per_actor=8 rl.update_every=16 ...)"
-    )
+def add_scales_and_overrides(parser: argparse.ArgumentParser, example: str) -> None:
+    """A bench's ``--scales`` and the app's overrides on every scale (read by :func:`scales_and_overrides`)."""
+    parser.add_argument("overrides", nargs="*", help=f"the app's overrides on every scale ({example} ...)")
     parser.add_argument("--scales", nargs="+", default=["mini", "paper"])
+
+
+def scales_and_overrides(args: argparse.Namespace) -> tuple[list[str], tuple[str, ...]]:
+    """The scales and the overrides of a bench's command line: argparse gives ``--scales`` what
+    follows it, overrides after the scales too."""
+    overrides = [s for s in args.scales if "=" in s]
+    return [s for s in args.scales if "=" not in s], (*args.overrides, *overrides)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_scales_and_overrides(parser, "apex.envs_per_actor=8 rl.update_every=16")
     parser.add_argument("--town", default="town05")
     parser.add_argument("--updates", type=int, default=20, help="learner updates per timing")
     parser.add_argument(
@@ -228,10 +238,7 @@ def loop_rate(config: ActorConfig, seconds: float) -> tuple[float, float]:
 
 
 def run(args: argparse.Namespace) -> None:
-    overrides = [
-        s for s in args.scales if "=" in s
-    ]  # argparse gives --scales what follows it: overrides after the scales
-    args.scales, args.overrides = [s for s in args.scales if "=" not in s], [*args.overrides, *overrides]
+    args.scales, args.overrides = scales_and_overrides(args)
     repeats, loop_s = (1, min(args.loop_s, 20.0)) if args.quick else (args.repeats, args.loop_s)
     for scale in args.scales:
         bench_scale(scale, args, repeats, loop_s)
@@ -251,7 +258,7 @@ def bench_scale(scale: str, args: argparse.Namespace, repeats: int, loop_s: floa
 
     with tempfile.TemporaryDirectory() as tmp:
         encoder = Path(tmp) / "encoder.pt"
-        config = stage_config(scale, args.town, encoder, tuple(args.overrides))
+        config = stage_config(scale, args.town, encoder, args.overrides)
         agent, apex, resolution = config.agent, config.apex, config.resolution
         save_random_encoder(encoder, config, int8=quantization_installed())  # int8 timed wherever it runs
         runtime = frozen_encoder(encoder, agent.encoder_precision, agent.encoder_runtime).runtime
