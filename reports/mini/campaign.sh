@@ -24,18 +24,20 @@ step() {
 # The studies that read a Table 1 agent's snapshots (the stability study's bag at half the
 # training, Figure 7's curves) run beside its seed's table, while the cache holds them: a new
 # machine starts with an empty cache, and a lost agent is trained again. CAMPAIGN_SEEDS orders
-# the seeds (a machine that lost a done seed's agents may take it last, e.g. "2 3 1").
+# the seeds (a machine that lost a done seed's agents may take it last, e.g. "3 1 2"). Figure 7 is
+# on seed 3: seed 2's agents, trained first for it, were lost with their machine.
+figure7_seed=3
 for seed in ${CAMPAIGN_SEEDS:-1 2 3}; do
   step "table1_seed$seed" --config-name table1_encoders "seed=$seed"
   step "stability_seed$seed" --config-name stability_seeds "seed=$seed"
-  if [[ $seed == 2 ]]; then  # seed 2: the first whose snapshots know their wall time
-    step figure7 --config-name figure7_curves seed=2 encoder=all,notl,noseg,random
+  if [[ $seed == "$figure7_seed" ]]; then
+    step figure7 --config-name figure7_curves "seed=$seed" encoder=all,notl,noseg,random
   fi
 done
-step figure7_rl_only --config-name figure7_curves seed=2 encoder=dqn84,dqn  # read no Table 1 agent: after the seeds
+step figure7_rl_only --config-name figure7_curves "seed=$figure7_seed" encoder=dqn84,dqn  # read no Table 1 agent: after the seeds
 step table2 --config-name table2_reward_actions seed=1,2
 step table3 --config-name table3_generalisation seed=1,2
 step supplementary --config-name supplementary_temporal seed=1
 step table4 --config-name table4_carla_benchmark seed=1
 step oracle --config-name config 'stages=[train,evaluate]' encoder=explicit seed=1,2 mlflow.experiment=oracle_mini
-step figure7_resnet --config-name figure7_curves seed=2 encoder=resnet_scratch  # ~11 h of learner: last
+step figure7_resnet --config-name figure7_curves "seed=$figure7_seed" encoder=resnet_scratch  # ~11 h of learner: last
