@@ -35,8 +35,10 @@ for seed in ${CAMPAIGN_SEEDS:-1 2 3}; do
   fi
 done
 step figure7_rl_only --config-name figure7_curves "seed=$figure7_seed" encoder=dqn84,dqn  # read no Table 1 agent: after the seeds
-step table2 --config-name table2_reward_actions seed=1,2
-step table3 --config-name table3_generalisation seed=1,2
+# Tables 2 and 3 on the seeds whose All agent (their reference row, Table 1's) this machine's
+# cache holds last: seed 3's Table 1 and seed 1's stability study.
+step table2 --config-name table2_reward_actions seed=1,3
+step table3 --config-name table3_generalisation seed=1,3
 step supplementary --config-name supplementary_temporal seed=1
 step table4 --config-name table4_carla_benchmark seed=1
 step oracle --config-name config 'stages=[train,evaluate]' encoder=explicit seed=1,2 mlflow.experiment=oracle_mini
