@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 
+from ia_bench.affordance.encoder import ResNet18Encoder
 from ia_bench.affordance.features import FrozenEncoder
 from ia_bench.affordance.model import (
     LIGHT_RANGE_M,
@@ -39,6 +40,24 @@ def test_each_torso_reads_its_stored_state_into_the_iqn_state(torso):
     assert stored.shape == (2, *inputs.state_shape(torso, resolution)) and stored.dtype == inputs.state_dtype(torso)
     state = inputs.make_torso(torso, resolution).eval()(torch.from_numpy(stored))
     assert state.shape == (2, inputs.state_size(torso)) and state.dtype == torch.float32
+
+
+def test_the_resnet_torso_runs_channels_last_and_reads_what_the_encoder_reads():
+    """The RL-trained ResNet-18 keeps its weights and frames channels last (for speed): its
+    state is the ResNet-18 encoder's on the same frames, in the encoder's order, and its
+    weights load into a fresh torso (a snapshot, an actor's copy) as they are."""
+    torch.manual_seed(0)
+    torso = inputs.make_torso("resnet18", 64).eval()
+    assert torso.encoder.stem[0].weight.is_contiguous(memory_format=torch.channels_last)
+    plain = ResNet18Encoder(64, 4).eval()
+    plain.load_state_dict(torso.encoder.state_dict())
+    pixels = torch.randint(0, 256, (3, 12, 64, 64), dtype=torch.uint8)
+    with torch.no_grad():
+        state = torso(pixels)
+        torch.testing.assert_close(state, plain(pixels.float() / 255.0).flatten(1), rtol=1e-4, atol=1e-5)
+        copy = inputs.make_torso("resnet18", 64).eval()
+        copy.load_state_dict(torso.state_dict())
+        assert torch.equal(copy(pixels), state)
 
 
 def test_the_explicit_torso_reads_the_envs_ground_truth_affordances():

@@ -155,14 +155,20 @@ class NatureCNN(nn.Module):
 
 
 class ResNetTorso(nn.Module):
-    """The paper's ResNet-18 encoder trained by RL: uint8 frames (B, 12, H, W) -> (B, 512 g^2)."""
+    """The paper's ResNet-18 encoder trained by RL: uint8 frames (B, 12, H, W) -> (B, 512 g^2).
+
+    Channels last (NHWC), weights and frames: oneDNN's CPU convolutions run faster so, the
+    learner's updates by ~1.4x at the mini size (``docs/experiments/2026-12-25-resnet-channels-last.md``);
+    the DQNs' three layers gain nothing.
+    """
 
     def __init__(self, resolution: int, grid: int = STATE_GRID):
         super().__init__()
-        self.encoder = ResNet18Encoder(resolution, FRAMES, grid=grid)
+        self.encoder = ResNet18Encoder(resolution, FRAMES, grid=grid).to(memory_format=torch.channels_last)
 
     def forward(self, pixels: torch.Tensor) -> torch.Tensor:
-        return self.encoder(pixels.float() / 255.0).flatten(1)
+        frames = (pixels.float() / 255.0).contiguous(memory_format=torch.channels_last)
+        return self.encoder(frames).flatten(1)
 
 
 def make_torso(torso: str, resolution: int, grid: int = STATE_GRID, projection: int = 0) -> nn.Module:

@@ -42,4 +42,4 @@ step table3 --config-name table3_generalisation seed=1,3
 step supplementary --config-name supplementary_temporal seed=1
 step table4 --config-name table4_carla_benchmark seed=1
 step oracle --config-name config 'stages=[train,evaluate]' encoder=explicit seed=1,2 mlflow.experiment=oracle_mini
-step figure7_resnet --config-name figure7_curves "seed=$figure7_seed" encoder=resnet_scratch  # ~11 h of learner: last
+step figure7_resnet --config-name figure7_curves "seed=$figure7_seed" encoder=resnet_scratch  # ~8 h of learner: last
