@@ -14,110 +14,79 @@ from ia_bench.affordance.runtime import quantization_installed, quantized_path
 from ia_bench.bench.rl import save_random_encoder, stage_config
 
 
-def test_bench_sim_prints_rates_and_ratio():
+def bench(*args: str) -> str:
+    """``python -m ia_bench.bench ARGS``'s output; it must succeed."""
     done = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "ia_bench.bench",
-            "sim",
-            "--town",
-            "town02",
-            "--steps",
-            "60",
-            "--baseline-steps",
-            "3",
-            "--repeats",
-            "1",
-        ],
-        check=False,
-        capture_output=True,
-        text=True,
-        timeout=300,
+        [sys.executable, "-m", "ia_bench.bench", *args], check=False, capture_output=True, text=True, timeout=300
     )
     assert done.returncode == 0, done.stderr
-    assert "policy steps/s" in done.stdout and "ratio (World.step / highway-env)" in done.stdout
+    return done.stdout
+
+
+def test_bench_sim_prints_rates_and_ratio():
+    out = bench("sim", "--town", "town02", "--steps", "60", "--baseline-steps", "3", "--repeats", "1")
+    assert "policy steps/s" in out and "ratio (World.step / highway-env)" in out
 
 
 def test_bench_rl_prints_the_learner_actor_and_loop_lines_and_replay_memory():
-    done = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "ia_bench.bench",
-            "rl",
-            "--scales",
-            "smoke",
-            "--quick",
-            "--updates",
-            "2",
-            "--loop-s",
-            "2",
-            "--town",
-            "town02",
-            "apex.backend=process",
-            "rl.learn_start=64",  # the loop lines' replay fills in one round of 25 steps an actor
-            "apex.local_buffer=25",
-            "apex.sync_every=25",
-        ],
-        check=False,
-        capture_output=True,
-        text=True,
-        timeout=300,
+    out = bench(
+        "rl",
+        "--scales",
+        "smoke",
+        "--quick",
+        "--updates",
+        "2",
+        "--loop-s",
+        "2",
+        "--town",
+        "town02",
+        "apex.backend=process",
+        "rl.learn_start=64",  # the loop lines' replay fills in one round of 25 steps an actor
+        "apex.local_buffer=25",
+        "apex.sync_every=25",
     )
-    assert done.returncode == 0, done.stderr
     number = r"[\d.]+"
     assert re.search(
         rf"^learner updates/s \[smoke\]: {number} \(the paper's 8192 features: {number}, {number}x",
-        done.stdout,
+        out,
         re.MULTILINE,
     )
-    assert re.search(rf"^actor env steps/s \[smoke\]: {number} \(1 actor, 1 envs", done.stdout, re.MULTILINE)
+    assert re.search(rf"^actor env steps/s \[smoke\]: {number} \(1 actor, 1 envs", out, re.MULTILINE)
     assert re.search(
         rf"^loop env steps/s \[smoke\]: {number} \(updates/s {number}, samples per env step {number}; backend process; "
         rf"inline, in turns: {number} steps/s",
-        done.stdout,
+        out,
         re.MULTILINE,
     )
-    assert re.search(rf"frozen encoder, a batch of 1, fp32, 1 thread\(s\): torch {number} ms a frame", done.stdout)
+    assert re.search(rf"frozen encoder, a batch of 1, fp32, 1 thread\(s\): torch {number} ms a frame", out)
     per_entry = 2 * 4 * 4 + 1 + 2 + 4 + 1  # speed and steer histories (float32), command, action, reward, terminal
-    assert f"frozen: {8192 * 2 + per_entry:>9,}" in done.stdout  # fp16 features at the paper's grid
-    assert f"explicit: {9 * 4 + per_entry:>9,}" in done.stdout  # the 9 affordances, fp32
+    assert f"frozen: {8192 * 2 + per_entry:>9,}" in out  # fp16 features at the paper's grid
+    assert f"explicit: {9 * 4 + per_entry:>9,}" in out  # the 9 affordances, fp32
     assert (
-        f"dqn84: {4 * 84 * 84 + per_entry:>9,}" in done.stdout
-        and f"dqn: {4 * 288 * 288 * 3 + per_entry:>9,}  (60.6x frozen)" in done.stdout
+        f"dqn84: {4 * 84 * 84 + per_entry:>9,}" in out
+        and f"dqn: {4 * 288 * 288 * 3 + per_entry:>9,}  (60.6x frozen)" in out
     )
 
 
 def test_bench_eval_prints_the_bagging_overhead():
-    done = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "ia_bench.bench",
-            "eval",
-            "evaluate.episodes_per_worker=2",  # an app override: the lockstep the bench times is the config's
-            "--scales",
-            "smoke",
-            "--decisions",
-            "5",
-            "--repeats",
-            "1",
-            "--town",
-            "town02",
-        ],
-        check=False,
-        capture_output=True,
-        text=True,
-        timeout=300,
+    out = bench(
+        "eval",
+        "evaluate.episodes_per_worker=2",  # an app override: the lockstep the bench times is the config's
+        "--scales",
+        "smoke",
+        "--decisions",
+        "5",
+        "--repeats",
+        "1",
+        "--town",
+        "town02",
     )
-    assert done.returncode == 0, done.stderr
-    overhead = [line for line in done.stdout.splitlines() if line.strip().startswith("bagging overhead:")]
+    overhead = [line for line in out.splitlines() if line.strip().startswith("bagging overhead:")]
     assert len(overhead) == 1 and overhead[0].strip().endswith("%")
-    (in_lockstep,) = [line for line in done.stdout.splitlines() if line.strip().startswith("in lockstep (2 episodes)")]
+    (in_lockstep,) = [line for line in out.splitlines() if line.strip().startswith("in lockstep (2 episodes)")]
     assert in_lockstep.strip().endswith("%")
-    assert "protocol env steps/s with the bagged agent" in done.stdout
-    (lockstep,) = [line for line in done.stdout.splitlines() if "env steps/s of 2 episodes one at a time:" in line]
+    assert "protocol env steps/s with the bagged agent" in out
+    (lockstep,) = [line for line in out.splitlines() if "env steps/s of 2 episodes one at a time:" in line]
     assert "in lockstep:" in lockstep and lockstep.strip().endswith(")")
 
 
