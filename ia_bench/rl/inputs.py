@@ -157,9 +157,9 @@ class NatureCNN(nn.Module):
 class ResNetTorso(nn.Module):
     """The paper's ResNet-18 encoder trained by RL: uint8 frames (B, 12, H, W) -> (B, 512 g^2).
 
-    Channels last (NHWC), weights and frames: oneDNN's CPU convolutions run faster so, the
-    learner's updates by ~1.4x at the mini size (``docs/experiments/2026-12-25-resnet-channels-last.md``);
-    the DQNs' three layers gain nothing.
+    Channels last (NHWC), weights and frames: oneDNN's CPU convolutions are faster in that
+    layout (the learner ~1.4x at the mini size, ``docs/experiments/2026-12-25-resnet-channels-last.md``);
+    the DQNs' three layers gain nothing from it.
     """
 
     def __init__(self, resolution: int, grid: int = STATE_GRID):
