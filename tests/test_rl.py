@@ -27,7 +27,7 @@ from ia_bench.evaluation.check import main as check_main
 from ia_bench.rl import inputs
 from ia_bench.rl.actions import ActionSet
 from ia_bench.rl.apex import train
-from ia_bench.rl.backends import ProcessBackend
+from ia_bench.rl.backends import InlineBackend, ProcessBackend
 from ia_bench.rl.inputs import make_torso
 from ia_bench.rl.learner import Learner, as_tensors, make_network
 from ia_bench.rl.loss import iqn_loss, quantile_huber_loss
@@ -425,6 +425,38 @@ def test_closing_the_process_backend_lets_each_actor_play_out_its_round_and_exit
     assert len(backend.rounds(lambda: weights, lambda: True)) == 1  # round 0's report, round 1 started
     backend.close()
     assert [process.exitcode for process in backend.processes] == [0]
+
+
+def test_a_process_actor_plays_each_round_with_the_weights_its_start_was_given(encoder_path):
+    """The weights cross in shared memory, refilled between an actor's rounds: its rounds are
+    an inline actor's given the same weights in the same order (call k returns round k, which
+    started with call k - 1's weights; rounds 0 and 1 both with the first call's)."""
+    config = _config(encoder_path, steps=100, backend="process", actors=1)
+
+    def weights(seed: int) -> dict[str, torch.Tensor]:
+        torch.manual_seed(seed)
+        return make_network(config).state_dict()
+
+    given = [weights(seed) for seed in (1, 2, 3)]
+    backend = ProcessBackend(config, 0, [0] * config.apex.streams)
+    try:
+        played = [backend.rounds(lambda w=w: w, lambda: True)[0] for w in given]
+    finally:
+        backend.close()
+    threads = torch.get_num_threads()
+    torch.set_num_threads(config.apex.actor_threads)  # the worker's: the same sums
+    try:
+        inline = InlineBackend(config, 0, [0] * config.apex.streams)
+        expected = [inline.rounds(lambda w=w: w, lambda: True)[0] for w in (given[0], given[0], given[1])]
+    finally:
+        torch.set_num_threads(threads)
+    for report, wanted in zip(played, expected):
+        assert report.steps == wanted.steps and report.mean_q == wanted.mean_q
+        assert len(report.chunks) == len(wanted.chunks) > 0
+        for chunk, other in zip(report.chunks, wanted.chunks):
+            assert (chunk.stream, chunk.first_step) == (other.stream, other.first_step)
+            assert np.array_equal(chunk.steps, other.steps) and np.array_equal(chunk.losses, other.losses)
+            assert all(np.array_equal(chunk.entries[k], other.entries[k]) for k in other.entries)
 
 
 def test_a_run_this_machines_memory_cannot_hold_is_refused_naming_the_field(encoder_path):

@@ -89,21 +89,27 @@ class InlineBackend:
 
 
 def _worker(
-    config: ActorConfig, index: int, round_seed: int, stream_starts: list[int], threads: int, connection
+    config: ActorConfig,
+    index: int,
+    round_seed: int,
+    stream_starts: list[int],
+    threads: int,
+    weights: dict[str, torch.Tensor],
+    connection,
 ) -> None:
-    """A ProcessBackend actor: (weights, steps) in, its round's Report out, until None; an
-    exception goes back as its traceback, for the learner's process to raise. Its process
-    yields the cores to the learner's (``ACTOR_NICENESS``): the learner sets the loop's pace. It
-    ignores SIGTERM: the learner's process ends it, after checkpointing on a SIGTERM of its own
-    (one sent to the whole process group included)."""
+    """A ProcessBackend actor: a round's steps in (its weights waiting in ``weights``, shared
+    memory), the round's Report out, until None; an exception goes back as its traceback, for
+    the learner's process to raise. Its process yields the cores to the learner's
+    (``ACTOR_NICENESS``): the learner sets the loop's pace. It ignores SIGTERM: the learner's
+    process ends it, after checkpointing on a SIGTERM of its own (one sent to the whole process
+    group included)."""
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     os.nice(ACTOR_NICENESS)
     torch.set_num_threads(threads)
     try:
         actor = build_actor(config, index, round_seed, stream_starts)
         connection.send(("ready", None))
-        while (message := connection.recv()) is not None:
-            weights, steps = message
+        while (steps := connection.recv()) is not None:
             actor.set_weights(weights)
             connection.send(("report", actor.run(steps)))
     except Exception:
@@ -125,21 +131,33 @@ class ProcessBackend:
     spawned (not forked: torch's thread pools do not survive a fork). While they run, the
     learner's torch threads are the cores the actors leave (at least one): threads beyond the
     cores wait on each other (measured on 2 AVX2 cores beside a 2-thread job: the mini learner
-    6.5 updates/s on 2 threads, 12.9 on one)."""
+    6.5 updates/s on 2 threads, 12.9 on one).
+
+    Each actor's weights live in shared memory that both processes map once: the learner
+    copies the round's weights in and sends the round's steps. A round's weights sent through
+    the pipe instead cost one new shared-memory file, file descriptor and authenticated socket
+    handshake per tensor, ~8% of an actor's time in the mini loop (py-spy, 2 EPYC cores). The
+    learner writes an actor's copy only between that actor's rounds (after its report, before
+    its next start), and the actor reads it only at a round's start: no round sees a torn copy."""
 
     def __init__(self, config: ActorConfig, round_seed: int, written: list[int]):
         self.apex = config.apex
         self._learner_threads = torch.get_num_threads()
         torch.set_num_threads(learner_threads(config.apex))
         context = multiprocessing.get_context("spawn")
+        template = make_network(config).state_dict()
+        self.weights = [
+            {k: torch.empty_like(v).share_memory_() for k, v in template.items()} for _ in range(config.apex.actors)
+        ]
         self.connections, self.processes = [], []
         for i in range(config.apex.actors):
             mine, theirs = context.Pipe()
+            starts = _starts(written, config.apex, i)
             process = context.Process(
                 target=_worker,
                 name=f"ia_bench-actor-{i}",
                 daemon=True,
-                args=(config, i, round_seed, _starts(written, config.apex, i), config.apex.actor_threads, theirs),
+                args=(config, i, round_seed, starts, config.apex.actor_threads, self.weights[i], theirs),
             )
             process.start()
             theirs.close()  # the worker's end lives in the worker alone: its death reads as EOF here
@@ -165,7 +183,9 @@ class ProcessBackend:
         return payload
 
     def _start(self, i: int, weights: dict) -> None:
-        self.connections[i].send((weights, self.apex.sync_every))
+        for name, shared in self.weights[i].items():
+            shared.copy_(weights[name])
+        self.connections[i].send(self.apex.sync_every)
 
     def rounds(self, weights: Callable[[], dict], may_run: Callable[[], bool], block: bool = True) -> list[Report]:
         """Every actor's last round, each actor's next one started as its report arrives
