@@ -34,7 +34,7 @@ from ia_bench.rl.loss import iqn_loss, quantile_huber_loss
 from ia_bench.rl.networks import ConditionalIQN, NoisyLinear, StackedIQN
 from ia_bench.rl.optim import FusedRAdam
 from ia_bench.rl.replay import PrioritizedReplay
-from ia_bench.rl.snapshots import load_config, load_snapshot, snapshot_wall_s
+from ia_bench.rl.snapshots import Checkpoint, load_config, load_snapshot, snapshot_wall_s
 from ia_bench.rl.spec import ActorConfig, AgentSpec, ApexSpec
 from ia_bench.vocab import Command
 
@@ -564,6 +564,31 @@ def test_a_run_resumed_with_its_replay_learns_on_without_refilling_it(encoder_pa
     assert resumed.resumes == 1 and resumed.learning_began == before["progress"].learning_began < 200
     assert logs[0][0] == 250 and logs[0][1]["replay_size"] > 200  # the saved transitions, and the new round's
     assert "loss" in logs[0][1]  # learning from the first round on
+
+
+def test_a_checkpoints_replay_is_saved_as_tensors_and_one_saved_as_arrays_restores_the_same(encoder_path, tmp_path):
+    plain = _config(encoder_path, steps=200)
+    config = dataclasses.replace(plain, agent=dataclasses.replace(plain.agent, checkpoint_replay=True))
+    _run(config, tmp_path)
+    saved = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
+    assert all(isinstance(v, torch.Tensor) for k, v in saved["replay"].items() if k != "rng")
+
+    def restored() -> PrioritizedReplay:
+        agent = config.agent
+        replay = PrioritizedReplay(
+            agent.memory, config.apex.streams, config.state_shape, config.state_dtype, n_step=agent.n_step
+        )
+        Checkpoint(tmp_path, config).restore(Learner(make_network(config), replay, agent, config.seed), replay)
+        return replay
+
+    new = restored()
+    saved["replay"] = {k: v.numpy() if isinstance(v, torch.Tensor) else v for k, v in saved["replay"].items()}
+    sealed.save_torch(saved, tmp_path / "checkpoint.pt")  # as runs before wrote it
+    old = restored()
+    assert len(new) == len(old) > 0
+    for name, array in {**new.storage, "tree": new.tree.tree, "written": new.written}.items():
+        assert np.array_equal(array, saved["replay"][name])
+        assert np.array_equal(array, {**old.storage, "tree": old.tree.tree, "written": old.written}[name])
 
 
 def test_a_cache_copied_elsewhere_reads_its_own_encoder(encoder_path, tmp_path):

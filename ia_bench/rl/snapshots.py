@@ -18,6 +18,9 @@ import json
 from dataclasses import asdict
 from pathlib import Path
 
+import numpy as np
+import torch
+
 from ia_bench import sealed
 from ia_bench.affordance.encoder import STATE_GRID
 from ia_bench.config import ConfigError
@@ -143,7 +146,7 @@ class Checkpoint:
     def save(self, learner, replay, progress) -> None:
         state = {"signature": signature(self.config), "learner": learner.state_dict(), "progress": progress}
         if self.config.agent.checkpoint_replay:
-            state["replay"] = replay.state_dict()
+            state["replay"] = _as_tensors(replay.state_dict())
         sealed.save_torch(state, self.path)
         self._last = progress.actor_steps
 
@@ -163,8 +166,20 @@ class Checkpoint:
             progress.wall_s = None
         progress.resumes += 1
         if "replay" in state:
-            replay.load_state_dict(state["replay"])
+            replay.load_state_dict(_as_arrays(state["replay"]))
         else:  # the replay starts empty: learning waits until it holds learn_start transitions again
             progress.learning_began = None
         self._last = progress.actor_steps
         return progress
+
+
+def _as_tensors(state: dict) -> dict:
+    """The replay's arrays as tensors on the same memory: torch.save writes a tensor ~3.5x faster
+    than it pickles an array, and loads it ~10x faster (the mini replay's 100k transitions, 390
+    MB: 1.2 s against 4.2 written, 0.3 against 2.9 read)."""
+    return {k: torch.from_numpy(v) if isinstance(v, np.ndarray) else v for k, v in state.items()}
+
+
+def _as_arrays(state: dict) -> dict:
+    """A checkpoint's replay as arrays: those saved as tensors, or as arrays by runs before."""
+    return {k: v.numpy() if isinstance(v, torch.Tensor) else v for k, v in state.items()}
