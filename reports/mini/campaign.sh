@@ -4,23 +4,32 @@
 # last one stopped (a killed step resumes from its checkpoints). The pins make each stage's key
 # the same on either CPU kind. Run it in the background from the repository root:
 #   nohup setsid bash reports/mini/campaign.sh > campaign.log 2>&1 &
-# Each step done writes its tables into reports/mini and archives its runs in reports/mini/runs:
-# commit them.
+# Each step done writes its tables (and figures) into reports/mini and archives its runs in
+# reports/mini/runs: commit them.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 done_dir=${CAMPAIGN_DONE:-.ia_bench_cache/campaign}
 mkdir -p "$done_dir"
 pins=(scale=mini rl.checkpoint_replay=true pretrain.precision=fp32 rl.encoder_precision=int8)
 
-# step NAME EXPERIMENT TABLES SWEEP-ARGS...: the sweep, then its experiment's report into
-# reports/mini, its runs archived in reports/mini/runs (uncommitted, they outlive the store)
+# step NAME EXPERIMENT OUTPUTS SWEEP-ARGS...: the sweep, then its experiment's report, of which
+# OUTPUTS (tables and figures, comma-separated) go to reports/mini (the rest of reports/mini is
+# other experiments'), its runs archived in reports/mini/runs: uncommitted, they outlive the store
 step() {
-  local name=$1 experiment=$2 tables=$3
+  local name=$1 experiment=$2 outputs=${3//,/ } tables=() out
   shift 3
   [[ -e $done_dir/$name ]] && return 0
   echo "$(date -u +%FT%TZ) $name: python -m ia_bench -m --config-dir sweeps $* ${pins[*]}"
   python -m ia_bench -m --config-dir sweeps "$@" "${pins[@]}"
-  python -m ia_bench.report --archive reports/mini/runs --experiment "$experiment" --tables "$tables" --out reports/mini
+  for output in $outputs; do [[ $output == figure7 ]] || tables+=("$output"); done
+  out=$(mktemp -d)
+  python -m ia_bench.report --archive reports/mini/runs --experiment "$experiment" \
+    --tables "$(IFS=,; echo "${tables[*]}")" --out "$out"
+  for output in $outputs; do
+    cp "$out/$output".* reports/mini/
+    [[ ! -e $out/${output}_improvement.csv ]] || cp "$out/${output}_improvement.csv" reports/mini/
+  done
+  rm -r "$out"
   touch "$done_dir/$name"
   echo "$(date -u +%FT%TZ) $name: done"
 }
@@ -35,10 +44,10 @@ for seed in ${CAMPAIGN_SEEDS:-1 2 3}; do
   step "table1_seed$seed" table1_encoders table1 --config-name table1_encoders "seed=$seed"
   step "stability_seed$seed" stability_seeds stability --config-name stability_seeds "seed=$seed"
   if [[ $seed == "$figure7_seed" ]]; then
-    step figure7 figure7_curves resources --config-name figure7_curves "seed=$seed" encoder=all,notl,noseg,random
+    step figure7 figure7_curves resources,figure7 --config-name figure7_curves "seed=$seed" encoder=all,notl,noseg,random
   fi
 done
-step figure7_rl_only figure7_curves resources --config-name figure7_curves "seed=$figure7_seed" encoder=dqn84,dqn  # read no Table 1 agent: after the seeds
+step figure7_rl_only figure7_curves resources,figure7 --config-name figure7_curves "seed=$figure7_seed" encoder=dqn84,dqn  # read no Table 1 agent: after the seeds
 # Tables 2 and 3 on the seeds whose All agent (their reference row, Table 1's) this machine's
 # cache holds last: seed 3's Table 1 and seed 1's stability study.
 step table2 table2_reward_actions table2 --config-name table2_reward_actions seed=1,3
@@ -46,4 +55,4 @@ step table3 table3_generalisation table3 --config-name table3_generalisation see
 step supplementary supplementary_temporal supplementary --config-name supplementary_temporal seed=1
 step table4 table4_carla_benchmark table4,table4_test_weathers --config-name table4_carla_benchmark seed=1
 step oracle oracle_mini oracle --config-name config 'stages=[train,evaluate]' encoder=explicit seed=1,2 mlflow.experiment=oracle_mini
-step figure7_resnet figure7_curves resources --config-name figure7_curves "seed=$figure7_seed" encoder=resnet_scratch  # ~8 h of learner: last
+step figure7_resnet figure7_curves resources,figure7 --config-name figure7_curves "seed=$figure7_seed" encoder=resnet_scratch  # ~8 h of learner: last
