@@ -55,4 +55,6 @@ step table3 table3_generalisation table3 --config-name table3_generalisation see
 step supplementary supplementary_temporal supplementary --config-name supplementary_temporal seed=1
 step table4 table4_carla_benchmark table4,table4_test_weathers --config-name table4_carla_benchmark seed=1
 step oracle oracle_mini oracle --config-name config 'stages=[train,evaluate]' encoder=explicit seed=1,2 mlflow.experiment=oracle_mini
+# No TL state's TL cell has n = 2 (seed 1's agent met no light, no value): one seed more of that row
+step table1_notl_seed4 table1_encoders table1 --config-name table1_encoders seed=4 encoder=notl
 step figure7_resnet figure7_curves resources,figure7 --config-name figure7_curves "seed=$figure7_seed" encoder=resnet_scratch  # ~8 h of learner: last
