@@ -102,3 +102,27 @@ def test_the_benches_random_encoder_has_its_int8_model_where_the_config_runs_int
     assert encoder.features(np.zeros((1, 4, 64, 64, 3), np.uint8)).shape == (1, encoder.state_size)
     save_random_encoder(fp32, stage_config("smoke", "town02", fp32))
     assert fp32.is_file() and not quantized_path(fp32).exists()
+
+
+def test_bench_smoke_times_the_app_alone_and_beside_a_second_each_on_a_fresh_store():
+    out = bench("smoke", "stages=[]", "seed=2")  # a job of no stage: the timing's plumbing, not the pipeline's
+    number = r"[\d.]+"
+    assert re.search(
+        rf"^smoke pipeline alone: {number} s \(python -m ia_bench stages=\[\] seed=2, fresh cache and store\)$",
+        out,
+        re.MULTILINE,
+    )
+    assert re.search(rf"^smoke pipeline beside a second: {number} s \(both done; x{number} alone\)$", out, re.MULTILINE)
+
+
+def test_bench_smoke_fails_with_the_apps_error_when_a_run_fails():
+    done = subprocess.run(
+        [sys.executable, "-m", "ia_bench.bench", "smoke", "--no-beside", "traffic.vehicles=-3"],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode != 0
+    assert re.search(r"python -m ia_bench traffic.vehicles=-3 failed \(exit \d+\)", done.stderr)
+    assert "traffic.vehicles: must be >= 0" in done.stderr

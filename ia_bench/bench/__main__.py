@@ -1,13 +1,13 @@
-"""``python -m ia_bench.bench {sim,render,rl,eval} [options]`` (``--help`` on each)."""
+"""``python -m ia_bench.bench {sim,render,rl,eval,smoke} [options]`` (``--help`` on each)."""
 
 from __future__ import annotations
 
 import argparse
 
 from ia_bench.bench import eval as evaluation
-from ia_bench.bench import render, rl, sim
+from ia_bench.bench import render, rl, sim, smoke
 
-BENCHES = {"sim": sim, "render": render, "rl": rl, "eval": evaluation}
+BENCHES = {"sim": sim, "render": render, "rl": rl, "eval": evaluation, "smoke": smoke}
 
 
 def parser() -> argparse.ArgumentParser:
