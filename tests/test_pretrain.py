@@ -447,8 +447,8 @@ def test_a_run_killed_within_an_epoch_resumes_at_its_last_batch_checkpoint(data,
 def test_a_checkpoint_keeps_the_trainings_seconds_summed_over_its_segments(data, tmp_path, monkeypatch):
     """Resumed, a run's seconds go on from the killed run's; resumed from a checkpoint of before
     they were kept, they stay unknown rather than count the last segment alone."""
-    variant = EncoderVariant.preset("noseg")
-    _kill_after_first_batch_checkpoint(data, tmp_path / "killed", variant, FAST, monkeypatch)
+    variant, spec = EncoderVariant.preset("noseg"), replace(FAST, epochs=1)
+    _kill_after_first_batch_checkpoint(data, tmp_path / "killed", variant, spec, monkeypatch)
     killed = sealed.load_torch(tmp_path / "killed" / CHECKPOINT)
     assert killed["wall_s"] > 0
     shutil.copytree(tmp_path / "killed", tmp_path / "older")
@@ -456,9 +456,9 @@ def test_a_checkpoint_keeps_the_trainings_seconds_summed_over_its_segments(data,
     before_s = 1000.0  # as if the first segment had run that long: the sum stands out from the last segment alone
     sealed.save_torch({**killed, "wall_s": before_s}, tmp_path / "killed" / CHECKPOINT)
     began = time.perf_counter()
-    train(*data, tmp_path / "killed", 64, variant, FAST)
+    train(*data, tmp_path / "killed", 64, variant, spec)
     segment = time.perf_counter() - began
-    train(*data, tmp_path / "older", 64, variant, FAST)
+    train(*data, tmp_path / "older", 64, variant, spec)
     resumed, older = (sealed.load_torch(tmp_path / n / CHECKPOINT)["wall_s"] for n in ("killed", "older"))
     assert before_s < resumed <= before_s + segment and older is None
 
