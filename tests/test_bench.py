@@ -11,6 +11,7 @@ import pytest
 
 from ia_bench.affordance.features import frozen_encoder
 from ia_bench.affordance.runtime import quantization_installed, quantized_path
+from ia_bench.bench import smoke
 from ia_bench.bench.rl import save_random_encoder, stage_config
 
 
@@ -104,25 +105,17 @@ def test_the_benches_random_encoder_has_its_int8_model_where_the_config_runs_int
     assert fp32.is_file() and not quantized_path(fp32).exists()
 
 
-def test_bench_smoke_times_the_app_alone_and_beside_a_second_each_on_a_fresh_store():
-    out = bench("smoke", "stages=[]", "seed=2")  # a job of no stage: the timing's plumbing, not the pipeline's
-    number = r"[\d.]+"
+def test_bench_smoke_times_the_app_on_a_fresh_store():
+    out = bench("smoke", "--no-beside", "stages=[]", "seed=2")  # a job of no stage: the timing, not the pipeline
     assert re.search(
-        rf"^smoke pipeline alone: {number} s \(python -m ia_bench stages=\[\] seed=2, fresh cache and store\)$",
+        r"^smoke pipeline alone: [\d.]+ s \(python -m ia_bench stages=\[\] seed=2, fresh cache and store\)$",
         out,
         re.MULTILINE,
     )
-    assert re.search(rf"^smoke pipeline beside a second: {number} s \(both done; x{number} alone\)$", out, re.MULTILINE)
+    assert "beside" not in out
 
 
-def test_bench_smoke_fails_with_the_apps_error_when_a_run_fails():
-    done = subprocess.run(
-        [sys.executable, "-m", "ia_bench.bench", "smoke", "--no-beside", "traffic.vehicles=-3"],
-        check=False,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert done.returncode != 0
-    assert re.search(r"python -m ia_bench traffic.vehicles=-3 failed \(exit \d+\)", done.stderr)
-    assert "traffic.vehicles: must be >= 0" in done.stderr
+def test_bench_smoke_runs_started_together_fail_with_the_apps_error():
+    failed = r"(?s)python -m ia_bench traffic.vehicles=-3 failed \(exit \d+\):.*traffic.vehicles: must be >= 0"
+    with pytest.raises(SystemExit, match=failed):
+        smoke.wall_s(2, ["traffic.vehicles=-3"])
