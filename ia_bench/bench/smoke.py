@@ -35,15 +35,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def wall_s(count: int, overrides: list[str]) -> float:
     """Seconds until ``count`` runs of the app, started at once, each in a fresh folder, are all done."""
     environment = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}  # each its own store
+    command = [sys.executable, "-m", "ia_bench", *overrides]
     with ExitStack() as stack:
         folders = [Path(stack.enter_context(tempfile.TemporaryDirectory())) for _ in range(count)]
         start = time.perf_counter()
         runs = []
-        for folder in folders:
-            log = stack.enter_context((folder / LOG).open("w"))
-            command = [sys.executable, "-m", "ia_bench", *overrides]
-            runs.append(subprocess.Popen(command, cwd=folder, env=environment, stdout=log, stderr=subprocess.STDOUT))
-        codes = [run.wait() for run in runs]
+        try:
+            for folder in folders:
+                log = stack.enter_context((folder / LOG).open("w"))
+                process = subprocess.Popen(command, cwd=folder, env=environment, stdout=log, stderr=subprocess.STDOUT)
+                runs.append(process)
+            codes = [process.wait() for process in runs]
+        finally:  # interrupted (Ctrl-C): no run left behind in a folder about to be removed
+            for process in runs:
+                if process.poll() is None:
+                    process.kill()
+                    process.wait()
         seconds = time.perf_counter() - start
         for folder, code in zip(folders, codes):
             if code != 0:
