@@ -5,8 +5,8 @@ folder of its own, its cache and SQLite store fresh as on a clean clone, so noth
 back. Under load the loop once collapsed rather than slowed (9 min 48 s beside a second job,
 against ~1 min alone): ``beside`` is the wall time until both of two runs started at once are
 done, against ``alone`` in the same invocation. Medians of ``--repeats``. The app's overrides
-pass through (``python -m ia_bench.bench smoke seed=2``); the runs' output is kept only when
-one fails.
+pass through (``python -m ia_bench.bench smoke seed=2``); a run's output is shown only when it
+fails.
 """
 
 from __future__ import annotations
@@ -32,6 +32,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def shown(overrides: list[str]) -> str:
+    """The app's command line as a researcher would type it."""
+    return " ".join(["python -m ia_bench", *overrides])
+
+
 def wall_s(count: int, overrides: list[str]) -> float:
     """Seconds until ``count`` runs of the app, started at once, each in a fresh folder, are all done."""
     environment = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}  # each its own store
@@ -55,14 +60,13 @@ def wall_s(count: int, overrides: list[str]) -> float:
         for folder, code in zip(folders, codes):
             if code != 0:
                 tail = (folder / LOG).read_text()[-3000:]
-                raise SystemExit(f"python {' '.join(command[1:])} failed (exit {code}):\n{tail}")
+                raise SystemExit(f"{shown(overrides)} failed (exit {code}):\n{tail}")
     return seconds
 
 
 def run(args: argparse.Namespace) -> None:
-    command = " ".join(["python -m ia_bench", *args.overrides])
     alone = statistics.median(wall_s(1, args.overrides) for _ in range(args.repeats))
-    print(f"smoke pipeline alone: {alone:.1f} s ({command}, fresh cache and store)")
+    print(f"smoke pipeline alone: {alone:.1f} s ({shown(args.overrides)}, fresh cache and store)")
     if args.beside:
         beside = statistics.median(wall_s(2, args.overrides) for _ in range(args.repeats))
         print(f"smoke pipeline beside a second: {beside:.1f} s (both done; x{beside / alone:.2f} alone)")
